@@ -1,0 +1,146 @@
+"""ABCA: the paper's adaptive backstepping controller, Sec. 3, Eq. (6)-(24).
+
+Built on the reduced model Eq. (5) with x3 = A (p1 - p2), the load force:
+
+    x1' = x2,   m x2' = x3 - theta1 x2 - theta2 S_f - theta3,   x3' = g3 u - f_c - theta4 f_u
+
+theta = [B, A_f, d_n, C_t]: viscous damping, Coulomb friction amplitude, a lumped constant
+disturbance (the unknown f is absorbed here), leakage.
+
+=============  ============================================  ===============
+symbol         meaning                                       unit
+=============  ============================================  ===============
+e1             x1 - x_d                                      m
+x2d, e2        virtual velocity x_d' - k1 e1; x2 - x2d       m/s
+x3d, e3        virtual force (Step 2); x3 - x3d              N
+k1, k2, k3     backstepping gains                            1/s, N s/m, 1/s
+Gamma          adaptation gains of Eq. (24), one per theta   theta^2/(N m/s ...)
+theta_hat      estimate of theta, kept in [theta_min, theta_max]
+=============  ============================================  ===============
+
+Choices where the paper is silent or inconsistent:
+
+- x3d' is analytic: x_d derivatives are exact, x2' is taken from the model with the current
+  estimates (the true x2' contains the unknown disturbance), and theta_hat' is the projected
+  adaptation rate actually applied this sample.
+- ``cross_term``: Eq. (14)-(15) leave +k1^2 e1 e2 in V2' uncancelled. With ``cross_term = 1``
+  x3d also carries -k1^2 e1, which cancels it; the default 0 is the law as printed.
+- The adaptation (Eq. 24) is integrated by forward Euler at the control rate and clipped to
+  [theta_min, theta_max] (projection).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from tunebench.controllers.base import Controller, Gain, GainError, require_positive
+from tunebench.plant import (
+    PlantParams,
+    friction_shape,
+    friction_shape_slope,
+    reduced_model_drift,
+    valve_input_gain,
+)
+
+ID = 0
+# Offsets into the packed gain vector (order of ABCA.gains).
+K1, K2, K3, GAMMA, THETA_MIN, THETA_MAX, THETA0, CROSS = 0, 1, 2, 3, 7, 11, 15, 19
+
+
+class ABCA(Controller):
+    name = "abca"
+    id = ID
+    title = "adaptive backstepping (paper Sec. 3)"
+    gains = (
+        Gain("k1", 500.0, "1/s", "position error gain, Step 1"),
+        Gain("k2", 300.0, "N s/m", "velocity error gain, Step 2"),
+        Gain("k3", 50.0, "1/s", "force error gain, Eq. (20)"),
+        Gain("gamma", (90.0, 10.0, 1.0, 1e-25), "", "adaptation gains Gamma, Eq. (24)"),
+        Gain("theta_min", (60.0, -20.0, -30.0, 4e-12), "", "lower bounds of theta_hat"),
+        Gain("theta_max", (100.0, 20.0, 30.0, 1e-11), "", "upper bounds of theta_hat"),
+        Gain("theta0", (80.0, 10.0, 0.0, 9e-12), "", "theta_hat(0); default the model's"),
+        Gain("cross_term", 0.0, "", "1 adds -k1^2 e1 to x3d (cancels Eq. 15's cross term)"),
+    )
+    state_size = 4
+    traced_state = 4
+
+    @classmethod
+    def defaults(cls, model: PlantParams) -> dict[str, Any]:
+        values = super().defaults(model)
+        values["theta0"] = (model.viscous_damping, model.coulomb_friction, 0.0, model.leakage)
+        return values
+
+    @classmethod
+    def check(cls, values: Mapping[str, Any]) -> None:
+        require_positive(cls, values, "k1", "k2", "k3")
+        lo, hi, th0 = (np.asarray(values[k]) for k in ("theta_min", "theta_max", "theta0"))
+        if np.any(np.asarray(values["gamma"]) < 0.0):
+            raise GainError("gain 'gamma' of abca must be >= 0")
+        if np.any(lo > hi):
+            raise GainError("gains 'theta_min' must not exceed 'theta_max' (abca)")
+        if np.any(th0 < lo) or np.any(th0 > hi):
+            raise GainError("gain 'theta0' of abca must lie within [theta_min, theta_max]")
+        if values["cross_term"] not in (0.0, 1.0):
+            raise GainError("gain 'cross_term' of abca must be 0 or 1")
+
+    @classmethod
+    def initial_state(cls, values: Mapping[str, Any]) -> np.ndarray:
+        return np.asarray(values["theta0"], float).copy()
+
+
+@nb.njit(cache=True)
+def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+    """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (``s``) in place."""
+    k1 = g[K1]
+    k2 = g[K2]
+    k3 = g[K3]
+    cross = g[CROSS]
+    m = mp.mass
+    th1, th2, th3, th4 = s[0], s[1], s[2], s[3]
+
+    sf = friction_shape(y2, mp.friction_slope)
+    x3 = mp.piston_area * (y3 - y4)
+    # Step 1
+    e1 = y1 - xd0
+    de1 = y2 - xd1
+    x2d = xd1 - k1 * e1
+    e2 = y2 - x2d
+    # Step 2; x2' from the model with the current estimates, Eq. (9)
+    dx2 = (x3 - th1 * y2 - th2 * sf - th3) / m
+    dx2d = xd2 - k1 * de1
+    ddx2d = xd3 - k1 * (dx2 - xd2)
+    x3d = m * dx2d + th1 * y2 + th2 * sf + th3 - k2 * e2 - cross * k1 * k1 * e1
+    e3 = x3 - x3d
+
+    # Eq. (24): theta_hat' = Gamma (phi2 e2 + phi3 e3), phi2 = -[x2, S_f, 1, 0], phi3 = -[0,0,0,f_u]
+    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp)
+    rate0 = -g[GAMMA + 0] * y2 * e2
+    rate1 = -g[GAMMA + 1] * sf * e2
+    rate2 = -g[GAMMA + 2] * e2
+    rate3 = -g[GAMMA + 3] * fu * e3
+    for j, rate in enumerate((rate0, rate1, rate2, rate3)):
+        s[j] = min(max(s[j] + dt * rate, g[THETA_MIN + j]), g[THETA_MAX + j])
+    # the rate the projection let through, for x3d'
+    r1 = (s[0] - th1) / dt
+    r2 = (s[1] - th2) / dt
+    r3 = (s[2] - th3) / dt
+
+    de2 = dx2 - dx2d
+    dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
+    dx3d = (
+        m * ddx2d
+        + r1 * y2
+        + th1 * dx2
+        + r2 * sf
+        + th2 * dsf
+        + r3
+        - k2 * de2
+        - cross * k1 * k1 * de1
+    )
+    # Eq. (20); g3 > 0, so the sign of u is the sign of the numerator and picks s(u) of Eq. (3)
+    num = fc + th4 * fu + dx3d - k3 * e3
+    return num / valve_input_gain(num >= 0.0, y1, y3, y4, mp)

@@ -1,0 +1,111 @@
+"""What every controller declares: its gains (names, defaults, units) and its compiled law.
+
+A controller is a Python description (this class) plus one compiled function with the common
+signature
+
+    control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt) -> u
+
+where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its
+derivatives; ``g`` the packed gain vector; ``s`` the controller's state (updated in place, one
+sample later); ``mp`` the controller's *believed* plant (a :data:`~tunebench.plant.PLANT_DTYPE`
+record); ``dt`` the control period. ``u`` is in V and is held over the period.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tunebench.errors import TunebenchError
+from tunebench.plant import PlantParams
+
+
+class GainError(TunebenchError):
+    """A gain set names a gain the controller lacks, or gives it an impossible value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Gain:
+    name: str
+    default: float | tuple[float, ...]
+    unit: str
+    doc: str
+
+    @property
+    def size(self) -> int:
+        return len(self.default) if isinstance(self.default, tuple) else 1
+
+
+class Controller:
+    """Base class: subclasses set the class attributes and implement :meth:`check`."""
+
+    name: ClassVar[str]
+    id: ClassVar[int]  # the branch of the compiled dispatch, see controllers/__init__.py
+    title: ClassVar[str]
+    gains: ClassVar[tuple[Gain, ...]]
+    state_size: ClassVar[int] = 0
+    traced_state: ClassVar[int] = 0  # leading state entries recorded in traces as theta_hat
+
+    @classmethod
+    def defaults(cls, model: PlantParams) -> dict[str, Any]:
+        """The paper's gains (the default gain set), given the controller's believed plant."""
+        return {g.name: g.default for g in cls.gains}
+
+    @classmethod
+    def gain_names(cls) -> tuple[str, ...]:
+        return tuple(g.name for g in cls.gains)
+
+    @classmethod
+    def width(cls) -> int:
+        return sum(g.size for g in cls.gains)
+
+    @classmethod
+    def resolve(cls, gains: Mapping[str, Any] | None, model: PlantParams) -> dict[str, Any]:
+        """Defaults overridden by ``gains``; unknown names and wrong sizes raise GainError."""
+        values = cls.defaults(model)
+        for key, value in (gains or {}).items():
+            spec = next((g for g in cls.gains if g.name == key), None)
+            if spec is None:
+                raise GainError(
+                    f"unknown gain {key!r} for {cls.name} (gains: {', '.join(cls.gain_names())})"
+                )
+            if spec.size > 1:
+                if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != spec.size:
+                    raise GainError(f"gain {key!r} of {cls.name} needs {spec.size} numbers")
+                value = tuple(_number(key, v) for v in value)
+            else:
+                value = _number(key, value)
+            values[key] = value
+        cls.check(values)
+        return values
+
+    @classmethod
+    def pack(cls, values: Mapping[str, Any]) -> np.ndarray:
+        """Flatten resolved gains into the vector the compiled law reads."""
+        return np.concatenate([np.atleast_1d(np.asarray(values[g.name], float)) for g in cls.gains])
+
+    @classmethod
+    def initial_state(cls, values: Mapping[str, Any]) -> np.ndarray:
+        return np.zeros(cls.state_size)
+
+    @classmethod
+    def check(cls, values: Mapping[str, Any]) -> None:
+        """Raise GainError for impossible values."""
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise GainError(f"gain {key!r} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise GainError(f"gain {key!r} must be finite, got {value!r}")
+    return float(value)
+
+
+def require_positive(cls: type[Controller], values: Mapping[str, Any], *names: str) -> None:
+    for name in names:
+        if values[name] <= 0.0:
+            raise GainError(f"gain {name!r} of {cls.name} must be > 0, got {values[name]!r}")

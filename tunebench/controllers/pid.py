@@ -1,0 +1,44 @@
+"""PID: the paper's baseline, u = kp e + ki int(e) dt + kd e' on e = x_d - x_p.
+
+The derivative uses the measured velocity (e' = x_d' - x_p'), not a differenced position, so
+it needs no filter; the integral is a forward-Euler sum at the control rate, with no
+anti-windup (the paper's scenarios do not saturate the valve).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numba as nb
+
+from tunebench.controllers.base import Controller, Gain, GainError
+
+ID = 2
+KP, KI, KD = range(3)
+
+
+class PID(Controller):
+    name = "pid"
+    id = ID
+    title = "PID on position error (paper Sec. 5)"
+    gains = (
+        Gain("kp", 20.0, "V/m", "proportional gain"),
+        Gain("ki", 5.0, "V/(m s)", "integral gain"),
+        Gain("kd", 3.0, "V s/m", "derivative gain"),
+    )
+    state_size = 1  # the integral of e, m s
+
+    @classmethod
+    def check(cls, values: Mapping[str, Any]) -> None:
+        for name in ("kp", "ki", "kd"):
+            if values[name] < 0.0:
+                raise GainError(f"gain {name!r} of pid must be >= 0, got {values[name]!r}")
+
+
+@nb.njit(cache=True)
+def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+    e = xd0 - y1
+    u = g[KP] * e + g[KI] * s[0] + g[KD] * (xd1 - y2)
+    s[0] += dt * e
+    return u

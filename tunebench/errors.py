@@ -1,0 +1,5 @@
+"""The one exception family the CLI turns into a one-line message and exit code 2."""
+
+
+class TunebenchError(ValueError):
+    """Bad input: a malformed file, an unknown name, an impossible value."""

@@ -1,0 +1,95 @@
+"""Error statistics of one closed loop, accumulated while simulating (memory O(1) per run).
+
+e = x_p - x_d (the paper's e1), sampled at every control instant t_k = k dt, k = 0..N-1,
+together with the valve input u_k applied over [t_k, t_k+1).
+
+==============  ====================================================  =====
+metric          definition                                            unit
+==============  ====================================================  =====
+max, min        max_k e_k, min_k e_k                                  m
+mean            mean of e                                             m
+rms             sqrt(mean(e^2))                                       m
+std             standard deviation of e (Table 2's "Rms" column)      m
+peak_to_peak    max - min                                             m
+max_abs         max_k |e_k|                                           m
+iae             sum_k |e_k| dt                                        m s
+u_max_abs       max_k |u_k|                                           V
+u_rms           sqrt(mean(u^2))                                       V
+diverged        the run left the plant's valid region (all above inf)
+==============  ====================================================  =====
+
+The paper's Table 2 labels its fourth column "standard deviation (Rms)"; its values match the
+standard deviation, so :data:`TABLE2_COLUMNS` maps that column to ``std``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = ["METRICS", "TABLE2_COLUMNS", "accumulate", "finalize", "new_accumulator"]
+
+METRICS: tuple[str, ...] = (
+    "max",
+    "min",
+    "mean",
+    "rms",
+    "std",
+    "peak_to_peak",
+    "max_abs",
+    "iae",
+    "u_max_abs",
+    "u_rms",
+)
+# Table 2 column title -> our metric.
+TABLE2_COLUMNS = {
+    "Max": "max",
+    "Min": "min",
+    "Mean": "mean",
+    "Rms": "std",
+    "Peak to peak": "peak_to_peak",
+}
+
+# Accumulator slots.
+_N, _MAX, _MIN, _MEAN, _M2, _SUM_E2, _SUM_ABS, _U_MAX, _SUM_U2 = range(9)
+
+
+@nb.njit(cache=True)
+def new_accumulator():
+    acc = np.zeros(9)
+    acc[_MAX] = -np.inf
+    acc[_MIN] = np.inf
+    return acc
+
+
+@nb.njit(cache=True)
+def accumulate(acc, e, u):
+    """Add one sample; Welford's update keeps std accurate when |mean| >> std."""
+    acc[_N] += 1.0
+    acc[_MAX] = max(acc[_MAX], e)
+    acc[_MIN] = min(acc[_MIN], e)
+    delta = e - acc[_MEAN]
+    acc[_MEAN] += delta / acc[_N]
+    acc[_M2] += delta * (e - acc[_MEAN])
+    acc[_SUM_E2] += e * e
+    acc[_SUM_ABS] += abs(e)
+    acc[_U_MAX] = max(acc[_U_MAX], abs(u))
+    acc[_SUM_U2] += u * u
+
+
+@nb.njit(cache=True)
+def finalize(acc, dt, out):
+    """Write the METRICS of an accumulator into ``out`` (len(METRICS),)."""
+    n = acc[_N]
+    out[0] = acc[_MAX]
+    out[1] = acc[_MIN]
+    out[2] = acc[_MEAN]
+    out[3] = math.sqrt(acc[_SUM_E2] / n)
+    out[4] = math.sqrt(acc[_M2] / n)
+    out[5] = acc[_MAX] - acc[_MIN]
+    out[6] = max(acc[_MAX], -acc[_MIN])
+    out[7] = acc[_SUM_ABS] * dt
+    out[8] = acc[_U_MAX]
+    out[9] = math.sqrt(acc[_SUM_U2] / n)

@@ -1,0 +1,223 @@
+"""The ESSVSC plant: a servo valve driving a symmetrical cylinder with an inertial load.
+
+Every equation of the plant lives here, once, as a pure compiled function of
+``(state, input, params)``. The simulator integrates :func:`plant_rhs`; the model-based
+controllers (ABCA, BSMCA) evaluate :func:`reduced_model_drift` and :func:`valve_input_gain`
+with their own *believed* parameters, so model mismatch is a matter of passing other data.
+
+Reference: H. Chen, "Adaptive backstepping control for electro-hydraulic servo system in
+extension sleeve press-fitting process of bearing pressing machine", Eq. (1)-(5), Table 1.
+
+=========  ===========================================  =============
+symbol     meaning                                      SI unit
+=========  ===========================================  =============
+x1 = x_p   piston displacement                          m
+x2         piston velocity                              m/s
+p1, p2     chamber pressures (states x3, x4 of Eq. 1)   Pa
+u          servo-valve input                            V
+f          external disturbance + unmodelled dynamics   N
+p_s, p_r   supply and return pressure                   Pa
+beta_e     oil bulk modulus                             Pa
+m          load mass                                    kg
+B          viscous damping                              N s/m
+A_f        Coulomb friction amplitude                   N
+S_f        Coulomb friction shape, (2/pi) atan(c x2)    1
+V01, V02   chamber volumes at x_p = 0                   m^3
+A          piston area                                  m^2
+C_t        cylinder leakage coefficient                 m^5/(N s)
+C_d        orifice discharge coefficient                1
+K_i        valve gain (spool stroke per volt)           m/V
+omega      orifice area gradient                        m
+rho        oil density                                  kg/m^3
+g          sqrt(2/rho) C_d omega K_i                    m^3/(s V sqrt(Pa))
+=========  ===========================================  =============
+
+Departures from the printed paper (each argued in the README):
+
+- ``valve_gain`` defaults to 4e-5 m/V, not Table 1's 4e-8 m/V (printed value is off by 10^3);
+- ``oil_density`` is not in the paper; 850 kg/m^3;
+- the friction shape is the smooth sign of *velocity*, S_f = (2/pi) atan(c x2), c = 1000 s/m,
+  not the printed 2 atan(1000 x^2 / pi);
+- a negative pressure drop across an orifice reverses its flow: the square roots of Eq. (2)
+  are taken as signed roots, sign(dp) sqrt(|dp|), instead of producing NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numba as nb
+import numpy as np
+
+__all__ = [
+    "PLANT_DTYPE",
+    "PlantParams",
+    "friction_shape",
+    "friction_shape_slope",
+    "orifice_roots",
+    "plant_rhs",
+    "reduced_model_drift",
+    "valve_input_gain",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantParams:
+    """Physical parameters of the ESSVSC, SI units; defaults are Table 1 of the paper."""
+
+    supply_pressure: float = 6.0e6  # p_s, Pa
+    return_pressure: float = 0.0  # p_r, Pa
+    bulk_modulus: float = 1.5e8  # beta_e, Pa
+    mass: float = 80.0  # m, kg
+    viscous_damping: float = 80.0  # B, N s/m
+    valve_gain: float = 4.0e-5  # K_i, m/V (Table 1 prints 4e-8; see README)
+    volume_1: float = 2.0e-3  # V01, m^3
+    volume_2: float = 2.0e-3  # V02, m^3
+    leakage: float = 9.0e-12  # C_t, m^5/(N s)
+    discharge_coefficient: float = 0.6  # C_d
+    piston_area: float = 2.0e-4  # A, m^2
+    orifice_gradient: float = 0.025  # omega, m
+    oil_density: float = 850.0  # rho, kg/m^3 (not in the paper)
+    coulomb_friction: float = 10.0  # A_f, N
+    friction_slope: float = 1000.0  # c in S_f = (2/pi) atan(c x2), s/m
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not math.isfinite(value):
+                raise ValueError(f"{field.name} must be finite, got {value!r}")
+        positive = (
+            "bulk_modulus mass valve_gain volume_1 volume_2 discharge_coefficient "
+            "piston_area orifice_gradient oil_density"
+        ).split()
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("viscous_damping", "leakage", "coulomb_friction", "friction_slope"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.supply_pressure <= self.return_pressure:
+            raise ValueError("supply_pressure must exceed return_pressure")
+
+    @property
+    def flow_gain(self) -> float:
+        """g = sqrt(2/rho) C_d omega K_i of Eq. (4), m^3/(s V sqrt(Pa))."""
+        return (
+            math.sqrt(2.0 / self.oil_density)
+            * self.discharge_coefficient
+            * (self.orifice_gradient * self.valve_gain)
+        )
+
+    def replace(self, **changes: float) -> PlantParams:
+        return dataclasses.replace(self, **changes)
+
+    def to_record(self) -> np.record:
+        """Pack into one element of :data:`PLANT_DTYPE` for the compiled code."""
+        rec = np.zeros((), dtype=PLANT_DTYPE)
+        for name in PLANT_FIELDS:
+            rec[name] = getattr(self, name)
+        rec["flow_gain"] = self.flow_gain
+        return rec[()]
+
+
+PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantParams))
+# The compiled code reads parameters by name from a record; flow_gain is derived once here.
+PLANT_DTYPE = np.dtype([(name, np.float64) for name in (*PLANT_FIELDS, "flow_gain")], align=True)
+
+_jit = nb.njit(cache=True)
+
+
+@_jit
+def friction_shape(x2, slope):
+    """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5)."""
+    return (2.0 / math.pi) * math.atan(slope * x2)
+
+
+@_jit
+def friction_shape_slope(x2, slope):
+    """dS_f/dx2, 1/(m/s); used by the controllers' analytic derivatives."""
+    cx = slope * x2
+    return (2.0 / math.pi) * slope / (1.0 + cx * cx)
+
+
+@_jit
+def _signed_sqrt(dp):
+    # Flow through an orifice reverses with its pressure drop: sign(dp) sqrt(|dp|).
+    return math.copysign(math.sqrt(abs(dp)), dp)
+
+
+@_jit
+def orifice_roots(u_positive, p1, p2, p):
+    """R11, R22 of Eq. (4) with s(u) of Eq. (3), in sqrt(Pa).
+
+    ``u_positive`` is s(u): True connects chamber 1 to supply and chamber 2 to return.
+    """
+    if u_positive:
+        return (
+            _signed_sqrt(p.supply_pressure - p1),
+            _signed_sqrt(p2 - p.return_pressure),
+        )
+    return _signed_sqrt(p1 - p.return_pressure), _signed_sqrt(p.supply_pressure - p2)
+
+
+@_jit
+def plant_rhs(x1, x2, p1, p2, u, f, p):
+    """Eq. (1) with the valve flows of Eq. (2)-(4): time derivative of (x1, x2, p1, p2).
+
+    ``u`` is the valve input in V, ``f`` the external disturbance in N at this instant.
+    """
+    r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
+    q1 = p.flow_gain * r11 * u  # Eq. (4)
+    q2 = p.flow_gain * r22 * u
+    v1 = p.volume_1 + p.piston_area * x1
+    v2 = p.volume_2 - p.piston_area * x1
+    dp = p1 - p2
+    leak = p.leakage * dp
+    sf = friction_shape(x2, p.friction_slope)
+    dx2 = (p.piston_area * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f) / p.mass
+    dp1 = p.bulk_modulus / v1 * (-p.piston_area * x2 - leak + q1)
+    dp2 = p.bulk_modulus / v2 * (p.piston_area * x2 + leak - q2)
+    return x2, dx2, dp1, dp2
+
+
+@_jit
+def reduced_model_drift(x1, x2, p1, p2, p):
+    """f_c and f_u of the reduced model Eq. (5), with x3 = A (p1 - p2) the load force.
+
+    x3' = g3 u - f_c - C_t f_u. Returns (f_c in N/s, f_u in N/(s m^5/(N s))).
+    """
+    a = p.piston_area
+    v1 = p.volume_1 + a * x1
+    v2 = p.volume_2 - a * x1
+    fc = (a * a / v1 + a * a / v2) * p.bulk_modulus * x2
+    fu = (a / v1 + a / v2) * (p1 - p2) * p.bulk_modulus
+    return fc, fu
+
+
+@_jit
+def valve_input_gain(u_positive, x1, p1, p2, p):
+    """g3 of Eq. (5), N/(s V): how fast the valve input moves the load force.
+
+    A controller inverts g3, so it uses the orifice roots clipped at zero: a valve cannot push
+    flow against a reversed pressure drop. The floor keeps the inversion finite when a
+    chamber pressure leaves [p_r, p_s]; inside that range it is never active.
+    """
+    a = p.piston_area
+    v1 = p.volume_1 + a * x1
+    v2 = p.volume_2 - a * x1
+    if u_positive:
+        r11 = math.sqrt(max(p.supply_pressure - p1, 0.0))
+        r22 = math.sqrt(max(p2 - p.return_pressure, 0.0))
+    else:
+        r11 = math.sqrt(max(p1 - p.return_pressure, 0.0))
+        r22 = math.sqrt(max(p.supply_pressure - p2, 0.0))
+    g3 = (a * r11 / v1 + a * r22 / v2) * p.flow_gain * p.bulk_modulus
+    floor = (
+        1e-3
+        * (a / p.volume_1)
+        * p.flow_gain
+        * p.bulk_modulus
+        * math.sqrt(p.supply_pressure - p.return_pressure)
+    )
+    return max(g3, floor)

@@ -1,0 +1,274 @@
+"""Scenario files: one TOML file = one experiment (time grid, reference, disturbance, plant).
+
+Keys (SI units; a missing key takes its default)::
+
+    name = "paper-table2"          # defaults to the file's stem
+    description = "..."
+    duration = 25.0                # s
+    dt = 2.0e-4                    # s, control period = integration step; must divide duration
+    [reference]                    # x_d = amplitude sin(omega t) (1 - exp(-ramp t^3))
+    amplitude = 0.2                # m
+    omega = 2.0                    # rad/s
+    ramp = 0.01                    # 1/s^3
+    [[disturbance]]                # f(t) in N; several tables are summed
+    kind = "sine"                  # sine | cosine | step | ramp | pulse
+    amplitude = 20.0               # N (ramp: N/s)
+    frequency = 2.0                # Hz (sine, cosine)
+    start = 0.0                    # s (step, ramp, pulse)
+    width = 0.5                    # s (pulse)
+    [plant]                        # the true plant: any field of PlantParams
+    [model]                        # the controllers' believed plant: overrides on top of [plant]
+    [actuator]                     # u_max (V); absent = no saturation
+    [sensor]                       # noise_std (m), resolution (m), seed (int)
+    [initial]                      # position (m), velocity (m/s), pressure_1, pressure_2 (Pa;
+                                   # default p_s / 2 each)
+
+Shipped scenarios live in the repository's ``scenarios/`` folder (packaged into the wheel);
+files in ``./scenarios/`` of the working directory can be named too and take precedence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tunebench.errors import TunebenchError
+from tunebench.plant import PLANT_FIELDS, PlantParams
+from tunebench.signals import DISTURBANCE_KINDS, Disturbance, Reference
+
+__all__ = ["Scenario", "ScenarioError", "Sensor", "available_scenarios", "load_scenario"]
+
+PAPER_SCENARIOS: tuple[str, ...] = (
+    "paper-table2",
+    "paper-fig3-cosine",
+    "paper-fig3-step",
+    "paper-fig3-ramp",
+    "paper-fig3-pulse",
+)
+
+
+class ScenarioError(TunebenchError):
+    """A scenario file or name that cannot be used; the message names the file and the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sensor:
+    """Position sensor: seeded Gaussian noise (std, m) and quantisation step (m); 0 = ideal.
+
+    Velocity and chamber pressures are measured ideally.
+    """
+
+    noise_std: float = 0.0
+    resolution: float = 0.0
+    seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str = ""
+    duration: float = 25.0  # s
+    dt: float = 2.0e-4  # s
+    reference: Reference = Reference()
+    disturbances: tuple[Disturbance, ...] = ()
+    plant: PlantParams = PlantParams()
+    model: PlantParams = PlantParams()
+    u_max: float = math.inf  # V
+    sensor: Sensor = Sensor()
+    initial: tuple[float, float, float | None, float | None] = (0.0, 0.0, None, None)
+    source: str = ""  # the file it was read from, for provenance
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.duration / self.dt)
+
+    def initial_state(self) -> np.ndarray:
+        """(x_p, x_p', p1, p2) at t = 0; pressures default to p_s / 2 (at rest, balanced)."""
+        x_p, v, p1, p2 = self.initial
+        half = 0.5 * self.plant.supply_pressure
+        return np.array([x_p, v, half if p1 is None else p1, half if p2 is None else p2])
+
+    def with_plant(self, **changes: float) -> Scenario:
+        """The same scenario with the true plant changed (the believed model is kept)."""
+        return dataclasses.replace(self, plant=self.plant.replace(**changes))
+
+
+_SCALAR_TYPES = {float: (int, float), int: (int,), str: (str,)}
+_TOP = {"name": str, "description": str, "duration": float, "dt": float}
+_TABLES = {
+    "reference": {"amplitude": float, "omega": float, "ramp": float},
+    "actuator": {"u_max": float},
+    "sensor": {"noise_std": float, "resolution": float, "seed": int},
+    "initial": {"position": float, "velocity": float, "pressure_1": float, "pressure_2": float},
+    "plant": dict.fromkeys(PLANT_FIELDS, float),
+    "model": dict.fromkeys(PLANT_FIELDS, float),
+}
+_DISTURBANCE = {
+    "kind": str,
+    "amplitude": float,
+    "frequency": float,
+    "start": float,
+    "width": float,
+}
+
+
+def _typed(source: str, key: str, value: Any, kind: type) -> Any:
+    if isinstance(value, bool) or not isinstance(value, _SCALAR_TYPES[kind]):
+        raise ScenarioError(
+            f"{source}: key '{key}' must be {'a number' if kind is float else kind.__name__},"
+            f" got {value!r}"
+        )
+    if kind is float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ScenarioError(f"{source}: key '{key}' must be finite, got {value!r}")
+    return value
+
+
+def _table(source: str, prefix: str, raw: Any, schema: Mapping[str, type]) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{source}: key '{prefix}' must be a table")
+    out = {}
+    for key, value in raw.items():
+        if key not in schema:
+            raise ScenarioError(
+                f"{source}: unknown key '{prefix}.{key}' (allowed: {', '.join(schema)})"
+            )
+        out[key] = _typed(source, f"{prefix}.{key}", value, schema[key])
+    return out
+
+
+def _params(source: str, prefix: str, base: PlantParams, values: dict[str, float]) -> PlantParams:
+    try:
+        return base.replace(**values)
+    except ValueError as exc:
+        field = str(exc).split(" ", 1)[0]
+        raise ScenarioError(f"{source}: key '{prefix}.{field}': {exc}") from None
+
+
+def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
+    """Build a Scenario from parsed TOML; every error names ``source`` and the key."""
+    for key in data:
+        if key not in _TOP and key not in _TABLES and key != "disturbance":
+            allowed = ", ".join([*_TOP, *_TABLES, "disturbance"])
+            raise ScenarioError(f"{source}: unknown key '{key}' (allowed: {allowed})")
+    top = {k: _typed(source, k, data[k], t) for k, t in _TOP.items() if k in data}
+    tables = {k: _table(source, k, data.get(k, {}), s) for k, s in _TABLES.items()}
+
+    duration = top.get("duration", 25.0)
+    dt = top.get("dt", 2.0e-4)
+    if duration <= 0.0:
+        raise ScenarioError(f"{source}: key 'duration' must be > 0, got {duration!r}")
+    if dt <= 0.0:
+        raise ScenarioError(f"{source}: key 'dt' must be > 0, got {dt!r}")
+    steps = duration / dt
+    if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+        raise ScenarioError(f"{source}: key 'dt' ({dt!r}) must divide 'duration' ({duration!r})")
+
+    try:
+        reference = Reference(**tables["reference"])
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: key 'reference.ramp': {exc}") from None
+
+    raw_terms = data.get("disturbance", [])
+    if not isinstance(raw_terms, list):
+        raise ScenarioError(
+            f"{source}: key 'disturbance' must be an array of tables [[disturbance]]"
+        )
+    terms = []
+    for i, raw in enumerate(raw_terms):
+        prefix = f"disturbance[{i}]"
+        values = _table(source, prefix, raw, _DISTURBANCE)
+        kind = values.get("kind", "sine")
+        if kind not in DISTURBANCE_KINDS:
+            raise ScenarioError(
+                f"{source}: key '{prefix}.kind' must be one of {', '.join(DISTURBANCE_KINDS)},"
+                f" got {kind!r}"
+            )
+        if values.get("width", 0.0) < 0.0:
+            raise ScenarioError(f"{source}: key '{prefix}.width' must be >= 0")
+        terms.append(Disturbance(**values))
+
+    plant = _params(source, "plant", PlantParams(), tables["plant"])
+    model = _params(source, "model", plant, tables["model"])
+
+    u_max = tables["actuator"].get("u_max", math.inf)
+    if u_max <= 0.0:
+        raise ScenarioError(f"{source}: key 'actuator.u_max' must be > 0, got {u_max!r}")
+    sensor = Sensor(**tables["sensor"])
+    for key in ("noise_std", "resolution"):
+        if getattr(sensor, key) < 0.0:
+            raise ScenarioError(f"{source}: key 'sensor.{key}' must be >= 0")
+    if not 0 <= sensor.seed < 2**63:
+        raise ScenarioError(f"{source}: key 'sensor.seed' must be in [0, 2^63)")
+    ini = tables["initial"]
+    initial = (
+        ini.get("position", 0.0),
+        ini.get("velocity", 0.0),
+        ini.get("pressure_1"),
+        ini.get("pressure_2"),
+    )
+    return Scenario(
+        name=top.get("name", default_name),
+        description=top.get("description", ""),
+        duration=duration,
+        dt=dt,
+        reference=reference,
+        disturbances=tuple(terms),
+        plant=plant,
+        model=model,
+        u_max=u_max,
+        sensor=sensor,
+        initial=initial,
+        source=source,
+    )
+
+
+def read_scenario_file(path: Path) -> Scenario:
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{source}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{source}: cannot read: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
+    return parse_scenario(data, source, path.stem)
+
+
+def shipped_scenario_dirs() -> list[Path]:
+    """Where shipped scenarios live: inside the installed package, or the source checkout."""
+    here = Path(__file__).resolve().parent
+    return [d for d in (here / "scenarios", here.parent / "scenarios") if d.is_dir()]
+
+
+def available_scenarios() -> dict[str, Path]:
+    """Scenario name (file stem) -> file; ./scenarios/ of the working directory wins."""
+    found: dict[str, Path] = {}
+    for folder in [Path.cwd() / "scenarios", *shipped_scenario_dirs()]:
+        if folder.is_dir():
+            for path in sorted(folder.glob("*.toml")):
+                found.setdefault(path.stem, path)
+    return found
+
+
+def load_scenario(spec: str | Path | Scenario) -> Scenario:
+    """A shipped scenario by name, or a scenario file by path (anything ending in .toml)."""
+    if isinstance(spec, Scenario):
+        return spec
+    text = str(spec)
+    if isinstance(spec, Path) or text.endswith(".toml") or "/" in text:
+        return read_scenario_file(Path(text))
+    known = available_scenarios()
+    if text not in known:
+        raise ScenarioError(f"unknown scenario {text!r} (scenarios: {', '.join(known) or 'none'})")
+    return read_scenario_file(known[text])

@@ -1,0 +1,269 @@
+"""The batch simulator: many closed loops (gain sets x scenarios x plant samples) in one call.
+
+Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
+the measured signals and held over it) driving the plant of Eq. (1), integrated with an
+explicit Runge-Kutta step. Members are independent and run in parallel over the cores; a single
+run is a batch of one through the same compiled code, so member i of a batch reproduces the
+single run of member i bit for bit. Metrics are accumulated on the fly (memory O(batch)); a
+decimated trace can be asked for.
+
+A member diverges when its state is not finite, a chamber pressure leaves
+[p_r - (p_s - p_r), p_s + (p_s - p_r)], or the piston leaves the cylinder (a chamber volume
+<= 0). It is then stopped, flagged, and its metrics are +inf; the others are untouched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numba as nb
+import numpy as np
+import pandas as pd
+
+from tunebench import metrics
+from tunebench.controllers import control, get_controller
+from tunebench.integrators import RK4, Tableau, rk_step
+from tunebench.plant import PLANT_DTYPE
+from tunebench.scenario import Scenario, load_scenario
+from tunebench.signals import disturbance, disturbance_table, gaussian, reference
+
+__all__ = ["TRACE_COLUMNS", "Member", "Result", "simulate", "simulate_batch"]
+
+TRACE_COLUMNS: tuple[str, ...] = (
+    "t",
+    "x_d",
+    "x_p",
+    "e",
+    "u",
+    "f",
+    "p1",
+    "p2",
+    "theta_hat_1",
+    "theta_hat_2",
+    "theta_hat_3",
+    "theta_hat_4",
+)
+_N_BASE_TRACE = 8
+
+
+@nb.njit(cache=True)
+def _run_member(
+    cid, g, s, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
+    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out,
+):  # fmt: skip
+    """One closed loop; returns (diverged, number of trace rows written)."""
+    x = x0.copy()
+    k = np.empty((b.shape[0], 4))
+    acc = metrics.new_accumulator()
+    noise_std = sensor[0]
+    resolution = sensor[1]
+    lo = plant.return_pressure - (plant.supply_pressure - plant.return_pressure)
+    hi = plant.supply_pressure + (plant.supply_pressure - plant.return_pressure)
+    x_lo = -plant.volume_1 / plant.piston_area
+    x_hi = plant.volume_2 / plant.piston_area
+    rows = 0
+    for n in range(n_steps):
+        t = n * dt
+        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
+        y1 = x[0]
+        if noise_std > 0.0:
+            y1 += noise_std * gaussian(seed, n)
+        if resolution > 0.0:
+            y1 = resolution * math.floor(y1 / resolution + 0.5)
+        u = control(cid, t, y1, x[1], x[2], x[3], xd0, xd1, xd2, xd3, g, s, model, dt)
+        u = min(max(u, -u_max), u_max)
+        e = x[0] - xd0
+        metrics.accumulate(acc, e, u)
+        if trace_every > 0 and n % trace_every == 0 and rows < trace_out.shape[0]:
+            row = trace_out[rows]
+            row[0] = t
+            row[1] = xd0
+            row[2] = x[0]
+            row[3] = e
+            row[4] = u
+            row[5] = disturbance(t, dist)
+            row[6] = x[2]
+            row[7] = x[3]
+            for j in range(traced_state):
+                row[_N_BASE_TRACE + j] = s[j]
+            rows += 1
+        rk_step(t, x, u, dt, a, b, c, k, dist, plant)
+        ok = (
+            lo <= x[2] <= hi
+            and lo <= x[3] <= hi
+            and x_lo < x[0] < x_hi
+            and math.isfinite(x[1])
+            and math.isfinite(u)
+        )
+        if not ok:
+            metrics_out[:] = np.inf
+            final_out[:] = x
+            return True, rows
+    metrics.finalize(acc, dt, metrics_out)
+    final_out[:] = x
+    return False, rows
+
+
+@nb.njit(cache=True, parallel=True)
+def _run_batch(
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
+    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out, diverged, rows,
+):  # fmt: skip
+    for i in nb.prange(cid.shape[0]):
+        diverged[i], rows[i] = _run_member(
+            cid[i], gains[i], cstate[i], plant[i], model[i], x0[i], ref[i], dist[i], dt[i],
+            n_steps[i], u_max[i], sensor[i], seed[i], a, b, c, traced_state[i], trace_every,
+            metrics_out[i], final_out[i], trace_out[i],
+        )  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class Member:
+    """One closed loop of a batch: a scenario, a controller and its (partial) gains."""
+
+    scenario: Scenario
+    controller: str
+    gains: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    plant: Mapping[str, float] = dataclasses.field(default_factory=dict)  # true-plant overrides
+    label: str = ""  # names the gain set in tables; default "paper" for no overrides
+
+
+@dataclasses.dataclass
+class Result:
+    """What a batch returns; row i of every array belongs to member i."""
+
+    members: list[Member]
+    metrics: pd.DataFrame  # identification columns + METRICS + diverged
+    final_state: np.ndarray  # (batch, 4): x_p, x_p', p1, p2 at the end (or at divergence)
+    trace: np.ndarray | None  # (batch, rows, len(TRACE_COLUMNS)), NaN past each member's rows
+    trace_rows: np.ndarray  # (batch,) rows written per member
+
+    def trace_frame(self, i: int) -> pd.DataFrame:
+        """Member i's decimated trace as a DataFrame with TRACE_COLUMNS."""
+        if self.trace is None:
+            raise ValueError("simulated without trace=True")
+        return pd.DataFrame(self.trace[i, : self.trace_rows[i]], columns=list(TRACE_COLUMNS))
+
+
+def simulate_batch(
+    members: Sequence[Member],
+    *,
+    trace: bool = False,
+    trace_every: int = 10,
+    tableau: Tableau = RK4,
+) -> Result:
+    """Simulate every member in one compiled, parallel call.
+
+    ``trace_every``: record the trace every that many steps (10 = every 2 ms at dt = 0.2 ms).
+    """
+    if not members:
+        raise ValueError("empty batch")
+    batch = len(members)
+    resolved = []
+    for m in members:
+        ctrl = get_controller(m.controller)
+        resolved.append((ctrl, ctrl.resolve(m.gains, m.scenario.model)))
+    width = max(ctrl.width() for ctrl, _ in resolved)
+    state_size = max(1, *(ctrl.state_size for ctrl, _ in resolved))
+    n_dist = max(1, *(len(m.scenario.disturbances) for m in members))
+
+    cid = np.array([ctrl.id for ctrl, _ in resolved], dtype=np.int64)
+    gains = np.zeros((batch, width))
+    cstate = np.zeros((batch, state_size))
+    traced = np.zeros(batch, dtype=np.int64)
+    plant = np.zeros(batch, dtype=PLANT_DTYPE)
+    model = np.zeros(batch, dtype=PLANT_DTYPE)
+    x0 = np.zeros((batch, 4))
+    ref = np.zeros((batch, 3))
+    dist = np.zeros((batch, n_dist, 5))
+    dt = np.zeros(batch)
+    n_steps = np.zeros(batch, dtype=np.int64)
+    u_max = np.zeros(batch)
+    sensor = np.zeros((batch, 2))
+    seed = np.zeros(batch, dtype=np.uint64)
+    for i, (m, (ctrl, values)) in enumerate(zip(members, resolved, strict=True)):
+        sc = m.scenario
+        vec = ctrl.pack(values)
+        gains[i, : vec.size] = vec
+        st = ctrl.initial_state(values)
+        cstate[i, : st.size] = st
+        traced[i] = ctrl.traced_state
+        true_plant = sc.plant.replace(**m.plant) if m.plant else sc.plant
+        plant[i] = true_plant.to_record()
+        model[i] = sc.model.to_record()
+        x0[i] = sc.initial_state()
+        ref[i] = sc.reference.as_array()
+        dist[i] = disturbance_table(sc.disturbances, n_dist)
+        dt[i] = sc.dt
+        n_steps[i] = sc.n_steps
+        u_max[i] = sc.u_max
+        sensor[i] = (sc.sensor.noise_std, sc.sensor.resolution)
+        seed[i] = sc.sensor.seed
+
+    if trace:
+        if trace_every < 1:
+            raise ValueError("trace_every must be >= 1")
+        n_rows = int(max(-(-n // trace_every) for n in n_steps))
+        trace_out = np.full((batch, n_rows, len(TRACE_COLUMNS)), np.nan)
+    else:
+        trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
+    metrics_out = np.zeros((batch, len(metrics.METRICS)))
+    final_out = np.zeros((batch, 4))
+    diverged = np.zeros(batch, dtype=np.bool_)
+    rows = np.zeros(batch, dtype=np.int64)
+    _run_batch(
+        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
+        tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
+        metrics_out, final_out, trace_out, diverged, rows,
+    )  # fmt: skip
+
+    table = pd.DataFrame(
+        {
+            "scenario": [m.scenario.name for m in members],
+            "controller": [get_controller(m.controller).name for m in members],
+            "gains": [m.label or ("paper" if not m.gains else "custom") for m in members],
+        }
+    )
+    table = pd.concat([table, pd.DataFrame(metrics_out, columns=list(metrics.METRICS))], axis=1)
+    table["diverged"] = diverged
+    return Result(
+        members=list(members),
+        metrics=table,
+        final_state=final_out,
+        trace=trace_out if trace else None,
+        trace_rows=rows,
+    )
+
+
+def simulate(
+    scenario: str | Scenario | Sequence[str | Scenario],
+    controller: str,
+    gains: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    *,
+    plants: Sequence[Mapping[str, float]] | None = None,
+    trace: bool = False,
+    trace_every: int = 10,
+    tableau: Tableau = RK4,
+) -> Result:
+    """Closed loops of one controller over gain sets x scenarios x plant samples, in one batch.
+
+    ``gains``: None for the paper's gains, one (partial) dict, or a list of them; the members
+    are ordered gain set (outer), scenario, plant sample (inner).
+    """
+    scenarios = (
+        [load_scenario(scenario)]
+        if isinstance(scenario, (str, Scenario))
+        else [load_scenario(s) for s in scenario]
+    )
+    gain_sets = [gains or {}] if gains is None or isinstance(gains, Mapping) else list(gains)
+    plant_sets = list(plants) if plants else [{}]
+    members = [
+        Member(sc, controller, g, p, label="paper" if not g else f"gains[{j}]")
+        for j, g in enumerate(gain_sets)
+        for sc in scenarios
+        for p in plant_sets
+    ]
+    return simulate_batch(members, trace=trace, trace_every=trace_every, tableau=tableau)
