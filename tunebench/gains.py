@@ -1,0 +1,109 @@
+"""Gains files: the TOML that ``tune`` writes and ``bench --gains`` / ``check`` read.
+
+controller = "abca"
+[gains]                  # any subset of the controller's gain names; the rest keep defaults
+k1 = 812.0
+gamma = [90.0, 10.0, 1.0, 1e-25]
+[provenance]             # free-form: version, study, trial, objective, scenarios, seed, date
+study = "abca-rms-mean-..."
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from tunebench.controllers import get_controller
+from tunebench.errors import TunebenchError
+from tunebench.plant import PlantParams
+
+__all__ = ["GainSet", "GainsFileError", "read_gains_file", "write_atomic", "write_gains_file"]
+
+
+class GainsFileError(TunebenchError):
+    """A gains file that cannot be used; the message names the file and the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GainSet:
+    controller: str
+    gains: dict[str, Any]
+    label: str
+    provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
+    path: str = ""
+
+
+def read_gains_file(path: str | Path, controller: str | None = None) -> GainSet:
+    """Read and validate a gains file; ``controller`` (if given) must match the file's."""
+    path = Path(path)
+    source = str(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise GainsFileError(f"{source}: no such gains file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise GainsFileError(f"{source}: cannot read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise GainsFileError(f"{source}: TOML syntax error: {exc}") from None
+    for key in data:
+        if key not in ("controller", "gains", "provenance"):
+            raise GainsFileError(
+                f"{source}: unknown key '{key}' (allowed: controller, gains, provenance)"
+            )
+    name = data.get("controller")
+    if not isinstance(name, str):
+        raise GainsFileError(f"{source}: key 'controller' must be a controller name")
+    try:
+        ctrl = get_controller(name)
+    except TunebenchError as exc:
+        raise GainsFileError(f"{source}: key 'controller': {exc}") from None
+    if controller is not None and get_controller(controller).name != ctrl.name:
+        raise GainsFileError(
+            f"{source}: key 'controller' is {ctrl.name!r}, but {controller!r} was asked for"
+        )
+    gains = data.get("gains", {})
+    provenance = data.get("provenance", {})
+    if not isinstance(gains, dict):
+        raise GainsFileError(f"{source}: key 'gains' must be a table")
+    if not isinstance(provenance, dict):
+        raise GainsFileError(f"{source}: key 'provenance' must be a table")
+    try:
+        ctrl.resolve(gains, PlantParams())
+    except TunebenchError as exc:
+        raise GainsFileError(f"{source}: key 'gains': {exc}") from None
+    return GainSet(ctrl.name, dict(gains), path.stem, dict(provenance), source)
+
+
+def write_atomic(path: str | Path, data: bytes) -> None:
+    """Write to a temporary file beside ``path`` and rename it over: never half-written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_gains_file(
+    path: str | Path,
+    controller: str,
+    gains: Mapping[str, Any],
+    provenance: Mapping[str, Any] | None = None,
+) -> None:
+    """Write a gains file atomically; the gains are validated first."""
+    ctrl = get_controller(controller)
+    ctrl.resolve(gains, PlantParams())
+    plain = {k: list(v) if isinstance(v, (tuple, list)) else float(v) for k, v in gains.items()}
+    doc = {"controller": ctrl.name, "gains": plain, "provenance": dict(provenance or {})}
+    write_atomic(path, tomli_w.dumps(doc).encode())
