@@ -30,9 +30,9 @@ class Tableau:
     b: np.ndarray
     c: np.ndarray
 
-    @property
-    def stages(self) -> int:
-        return len(self.b)
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.b) <= 4 or np.any(np.triu(self.a) != 0.0):
+            raise ValueError("rk_step takes explicit tableaus of one to four stages")
 
 
 EULER = Tableau("euler", 1, np.zeros((1, 1)), np.array([1.0]), np.array([0.0]))
@@ -52,28 +52,39 @@ TABLEAUS = {t.name: t for t in (EULER, HEUN, RK4)}
 
 
 @nb.njit(cache=True)
-def rk_step(t, x, u, dt, a, b, c, k, dist, p):
+def _shift(x, k, h):
+    """x + h k for 4-tuples."""
+    return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3])
+
+
+@nb.njit(cache=True)
+def rk_step(t, x, u, dt, a, b, c, dist, p):
     """Advance the plant state ``x`` (4,) in place by one step of the tableau (a, b, c).
 
-    ``k`` is a (stages, 4) work array, ``dist`` the disturbance table, ``p`` the true plant.
+    Any explicit tableau of up to four stages. The stages live in registers (tuples), not in a
+    work array, and the disturbance is evaluated once per distinct node c_i: this keeps the
+    generic step within a few percent of a hand-unrolled RK4. ``dist`` is the disturbance
+    table, ``p`` the true plant.
     """
-    for i in range(b.shape[0]):
-        x1 = x[0]
-        x2 = x[1]
-        x3 = x[2]
-        x4 = x[3]
-        for j in range(i):
-            h = dt * a[i, j]
-            if h != 0.0:
-                x1 += h * k[j, 0]
-                x2 += h * k[j, 1]
-                x3 += h * k[j, 2]
-                x4 += h * k[j, 3]
-        ti = t + c[i] * dt
-        k[i, 0], k[i, 1], k[i, 2], k[i, 3] = plant_rhs(x1, x2, x3, x4, u, disturbance(ti, dist), p)
-    for i in range(b.shape[0]):
-        h = dt * b[i]
-        x[0] += h * k[i, 0]
-        x[1] += h * k[i, 1]
-        x[2] += h * k[i, 2]
-        x[3] += h * k[i, 3]
+    n = b.shape[0]
+    x0 = (x[0], x[1], x[2], x[3])
+    f = disturbance(t + c[0] * dt, dist)
+    k1 = plant_rhs(x0[0], x0[1], x0[2], x0[3], u, f, p)
+    out = _shift(x0, k1, dt * b[0])
+    if n > 1:
+        xi = _shift(x0, k1, dt * a[1, 0])
+        f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
+        k2 = plant_rhs(xi[0], xi[1], xi[2], xi[3], u, f, p)
+        out = _shift(out, k2, dt * b[1])
+        if n > 2:
+            xi = _shift(_shift(x0, k1, dt * a[2, 0]), k2, dt * a[2, 1])
+            f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
+            k3 = plant_rhs(xi[0], xi[1], xi[2], xi[3], u, f, p)
+            out = _shift(out, k3, dt * b[2])
+            if n > 3:
+                xi = _shift(_shift(x0, k1, dt * a[3, 0]), k2, dt * a[3, 1])
+                xi = _shift(xi, k3, dt * a[3, 2])
+                f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
+                k4 = plant_rhs(xi[0], xi[1], xi[2], xi[3], u, f, p)
+                out = _shift(out, k4, dt * b[3])
+    x[0], x[1], x[2], x[3] = out

@@ -56,7 +56,6 @@ def _run_member(
 ):  # fmt: skip
     """One closed loop; returns (diverged, number of trace rows written)."""
     x = x0.copy()
-    k = np.empty((b.shape[0], 4))
     acc = metrics.new_accumulator()
     noise_std = sensor[0]
     resolution = sensor[1]
@@ -90,7 +89,7 @@ def _run_member(
             for j in range(traced_state):
                 row[_N_BASE_TRACE + j] = s[j]
             rows += 1
-        rk_step(t, x, u, dt, a, b, c, k, dist, plant)
+        rk_step(t, x, u, dt, a, b, c, dist, plant)
         ok = (
             lo <= x[2] <= hi
             and lo <= x[3] <= hi

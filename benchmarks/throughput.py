@@ -1,0 +1,146 @@
+"""Throughput, start-up and memory of the batch simulator (issue: simulation core).
+
+    python benchmarks/throughput.py            # full run, about a minute on 2 cores
+    python benchmarks/throughput.py --quick    # smaller batches, for a smoke test
+
+Prints one table: time per 25 s closed loop (125,000 steps at dt = 0.2 ms) at batch 1 and at
+large batches, the same PID loop under scipy's solve_ivp (LSODA, rtol 1e-8), the compile cost
+(cold cache vs. warm cache, each in a fresh process) and the peak resident memory of a batch
+of 4096 closed loops. Nothing here is asserted; the figures go to the README.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+import tunebench as tb
+
+SCENARIO = "paper-table2"
+
+
+def per_loop(controller: str, batch: int, repeats: int) -> float:
+    """Best-of-``repeats`` wall time per closed loop, s."""
+    sc = tb.load_scenario(SCENARIO)
+    gains = [{}] * batch
+    tb.simulate(sc, controller, gains[:1])  # warm-up (compile or load the cache)
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tb.simulate(sc, controller, gains)
+        best = min(best, time.perf_counter() - t0)
+    return best / batch
+
+
+def lsoda_pid() -> float:
+    """The paper's PID loop as one ODE (plant + integral state) under LSODA, s per loop."""
+    sc = tb.load_scenario(SCENARIO)
+    p = sc.plant
+    kp, ki, kd = 20.0, 5.0, 3.0
+    g = p.flow_gain
+    a = p.piston_area
+
+    def root(dp):
+        return math.copysign(math.sqrt(abs(dp)), dp)
+
+    def rhs(t, x):
+        x1, x2, p1, p2, z = x
+        s, c, e = math.sin(2 * t), math.cos(2 * t), math.exp(-0.01 * t**3)
+        xd = 0.2 * s * (1 - e)
+        dxd = 0.4 * c * (1 - e) + 0.2 * s * 0.03 * t * t * e
+        err = xd - x1
+        u = kp * err + ki * z + kd * (dxd - x2)
+        if u >= 0:
+            r1, r2 = root(p.supply_pressure - p1), root(p2 - p.return_pressure)
+        else:
+            r1, r2 = root(p1 - p.return_pressure), root(p.supply_pressure - p2)
+        v1, v2 = p.volume_1 + a * x1, p.volume_2 - a * x1
+        sf = 2 / math.pi * math.atan(p.friction_slope * x2)
+        f = 20 * math.sin(4 * math.pi * t)
+        return [
+            x2,
+            (a * (p1 - p2) - p.viscous_damping * x2 - p.coulomb_friction * sf - f) / p.mass,
+            p.bulk_modulus / v1 * (-a * x2 - p.leakage * (p1 - p2) + g * r1 * u),
+            p.bulk_modulus / v2 * (a * x2 + p.leakage * (p1 - p2) - g * r2 * u),
+            err,
+        ]
+
+    x0 = [*sc.initial_state(), 0.0]
+    t0 = time.perf_counter()
+    sol = solve_ivp(rhs, (0, sc.duration), x0, method="LSODA", rtol=1e-8, atol=1e-10)
+    elapsed = time.perf_counter() - t0
+    assert sol.success
+    return elapsed
+
+
+_CHILD = """
+import time, resource, sys
+t0 = time.perf_counter()
+import tunebench as tb
+sc = tb.load_scenario("paper-table2")
+batch = int(sys.argv[1])
+tb.simulate(sc, "abca", [{}] * batch)
+print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def fresh_process(batch: int, cache_dir: str | None) -> tuple[float, float]:
+    """(wall s incl. import + compile-or-load, peak RSS MiB) of one run in a new process."""
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(batch)], env=env, capture_output=True, text=True
+    )
+    if out.returncode:
+        raise RuntimeError(out.stderr)
+    wall, rss = out.stdout.split()
+    return float(wall), float(rss)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small batches (smoke test)")
+    args = parser.parse_args()
+    big = 64 if args.quick else 1024
+    huge = 128 if args.quick else 4096
+    repeats = 1 if args.quick else 3
+
+    import numba
+
+    rows = []
+    print(f"cores: {os.cpu_count()}, numba threads: {numba.config.NUMBA_NUM_THREADS}")
+    for name in tb.PAPER_CONTROLLERS:
+        rows.append((f"{name}, batch 1", per_loop(name, 1, 5)))
+    for name in ("pid", "abca", "bsmca"):
+        rows.append((f"{name}, batch {big}", per_loop(name, big, repeats)))
+    lsoda = lsoda_pid()
+    rows.append(("pid, solve_ivp LSODA rtol 1e-8", lsoda))
+    for label, seconds in rows:
+        print(f"{label:36s} {1e3 * seconds:9.2f} ms per 25 s closed loop")
+    pid1 = dict(rows)["pid, batch 1"]
+    print(f"{'speed-up over LSODA (pid, batch 1)':36s} {lsoda / pid1:9.1f} x")
+    pidb = dict(rows)[f"pid, batch {big}"]
+    print(f"{f'speed-up over LSODA (pid, batch {big})':36s} {lsoda / pidb:9.1f} x")
+
+    with tempfile.TemporaryDirectory() as cold:
+        wall_cold, _ = fresh_process(1, cold)
+        wall_warm, _ = fresh_process(1, cold)
+    print(f"{'start-up, cold cache (compile)':36s} {wall_cold:9.2f} s")
+    print(f"{'start-up, warm cache':36s} {wall_warm:9.2f} s")
+    wall, rss = fresh_process(huge, None)
+    print(f"{f'abca batch {huge}: wall, peak RSS':36s} {wall:9.2f} s  {rss:7.0f} MiB")
+    print(f"{'':36s} ({1e3 * wall / huge:.2f} ms per loop incl. start-up)")
+    np.set_printoptions()
+
+
+if __name__ == "__main__":
+    main()
