@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from tunebench import metrics
-from tunebench.controllers import control, get_controller
+from tunebench.controllers import GainError, control, get_controller
 from tunebench.integrators import RK4, Tableau, rk_step
 from tunebench.plant import PLANT_DTYPE
 from tunebench.scenario import Scenario, load_scenario
@@ -258,6 +258,8 @@ def simulate(
         else [load_scenario(s) for s in scenario]
     )
     gain_sets = [gains or {}] if gains is None or isinstance(gains, Mapping) else list(gains)
+    if not all(isinstance(g, Mapping) for g in gain_sets):
+        raise GainError("gains must be a dict of gain name -> value, or a list of such dicts")
     plant_sets = list(plants) if plants else [{}]
     members = [
         Member(sc, controller, g, p, label="paper" if not g else f"gains[{j}]")
