@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Annotated
 
 import typer
 
 import tunebench
+from tunebench import bench
+from tunebench import report as reproduction
 from tunebench.errors import TunebenchError
 
 app = typer.Typer(
@@ -47,3 +50,99 @@ def main(
     ] = False,
 ) -> None:
     """Reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID)."""
+
+
+# --- bench, simulate, scenarios, report (issue 3) ---
+
+ScenarioOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--scenario",
+        "-s",
+        help="Scenario name (see `tunebench scenarios`) or .toml path; repeat for several."
+        " Default: the five paper scenarios.",
+    ),
+]
+OutOption = Annotated[
+    Path, typer.Option("--out", "-o", help="Folder for the output files (created if missing).")
+]
+
+
+@app.command()
+def scenarios(
+    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+) -> None:
+    """List the scenarios that can be named: shipped ones and ./scenarios/*.toml."""
+    with _fail():
+        bench.list_scenarios(fmt)
+
+
+@app.command()
+def simulate(
+    controller: Annotated[str, typer.Argument(help="abca, bsmca, pid (or openloop).")],
+    scenario: Annotated[
+        str, typer.Option("--scenario", "-s", help="Scenario name or .toml path.")
+    ] = "paper-table2",
+    gains: Annotated[
+        Path | None, typer.Option("--gains", "-g", help="A TOML gains file for CONTROLLER.")
+    ] = None,
+    out: OutOption = bench.DEFAULT_OUT,
+    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    every: Annotated[int, typer.Option(help="Write every that many steps to the trace.")] = 10,
+) -> None:
+    """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot."""
+    with _fail():
+        bench.simulate_one(controller, scenario, gains, out=out, fmt=fmt, every=every)
+
+
+@app.command("bench")
+def bench_command(
+    scenario: ScenarioOption = None,
+    controller: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--controller", "-c", help="Controller; repeat for several. Default: abca, bsmca, pid."
+        ),
+    ] = None,
+    gains: Annotated[
+        list[Path] | None,
+        typer.Option("--gains", "-g", help="Add a row set from a TOML gains file; repeatable."),
+    ] = None,
+    out: OutOption = bench.DEFAULT_OUT,
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", help="table, csv, markdown or json (stdout).")
+    ] = "table",
+    plots: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
+    tuned: Annotated[
+        bool, typer.Option(help="Add every tuned gains file in results/gains/*.toml.")
+    ] = True,
+) -> None:
+    """Scenarios x controllers (paper gains, gains files, tuned files) in Table 2's layout.
+
+    Writes table.csv, table.md, summary.json and PNG figures to --out.
+    """
+    with _fail():
+        bench.bench(
+            scenario,
+            controller,
+            gains or (),
+            out=out,
+            fmt=fmt,
+            plots=plots,
+            tuned_dir=bench.TUNED_GAINS_DIR if tuned else None,
+        )
+
+
+@app.command()
+def report(
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="The Markdown file to write.")
+    ] = reproduction.DEFAULT_REPORT,
+) -> None:
+    """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours."""
+    with _fail():
+        reproduction.write_report(out)
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,639 @@
+"""The bench: scenarios x controllers x gain sets, one batch, Table 2-style tables and files.
+
+A bench row set is a controller with a gain set: the paper's gains (label ``paper``), a gains
+file given with ``--gains`` (label = the file's stem), or a tuned file found in
+``results/gains/``. Every row set runs on every scenario, all in one compiled batch.
+
+Outputs (written atomically, see :func:`tunebench.gains.write_atomic`):
+
+- ``table.csv``: long format, one row per scenario x controller x gains, columns
+  :data:`ROW_KEYS` (the same keys as ``--format json``); metrics of a diverged run are ``inf``;
+- ``table.md``: one table per scenario in the paper's Table 2 layout, and who wins;
+- ``summary.json``: tunebench version, date, integrator, each scenario file's text and SHA-256,
+  each gain set with its source and provenance, the resolved gains of every run, the rows;
+- figures like the paper's Figs. 3-5 (see :mod:`tunebench.plots`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime as dt
+import hashlib
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from rich import box
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    SpinnerColumn,
+    TextColumn,
+    TimeElapsedColumn,
+)
+from rich.table import Table
+
+import tunebench
+from tunebench.controllers import PAPER_CONTROLLERS, get_controller
+from tunebench.errors import TunebenchError
+from tunebench.gains import GainSet, GainsFileError, read_gains_file, write_atomic
+from tunebench.metrics import METRICS
+from tunebench.scenario import PAPER_SCENARIOS, Scenario, available_scenarios, load_scenario
+from tunebench.simulator import Member, Result, simulate_batch
+
+__all__ = [
+    "DEFAULT_OUT",
+    "FORMATS",
+    "ROW_KEYS",
+    "TABLE_LAYOUT",
+    "TUNED_GAINS_DIR",
+    "Bench",
+    "BenchError",
+    "bench",
+    "list_scenarios",
+    "markdown_tables",
+    "run_bench",
+    "scenario_overview",
+    "select_gain_sets",
+    "simulate_one",
+    "winners",
+    "write_outputs",
+]
+
+DEFAULT_OUT = Path("results/bench")
+TUNED_GAINS_DIR = Path("results/gains")  # relative to the working directory
+FORMATS = ("table", "csv", "markdown", "json")
+TRACE_EVERY = 10  # trace every 10 steps: 2 ms at the paper's dt, enough for the figures
+
+# One bench row: identification, the metrics, the diverged flag (also the JSON keys).
+ROW_KEYS: tuple[str, ...] = ("scenario", "controller", "gains", *METRICS, "diverged")
+# Table 2's layout (Max .. Peak to peak), then what the paper leaves out. Our "Rms" is the
+# root mean square; the paper's "Rms" column holds the standard deviation, our "Std".
+TABLE_LAYOUT: tuple[tuple[str, str], ...] = (
+    ("Max", "max"),
+    ("Min", "min"),
+    ("Mean", "mean"),
+    ("Rms", "rms"),
+    ("Peak to peak", "peak_to_peak"),
+    ("Std", "std"),
+    ("Max abs", "max_abs"),
+    ("Max abs u (V)", "u_max_abs"),
+    ("Diverged", "diverged"),
+)
+_UNITS_NOTE = (
+    "Error e = x_p - x_d in m, valve input u in V. Rms is sqrt(mean(e^2)); the paper's Table 2"
+    ' column "Rms" holds the standard deviation, so compare it with Std.'
+)
+
+
+class BenchError(TunebenchError):
+    """A bench request that cannot run: conflicting names, an unusable output folder."""
+
+
+@dataclasses.dataclass
+class Bench:
+    """A finished bench: what ran (scenarios x gain sets, scenario-major) and what came out."""
+
+    scenarios: list[Scenario]
+    gain_sets: list[GainSet]
+    result: Result
+    created: str  # ISO 8601, UTC
+
+    @property
+    def table(self) -> pd.DataFrame:
+        """The long table, columns :data:`ROW_KEYS`, row i = batch member i."""
+        return self.result.metrics[list(ROW_KEYS)]
+
+    def member_index(self, scenario: str, gain_set: GainSet) -> int:
+        s = [sc.name for sc in self.scenarios].index(scenario)
+        return s * len(self.gain_sets) + self.gain_sets.index(gain_set)
+
+
+# --- what to run -------------------------------------------------------------------------
+
+
+def load_scenarios(specs: Sequence[str | Path] | None) -> list[Scenario]:
+    """Scenarios by name or path; the five paper scenarios when none are given."""
+    scenarios = [load_scenario(s) for s in (specs or PAPER_SCENARIOS)]
+    seen: dict[str, str] = {}
+    unique = []
+    for sc in scenarios:
+        if sc.name in seen:
+            if seen[sc.name] == sc.source:
+                continue
+            raise BenchError(
+                f"two scenarios are named {sc.name!r} ({seen[sc.name]}, {sc.source}); rename one"
+            )
+        seen[sc.name] = sc.source
+        unique.append(sc)
+    return unique
+
+
+def tuned_gains_files(folder: Path | None = TUNED_GAINS_DIR) -> list[Path]:
+    """The tuned gains files ``tune`` leaves in ``folder`` (none when it does not exist)."""
+    if folder is None or not folder.is_dir():
+        return []
+    return sorted(folder.glob("*.toml"))
+
+
+def select_gain_sets(
+    controllers: Sequence[str] | None = None,
+    gains_files: Sequence[str | Path] = (),
+    tuned_dir: Path | None = TUNED_GAINS_DIR,
+) -> list[GainSet]:
+    """The row sets: each controller at the paper's gains, then the gains files.
+
+    ``controllers``: default the paper's three. A ``gains_files`` entry for a controller not
+    asked for is an error; a tuned file in ``tuned_dir`` for one not asked for is skipped.
+    """
+    names = list(dict.fromkeys(get_controller(c).name for c in (controllers or PAPER_CONTROLLERS)))
+    sets = [GainSet(name, {}, "paper") for name in names]
+    explicit = []
+    for path in gains_files:
+        asked = names[0] if controllers and len(names) == 1 else None
+        gs = read_gains_file(path, asked)
+        if controllers and gs.controller not in names:
+            raise GainsFileError(
+                f"{path}: key 'controller' is {gs.controller!r}, but only"
+                f" {', '.join(names)} were asked for"
+            )
+        explicit.append(gs)
+    tuned = [read_gains_file(p) for p in tuned_gains_files(tuned_dir)]
+    tuned = [gs for gs in tuned if gs.controller in names]
+    seen_files: set[Path] = set()
+    labels = {(gs.controller, gs.label) for gs in sets}
+    for gs in [*explicit, *tuned]:
+        key = Path(gs.path).resolve()
+        if key in seen_files:
+            continue
+        seen_files.add(key)
+        if (gs.controller, gs.label) in labels:  # same stem twice: name it by its path
+            gs = dataclasses.replace(gs, label=gs.path)
+        labels.add((gs.controller, gs.label))
+        sets.append(gs)
+    # Table order: by controller (in the order asked), the paper's gains first.
+    return sorted(sets, key=lambda gs: names.index(gs.controller))
+
+
+def plan(scenarios: Sequence[Scenario], gain_sets: Sequence[GainSet]) -> list[Member]:
+    """One batch member per scenario x gain set, scenario-major."""
+    return [
+        Member(sc, gs.controller, gs.gains, label=gs.label) for sc in scenarios for gs in gain_sets
+    ]
+
+
+def check_out_dir(out: Path) -> None:
+    """Fail now, before simulating, if ``out`` cannot take our files."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".tunebench-probe.")
+        os.close(fd)
+        Path(probe).unlink()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise BenchError(f"cannot write to output folder {out}: {reason}") from None
+
+
+# --- running -----------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def progress_steps(enabled: bool, total: int) -> Iterator[Callable[[str], None]]:
+    """A rich progress bar on stderr, advanced by calling ``step(description)`` per stage."""
+    if not enabled:
+        yield lambda description: None
+        return
+    columns = (
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
+        task = progress.add_task("starting", total=total)
+        started = False
+
+        def step(description: str) -> None:
+            nonlocal started
+            if started:
+                progress.advance(task)
+            started = True
+            progress.update(task, description=description)
+
+        yield step
+        progress.update(task, completed=total)
+
+
+def run(
+    scenarios: Sequence[Scenario],
+    gain_sets: Sequence[GainSet],
+    *,
+    trace: bool = True,
+    step: Callable[[str], None] = lambda description: None,
+) -> Bench:
+    """Simulate every scenario x gain set in one batch."""
+    members = plan(scenarios, gain_sets)
+    step(f"simulating {len(members)} closed loops (the first run compiles, ~10 s)")
+    result = simulate_batch(members, trace=trace, trace_every=TRACE_EVERY)
+    created = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    return Bench(list(scenarios), list(gain_sets), result, created)
+
+
+def run_bench(
+    scenarios: Sequence[str | Path] | None = None,
+    controllers: Sequence[str] | None = None,
+    gains_files: Sequence[str | Path] = (),
+    *,
+    tuned_dir: Path | None = TUNED_GAINS_DIR,
+    trace: bool = True,
+) -> Bench:
+    """The default bench, or the scenarios x row sets asked for (see :func:`select_gain_sets`)."""
+    gain_sets = select_gain_sets(controllers, gains_files, tuned_dir)
+    return run(load_scenarios(scenarios), gain_sets, trace=trace)
+
+
+# --- reading the results -----------------------------------------------------------------
+
+
+def _row_name(row: pd.Series | dict[str, Any]) -> str:
+    return f"{row['controller']} ({row['gains']})"
+
+
+def winners(table: pd.DataFrame, metric: str = "max_abs") -> list[str]:
+    """Per scenario, one line: who has the smallest ``metric`` and by what factor."""
+    lines = []
+    for scenario, rows in table.groupby("scenario", sort=False):
+        ok = rows[~rows["diverged"]].sort_values(metric, kind="stable")
+        diverged = [_row_name(r) for _, r in rows[rows["diverged"]].iterrows()]
+        tail = f"; diverged: {', '.join(diverged)}" if diverged else ""
+        if ok.empty:
+            lines.append(f"{scenario}: every run diverged{tail}")
+            continue
+        best = ok.iloc[0]
+        head = f"{scenario}: {_row_name(best)} wins, {metric} = {best[metric]:.3e}"
+        others = [
+            f"{_ratio(r[metric], best[metric])} below {_row_name(r)}"
+            for _, r in ok.iloc[1:].iterrows()
+        ]
+        lines.append(head + (" - " + ", ".join(others) if others else "") + tail)
+    return lines
+
+
+def _ratio(value: float, best: float) -> str:
+    return "inf x" if best == 0.0 else f"{value / best:.3g}x"
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    return f"{value:.3e}"
+
+
+def rich_tables(bench: Bench) -> list[Table]:
+    """One rich table per scenario, rows = row sets, columns :data:`TABLE_LAYOUT`."""
+    tables = []
+    for sc in bench.scenarios:
+        rows = bench.table[bench.table["scenario"] == sc.name]
+        table = Table(
+            title=f"{sc.name}: {sc.description}" if sc.description else sc.name,
+            box=box.SIMPLE_HEAD,
+            padding=(0, 1),
+            title_justify="left",
+        )
+        table.add_column("Controller", no_wrap=True)
+        table.add_column("Gains", no_wrap=True)
+        for title, _ in TABLE_LAYOUT:
+            table.add_column(title, justify="right", no_wrap=True)
+        for _, row in rows.iterrows():
+            cells = [_cell(row[key]) for _, key in TABLE_LAYOUT]
+            style = "red" if row["diverged"] else None
+            table.add_row(row["controller"], str(row["gains"]), *cells, style=style)
+        tables.append(table)
+    return tables
+
+
+def markdown_tables(bench: Bench) -> str:
+    """``table.md``: the Table 2 layout per scenario, in Markdown, with who wins."""
+    lines = [
+        "# tunebench bench",
+        "",
+        f"tunebench {tunebench.__version__}, {bench.created}, integrator RK4. {_UNITS_NOTE}",
+        "",
+    ]
+    wins = dict(zip([sc.name for sc in bench.scenarios], winners(bench.table), strict=True))
+    for sc in bench.scenarios:
+        rows = bench.table[bench.table["scenario"] == sc.name]
+        lines += [f"## {sc.name}", ""]
+        if sc.description:
+            lines += [sc.description, ""]
+        header = ["Controller", "Gains", *(title for title, _ in TABLE_LAYOUT)]
+        lines.append("| " + " | ".join(header) + " |")
+        lines.append("|" + "---|" * 2 + "---:|" * len(TABLE_LAYOUT))
+        for _, row in rows.iterrows():
+            cells = [row["controller"], str(row["gains"])]
+            cells += [_cell(row[key]) for _, key in TABLE_LAYOUT]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", f"Winner (max abs error): {wins[sc.name]}", ""]
+    return "\n".join(lines)
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no inf/NaN: non-finite numbers become null; numpy scalars become Python."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [_finite(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    return value
+
+
+def records(table: pd.DataFrame) -> list[dict[str, Any]]:
+    """The rows as JSON-ready dicts with keys :data:`ROW_KEYS` (inf -> None)."""
+    return [{key: _finite(row[key]) for key in ROW_KEYS} for row in table.to_dict(orient="records")]
+
+
+def summary(bench: Bench, files: Sequence[Path] = ()) -> dict[str, Any]:
+    """``summary.json``: where every number came from."""
+    scenarios = []
+    for sc in bench.scenarios:
+        text = Path(sc.source).read_text(encoding="utf-8") if sc.source else ""
+        scenarios.append(
+            {
+                "name": sc.name,
+                "source": sc.source,
+                "sha256": hashlib.sha256(text.encode()).hexdigest(),
+                "toml": text,
+            }
+        )
+    gain_sets = [
+        {
+            "controller": gs.controller,
+            "label": gs.label,
+            "source": gs.path or "paper (the controller's defaults)",
+            "gains": gs.gains,
+            "provenance": gs.provenance,
+        }
+        for gs in bench.gain_sets
+    ]
+    runs = []
+    for member, row in zip(bench.result.members, records(bench.table), strict=True):
+        ctrl = get_controller(member.controller)
+        runs.append({**row, "resolved_gains": ctrl.resolve(member.gains, member.scenario.model)})
+    return _finite(
+        {
+            "tunebench_version": tunebench.__version__,
+            "created": bench.created,
+            "integrator": "rk4",
+            "trace_every": TRACE_EVERY,
+            "scenarios": scenarios,
+            "gain_sets": gain_sets,
+            "winners": winners(bench.table),
+            "runs": runs,
+            "files": [p.name for p in files],
+        }
+    )
+
+
+def table_csv(table: pd.DataFrame) -> str:
+    """The long table as CSV; floats keep all their digits (``repr``)."""
+    buf = io.StringIO()
+    table.to_csv(buf, index=False)
+    return buf.getvalue()
+
+
+def write_outputs(bench: Bench, out: Path, plots: bool = True, step=lambda d: None) -> list[Path]:
+    """Write table.csv, table.md, summary.json and (``plots``) the figures into ``out``."""
+    from tunebench import plots as figures  # matplotlib is slow to import; only when needed
+
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    step("writing tables")
+    for name, text in (("table.csv", table_csv(bench.table)), ("table.md", markdown_tables(bench))):
+        write_atomic(out / name, text.encode())
+        written.append(out / name)
+    if plots:
+        for name, draw in figures.bench_figures(bench):
+            step(f"plotting {name}")
+            figures.save(draw(), out / name)
+            written.append(out / name)
+    step("writing summary.json")
+    written.append(out / "summary.json")
+    text = json.dumps(summary(bench, written), indent=2, allow_nan=False)
+    write_atomic(out / "summary.json", (text + "\n").encode())
+    return written
+
+
+def bench(
+    scenarios: Sequence[str | Path] | None = None,
+    controllers: Sequence[str] | None = None,
+    gains_files: Sequence[str | Path] = (),
+    *,
+    out: Path = DEFAULT_OUT,
+    fmt: str = "table",
+    plots: bool = True,
+    tuned_dir: Path | None = TUNED_GAINS_DIR,
+    console: Console | None = None,
+) -> Bench:
+    """The ``bench`` command: run, write the files into ``out``, print in ``fmt``.
+
+    ``fmt``: table (rich tables and who wins), csv, markdown or json (a JSON array with keys
+    :data:`ROW_KEYS`, nothing else on stdout, no progress bar).
+    """
+    if fmt not in FORMATS:
+        raise BenchError(f"unknown format {fmt!r} (formats: {', '.join(FORMATS)})")
+    console = console or Console(width=None if os.isatty(1) else 160)
+    # Bad names and files fail here, before anything is simulated or written.
+    loaded = load_scenarios(scenarios)
+    gain_sets = select_gain_sets(controllers, gains_files, tuned_dir)
+    check_out_dir(out)
+    n_figures = (1 + 2 * len(loaded)) if plots else 0
+    with progress_steps(fmt != "json", total=3 + n_figures) as step:
+        result = run(loaded, gain_sets, trace=plots, step=step)
+        written = write_outputs(result, out, plots=plots, step=step)
+    _print(result, fmt, console, out, written)
+    return result
+
+
+def _print(result: Bench, fmt: str, console: Console, out: Path, written: list[Path]) -> None:
+    if fmt == "json":
+        console.file.write(json.dumps(records(result.table), indent=2, allow_nan=False) + "\n")
+    elif fmt == "csv":
+        console.file.write(table_csv(result.table))
+    elif fmt == "markdown":
+        console.file.write(markdown_tables(result) + "\n")
+    else:
+        for table in rich_tables(result):
+            console.print(table)
+        console.print(_UNITS_NOTE)
+        for line in winners(result.table):
+            console.print(line, markup=False, highlight=False)
+        console.print(f"wrote {len(written)} files to {out}", markup=False, highlight=False)
+
+
+# --- one closed loop ---------------------------------------------------------------------
+
+
+def simulate_one(
+    controller: str,
+    scenario: str | Path = "paper-table2",
+    gains_file: str | Path | None = None,
+    *,
+    out: Path = DEFAULT_OUT,
+    fmt: str = "table",
+    every: int = TRACE_EVERY,
+    console: Console | None = None,
+) -> tuple[Result, list[Path]]:
+    """The ``simulate`` command: one closed loop; print its metrics, write trace and plot.
+
+    Files in ``out``: ``simulate-<scenario>-<controller>-<gains>.csv`` (the trace every
+    ``every`` steps, columns :data:`tunebench.TRACE_COLUMNS`) and the same name ``.png``.
+    ``fmt``: table, or json (one object with :data:`ROW_KEYS`, ``trace_csv`` and ``plot``).
+    """
+    from tunebench import plots
+
+    if fmt not in ("table", "json"):
+        raise BenchError(f"unknown format {fmt!r} (formats: table, json)")
+    if every < 1:
+        raise BenchError(f"--every must be >= 1 (steps between trace rows), got {every}")
+    console = console or Console(width=None if os.isatty(1) else 160)
+    name = get_controller(controller).name
+    sc = load_scenario(scenario)
+    gs = read_gains_file(gains_file, name) if gains_file else GainSet(name, {}, "paper")
+    check_out_dir(out)
+    stem = "-".join(plots.file_stem(s) for s in ("simulate", sc.name, name, gs.label))
+    with progress_steps(fmt != "json", total=3) as step:
+        step(f"simulating {name} on {sc.name}")
+        member = Member(sc, name, gs.gains, label=gs.label)
+        result = simulate_batch([member], trace=True, trace_every=every)
+        frame = result.trace_frame(0)
+        step("writing the trace")
+        paths = [out / f"{stem}.csv", out / f"{stem}.png"]
+        write_atomic(paths[0], table_csv(frame).encode())
+        step("plotting")
+        title = f"{sc.name}: {name} ({gs.label})"
+        plots.save(plots.trace_figure(frame, title), paths[1])
+    row = records(result.metrics)[0]
+    if fmt == "json":
+        row |= {"trace_csv": str(paths[0]), "plot": str(paths[1])}
+        console.file.write(json.dumps(row, indent=2, allow_nan=False) + "\n")
+    else:
+        table = Table(title=f"{sc.name}: {name} ({gs.label})", box=box.SIMPLE_HEAD)
+        for key in ROW_KEYS[3:]:
+            table.add_column(key, justify="right", no_wrap=True)
+        table.add_row(*(_cell(result.metrics.loc[0, key]) for key in ROW_KEYS[3:]))
+        console.print(table)
+        console.print(_UNITS_NOTE)
+        for path in paths:
+            console.print(f"wrote {path}", markup=False, highlight=False)
+    return result, paths
+
+
+# --- what scenarios there are ------------------------------------------------------------
+
+
+def _disturbance_text(sc: Scenario) -> str:
+    terms = []
+    for d in sc.disturbances:
+        if d.kind in ("sine", "cosine"):
+            terms.append(f"{d.kind} {d.amplitude:g} N {d.frequency:g} Hz")
+        elif d.kind == "step":
+            terms.append(f"step {d.amplitude:g} N at {d.start:g} s")
+        elif d.kind == "ramp":
+            terms.append(f"ramp {d.amplitude:g} N/s from {d.start:g} s")
+        else:
+            terms.append(f"pulse {d.amplitude:g} N, {d.start:g}-{d.start + d.width:g} s")
+    return " + ".join(terms) or "none"
+
+
+def _changed(obj: Any, base: Any) -> list[str]:
+    return [
+        f"{f.name}={getattr(obj, f.name):g}"
+        for f in dataclasses.fields(obj)
+        if getattr(obj, f.name) != getattr(base, f.name)
+    ]
+
+
+def _realism_text(sc: Scenario) -> str:
+    """What makes the scenario depart from the paper's ideal set-up."""
+    from tunebench.plant import PlantParams
+    from tunebench.signals import Reference
+
+    parts = []
+    if changed := _changed(sc.plant, PlantParams()):
+        parts.append("plant " + ", ".join(changed))
+    if changed := _changed(sc.model, sc.plant):
+        parts.append("model " + ", ".join(changed))
+    if changed := _changed(sc.reference, Reference()):
+        parts.append("reference " + ", ".join(changed))
+    if math.isfinite(sc.u_max):
+        parts.append(f"u_max {sc.u_max:g} V")
+    if sc.sensor.noise_std > 0.0:
+        parts.append(f"noise {sc.sensor.noise_std:g} m (seed {sc.sensor.seed})")
+    if sc.sensor.resolution > 0.0:
+        parts.append(f"resolution {sc.sensor.resolution:g} m")
+    x_p, v, p1, p2 = sc.initial
+    if x_p or v or p1 is not None or p2 is not None:
+        parts.append(f"initial state {', '.join(f'{x:g}' for x in sc.initial_state())}")
+    return "; ".join(parts) or "none (paper plant, ideal sensor)"
+
+
+def scenario_overview() -> list[dict[str, Any]]:
+    """Every scenario that can be named: name, duration, dt, disturbance, realism, source."""
+    rows = []
+    local = (Path.cwd() / "scenarios").resolve()
+    for name, path in available_scenarios().items():
+        sc = load_scenario(path)
+        rows.append(
+            {
+                "name": name,
+                "duration": sc.duration,
+                "dt": sc.dt,
+                "disturbance": _disturbance_text(sc),
+                "realism": _realism_text(sc),
+                "source": "./scenarios" if path.resolve().parent == local else "shipped",
+                "path": str(path),
+                "description": sc.description,
+            }
+        )
+    return rows
+
+
+def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[dict[str, Any]]:
+    """The ``scenarios`` command: :func:`scenario_overview` as a table or JSON."""
+    if fmt not in ("table", "json"):
+        raise BenchError(f"unknown format {fmt!r} (formats: table, json)")
+    console = console or Console(width=None if os.isatty(1) else 160)
+    rows = scenario_overview()
+    if fmt == "json":
+        console.file.write(json.dumps(rows, indent=2) + "\n")
+        return rows
+    table = Table(box=box.SIMPLE_HEAD, title="Scenarios (name them with --scenario)")
+    for title in ("Name", "Duration (s)", "dt (s)", "Disturbance f", "Realism", "Source"):
+        table.add_column(title, overflow="fold")
+    for row in rows:
+        table.add_row(
+            row["name"],
+            f"{row['duration']:g}",
+            f"{row['dt']:g}",
+            row["disturbance"],
+            row["realism"],
+            row["source"],
+        )
+    console.print(table)
+    return rows
