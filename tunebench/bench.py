@@ -125,16 +125,17 @@ class Bench:
 def load_scenarios(specs: Sequence[str | Path] | None) -> list[Scenario]:
     """Scenarios by name or path; the five paper scenarios when none are given."""
     scenarios = [load_scenario(s) for s in (specs or PAPER_SCENARIOS)]
-    seen: dict[str, str] = {}
+    seen: dict[str, Scenario] = {}
     unique = []
     for sc in scenarios:
         if sc.name in seen:
-            if seen[sc.name] == sc.source:
+            first = seen[sc.name]
+            if Path(first.source).resolve() == Path(sc.source).resolve():
                 continue
             raise BenchError(
-                f"two scenarios are named {sc.name!r} ({seen[sc.name]}, {sc.source}); rename one"
+                f"two scenarios are named {sc.name!r} ({first.source}, {sc.source}); rename one"
             )
-        seen[sc.name] = sc.source
+        seen[sc.name] = sc
         unique.append(sc)
     return unique
 
@@ -194,6 +195,8 @@ def plan(scenarios: Sequence[Scenario], gain_sets: Sequence[GainSet]) -> list[Me
 
 def check_out_dir(out: Path) -> None:
     """Fail now, before simulating, if ``out`` cannot take our files."""
+    if out.exists() and not out.is_dir():
+        raise BenchError(f"cannot write to output folder {out}: it is a file")
     try:
         out.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=out, prefix=".tunebench-probe.")

@@ -105,21 +105,24 @@ def error_figure(bench: Bench, scenario: str) -> Figure:
 
 
 def zoom_figure(bench: Bench, scenario: str) -> Figure:
+    """x_d and x_p over the zoom window, and |e| on a log scale so every row set shows."""
     sc = next(s for s in bench.scenarios if s.name == scenario)
     t0, t1 = zoom_window(sc.duration)
-    fig = Figure(figsize=(WIDTH, 3.5), layout="constrained")
-    ax = fig.subplots()
+    fig = Figure(figsize=(WIDTH, 5.0), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True)[:]
     rows = _row_sets(bench, scenario)
     ref = rows[0][1]
     inside = (ref["t"] >= t0) & (ref["t"] <= t1)
-    ax.plot(ref["t"][inside], ref["x_d"][inside], "k--", lw=1.2, label="x_d (input)")
+    top.plot(ref["t"][inside], ref["x_d"][inside], "k--", lw=1.2, label="x_d (input)")
     for label, frame in rows:
         w = (frame["t"] >= t0) & (frame["t"] <= t1)
-        ax.plot(frame["t"][w], frame["x_p"][w], lw=1.0, marker=".", ms=2, label=label)
-    ax.set_title(f"{scenario}: t = {t0:g}-{t1:g} s", fontsize=10, loc="left")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("displacement (m)")
-    ax.legend(fontsize=7)
+        top.plot(frame["t"][w], frame["x_p"][w], lw=1.0, marker=".", ms=2, label=label)
+        bottom.semilogy(frame["t"][w], frame["e"][w].abs(), lw=1.0, label=label)
+    top.set_title(f"{scenario}: t = {t0:g}-{t1:g} s", fontsize=10, loc="left")
+    top.set_ylabel("displacement (m)")
+    top.legend(fontsize=7)
+    bottom.set_ylabel("|e| (m)")
+    bottom.set_xlabel("t (s)")
     return fig
 
 

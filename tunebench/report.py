@@ -25,7 +25,7 @@ import pandas as pd
 
 import tunebench
 from tunebench import paper
-from tunebench.bench import progress_steps
+from tunebench.bench import BenchError, check_out_dir, progress_steps
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
 from tunebench.gains import write_atomic
 from tunebench.integrators import EULER, HEUN, RK4, Tableau
@@ -802,6 +802,9 @@ def render(rep: Reproduction) -> str:
 
 def write_report(out: Path = DEFAULT_REPORT, progress: bool = True, **build_options: Any) -> Path:
     """The ``report`` command: measure, render, write ``out`` atomically."""
+    if out.is_dir():
+        raise BenchError(f"cannot write the report to {out}: it is a folder")
+    check_out_dir(out.parent)
     with progress_steps(progress, total=5) as step:
         rep = build(step=step, **build_options)
         step("writing the report")
