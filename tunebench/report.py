@@ -114,6 +114,9 @@ VARIANTS: tuple[Variant, ...] = (
     Variant("heun", "integration step", "Heun (RK2) at dt = 0.2 ms", tableau=HEUN),
     Variant("cross-term", "ABCA cross term", "ABCA with cross_term = 1 (cancels k1^2 e1 e2)",
             gains={"abca": {"cross_term": 1.0}}, controllers=("abca",)),
+    Variant("x3d-difference", "ABCA reconstruction",
+            "ABCA with x3d' as a backward difference (x3d_derivative = 1)",
+            gains={"abca": {"x3d_derivative": 1.0}}, controllers=("abca",)),
     Variant("eta-0", "BSMCA reconstruction", "BSMCA switching gain eta = 0",
             gains={"bsmca": {"eta": 0.0}}, controllers=("bsmca",)),
     Variant("eta-1e4", "BSMCA reconstruction", "BSMCA eta = 1e4 N/s",
@@ -416,6 +419,18 @@ def _insensitive(rep: Reproduction, c: str, below: float = 0.01) -> list[str]:
     return keys
 
 
+def _largest(rep: Reproduction, c: str, exclude: Sequence[str] = ()) -> str | None:
+    """The variant that moves ``c``'s max |e| the most (in log ratio)."""
+    best, size = None, 0.0
+    for key in dict.fromkeys(rep.variants["variant"]):
+        change = _effect(rep, key, c)
+        if key in exclude or change is None or change <= -1.0:
+            continue
+        if abs(math.log1p(change)) > size:
+            best, size = key, abs(math.log1p(change))
+    return best
+
+
 def _change(rep: Reproduction, key: str, c: str, metric: str = "max_abs") -> str:
     change = _effect(rep, key, c, metric)
     if change is None:
@@ -540,12 +555,20 @@ def _gaps_section(rep: Reproduction) -> list[str]:
                     else "."
                 ),
                 "- The paper's garbled law lists f among its parameters (theta_3 = f), so its "
-                "BSMCA may have been given the disturbance; that would remove most of our "
-                "BSMCA's error and is our leading explanation (not measured: it needs a "
-                "controller that is told f).",
+                "BSMCA may have been given the disturbance. A law told f cancels it, and its "
+                "error would approach our f = 0 run's; we have not built that law, so this "
+                "stays our leading, unmeasured explanation.",
             ]
         else:
             ki = _variant(rep, "ki-printed", c)
+            diff = _variant(rep, "x3d-difference", c)
+            between = (
+                diff is not None
+                and not diff["diverged"]
+                and min(diff["max_abs"], rep.ours.loc[c, "max_abs"])
+                < paper_max_abs(c)
+                < max(diff["max_abs"], rep.ours.loc[c, "max_abs"])
+            )
             lines += [
                 "- ABCA inverts the model (Eq. 20), so when plant and model agree the valve "
                 "gain and rho leave its error unchanged. The printed K_i (4e-8 m/V) keeps the "
@@ -566,10 +589,27 @@ def _gaps_section(rep: Reproduction) -> list[str]:
                 f"- Over t >= {WINDOW_START:g} s only, max |e| changes by "
                 f"{_change(rep, 'window', c)}"
                 + (": our Min is a start-up transient." if fell("window", c, 0.05) else "."),
-                "- Not measured, our leading explanation: Eq. (20) needs x3d', which contains "
-                "x2'. We take x2' from the model with the current estimates, which lack f; a "
-                "Simulink derivative block on x3d would see the true x2' and so feed the "
-                "disturbance forward. The paper does not say which it did.",
+                "- How x3d' is formed: Eq. (20) needs x3d', which contains x2'. By default we "
+                "take x2' from the model with the current estimates, which lack f; a backward "
+                "difference of x3d (x3d_derivative = 1, what a discrete derivative block gives) "
+                "sees the true x2' and so feeds the disturbance forward. It changes max |e| by "
+                f"{_change(rep, 'x3d-difference', c)}"
+                + (
+                    f" to {_g(diff['max_abs'] / paper_max_abs(c))}x the paper's"
+                    if diff is not None and not diff["diverged"]
+                    else ""
+                )
+                + (
+                    ". The paper's ABCA lies between our two ways of forming x3d', and the "
+                    "paper does not say which it used"
+                    if between
+                    else ""
+                )
+                + (
+                    "; no other implementation choice we measured moves it as much."
+                    if _largest(rep, c, exclude=("no-disturbance",)) == "x3d-difference"
+                    else "."
+                ),
             ]
         lines.append("")
     return lines
@@ -641,6 +681,12 @@ def _claims(rep: Reproduction) -> list[Claim]:
         if {"abca", c} <= set(window.index):
             ours_win = reduction(window.loc["abca", "max_abs"], window.loc[c, "max_abs"])
             numbers += f", {_pct(ours_win)} on max |e| over t >= {WINDOW_START:g} s"
+        diff = _variant(rep, "x3d-difference", "abca")
+        if diff is not None and not diff["diverged"]:
+            numbers += (
+                f", {_pct(reduction(diff['max'], o.loc[c, 'max']))} on Max with ABCA's x3d' "
+                "as a difference"
+            )
         numbers += f"; Table 2's own Max column gives {_pct(from_table)}"
         if abs(from_table - stated) > HEADLINE_TOLERANCE:
             numbers += ", so the stated value does not follow from the paper's own table"

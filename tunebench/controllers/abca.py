@@ -25,12 +25,16 @@ Choices where the paper is silent or inconsistent:
   adaptation rate actually applied this sample.
 - ``cross_term``: Eq. (14)-(15) leave +k1^2 e1 e2 in V2' uncancelled. With ``cross_term = 1``
   x3d also carries -k1^2 e1, which cancels it; the default 0 is the law as printed.
+- ``x3d_derivative``: how x3d' is formed. 0 (default) is the analytic derivative above; 1 is
+  the backward difference of x3d over one control period, as a discrete derivative block would
+  give. The difference sees the true x2', disturbance included (the first sample is analytic).
 - The adaptation (Eq. 24) is integrated by forward Euler at the control rate and clipped to
   [theta_min, theta_max] (projection).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -48,7 +52,8 @@ from tunebench.plant import (
 
 ID = 0
 # Offsets into the packed gain vector (order of ABCA.gains).
-K1, K2, K3, GAMMA, THETA_MIN, THETA_MAX, THETA0, CROSS = 0, 1, 2, 3, 7, 11, 15, 19
+K1, K2, K3, GAMMA, THETA_MIN, THETA_MAX, THETA0, CROSS, DIFF = 0, 1, 2, 3, 7, 11, 15, 19, 20
+PREV_X3D = 4  # controller state: theta_hat (0..3), then x3d of the previous sample
 
 
 class ABCA(Controller):
@@ -64,8 +69,9 @@ class ABCA(Controller):
         Gain("theta_max", (100.0, 20.0, 30.0, 1e-11), "", "upper bounds of theta_hat"),
         Gain("theta0", (80.0, 10.0, 0.0, 9e-12), "", "theta_hat(0); default the model's"),
         Gain("cross_term", 0.0, "", "1 adds -k1^2 e1 to x3d (cancels Eq. 15's cross term)"),
+        Gain("x3d_derivative", 0.0, "", "0: analytic x3d'; 1: backward difference of x3d"),
     )
-    state_size = 4
+    state_size = 5
     traced_state = 4
 
     @classmethod
@@ -86,10 +92,12 @@ class ABCA(Controller):
             raise GainError("gain 'theta0' of abca must lie within [theta_min, theta_max]")
         if values["cross_term"] not in (0.0, 1.0):
             raise GainError("gain 'cross_term' of abca must be 0 or 1")
+        if values["x3d_derivative"] not in (0.0, 1.0):
+            raise GainError("gain 'x3d_derivative' of abca must be 0 or 1")
 
     @classmethod
     def initial_state(cls, values: Mapping[str, Any]) -> np.ndarray:
-        return np.asarray(values["theta0"], float).copy()
+        return np.append(np.asarray(values["theta0"], float), np.nan)  # no x3d yet
 
 
 @nb.njit(cache=True)
@@ -141,6 +149,10 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
         - k2 * de2
         - cross * k1 * k1 * de1
     )
+    if g[DIFF] == 1.0:
+        if not math.isnan(s[PREV_X3D]):
+            dx3d = (x3d - s[PREV_X3D]) / dt
+        s[PREV_X3D] = x3d
     # Eq. (20); g3 > 0, so the sign of u is the sign of the numerator and picks s(u) of Eq. (3)
     num = fc + th4 * fu + dx3d - k3 * e3
     return num / valve_input_gain(num >= 0.0, y1, y3, y4, mp)
