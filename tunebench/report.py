@@ -289,6 +289,11 @@ def _pct(x: float) -> str:
     return f"{100.0 * x:.2f} %"
 
 
+def _md(text: str) -> str:
+    """Text for a Markdown table cell: a bare | would end the cell."""
+    return text.replace("|", "\\|")
+
+
 def _yes(flag: bool) -> str:
     return "yes" if flag else "no"
 
@@ -340,11 +345,15 @@ def _table2_section(rep: Reproduction) -> list[str]:
         r = rep.ours.loc[c]
         cells = [_e(r[k]) for k in ("rms", "max_abs", "iae", "u_max_abs", "u_rms")]
         lines.append(f"| {_NAMES[c]} | " + " | ".join(cells) + " |")
+    share = max(
+        max(abs(paper.PAPER_TABLE2[c]["mean"] / paper.PAPER_TABLE2[c]["std"]) for c in _NAMES),
+        max(abs(rep.ours.loc[c, "mean"] / rep.ours.loc[c, "std"]) for c in _NAMES),
+    )
     lines += [
         "",
-        "The means are below 1 % of the standard deviations in the paper and in ours alike: they "
-        "are the residue of a zero-mean oscillation and depend on where the run stops (see the "
-        "duration variants), so their ratio carries no information.",
+        f"The means are at most {100 * share:.1f} % of the standard deviations, in the paper "
+        "and in ours: they are the residue of a zero-mean oscillation and depend on where the "
+        "run stops (see the duration variants), so their ratio carries little information.",
         "",
     ]
     return lines
@@ -761,7 +770,7 @@ def _claims_section(rep: Reproduction) -> list[str]:
     ]
     for claim in claims:
         verdict = "**yes**" if claim.supported else "**no**"
-        lines.append(f"| {claim.text} | {verdict} | {claim.numbers} |")
+        lines.append(f"| {_md(claim.text)} | {verdict} | {_md(claim.numbers)} |")
     yes = [c.text for c in claims if c.supported]
     no = [c.text for c in claims if not c.supported]
     lines += [
@@ -777,17 +786,22 @@ def _claims_section(rep: Reproduction) -> list[str]:
 
 def _ranking_robustness(rep: Reproduction) -> str:
     """In how many variants the three controllers keep the paper's order on max |e|."""
-    kept, total = 0, 0
-    for _key, rows in rep.variants.groupby("variant", sort=False):
+    titles = {v.key: v.title for v in VARIANTS}
+    kept, broken = 0, []
+    for key, rows in rep.variants.groupby("variant", sort=False):
         rows = rows.set_index("controller")
         if set(PAPER_CONTROLLERS) <= set(rows.index) and not rows["diverged"].any():
-            total += 1
             v = rows["max_abs"]
-            kept += bool(v["abca"] < v["bsmca"] < v["pid"])
+            if v["abca"] < v["bsmca"] < v["pid"]:
+                kept += 1
+            else:
+                broken.append(titles.get(str(key), str(key)))
+    not_in = f" (not in: {'; '.join(broken)})" if broken else ""
     return (
-        f"The order ABCA < BSMCA < PID on max |e| holds in {kept} of the {total} variants that "
-        "ran all three controllers; the absolute errors are not reproduced, so percentages "
-        "built on them depend on details the paper leaves out (Section 3)."
+        f"The order ABCA < BSMCA < PID on max |e| holds in {kept} of the {kept + len(broken)} "
+        f"variants that ran all three controllers{not_in}; the absolute errors are not "
+        "reproduced, so percentages built on them depend on details the paper leaves out "
+        "(Section 3)."
     )
 
 
