@@ -101,6 +101,14 @@ def test_tuned_gains_files_are_picked_up_from_results_gains(tmp_path, monkeypatc
     assert [gs.label for gs in bench.select_gain_sets(["pid"], tuned_dir=None)] == ["paper"]
 
 
+def test_gains_file_for_a_controller_outside_the_defaults(tmp_path):
+    path = tmp_path / "step.toml"
+    write_gains_file(path, "openloop", {"offset": 0.1})
+    sets = bench.select_gain_sets(None, [path], tuned_dir=None)
+    assert [(gs.controller, gs.label) for gs in sets][-1] == ("openloop", "step")
+    assert len(sets) == 4
+
+
 def test_a_malformed_tuned_file_is_an_error_naming_it(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "results/gains").mkdir(parents=True)

@@ -245,3 +245,22 @@ def test_help_for_every_command():
     for command in ("scenarios", "simulate", "bench", "report"):
         result = runner.invoke(app, [command, "--help"])
         assert result.exit_code == 0 and "Usage" in result.output
+
+
+def test_a_diverged_run_is_flagged_null_in_json_and_inf_in_csv(work):
+    # Start 0.1 m from the cylinder's end and open the valve wide: the piston leaves.
+    (work / "edge.toml").write_text("duration = 0.5\n[initial]\nposition = 9.9\n")
+    write_gains_file(work / "wide.toml", "openloop", {"offset": 1000.0})
+    args = ("bench", "-s", "edge.toml", "-c", "openloop", "-g", "wide.toml", "-o", "out")
+    result = invoke(*args, "-f", "json")
+    assert result.exit_code == 0, result.output
+    paper_row, wide = json.loads(result.stdout)
+    assert paper_row["diverged"] is False and wide["diverged"] is True
+    assert all(wide[key] is None for key in tb.METRICS)
+    table = pd.read_csv(work / "out" / "table.csv")
+    assert table["diverged"].tolist() == [False, True]
+    assert table.loc[1, "max_abs"] == float("inf")
+    result = invoke(*args)
+    assert "edge: openloop (paper) wins" in result.stdout
+    assert "diverged: openloop (wide)" in result.stdout
+    assert (work / "out" / "error-edge.png").stat().st_size > 0

@@ -60,12 +60,18 @@ __all__ = [
     "Bench",
     "BenchError",
     "bench",
+    "check_out_dir",
     "list_scenarios",
+    "load_scenarios",
     "markdown_tables",
+    "records",
+    "run",
     "run_bench",
     "scenario_overview",
     "select_gain_sets",
     "simulate_one",
+    "summary",
+    "table_csv",
     "winners",
     "write_outputs",
 ]
@@ -171,6 +177,9 @@ def select_gain_sets(
         explicit.append(gs)
     tuned = [read_gains_file(p) for p in tuned_gains_files(tuned_dir)]
     tuned = [gs for gs in tuned if gs.controller in names]
+    for gs in explicit:  # e.g. an openloop file with the default controllers: rows of its own
+        if gs.controller not in names:
+            names.append(gs.controller)
     seen_files: set[Path] = set()
     labels = {(gs.controller, gs.label) for gs in sets}
     for gs in [*explicit, *tuned]:
@@ -420,7 +429,12 @@ def table_csv(table: pd.DataFrame) -> str:
     return buf.getvalue()
 
 
-def write_outputs(bench: Bench, out: Path, plots: bool = True, step=lambda d: None) -> list[Path]:
+def write_outputs(
+    bench: Bench,
+    out: Path,
+    plots: bool = True,
+    step: Callable[[str], None] = lambda description: None,
+) -> list[Path]:
     """Write table.csv, table.md, summary.json and (``plots``) the figures into ``out``."""
     from tunebench import plots as figures  # matplotlib is slow to import; only when needed
 

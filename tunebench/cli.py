@@ -142,7 +142,3 @@ def report(
     """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours."""
     with _fail():
         reproduction.write_report(out)
-
-
-if __name__ == "__main__":
-    app()
