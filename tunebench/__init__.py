@@ -1,5 +1,11 @@
 """tunebench: reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID)."""
 
+from tunebench._numba_cache import drop_stale_cache
+
+drop_stale_cache()  # before anything compiled is loaded
+
+# ruff: noqa: E402
+
 from tunebench.controllers import PAPER_CONTROLLERS, REGISTRY, Controller, get_controller
 from tunebench.errors import TunebenchError
 from tunebench.metrics import METRICS
