@@ -11,9 +11,12 @@ from collections.abc import Iterator
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
 import tunebench
+from tunebench.check import check_gains, render_check
 from tunebench.errors import TunebenchError
+from tunebench.tune import DEFAULT_STORAGE, TuneInterrupted, tune_controller
 
 app = typer.Typer(
     name="tunebench",
@@ -47,3 +50,101 @@ def main(
     ] = False,
 ) -> None:
     """Reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID)."""
+
+
+# --- tune, check (issue 4) ---
+
+
+@app.command()
+def tune(
+    controller: Annotated[str, typer.Argument(help="Controller to tune: abca, bsmca or pid.")],
+    scenario: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--scenario",
+            "-s",
+            help="Scenario name or .toml file (repeatable); default the five paper scenarios.",
+        ),
+    ] = None,
+    metric: Annotated[
+        str, typer.Option(help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.")
+    ] = "rms",
+    aggregate: Annotated[str, typer.Option(help="Over scenarios: mean or max.")] = "mean",
+    u_limit: Annotated[
+        float,
+        typer.Option(help="Largest valve input (V) the gains may ask for; 'inf' for none."),
+    ] = 10.0,
+    sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
+    batch: Annotated[int, typer.Option(help="Trials asked and simulated together.")] = 64,
+    trials: Annotated[
+        int, typer.Option(help="Total trials in the study; a rerun tops up to this.")
+    ] = 200,
+    timeout: Annotated[
+        float | None, typer.Option(help="Start no new batch after this many seconds.")
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option(help="Sampler seed (drawn and recorded when absent).")
+    ] = None,
+    storage: Annotated[
+        str, typer.Option(help="Optuna storage URL, or journal:PATH for a journal file.")
+    ] = DEFAULT_STORAGE,
+    study: Annotated[
+        str | None,
+        typer.Option(help="Study name; default controller-metric-aggregate-scenarios."),
+    ] = None,
+    out: Annotated[
+        str | None, typer.Option(help="Gains file to write; default results/gains/CONTROLLER.toml.")
+    ] = None,
+) -> None:
+    """Tune a controller's gains with a batched Optuna search; write the best to a gains file."""
+    try:
+        with _fail():
+            tune_controller(
+                controller,
+                scenarios=scenario or None,
+                metric=metric,
+                aggregate=aggregate,
+                u_limit=u_limit,
+                sampler=sampler,
+                batch=batch,
+                trials=trials,
+                timeout=timeout,
+                seed=seed,
+                storage=storage,
+                study=study,
+                out=out,
+                console=Console(),
+            )
+    except TuneInterrupted as exc:
+        typer.echo(f"interrupted: {exc}", err=True)
+        raise typer.Exit(130) from None
+
+
+@app.command()
+def check(
+    gains_file: Annotated[list[str], typer.Argument(help="Gains file(s) to check.")],
+    scenario: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--scenario",
+            "-s",
+            help="Scenario name or .toml file (repeatable); default the five paper scenarios.",
+        ),
+    ] = None,
+    metric: Annotated[
+        str, typer.Option(help="Error metric: rms, max_abs, iae, std, peak_to_peak.")
+    ] = "rms",
+    against: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Baselines (repeatable): 'paper' (every paper controller at the paper's gains)"
+            " or a gains file; default paper."
+        ),
+    ] = None,
+) -> None:
+    """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)."""
+    with _fail():
+        report = check_gains(gains_file, scenarios=scenario or None, metric=metric, against=against)
+    render_check(report, Console())
+    if not report.passed:
+        raise typer.Exit(1)
