@@ -80,7 +80,8 @@ def tune(
         int, typer.Option(help="Total trials in the study; a rerun tops up to this.")
     ] = 200,
     timeout: Annotated[
-        float | None, typer.Option(help="Start no new batch after this many seconds.")
+        float | None,
+        typer.Option(help="Start no new batch after this many seconds (one always runs)."),
     ] = None,
     seed: Annotated[
         int | None, typer.Option(help="Sampler seed (drawn and recorded when absent).")

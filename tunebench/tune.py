@@ -414,7 +414,9 @@ def _compare(where: str, found: Mapping[str, Any], wanted: Mapping[str, Any]) ->
         )
     have, want = found.get("objective", {}), wanted["objective"]
     if have != want:
-        changed = have.get("scenarios") == want["scenarios"]
+        changed = {k: v for k, v in have.items() if k != "scenario_digest"} == {
+            k: v for k, v in want.items() if k != "scenario_digest"
+        }
         raise TuneError(
             f"{where} optimises {_objective_text(have)}, not {_objective_text(want)}"
             f"{' (the scenario files changed)' if changed else ''}; use another --study"
@@ -423,7 +425,10 @@ def _compare(where: str, found: Mapping[str, Any], wanted: Mapping[str, Any]) ->
 
 def _objective_text(desc: Mapping[str, Any]) -> str:
     scenarios = ", ".join(desc.get("scenarios", []))
-    return f"{desc.get('metric')} ({desc.get('aggregate')}) over {scenarios}"
+    return (
+        f"{desc.get('metric')} ({desc.get('aggregate')}) over {scenarios}"
+        f" with |u| <= {desc.get('u_limit')} V"
+    )
 
 
 class _Mirror:
@@ -728,11 +733,11 @@ def tune_controller(
         timings["storage"] += time.perf_counter() - t0
         if n_done == 0:
             mirror.memory.enqueue_trial(paper_params, user_attrs={"paper": True})
-        deadline = None if timeout is None else wall0 + timeout
+        deadline = None if timeout is None else time.perf_counter() + timeout
         try:
             with _Progress(console, trials) as bar:
                 bar.update(n_done, _best(mirror.memory))
-                while n_done < trials and (deadline is None or time.perf_counter() < deadline):
+                while n_done < trials:
                     t0 = time.perf_counter()
                     asked = [
                         mirror.memory.ask(space.distributions)
@@ -747,6 +752,8 @@ def tune_controller(
                     n_done = mirror.pull()
                     timings["storage"] += time.perf_counter() - t0
                     bar.update(n_done, _best(mirror.memory))
+                    if deadline is not None and time.perf_counter() >= deadline:
+                        break
         except KeyboardInterrupt:
             kept = _finished(stored)
             raise TuneInterrupted(

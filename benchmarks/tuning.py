@@ -1,0 +1,90 @@
+"""Benchmark: 1000 ABCA trials over the five paper scenarios (5000 closed loops of 25 s).
+
+    python benchmarks/tuning.py [--trials 1000] [--batch 64] [--sampler tpe] [--storage URL]
+
+Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
+there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
+compiled batch simulator), sampler (Optuna ask/tell in memory) and storage (writing finished
+trials to, and reading them back from, the persistent storage). Target on the 2-core
+development machine: <= 150 s wall. A speed goal lives here, never in a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+
+from tunebench.tune import tune_controller
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--controller", default="abca")
+    parser.add_argument("--trials", type=int, default=1000)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--sampler", default="tpe")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--storage", default=None, help="default: SQLite in a temporary folder")
+    args = parser.parse_args()
+
+    # Compile (or load the cache) before the clock starts: it is paid once per install.
+    with tempfile.TemporaryDirectory() as tmp:
+        tune_controller(
+            args.controller, trials=1, batch=1, seed=0, storage="sqlite:///" + tmp + "/w.db",
+            out=Path(tmp) / "w.toml",
+        )  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        storage = args.storage or f"sqlite:///{tmp}/bench.db"
+        t0 = time.perf_counter()
+        result = tune_controller(
+            args.controller,
+            trials=args.trials,
+            batch=args.batch,
+            sampler=args.sampler,
+            seed=args.seed,
+            storage=storage,
+            out=Path(tmp) / "gains.toml",
+        )
+        wall = time.perf_counter() - t0
+    t = result.timings
+    other = wall - sum(t.values())
+    closed_loops = result.new_trials * len(result.objective.scenarios)
+    figures = {
+        "controller": args.controller,
+        "trials": result.new_trials,
+        "closed_loops": closed_loops,
+        "batch": args.batch,
+        "sampler": args.sampler,
+        "storage": "sqlite (temporary)" if args.storage is None else args.storage,
+        "cpu_count": os.cpu_count(),
+        "numba_threads": numba.get_num_threads(),
+        "wall_s": round(wall, 1),
+        "simulation_s": round(t["simulation"], 1),
+        "sampler_s": round(t["sampler"], 1),
+        "storage_s": round(t["storage"], 1),
+        "other_s": round(other, 1),
+        "ms_per_closed_loop": round(1e3 * t["simulation"] / max(closed_loops, 1), 2),
+        "best_value": result.best_value,
+        "paper_value": result.paper_value,
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
+    print(
+        f"{result.new_trials} {args.controller} trials x {len(result.objective.scenarios)}"
+        f" scenarios = {closed_loops} closed loops, batch {args.batch}, {args.sampler},"
+        f" {figures['storage']}, {os.cpu_count()} cores:"
+    )
+    for key in ("simulation", "sampler", "storage"):
+        print(f"  {key:<11} {t[key]:7.1f} s  {100 * t[key] / wall:5.1f} %")
+    print(f"  {'other':<11} {other:7.1f} s  {100 * other / wall:5.1f} %")
+    print(f"  {'wall':<11} {wall:7.1f} s  (target <= 150 s)")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""Shared fixtures: short scenarios (2 s instead of 25 s) written to a temporary folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+# The paper's Table 2 set-up, shortened to 2 s; a faster ramp-in (1/s^3 instead of 0.01)
+# so the reference moves within the window.
+SHORT_SINE = """
+name = "short-sine"
+duration = 2.0
+[reference]
+amplitude = 0.2
+omega = 2.0
+ramp = 1.0
+[[disturbance]]
+kind = "sine"
+amplitude = 20.0
+frequency = 2.0
+"""
+
+SHORT_STEP = """
+name = "short-step"
+duration = 2.0
+[reference]
+amplitude = 0.2
+omega = 2.0
+ramp = 1.0
+[[disturbance]]
+kind = "step"
+amplitude = 20.0
+start = 1.0
+"""
+
+
+@pytest.fixture
+def short(tmp_path: Path) -> list[str]:
+    """Two 2 s scenario files; their paths, to pass as --scenario."""
+    paths = []
+    for name, text in (("short-sine", SHORT_SINE), ("short-step", SHORT_STEP)):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text, encoding="utf-8")
+        paths.append(str(path))
+    return paths

@@ -1,0 +1,132 @@
+"""check: the gate passes only when every gains file beats every baseline on every scenario."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+import tunebench as tb
+from tunebench.check import check_gains
+from tunebench.cli import app
+from tunebench.gains import write_gains_file
+
+runner = CliRunner()
+
+# Slow ABCA gains: rms ~2e-2 m on the short scenarios, against ~5e-4 at the paper's.
+BAD_ABCA = {"k1": 5.0, "k2": 3.0, "k3": 0.5}
+# High-gain ABCA gains found by a short tuning run (|u| < 10 V): rms ~6e-6 m.
+GOOD_ABCA = {
+    "k1": 8298.0,
+    "k2": 78.3,
+    "k3": 2616.0,
+    "gamma": [196.4, 774.5, 0.02554, 4.432e-27],
+    "theta_min": [-496.1, -28.78, -412.2, -4.874e-12],
+    "theta_max": [641.8, 36.59, 24.51, 4.801e-11],
+}
+DIVERGING_ABCA = {"k1": 5e4, "k2": 3e4, "k3": 5e3}
+
+
+def _file(tmp_path: Path, name: str, gains: dict, controller: str = "abca") -> str:
+    path = tmp_path / f"{name}.toml"
+    write_gains_file(path, controller, gains, {"note": "test"})
+    return str(path)
+
+
+def _check(*args: str):
+    return runner.invoke(app, ["check", *args])
+
+
+def _scenarios(short):
+    return [a for s in short for a in ("-s", s)]
+
+
+def test_worse_gains_fail_and_the_failing_cells_are_named(short, tmp_path):
+    result = _check(_file(tmp_path, "bad", BAD_ABCA), *_scenarios(short))
+    assert result.exit_code == 1
+    out = result.stdout
+    assert "FAIL bad.toml vs abca paper on short-sine: rms" in out
+    assert "FAIL bad.toml vs abca paper on short-step: rms" in out
+    assert "FAIL bad.toml vs bsmca paper on short-sine" in out
+    assert "check failed" in out
+
+
+def test_better_gains_pass(short, tmp_path):
+    result = _check(_file(tmp_path, "good", GOOD_ABCA), *_scenarios(short))
+    assert result.exit_code == 0, result.stdout
+    assert "check passed: 1 gains file(s) beat 3 baseline(s) on 2 scenario(s)" in result.stdout
+    assert "FAIL" not in result.stdout
+
+
+def test_against_tuned_files_replaces_the_paper_baselines(short, tmp_path):
+    good, bad = _file(tmp_path, "good", GOOD_ABCA), _file(tmp_path, "bad", BAD_ABCA)
+    assert _check(good, "--against", bad, *_scenarios(short)).exit_code == 0
+    result = _check(bad, "--against", good, *_scenarios(short))
+    assert result.exit_code == 1
+    assert "bad.toml vs good.toml on short-sine" in result.stdout
+    assert "paper" not in result.stdout.replace("paper-", "")
+    # 'paper' and files together
+    both = _check(good, "--against", "paper", "--against", bad, *_scenarios(short))
+    assert both.exit_code == 0 and "beat 4 baseline(s)" in both.stdout
+
+
+def test_every_gains_file_must_pass(short, tmp_path):
+    good, bad = _file(tmp_path, "good", GOOD_ABCA), _file(tmp_path, "bad", BAD_ABCA)
+    result = _check(good, bad, *_scenarios(short))
+    assert result.exit_code == 1
+    assert "FAIL bad.toml" in result.stdout and "FAIL good.toml" not in result.stdout
+
+
+def test_a_diverged_candidate_fails(short, tmp_path):
+    report = check_gains([_file(tmp_path, "wild", DIVERGING_ABCA)], scenarios=short)
+    assert report.failures == [
+        "wild.toml diverged on short-sine",
+        "wild.toml diverged on short-step",
+    ]
+
+
+def test_the_table_holds_the_simulated_metric(short, tmp_path):
+    path = _file(tmp_path, "good", GOOD_ABCA)
+    report = check_gains([path], scenarios=short, metric="iae")
+    assert list(report.table.columns) == ["good.toml", "abca paper", "bsmca paper", "pid paper"]
+    assert list(report.table.index) == ["short-sine", "short-step"]
+    direct = tb.simulate(short, "abca", GOOD_ABCA).metrics["iae"].to_numpy()
+    assert report.table["good.toml"].tolist() == direct.tolist()
+    for name in tb.PAPER_CONTROLLERS:
+        paper = tb.simulate(short, name).metrics["iae"].to_numpy()
+        assert report.table[f"{name} paper"].tolist() == paper.tolist()
+    assert report.passed
+
+
+def test_same_file_names_in_two_folders_are_told_apart(short, tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    one = _file(tmp_path / "a", "abca", GOOD_ABCA)
+    two = _file(tmp_path / "b", "abca", BAD_ABCA)
+    report = check_gains([one], scenarios=short, against=[two])
+    assert list(report.table.columns) == [one, two]
+    assert report.passed
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["missing.toml"], "missing.toml: no such gains file"),
+        (["{bad_key}"], "unknown gain 'k9' for abca"),
+        (["{good}", "--metric", "u_rms"], "unknown metric 'u_rms'"),
+        (["{good}", "-s", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
+        (["{good}", "--against", "missing.toml"], "missing.toml: no such gains file"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    files = {
+        "{good}": _file(tmp_path, "good", GOOD_ABCA),
+        "{bad_key}": str(tmp_path / "badkey.toml"),
+    }
+    (tmp_path / "badkey.toml").write_text('controller = "abca"\n[gains]\nk9 = 1.0\n')
+    result = _check(*[files.get(a, a) for a in args])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
