@@ -144,14 +144,15 @@ def test_diverged_and_over_limit_trials_are_recorded(short):
         assert diverged.user_attrs["fail_reason"] == "diverged on short-sine, short-step"
         assert diverged.user_attrs["scores"] == {"short-sine": None, "short-step": None}
         assert over.user_attrs["u_max_abs"] > 3.0
-        assert over.constraints["u_max_abs_over_limit"] == pytest.approx(
-            over.user_attrs["u_max_abs"] - 3.0
-        )
         if infeasible_fails:
             assert over.state == TrialState.FAIL
             assert over.user_attrs["fail_reason"].startswith("needs |u| up to")
+            assert over.constraints == {}
         else:
             assert over.state == TrialState.COMPLETE
+            assert over.constraints["u_max_abs_over_limit"] == pytest.approx(
+                over.user_attrs["u_max_abs"] - 3.0
+            )
 
 
 # --- the loop ----------------------------------------------------------------------------------

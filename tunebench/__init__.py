@@ -1,5 +1,6 @@
 """tunebench: reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID)."""
 
+from tunebench.check import CheckReport, check_gains
 from tunebench.controllers import PAPER_CONTROLLERS, REGISTRY, Controller, get_controller
 from tunebench.errors import TunebenchError
 from tunebench.metrics import METRICS
@@ -13,6 +14,7 @@ from tunebench.scenario import (
 )
 from tunebench.signals import Disturbance, Reference
 from tunebench.simulator import TRACE_COLUMNS, Member, Result, simulate, simulate_batch
+from tunebench.tune import SPACES, Objective, SearchSpace, TuneResult, search_space, tune_controller
 
 __version__ = "0.1.0"
 
@@ -21,20 +23,28 @@ __all__ = [
     "PAPER_CONTROLLERS",
     "PAPER_SCENARIOS",
     "REGISTRY",
+    "SPACES",
     "TRACE_COLUMNS",
+    "CheckReport",
     "Controller",
     "Disturbance",
     "Member",
+    "Objective",
     "PlantParams",
     "Reference",
     "Result",
     "Scenario",
     "ScenarioError",
+    "SearchSpace",
+    "TuneResult",
     "TunebenchError",
     "__version__",
     "available_scenarios",
+    "check_gains",
     "get_controller",
     "load_scenario",
+    "search_space",
     "simulate",
     "simulate_batch",
+    "tune_controller",
 ]

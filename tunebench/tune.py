@@ -479,20 +479,17 @@ def _storage_errors(study: str) -> Iterator[None]:
 # --- samplers ----------------------------------------------------------------------------------
 
 
-def make_sampler(
-    name: str, seed: int, batch: int, x0: Mapping[str, float] | None = None
-) -> optuna.samplers.BaseSampler:
+def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSampler:
     """tpe: multivariate TPE with constant liar (a batch asked at once stays diverse);
-    cmaes: CMA-ES with one generation per batch, started at ``x0`` (the paper's gains);
+    cmaes: CMA-ES with one generation per batch, centred on the paper's gains (every
+    range is symmetric about them in log scale, and CMA-ES starts at the centre);
     gp: Gaussian-process BO (needs PyTorch); random: uniform in the (log) space."""
     if name == "tpe":
         return optuna.samplers.TPESampler(seed=seed, constant_liar=True, multivariate=True)
     if name == "cmaes":
         if importlib.util.find_spec("cmaes") is None:
             raise TuneError("sampler 'cmaes' needs the cmaes package: pip install cmaes")
-        return optuna.samplers.CmaEsSampler(
-            seed=seed, popsize=max(batch, 2), x0=dict(x0) if x0 else None
-        )
+        return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(batch, 2))
     if name == "gp":
         if importlib.util.find_spec("torch") is None:
             raise TuneError("sampler 'gp' needs PyTorch, which is not installed: pip install torch")
@@ -589,7 +586,7 @@ def _evaluate_and_tell(
         )
         trial.set_user_attr("u_max_abs", _json([ev.u_max_abs])[0])
         over = ev.value is not None and not ev.feasible
-        if over and math.isfinite(ev.excess):
+        if over and not infeasible_fails and math.isfinite(ev.excess):
             trial.set_constraint("u_max_abs_over_limit", ev.excess)
         if ev.value is None or (over and infeasible_fails):
             reason = ev.reason or (
@@ -726,9 +723,7 @@ def tune_controller(
         t0 = time.perf_counter()
         stored = open_study(open_storage(storage), name, space, objective, storage)
         n_start = _finished(stored)
-        mirror = _Mirror(
-            stored, make_sampler(sampler, _sampler_seed(seed, n_start), batch, x0=paper_params)
-        )
+        mirror = _Mirror(stored, make_sampler(sampler, _sampler_seed(seed, n_start), batch))
         n_done = mirror.pull()
         timings["storage"] += time.perf_counter() - t0
         if n_done == 0:
