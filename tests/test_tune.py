@@ -25,6 +25,7 @@ from tunebench.tune import (
     Objective,
     TuneError,
     _evaluate_and_tell,
+    default_study_name,
     search_space,
     tune_controller,
 )
@@ -153,6 +154,13 @@ def test_diverged_and_over_limit_trials_are_recorded(short):
             assert over.constraints["u_max_abs_over_limit"] == pytest.approx(
                 over.user_attrs["u_max_abs"] - 3.0
             )
+
+
+def test_default_study_names():
+    paper = tuple(tb.load_scenario(s) for s in tb.PAPER_SCENARIOS)
+    assert default_study_name("abca", Objective("abca", paper)) == "abca-rms-mean-paper"
+    other = Objective("pid", paper[:2], "iae", "max", u_limit=5.0)
+    assert default_study_name("pid", other) == "pid-iae-max-paper-table2+paper-fig3-cosine-u5V"
 
 
 # --- the loop ----------------------------------------------------------------------------------

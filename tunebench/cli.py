@@ -16,7 +16,7 @@ from rich.console import Console
 import tunebench
 from tunebench.check import check_gains, render_check
 from tunebench.errors import TunebenchError
-from tunebench.tune import DEFAULT_STORAGE, TuneInterrupted, tune_controller
+from tunebench.tune import DEFAULT_STORAGE, DEFAULT_U_LIMIT, TuneInterrupted, tune_controller
 
 app = typer.Typer(
     name="tunebench",
@@ -73,7 +73,7 @@ def tune(
     u_limit: Annotated[
         float,
         typer.Option(help="Largest valve input (V) the gains may ask for; 'inf' for none."),
-    ] = 10.0,
+    ] = DEFAULT_U_LIMIT,
     sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
     batch: Annotated[int, typer.Option(help="Trials asked and simulated together.")] = 64,
     trials: Annotated[

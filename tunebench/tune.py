@@ -19,8 +19,8 @@ One step of the loop asks ``batch`` trials, simulates every trial x scenario in 
   ``journal:PATH``) and trials other processes wrote there are read back. Only finished trials
   ever reach the storage, so a run killed at any point leaves no half-done trial behind, and
   the same command resumes where the storage stands (``--trials`` is the study's total). The
-  reason is speed: with constant-liar TPE, asking against SQLite directly costs ~0.6 s per
-  trial at 1000 trials; in memory it is ~15 ms.
+  reason is speed: with constant-liar TPE, asking against SQLite directly costs ~0.6 s a
+  trial on average over 1000 trials; in memory ~15 ms.
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ from tunebench.simulator import Member, simulate_batch
 __all__ = [
     "AGGREGATES",
     "DEFAULT_STORAGE",
+    "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
     "SAMPLERS",
     "SPACES",
@@ -73,6 +74,7 @@ OBJECTIVE_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "std", "peak_to_p
 AGGREGATES: tuple[str, ...] = ("mean", "max")
 SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random")
 DEFAULT_STORAGE = "sqlite:///results/studies.db"
+DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
 DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
 _ATTR = "tunebench"  # study user attribute that records what the study optimises
 
@@ -233,7 +235,7 @@ class Objective:
     scenarios: tuple[Scenario, ...]
     metric: str = "rms"
     aggregate: str = "mean"
-    u_limit: float = 10.0
+    u_limit: float = DEFAULT_U_LIMIT
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controller", get_controller(self.controller).name)
@@ -348,7 +350,7 @@ def _first_line(exc: BaseException) -> str:
 
 
 def default_study_name(controller: str, objective: Objective) -> str:
-    """controller-metric-aggregate-scenarios, e.g. ``abca-rms-mean-paper``."""
+    """controller-metric-aggregate-scenarios[-uLIMIT], e.g. ``abca-rms-mean-paper``."""
     names = objective.scenario_names
     if names == PAPER_SCENARIOS:
         part = "paper"
@@ -356,7 +358,8 @@ def default_study_name(controller: str, objective: Objective) -> str:
         part = "+".join(names)
         if len(part) > 80:
             part = f"{len(names)}-scenarios-{objective.describe()['scenario_digest'][:8]}"
-    return f"{controller}-{objective.metric}-{objective.aggregate}-{part}"
+    limit = "" if objective.u_limit == DEFAULT_U_LIMIT else f"-u{objective.u_limit:g}V"
+    return f"{controller}-{objective.metric}-{objective.aggregate}-{part}{limit}"
 
 
 def _identity(space: SearchSpace, objective: Objective) -> dict[str, Any]:
@@ -673,7 +676,7 @@ def tune_controller(
     scenarios: Sequence[str | Path | Scenario] | None = None,
     metric: str = "rms",
     aggregate: str = "mean",
-    u_limit: float = 10.0,
+    u_limit: float = DEFAULT_U_LIMIT,
     sampler: str = "tpe",
     batch: int = 64,
     trials: int = 200,
@@ -743,7 +746,8 @@ def tune_controller(
                         mirror.memory, asked, space, objective, timings, sampler == "cmaes"
                     )
                     t0 = time.perf_counter()
-                    mirror.push([mirror.memory.trials[tr.number] for tr in asked])
+                    told = mirror.memory.get_trials(deepcopy=False)
+                    mirror.push([told[tr.number] for tr in asked])
                     n_done = mirror.pull()
                     timings["storage"] += time.perf_counter() - t0
                     bar.update(n_done, _best(mirror.memory))
