@@ -383,7 +383,7 @@ def open_study(
     except Exception as exc:
         raise TuneError(f"cannot read {where}: {_first_line(exc)}") from None
     if study is not None:
-        if study._is_multi_objective() or study.direction != optuna.study.StudyDirection.MINIMIZE:
+        if study.directions != [optuna.study.StudyDirection.MINIMIZE]:
             raise TuneError(f"{where} is not a single-objective minimisation")
         found = study.user_attrs.get(_ATTR)
         n_trials = len(study.get_trials(deepcopy=False))
@@ -437,11 +437,16 @@ def _objective_text(desc: Mapping[str, Any]) -> str:
 class _Mirror:
     """The in-memory study the sampler works on, kept in step with the persistent one."""
 
-    def __init__(self, stored: optuna.Study, sampler: optuna.samplers.BaseSampler) -> None:
+    def __init__(
+        self,
+        stored: optuna.Study,
+        storage: optuna.storages.BaseStorage,
+        sampler: optuna.samplers.BaseSampler,
+    ) -> None:
         self.stored = stored
         self.memory = optuna.create_study(sampler=sampler, direction="minimize")
-        self._storage = stored._storage
-        self._study_id = self._storage.get_study_id_from_name(stored.study_name)
+        self._storage = storage
+        self._study_id = storage.get_study_id_from_name(stored.study_name)
         self._mirrored: set[int] = set()  # numbers of stored trials present in memory
         self._numbers: dict[int, int] = {}  # memory trial number -> stored trial number
 
@@ -724,9 +729,12 @@ def tune_controller(
     timings = {"simulation": 0.0, "sampler": 0.0, "storage": 0.0}
     with _quiet():
         t0 = time.perf_counter()
-        stored = open_study(open_storage(storage), name, space, objective, storage)
+        backend = open_storage(storage)
+        stored = open_study(backend, name, space, objective, storage)
         n_start = _finished(stored)
-        mirror = _Mirror(stored, make_sampler(sampler, _sampler_seed(seed, n_start), batch))
+        mirror = _Mirror(
+            stored, backend, make_sampler(sampler, _sampler_seed(seed, n_start), batch)
+        )
         n_done = mirror.pull()
         timings["storage"] += time.perf_counter() - t0
         if n_done == 0:
