@@ -104,7 +104,8 @@ def _report(args, runs, table, gate, fair) -> list[str]:
         f"- Objective: {obj.metric} of e = x_p - x_d, {obj.aggregate} over"
         f" {', '.join(obj.scenario_names)}; gains asking for |u| > {obj.u_limit:g} V on any"
         " scenario are infeasible.",
-        f"- Wall time: {total:.0f} s for the three controllers.",
+        f"- Wall time: {total:.0f} s for the three controllers (the machine is shared: load"
+        f" average {os.getloadavg()[1]:.1f} over the last 5 minutes of the run).",
         "",
         "## Best objective per controller",
         "",

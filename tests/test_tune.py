@@ -236,6 +236,28 @@ def test_a_small_real_tuning_beats_the_paper_gains(short, tmp_path):
     assert set(prov) >= {"tunebench", "study", "metric", "aggregate", "sampler", "date"}
 
 
+@pytest.mark.slow
+def test_the_committed_abca_gains_are_reproduced(tmp_path):
+    """results/gains/abca.toml is what its provenance says (same seed, budget, batch)."""
+    committed = read_gains_file(REPO / "results" / "gains" / "abca.toml", "abca")
+    prov = committed.provenance
+    result = tune_controller(
+        "abca",
+        scenarios=prov["scenarios"],
+        metric=prov["metric"],
+        aggregate=prov["aggregate"],
+        u_limit=prov["u_limit"],
+        sampler=prov["sampler"],
+        batch=prov["batch"],
+        trials=prov["trials"],
+        seed=prov["seed"],
+        storage=f"sqlite:///{tmp_path / 'r.db'}",
+        out=tmp_path / "abca.toml",
+    )
+    assert (result.best_number, result.best_value) == (prov["trial"], prov["objective"])
+    assert result.best_gains == committed.gains
+
+
 def test_journal_storage(short, tmp_path):
     path = tmp_path / "j" / "studies.log"
     tune_controller(

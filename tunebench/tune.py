@@ -531,6 +531,7 @@ class TuneResult:
     objective: Objective
     sampler: str
     seed: int
+    batch: int
     trials: int  # finished trials in the study at the end
     new_trials: int  # of which this run added
     failed: int  # failed trials in the study
@@ -767,7 +768,7 @@ def tune_controller(
                 f"study {name!r} keeps {kept} finished trials; run the same command to resume"
             ) from None
         result = _result(
-            ctrl.name, name, storage, objective, sampler, seed, mirror, n_start, space,
+            ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start, space,
             paper_gains, out_path,
         )  # fmt: skip
     result.wall = time.perf_counter() - wall0
@@ -801,6 +802,7 @@ def _result(
     objective: Objective,
     sampler: str,
     seed: int,
+    batch: int,
     mirror: _Mirror,
     n_start: int,
     space: SearchSpace,
@@ -829,6 +831,7 @@ def _result(
         objective=objective,
         sampler=sampler,
         seed=seed,
+        batch=batch,
         trials=len(everything),
         new_trials=len(everything) - n_start,
         failed=len(everything) - len(complete),
@@ -860,6 +863,7 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "scenarios": list(result.objective.scenario_names),
         "sampler": result.sampler,
         "seed": result.seed,
+        "batch": result.batch,
         "trials": result.trials,
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
