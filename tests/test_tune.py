@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 import signal
@@ -326,9 +327,7 @@ def test_unopenable_sqlite_file_is_one_line(tmp_path):
     assert (tmp_path / "not-a-db").read_text() == "plain text, not SQLite\n" * 100
 
 
-@pytest.mark.skipif(
-    __import__("importlib").util.find_spec("torch") is not None, reason="torch is installed"
-)
+@pytest.mark.skipif(importlib.util.find_spec("torch") is not None, reason="torch is installed")
 def test_gp_without_torch_says_what_is_missing():
     result = _cli("tune", "abca", "--sampler", "gp")
     assert result.exit_code == 2
