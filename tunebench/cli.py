@@ -153,14 +153,7 @@ def report(
 @app.command()
 def tune(
     controller: Annotated[str, typer.Argument(help="Controller to tune: abca, bsmca or pid.")],
-    scenario: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--scenario",
-            "-s",
-            help="Scenario name or .toml file (repeatable); default the five paper scenarios.",
-        ),
-    ] = None,
+    scenario: ScenarioOption = None,
     metric: Annotated[
         str, typer.Option(help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.")
     ] = "rms",
@@ -219,14 +212,7 @@ def tune(
 @app.command()
 def check(
     gains_file: Annotated[list[str], typer.Argument(help="Gains file(s) to check.")],
-    scenario: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--scenario",
-            "-s",
-            help="Scenario name or .toml file (repeatable); default the five paper scenarios.",
-        ),
-    ] = None,
+    scenario: ScenarioOption = None,
     metric: Annotated[
         str, typer.Option(help="Error metric: rms, max_abs, iae, std, peak_to_peak.")
     ] = "rms",
