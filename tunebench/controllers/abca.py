@@ -41,14 +41,9 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.plant import (
-    PlantParams,
-    friction_shape,
-    friction_shape_slope,
-    reduced_model_drift,
-    valve_input_gain,
-)
+from tunebench.plant import PlantParams, friction_shape, friction_shape_slope, reduced_model_drift
 
 ID = 0
 # Offsets into the packed gain vector (order of ABCA.gains).
@@ -112,15 +107,9 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
 
     sf = friction_shape(y2, mp.friction_slope)
     x3 = mp.piston_area * (y3 - y4)
-    # Step 1
-    e1 = y1 - xd0
-    de1 = y2 - xd1
-    x2d = xd1 - k1 * e1
-    e2 = y2 - x2d
-    # Step 2; x2' from the model with the current estimates, Eq. (9)
+    # Step 2 needs x2', here from the model with the current estimates, Eq. (9)
     dx2 = (x3 - th1 * y2 - th2 * sf - th3) / m
-    dx2d = xd2 - k1 * de1
-    ddx2d = xd3 - k1 * (dx2 - xd2)
+    e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)
     x3d = m * dx2d + th1 * y2 + th2 * sf + th3 - k2 * e2 - cross * k1 * k1 * e1
     e3 = x3 - x3d
 
@@ -153,6 +142,4 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
         if not math.isnan(s[PREV_X3D]):
             dx3d = (x3d - s[PREV_X3D]) / dt
         s[PREV_X3D] = x3d
-    # Eq. (20); g3 > 0, so the sign of u is the sign of the numerator and picks s(u) of Eq. (3)
-    num = fc + th4 * fu + dx3d - k3 * e3
-    return num / valve_input_gain(num >= 0.0, y1, y3, y4, mp)
+    return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp)  # Eq. (20)

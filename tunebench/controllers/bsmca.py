@@ -30,13 +30,9 @@ from typing import Any
 
 import numba as nb
 
+from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.plant import (
-    friction_shape,
-    friction_shape_slope,
-    reduced_model_drift,
-    valve_input_gain,
-)
+from tunebench.plant import friction_shape, friction_shape_slope, reduced_model_drift
 
 ID = 1
 K1, K2, K3, ETA, PHI = range(5)
@@ -71,13 +67,8 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
 
     sf = friction_shape(y2, mp.friction_slope)
     x3 = mp.piston_area * (y3 - y4)
-    e1 = y1 - xd0
-    de1 = y2 - xd1
-    x2d = xd1 - k1 * e1
-    e2 = y2 - x2d
     dx2 = (x3 - b * y2 - af * sf) / m  # nominal model, disturbance unknown
-    dx2d = xd2 - k1 * de1
-    ddx2d = xd3 - k1 * (dx2 - xd2)
+    e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)
     x3d = m * dx2d + b * y2 + af * sf - k2 * e2 - e1
     sigma = x3 - x3d
     dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
@@ -86,4 +77,4 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
     fc, fu = reduced_model_drift(y1, y2, y3, y4, mp)
     switch = min(max(sigma / g[PHI], -1.0), 1.0)
     num = fc + mp.leakage * fu + dx3d - e2 - g[K3] * sigma - g[ETA] * switch
-    return num / valve_input_gain(num >= 0.0, y1, y3, y4, mp)
+    return invert_valve(num, y1, y3, y4, mp)
