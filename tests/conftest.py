@@ -20,31 +20,20 @@ def short():
 
 # The paper's Table 2 set-up, shortened to 2 s; a faster ramp-in (1/s^3 instead of 0.01)
 # so the reference moves within the window.
-SHORT_SINE = """
-name = "short-sine"
+_SHORT = """
+name = "{name}"
 duration = 2.0
 [reference]
 amplitude = 0.2
 omega = 2.0
 ramp = 1.0
 [[disturbance]]
-kind = "sine"
+kind = "{kind}"
 amplitude = 20.0
-frequency = 2.0
+{extra}
 """
-
-SHORT_STEP = """
-name = "short-step"
-duration = 2.0
-[reference]
-amplitude = 0.2
-omega = 2.0
-ramp = 1.0
-[[disturbance]]
-kind = "step"
-amplitude = 20.0
-start = 1.0
-"""
+SHORT_SINE = _SHORT.format(name="short-sine", kind="sine", extra="frequency = 2.0")
+SHORT_STEP = _SHORT.format(name="short-step", kind="step", extra="start = 1.0")
 
 
 @pytest.fixture
