@@ -21,9 +21,9 @@ def test_contract_every_controller(short, name):
     scenarios = [short(duration=0.5), short("paper-fig3-step", duration=0.5)]
     res = tb.simulate(scenarios, name, [{}, scaled], trace=True, trace_every=50)
     assert res.metrics.shape[0] == 4
-    assert res.final_state.shape == (4, 4)
+    assert res.final_state.shape == (4, 6)
     assert res.trace.shape == (4, 50, len(tb.TRACE_COLUMNS))
-    assert list(res.metrics.columns[3:-1]) == list(tb.METRICS)
+    assert list(res.metrics.columns[3 : 3 + len(tb.METRICS)]) == list(tb.METRICS)
     assert np.all(np.isfinite(res.final_state))
     assert not res.metrics.diverged.any()
     assert np.all(np.isfinite(res.metrics[list(tb.METRICS)].to_numpy()))
@@ -44,7 +44,7 @@ def test_unknown_controller_lists_the_registry():
 def test_vector_gain_needs_four_numbers():
     with pytest.raises(GainError, match="4 numbers"):
         tb.get_controller("abca").resolve({"gamma": [1.0, 2.0]}, tb.PlantParams())
-    with pytest.raises(GainError, match="within"):
+    with pytest.raises(GainError, match=r"theta0\[1\] = 200 lies outside"):
         tb.get_controller("abca").resolve({"theta0": [200.0, 0, 0, 9e-12]}, tb.PlantParams())
 
 
@@ -53,7 +53,8 @@ def test_abca_defaults_are_the_papers():
     assert (d["k1"], d["k2"], d["k3"]) == (500.0, 300.0, 50.0)
     assert d["gamma"] == (90.0, 10.0, 1.0, 1e-25)
     assert d["theta_max"] == (100.0, 20.0, 30.0, 1e-11)
-    assert d["theta_min"] == (60.0, -20.0, -30.0, 4e-12)
+    # the paper's lower bounds with the sign limit A_f >= 0 (the paper prints -20)
+    assert d["theta_min"] == (60.0, 0.0, -30.0, 4e-12)
 
 
 @pytest.mark.parametrize("cross_term", [0.0, 1.0])

@@ -39,7 +39,7 @@ def eq1_rhs(t, x, u, p: tb.PlantParams, f):
 
 def reference_solution(sc: tb.Scenario, u_of_t, n_segments: int) -> np.ndarray:
     """solve_ivp (DOP853, rtol 1e-12) with u held constant over each control period."""
-    x = sc.initial_state()
+    x = sc.initial_state()[:4]
     dt = sc.duration / n_segments
 
     def f(t):
@@ -71,7 +71,7 @@ def test_open_loop_matches_solve_ivp(short):
 
     expected = reference_solution(sc, u_of_t, sc.n_steps)
     assert not res.metrics.diverged[0]
-    np.testing.assert_allclose(res.final_state[0] / SCALE, expected / SCALE, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.final_state[0][:4] / SCALE, expected / SCALE, rtol=0, atol=1e-8)
     assert abs(res.final_state[0][1]) > 1e-3  # the piston really moved
 
 
@@ -85,7 +85,7 @@ def test_convergence_order(short, tableau):
         res = tb.simulate(
             dataclasses.replace(sc0, dt=dt), "openloop", {"offset": 0.3}, tableau=tableau
         )
-        errors.append(np.abs((res.final_state[0] - expected) / SCALE).max())
+        errors.append(np.abs((res.final_state[0][:4] - expected) / SCALE).max())
     observed = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     np.testing.assert_allclose(observed, tableau.order, atol=0.25)
 
@@ -104,7 +104,7 @@ def test_signed_root_never_nan(short):
     assert np.all(np.isfinite(res.final_state))
     assert not res.metrics.diverged[0]
     expected = reference_solution(sc, lambda t: 1.0, 50)
-    np.testing.assert_allclose(res.final_state[0] / SCALE, expected / SCALE, atol=1e-6)
+    np.testing.assert_allclose(res.final_state[0][:4] / SCALE, expected / SCALE, atol=1e-6)
 
 
 def test_plant_params_reject_impossible_values():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import tunebench as tb
-from tunebench.scenario import Sensor
+from tunebench.scenario import Actuator, Sensor
 
 
 @pytest.fixture
@@ -61,7 +61,7 @@ def test_resolution_quantises_the_measurement(short):
 
 
 def test_saturation_bounds_the_valve_input(short):
-    sc = short(duration=1.0, u_max=0.1)
+    sc = short(duration=1.0, actuator=Actuator(u_max=0.1))
     res = tb.simulate(sc, "abca", trace=True, trace_every=1)
     assert res.metrics["u_max_abs"][0] == pytest.approx(0.1)
     assert np.abs(res.trace_frame(0).u).max() <= 0.1

@@ -14,7 +14,7 @@ import dataclasses
 import numba as nb
 import numpy as np
 
-from tunebench.plant import plant_rhs
+from tunebench.actuator import loop_rhs
 from tunebench.signals import disturbance
 
 __all__ = ["EULER", "HEUN", "RK4", "TABLEAUS", "Tableau", "rk_step"]
@@ -53,38 +53,52 @@ TABLEAUS = {t.name: t for t in (EULER, HEUN, RK4)}
 
 @nb.njit(cache=True)
 def _shift(x, k, h):
-    """x + h k for 4-tuples."""
-    return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3])
+    """x + h k for 6-tuples."""
+    return (
+        x[0] + h * k[0],
+        x[1] + h * k[1],
+        x[2] + h * k[2],
+        x[3] + h * k[3],
+        x[4] + h * k[4],
+        x[5] + h * k[5],
+    )
 
 
 @nb.njit(cache=True)
-def rk_step(t, x, u, dt, a, b, c, dist, p):
-    """Advance the plant state ``x`` (4,) in place by one step of the tableau (a, b, c).
+def _rhs(x, u, f, p, act):
+    return loop_rhs(x[0], x[1], x[2], x[3], x[4], x[5], u, f, p, act[1], act[2])
 
-    Any explicit tableau of up to four stages. The stages live in registers (tuples), not in a
-    work array, and the disturbance is evaluated once per distinct node c_i: this keeps the
-    generic step within a few percent of a hand-unrolled RK4. ``dist`` is the disturbance
-    table, ``p`` the true plant.
+
+@nb.njit(cache=True)
+def rk_step(t, x, u, dt, a, b, c, dist, p, act):
+    """Advance the rig state ``x`` (6,) in place by one step of the tableau (a, b, c).
+
+    The state is (x_p, x_p', p1, p2, x_v, x_v'): the plant of Eq. (1) and the valve spool
+    (see :mod:`tunebench.actuator`; ``act`` = (u_max, omega, zeta, delay), omega = 0 for the
+    paper's instant valve). Any explicit tableau of up to four stages. The stages live in
+    registers (tuples), not in a work array, and the disturbance is evaluated once per distinct
+    node c_i: this keeps the generic step within a few percent of a hand-unrolled RK4.
+    ``dist`` is the disturbance table, ``p`` the true plant, ``u`` the applied valve input.
     """
     n = b.shape[0]
-    x0 = (x[0], x[1], x[2], x[3])
+    x0 = (x[0], x[1], x[2], x[3], x[4], x[5])
     f = disturbance(t + c[0] * dt, dist)
-    k1 = plant_rhs(x0[0], x0[1], x0[2], x0[3], u, f, p)
+    k1 = _rhs(x0, u, f, p, act)
     out = _shift(x0, k1, dt * b[0])
     if n > 1:
         xi = _shift(x0, k1, dt * a[1, 0])
         f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
-        k2 = plant_rhs(xi[0], xi[1], xi[2], xi[3], u, f, p)
+        k2 = _rhs(xi, u, f, p, act)
         out = _shift(out, k2, dt * b[1])
         if n > 2:
             xi = _shift(_shift(x0, k1, dt * a[2, 0]), k2, dt * a[2, 1])
             f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
-            k3 = plant_rhs(xi[0], xi[1], xi[2], xi[3], u, f, p)
+            k3 = _rhs(xi, u, f, p, act)
             out = _shift(out, k3, dt * b[2])
             if n > 3:
                 xi = _shift(_shift(x0, k1, dt * a[3, 0]), k2, dt * a[3, 1])
                 xi = _shift(xi, k3, dt * a[3, 2])
                 f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
-                k4 = plant_rhs(xi[0], xi[1], xi[2], xi[3], u, f, p)
+                k4 = _rhs(xi, u, f, p, act)
                 out = _shift(out, k4, dt * b[3])
-    x[0], x[1], x[2], x[3] = out
+    x[0], x[1], x[2], x[3], x[4], x[5] = out

@@ -1,22 +1,28 @@
 """Error statistics of one closed loop, accumulated while simulating (memory O(1) per run).
 
 e = x_p - x_d (the paper's e1), sampled at every control instant t_k = k dt, k = 0..N-1,
-together with the valve input u_k applied over [t_k, t_k+1).
+together with the controller's demand u_demand,k, the command u_k (the demand clipped to
++-u_max) and the input u_a,k that reaches the valve over [t_k, t_k+1) (the command of
+``delay`` periods earlier; see :mod:`tunebench.actuator`).
 
-==============  ====================================================  =====
-metric          definition                                            unit
-==============  ====================================================  =====
-max, min        max_k e_k, min_k e_k                                  m
-mean            mean of e                                             m
-rms             sqrt(mean(e^2))                                       m
-std             standard deviation of e (Table 2's "Rms" column)      m
-peak_to_peak    max - min                                             m
-max_abs         max_k |e_k|                                           m
-iae             sum_k |e_k| dt                                        m s
-u_max_abs       max_k |u_k|                                           V
-u_rms           sqrt(mean(u^2))                                       V
-diverged        the run left the plant's valid region (all above inf)
-==============  ====================================================  =====
+================  ====================================================  =====
+metric            definition                                            unit
+================  ====================================================  =====
+max, min          max_k e_k, min_k e_k                                  m
+mean              mean of e                                             m
+rms               sqrt(mean(e^2))                                       m
+std               standard deviation of e (Table 2's "Rms" column)      m
+peak_to_peak      max - min                                             m
+max_abs           max_k |e_k|                                           m
+iae               sum_k |e_k| dt                                        m s
+u_max_abs         max_k |u_k|, the command after the limit              V
+u_rms             sqrt(mean(u^2)), the command after the limit          V
+u_demand_max_abs  max_k |u_demand,k|: what the controller asked for     V
+sat_fraction      fraction of steps with |u_demand,k| >= u_max          1
+u_tv              sum_k |u_a,k - u_a,k-1| / (N dt), u_a,-1 = 0: total   V/s
+                  variation of the applied input per second (chatter)
+diverged          the run left the plant's valid region (all above inf)
+================  ====================================================  =====
 
 The paper's Table 2 labels its fourth column "standard deviation (Rms)"; its values match the
 standard deviation, so :data:`TABLE2_COLUMNS` maps that column to ``std``.
@@ -29,7 +35,7 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["METRICS", "TABLE2_COLUMNS", "accumulate", "finalize", "new_accumulator"]
+__all__ = ["EFFORT_METRICS", "METRICS", "TABLE2_COLUMNS", "accumulate", "finalize", "new_accumulator"]
 
 METRICS: tuple[str, ...] = (
     "max",
@@ -42,6 +48,17 @@ METRICS: tuple[str, ...] = (
     "iae",
     "u_max_abs",
     "u_rms",
+    "u_demand_max_abs",
+    "sat_fraction",
+    "u_tv",
+)
+# The metrics that measure effort rather than error.
+EFFORT_METRICS: tuple[str, ...] = (
+    "u_max_abs",
+    "u_rms",
+    "u_demand_max_abs",
+    "sat_fraction",
+    "u_tv",
 )
 # Table 2 column title -> our metric.
 TABLE2_COLUMNS = {
@@ -54,18 +71,19 @@ TABLE2_COLUMNS = {
 
 # Accumulator slots.
 _N, _MAX, _MIN, _MEAN, _M2, _SUM_E2, _SUM_ABS, _U_MAX, _SUM_U2 = range(9)
+_DEMAND_MAX, _N_SAT, _TV, _U_PREV = range(9, 13)
 
 
 @nb.njit(cache=True)
 def new_accumulator():
-    acc = np.zeros(9)
+    acc = np.zeros(13)
     acc[_MAX] = -np.inf
     acc[_MIN] = np.inf
     return acc
 
 
 @nb.njit(cache=True)
-def accumulate(acc, e, u):
+def accumulate(acc, e, u, u_demand, u_max, u_applied):
     """Add one sample; Welford's update keeps std accurate when |mean| >> std."""
     acc[_N] += 1.0
     acc[_MAX] = max(acc[_MAX], e)
@@ -77,6 +95,11 @@ def accumulate(acc, e, u):
     acc[_SUM_ABS] += abs(e)
     acc[_U_MAX] = max(acc[_U_MAX], abs(u))
     acc[_SUM_U2] += u * u
+    acc[_DEMAND_MAX] = max(acc[_DEMAND_MAX], abs(u_demand))
+    if abs(u_demand) >= u_max:
+        acc[_N_SAT] += 1.0
+    acc[_TV] += abs(u_applied - acc[_U_PREV])
+    acc[_U_PREV] = u_applied
 
 
 @nb.njit(cache=True)
@@ -93,3 +116,6 @@ def finalize(acc, dt, out):
     out[7] = acc[_SUM_ABS] * dt
     out[8] = acc[_U_MAX]
     out[9] = math.sqrt(acc[_SUM_U2] / n)
+    out[10] = acc[_DEMAND_MAX]
+    out[11] = acc[_N_SAT] / n
+    out[12] = acc[_TV] / (n * dt)

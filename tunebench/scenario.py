@@ -18,8 +18,19 @@ Keys (SI units; a missing key takes its default)::
     width = 0.5                    # s (pulse)
     [plant]                        # the true plant: any field of PlantParams
     [model]                        # the controllers' believed plant: overrides on top of [plant]
-    [actuator]                     # u_max (V); absent = no saturation
-    [sensor]                       # noise_std (m), resolution (m), seed (int)
+    [actuator]                     # all optional; absent = the paper's ideal actuator
+    u_max = 10.0                   # V, command limit (absent = none)
+    bandwidth = 100.0              # Hz, spool natural frequency (absent = instant valve)
+    damping = 0.7                  # spool damping ratio (with bandwidth)
+    delay = 1                      # control periods between computing u and applying it
+    [sensor]                       # all optional; absent = ideal measurement of the state
+    noise_std = 2.0e-6             # m, position noise (Gaussian, std)
+    resolution = 1.0e-6            # m, position quantisation step
+    seed = 1                       # noise streams (position, p1, p2)
+    velocity = "difference"        # "ideal" or the filtered difference of the position
+    velocity_cutoff = 100.0        # Hz, low-pass of the "difference" estimate
+    pressure_noise_std = 5.0e3     # Pa, on p1 and p2 (independent streams)
+    pressure_resolution = 1.0e3    # Pa
     [initial]                      # position (m), velocity (m/s), pressure_1, pressure_2 (Pa;
                                    # default p_s / 2 each)
 
@@ -38,11 +49,22 @@ from typing import Any
 
 import numpy as np
 
+from tunebench.actuator import Actuator, largest_stable_bandwidth
 from tunebench.errors import TunebenchError
+from tunebench.integrators import RK4
 from tunebench.plant import PLANT_FIELDS, PlantParams
+from tunebench.sensors import Sensor
 from tunebench.signals import DISTURBANCE_KINDS, Disturbance, Reference
 
-__all__ = ["Scenario", "ScenarioError", "Sensor", "available_scenarios", "load_scenario"]
+__all__ = [
+    "Actuator",
+    "Scenario",
+    "ScenarioError",
+    "Sensor",
+    "available_scenarios",
+    "load_scenario",
+    "plant_overrides",
+]
 
 PAPER_SCENARIOS: tuple[str, ...] = (
     "paper-table2",
@@ -58,18 +80,6 @@ class ScenarioError(TunebenchError):
 
 
 @dataclasses.dataclass(frozen=True)
-class Sensor:
-    """Position sensor: seeded Gaussian noise (std, m) and quantisation step (m); 0 = ideal.
-
-    Velocity and chamber pressures are measured ideally.
-    """
-
-    noise_std: float = 0.0
-    resolution: float = 0.0
-    seed: int = 0
-
-
-@dataclasses.dataclass(frozen=True)
 class Scenario:
     name: str
     description: str = ""
@@ -79,7 +89,7 @@ class Scenario:
     disturbances: tuple[Disturbance, ...] = ()
     plant: PlantParams = PlantParams()
     model: PlantParams = PlantParams()
-    u_max: float = math.inf  # V
+    actuator: Actuator = Actuator()
     sensor: Sensor = Sensor()
     initial: tuple[float, float, float | None, float | None] = (0.0, 0.0, None, None)
     source: str = ""  # the file it was read from, for provenance
@@ -88,11 +98,19 @@ class Scenario:
     def n_steps(self) -> int:
         return round(self.duration / self.dt)
 
-    def initial_state(self) -> np.ndarray:
-        """(x_p, x_p', p1, p2) at t = 0; pressures default to p_s / 2 (at rest, balanced)."""
+    @property
+    def u_max(self) -> float:
+        """The command limit, V (inf for none)."""
+        return self.actuator.u_max
+
+    def initial_state(self, plant: PlantParams | None = None) -> np.ndarray:
+        """(x_p, x_p', p1, p2, x_v, x_v') at t = 0 for the true ``plant`` (default the file's).
+
+        Pressures default to p_s / 2 of that plant (at rest, balanced); the spool starts at 0.
+        """
         x_p, v, p1, p2 = self.initial
-        half = 0.5 * self.plant.supply_pressure
-        return np.array([x_p, v, half if p1 is None else p1, half if p2 is None else p2])
+        half = 0.5 * (plant or self.plant).supply_pressure
+        return np.array([x_p, v, half if p1 is None else p1, half if p2 is None else p2, 0, 0])
 
     def with_plant(self, **changes: float) -> Scenario:
         """The same scenario with the true plant changed (the believed model is kept)."""
@@ -100,11 +118,21 @@ class Scenario:
 
 
 _SCALAR_TYPES = {float: (int, float), int: (int,), str: (str,)}
+_ACTUATOR = {"u_max": float, "bandwidth": float, "damping": float, "delay": int}
+_SENSOR = {
+    "noise_std": float,
+    "resolution": float,
+    "seed": int,
+    "velocity": str,
+    "velocity_cutoff": float,
+    "pressure_noise_std": float,
+    "pressure_resolution": float,
+}
 _TOP = {"name": str, "description": str, "duration": float, "dt": float}
 _TABLES = {
     "reference": {"amplitude": float, "omega": float, "ramp": float},
-    "actuator": {"u_max": float},
-    "sensor": {"noise_std": float, "resolution": float, "seed": int},
+    "actuator": _ACTUATOR,
+    "sensor": _SENSOR,
     "initial": {"position": float, "velocity": float, "pressure_1": float, "pressure_2": float},
     "plant": dict.fromkeys(PLANT_FIELDS, float),
     "model": dict.fromkeys(PLANT_FIELDS, float),
@@ -150,6 +178,33 @@ def _params(source: str, prefix: str, base: PlantParams, values: dict[str, float
     except ValueError as exc:
         field = str(exc).split(" ", 1)[0]
         raise ScenarioError(f"{source}: key '{prefix}.{field}': {exc}") from None
+
+
+def _record(source: str, prefix: str, cls: type, values: dict[str, Any]) -> Any:
+    """``cls(**values)``; its ValueError ("<field> must ...") becomes a keyed one-line error."""
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        field, _, rest = str(exc).partition(" ")
+        raise ScenarioError(f"{source}: key '{prefix}.{field}' {rest}") from None
+
+
+def _check_spool(source: str, actuator: Actuator, dt: float) -> None:
+    """Refuse a spool the default integrator (RK4) cannot resolve at the control period."""
+    limit = largest_stable_bandwidth(actuator.damping, dt, RK4.a, RK4.b)
+    if actuator.bandwidth > limit:
+        raise ScenarioError(
+            f"{source}: key 'actuator.bandwidth' = {actuator.bandwidth:g} Hz is too fast for RK4"
+            f" at dt = {dt:g} s (unstable; the largest stable bandwidth at damping"
+            f" {actuator.damping:g} is {limit:.6g} Hz): lower it or the dt"
+        )
+
+
+def plant_overrides(base: PlantParams, changes: Mapping[str, Any], source: str) -> PlantParams:
+    """``base`` with ``changes`` (plant field -> value) applied, validated as a ``[plant]``
+    table is: an unknown key or an impossible value is a one-line error naming ``source``."""
+    values = _table(source, "plant", dict(changes), _TABLES["plant"])
+    return _params(source, "plant", base, values)
 
 
 def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
@@ -198,15 +253,10 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
     plant = _params(source, "plant", PlantParams(), tables["plant"])
     model = _params(source, "model", plant, tables["model"])
 
-    u_max = tables["actuator"].get("u_max", math.inf)
-    if u_max <= 0.0:
-        raise ScenarioError(f"{source}: key 'actuator.u_max' must be > 0, got {u_max!r}")
-    sensor = Sensor(**tables["sensor"])
-    for key in ("noise_std", "resolution"):
-        if getattr(sensor, key) < 0.0:
-            raise ScenarioError(f"{source}: key 'sensor.{key}' must be >= 0")
-    if not 0 <= sensor.seed < 2**63:
-        raise ScenarioError(f"{source}: key 'sensor.seed' must be in [0, 2^63)")
+    actuator = _record(source, "actuator", Actuator, tables["actuator"])
+    if not actuator.instant:
+        _check_spool(source, actuator, dt)
+    sensor = _record(source, "sensor", Sensor, tables["sensor"])
     ini = tables["initial"]
     initial = (
         ini.get("position", 0.0),
@@ -223,7 +273,7 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
         disturbances=tuple(terms),
         plant=plant,
         model=model,
-        u_max=u_max,
+        actuator=actuator,
         sensor=sensor,
         initial=initial,
         source=source,

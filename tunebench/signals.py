@@ -28,6 +28,7 @@ __all__ = [
     "disturbance",
     "gaussian",
     "reference",
+    "stream_seed",
 ]
 
 # Columns of one row of the compiled disturbance table.
@@ -159,3 +160,18 @@ def gaussian(seed, k):
     u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740993.0)  # (0, 1]
     u2 = (h2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)  # [0, 1)
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+def stream_seed(seed: int, channel: int) -> int:
+    """The noise stream of measurement ``channel`` of a sensor seeded ``seed``.
+
+    Channel 0 (position) is the seed itself, so position noise is what it was before other
+    channels existed; channel c > 0 is a splitmix64 hash of (seed, c), an independent stream.
+    """
+    if channel == 0:
+        return int(seed)
+    mask = (1 << 64) - 1
+    x = (int(seed) + channel * 0x9E3779B97F4A7C15) & mask
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & mask
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & mask
+    return x ^ (x >> 31)

@@ -1,20 +1,23 @@
 """The batch simulator: many closed loops (gain sets x scenarios x plant samples) in one call.
 
 Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
-the measured signals and held over it) driving the plant of Eq. (1), integrated with an
-explicit Runge-Kutta step. Members are independent and run in parallel over the cores; a single
+the measured signals, :mod:`tunebench.sensors`) whose demand is clipped, delayed and held over
+the step (:mod:`tunebench.actuator`), driving the valve spool and the plant of Eq. (1),
+integrated together with an explicit Runge-Kutta step. Members are independent and run in parallel over the cores; a single
 run is a batch of one through the same compiled code, so member i of a batch reproduces the
 single run of member i bit for bit. Metrics are accumulated on the fly (memory O(batch)); a
 decimated trace can be asked for.
 
 A member diverges when its state is not finite, a chamber pressure leaves
 [p_r - (p_s - p_r), p_s + (p_s - p_r)], or the piston leaves the cylinder (a chamber volume
-<= 0). It is then stopped, flagged, and its metrics are +inf; the others are untouched.
+<= 0). It is then stopped, flagged with when and why (``diverged_t``, ``diverged_reason``),
+and its metrics are +inf; the others are untouched.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -25,12 +28,21 @@ import pandas as pd
 
 from tunebench import metrics
 from tunebench.controllers import GainError, control, get_controller
-from tunebench.integrators import RK4, Tableau, rk_step
-from tunebench.plant import PLANT_DTYPE
-from tunebench.scenario import Scenario, load_scenario
-from tunebench.signals import disturbance, disturbance_table, gaussian, reference
+from tunebench.actuator import largest_stable_bandwidth
+from tunebench.integrators import RK4, TABLEAUS, Tableau, rk_step
+from tunebench.plant import PLANT_DTYPE, PlantParams
+from tunebench.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
+from tunebench.sensors import N_SLOTS, measure
+from tunebench.signals import disturbance, disturbance_table, reference
 
-__all__ = ["TRACE_COLUMNS", "Member", "Result", "simulate", "simulate_batch"]
+__all__ = [
+    "DIVERGENCE_REASONS",
+    "TRACE_COLUMNS",
+    "Member",
+    "Result",
+    "simulate",
+    "simulate_batch",
+]
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t",
@@ -41,24 +53,54 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "f",
     "p1",
     "p2",
+    "u_demand",
+    "u_applied",
+    "x_v",
+    "v_measured",
     "theta_hat_1",
     "theta_hat_2",
     "theta_hat_3",
     "theta_hat_4",
 )
-_N_BASE_TRACE = 8
+_N_BASE_TRACE = 12
+STATE_SIZE = 6  # x_p, x_p', p1, p2 (Eq. 1), then the spool x_v, x_v' (actuator.py)
+# Why a member stopped (column "diverged_reason" of the metrics table).
+DIVERGENCE_REASONS = (
+    "",
+    "state not finite",
+    "chamber pressure out of range",
+    "piston left the cylinder",
+)
+_NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
+
+
+@nb.njit(cache=True)
+def _divergence(x, u, lo, hi, x_lo, x_hi):
+    """0 while the member is in the plant's valid region, else the reason's code."""
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return _NOT_FINITE
+    if not math.isfinite(u):
+        return _NOT_FINITE
+    if not (lo <= x[2] <= hi and lo <= x[3] <= hi):
+        return _PRESSURE
+    if not x_lo < x[0] < x_hi:
+        return _STROKE
+    return 0
 
 
 @nb.njit(cache=True)
 def _run_member(
-    cid, g, s, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
+    cid, g, s, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
     a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out,
 ):  # fmt: skip
-    """One closed loop; returns (diverged, number of trace rows written)."""
+    """One closed loop; returns (divergence reason or 0, its step, trace rows written)."""
     x = x0.copy()
     acc = metrics.new_accumulator()
-    noise_std = sensor[0]
-    resolution = sensor[1]
+    u_max = act[0]
+    delay = int(act[3])
+    line = np.zeros(max(delay, 1))  # the delay line: commands computed, not yet applied
+    vel = np.zeros(2)  # the velocity estimator's state (sensors.measure)
     lo = plant.return_pressure - (plant.supply_pressure - plant.return_pressure)
     hi = plant.supply_pressure + (plant.supply_pressure - plant.return_pressure)
     x_lo = -plant.volume_1 / plant.piston_area
@@ -67,15 +109,16 @@ def _run_member(
     for n in range(n_steps):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
-        y1 = x[0]
-        if noise_std > 0.0:
-            y1 += noise_std * gaussian(seed, n)
-        if resolution > 0.0:
-            y1 = resolution * math.floor(y1 / resolution + 0.5)
-        u = control(cid, t, y1, x[1], x[2], x[3], xd0, xd1, xd2, xd3, g, s, model, dt)
-        u = min(max(u, -u_max), u_max)
+        y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
+        demand = control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, model, dt, u_max)
+        u = min(max(demand, -u_max), u_max)
+        if delay == 0:
+            applied = u
+        else:
+            applied = line[n % delay]  # computed at step n - delay (0 before the first)
+            line[n % delay] = u
         e = x[0] - xd0
-        metrics.accumulate(acc, e, u)
+        metrics.accumulate(acc, e, u, demand, u_max, applied)
         if trace_every > 0 and n % trace_every == 0 and rows < trace_out.shape[0]:
             row = trace_out[rows]
             row[0] = t
@@ -86,35 +129,33 @@ def _run_member(
             row[5] = disturbance(t, dist)
             row[6] = x[2]
             row[7] = x[3]
+            row[8] = demand
+            row[9] = applied
+            row[10] = applied if act[1] == 0.0 else x[4]
+            row[11] = y2
             for j in range(traced_state):
                 row[_N_BASE_TRACE + j] = s[j]
             rows += 1
-        rk_step(t, x, u, dt, a, b, c, dist, plant)
-        ok = (
-            lo <= x[2] <= hi
-            and lo <= x[3] <= hi
-            and x_lo < x[0] < x_hi
-            and math.isfinite(x[1])
-            and math.isfinite(u)
-        )
-        if not ok:
+        rk_step(t, x, applied, dt, a, b, c, dist, plant, act)
+        reason = _divergence(x, u, lo, hi, x_lo, x_hi)
+        if reason:
             metrics_out[:] = np.inf
             final_out[:] = x
-            return True, rows
+            return reason, n, rows
     metrics.finalize(acc, dt, metrics_out)
     final_out[:] = x
-    return False, rows
+    return 0, -1, rows
 
 
 @nb.njit(cache=True, parallel=True)
 def _run_batch(
-    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
-    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out, diverged, rows,
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out, reason, step, rows,
 ):  # fmt: skip
     for i in nb.prange(cid.shape[0]):
-        diverged[i], rows[i] = _run_member(
+        reason[i], step[i], rows[i] = _run_member(
             cid[i], gains[i], cstate[i], plant[i], model[i], x0[i], ref[i], dist[i], dt[i],
-            n_steps[i], u_max[i], sensor[i], seed[i], a, b, c, traced_state[i], trace_every,
+            n_steps[i], act[i], sensor[i], seeds[i], a, b, c, traced_state[i], trace_every,
             metrics_out[i], final_out[i], trace_out[i],
         )  # fmt: skip
 
@@ -135,8 +176,8 @@ class Result:
     """What a batch returns; row i of every array belongs to member i."""
 
     members: list[Member]
-    metrics: pd.DataFrame  # identification columns + METRICS + diverged
-    final_state: np.ndarray  # (batch, 4): x_p, x_p', p1, p2 at the end (or at divergence)
+    metrics: pd.DataFrame  # identification, METRICS, diverged, diverged_t, diverged_reason
+    final_state: np.ndarray  # (batch, 6): x_p, x_p', p1, p2, x_v, x_v' at the end/divergence
     trace: np.ndarray | None  # (batch, rows, len(TRACE_COLUMNS)), NaN past each member's rows
     trace_rows: np.ndarray  # (batch,) rows written per member
 
@@ -145,6 +186,33 @@ class Result:
         if self.trace is None:
             raise ValueError("simulated without trace=True")
         return pd.DataFrame(self.trace[i, : self.trace_rows[i]], columns=list(TRACE_COLUMNS))
+
+
+def true_plant_of(member: Member, index: int) -> PlantParams:
+    """The member's true plant: its scenario's ``[plant]`` with the member's overrides, checked
+    like a scenario file's ``[plant]`` table (one-line error naming the member and the key)."""
+    if not member.plant:
+        return member.scenario.plant
+    if not isinstance(member.plant, Mapping):
+        raise ScenarioError(f"plants[{index}]: must be a dict of plant field -> value")
+    return plant_overrides(member.scenario.plant, member.plant, f"plants[{index}]")
+
+
+@functools.lru_cache(maxsize=64)
+def _stable_bandwidth(damping: float, dt: float, tableau: str) -> float:
+    tab = TABLEAUS[tableau]
+    return largest_stable_bandwidth(damping, dt, tab.a, tab.b)
+
+
+def _check_spool(sc: Scenario, tableau: Tableau) -> None:
+    """The scenario's spool must be stable under ``tableau`` (files are checked for RK4)."""
+    limit = _stable_bandwidth(sc.actuator.damping, sc.dt, tableau.name)
+    if sc.actuator.bandwidth > limit:
+        raise ScenarioError(
+            f"{sc.source or sc.name}: key 'actuator.bandwidth' = {sc.actuator.bandwidth:g} Hz"
+            f" is unstable under {tableau.name} at dt = {sc.dt:g} s (largest stable:"
+            f" {limit:.6g} Hz)"
+        )
 
 
 def simulate_batch(
@@ -175,14 +243,14 @@ def simulate_batch(
     traced = np.zeros(batch, dtype=np.int64)
     plant = np.zeros(batch, dtype=PLANT_DTYPE)
     model = np.zeros(batch, dtype=PLANT_DTYPE)
-    x0 = np.zeros((batch, 4))
+    x0 = np.zeros((batch, STATE_SIZE))
     ref = np.zeros((batch, 3))
     dist = np.zeros((batch, n_dist, 5))
     dt = np.zeros(batch)
     n_steps = np.zeros(batch, dtype=np.int64)
-    u_max = np.zeros(batch)
-    sensor = np.zeros((batch, 2))
-    seed = np.zeros(batch, dtype=np.uint64)
+    act = np.zeros((batch, 4))
+    sensor = np.zeros((batch, N_SLOTS))
+    seeds = np.zeros((batch, 3), dtype=np.uint64)
     for i, (m, (ctrl, values)) in enumerate(zip(members, resolved, strict=True)):
         sc = m.scenario
         vec = ctrl.pack(values)
@@ -190,17 +258,19 @@ def simulate_batch(
         st = ctrl.initial_state(values)
         cstate[i, : st.size] = st
         traced[i] = ctrl.traced_state
-        true_plant = sc.plant.replace(**m.plant) if m.plant else sc.plant
+        true_plant = true_plant_of(m, i)
         plant[i] = true_plant.to_record()
         model[i] = sc.model.to_record()
-        x0[i] = sc.initial_state()
+        x0[i] = sc.initial_state(true_plant)
         ref[i] = sc.reference.as_array()
         dist[i] = disturbance_table(sc.disturbances, n_dist)
         dt[i] = sc.dt
         n_steps[i] = sc.n_steps
-        u_max[i] = sc.u_max
-        sensor[i] = (sc.sensor.noise_std, sc.sensor.resolution)
-        seed[i] = sc.sensor.seed
+        if not sc.actuator.instant:
+            _check_spool(sc, tableau)
+        act[i] = sc.actuator.as_array()
+        sensor[i] = sc.sensor.as_array(sc.dt)
+        seeds[i] = sc.sensor.stream_seeds()
 
     if trace:
         if trace_every < 1:
@@ -210,13 +280,14 @@ def simulate_batch(
     else:
         trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
     metrics_out = np.zeros((batch, len(metrics.METRICS)))
-    final_out = np.zeros((batch, 4))
-    diverged = np.zeros(batch, dtype=np.bool_)
+    final_out = np.zeros((batch, STATE_SIZE))
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.zeros(batch, dtype=np.int64)
     rows = np.zeros(batch, dtype=np.int64)
     _run_batch(
-        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
+        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
         tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
-        metrics_out, final_out, trace_out, diverged, rows,
+        metrics_out, final_out, trace_out, reason, step, rows,
     )  # fmt: skip
 
     table = pd.DataFrame(
@@ -227,7 +298,10 @@ def simulate_batch(
         }
     )
     table = pd.concat([table, pd.DataFrame(metrics_out, columns=list(metrics.METRICS))], axis=1)
-    table["diverged"] = diverged
+    table["diverged"] = reason > 0
+    # when (s, the control instant after which the state left the valid region) and why
+    table["diverged_t"] = np.where(reason > 0, (step + 1) * dt, np.nan)
+    table["diverged_reason"] = [DIVERGENCE_REASONS[r] for r in reason]
     return Result(
         members=list(members),
         metrics=table,

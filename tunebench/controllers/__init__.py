@@ -48,12 +48,12 @@ def get_controller(name: str) -> type[Controller]:
 
 
 @nb.njit(cache=True)
-def control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+def control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """Dispatch on the controller id; every branch has the signature of base.py."""
     if cid == abca.ID:
-        return abca.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt)
+        return abca.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
     if cid == bsmca.ID:
-        return bsmca.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt)
+        return bsmca.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
     if cid == pid.ID:
-        return pid.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt)
-    return openloop.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt)
+        return pid.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
+    return openloop.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)

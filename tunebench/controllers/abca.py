@@ -30,6 +30,13 @@ Choices where the paper is silent or inconsistent:
   give. The difference sees the true x2', disturbance included (the first sample is analytic).
 - The adaptation (Eq. 24) is integrated by forward Euler at the control rate and clipped to
   [theta_min, theta_max] (projection).
+- Default bounds follow the controller's model: the paper's spread around its nominal theta
+  (theta_min = [60, -20, -30, 4e-12], theta_max = [100, 20, 30, 1e-11] around
+  [80, 10, 0, 9e-12]) scaled by the model's B, A_f, C_t over the paper's (d_n keeps its
+  absolute band of +-30 N), and clipped at the physical sign limits B, A_f, C_t >= 0. For the
+  paper's plant that is [60, 0, -30, 4e-12] .. [100, 20, 30, 1e-11]: only theta_min,2 moves
+  (from -20 to 0), and theta_hat_2 never falls below 2.7 on the paper's scenarios, so their
+  numbers are unchanged (tests/test_rig.py).
 """
 
 from __future__ import annotations
@@ -46,6 +53,12 @@ from tunebench.controllers.base import Controller, Gain, GainError, require_posi
 from tunebench.plant import PlantParams, friction_shape, friction_shape_slope, reduced_model_drift
 
 ID = 0
+# The paper's bounds and the nominal theta they were written around (Table 1: B = 80 N s/m,
+# A_f = 10 N, C_t = 9e-12 m^5/(N s)); d_n's nominal is 0, its band absolute.
+PAPER_THETA_NOMINAL = (80.0, 10.0, 0.0, 9e-12)
+PAPER_THETA_MIN = (60.0, -20.0, -30.0, 4e-12)
+PAPER_THETA_MAX = (100.0, 20.0, 30.0, 1e-11)
+SIGN_LIMITED = (True, True, False, True)  # B, A_f, C_t >= 0; d_n takes either sign
 # Offsets into the packed gain vector (order of ABCA.gains).
 K1, K2, K3, GAMMA, THETA_MIN, THETA_MAX, THETA0, CROSS, DIFF = 0, 1, 2, 3, 7, 11, 15, 19, 20
 PREV_X3D = 4  # controller state: theta_hat (0..3), then x3d of the previous sample
@@ -60,8 +73,8 @@ class ABCA(Controller):
         Gain("k2", 300.0, "N s/m", "velocity error gain, Step 2"),
         Gain("k3", 50.0, "1/s", "force error gain, Eq. (20)"),
         Gain("gamma", (90.0, 10.0, 1.0, 1e-25), "", "adaptation gains Gamma, Eq. (24)"),
-        Gain("theta_min", (60.0, -20.0, -30.0, 4e-12), "", "lower bounds of theta_hat"),
-        Gain("theta_max", (100.0, 20.0, 30.0, 1e-11), "", "upper bounds of theta_hat"),
+        Gain("theta_min", (60.0, 0.0, -30.0, 4e-12), "", "lower bounds; default from the model"),
+        Gain("theta_max", PAPER_THETA_MAX, "", "upper bounds of theta_hat; default the model's"),
         Gain("theta0", (80.0, 10.0, 0.0, 9e-12), "", "theta_hat(0); default the model's"),
         Gain("cross_term", 0.0, "", "1 adds -k1^2 e1 to x3d (cancels Eq. 15's cross term)"),
         Gain("x3d_derivative", 0.0, "", "0: analytic x3d'; 1: backward difference of x3d"),
@@ -72,7 +85,10 @@ class ABCA(Controller):
     @classmethod
     def defaults(cls, model: PlantParams) -> dict[str, Any]:
         values = super().defaults(model)
-        values["theta0"] = (model.viscous_damping, model.coulomb_friction, 0.0, model.leakage)
+        nominal = model_theta(model)
+        values["theta0"] = nominal
+        values["theta_min"] = model_bounds(nominal, PAPER_THETA_MIN)
+        values["theta_max"] = model_bounds(nominal, PAPER_THETA_MAX)
         return values
 
     @classmethod
@@ -83,8 +99,14 @@ class ABCA(Controller):
             raise GainError("gain 'gamma' of abca must be >= 0")
         if np.any(lo > hi):
             raise GainError("gains 'theta_min' must not exceed 'theta_max' (abca)")
-        if np.any(th0 < lo) or np.any(th0 > hi):
-            raise GainError("gain 'theta0' of abca must lie within [theta_min, theta_max]")
+        outside = np.flatnonzero((th0 < lo) | (th0 > hi))
+        if outside.size:
+            j = int(outside[0])
+            raise GainError(
+                f"gains of abca: theta0[{j + 1}] = {th0[j]:.6g} lies outside"
+                f" [theta_min, theta_max] = [{lo[j]:.6g}, {hi[j]:.6g}] (theta0 defaults to the"
+                " [model] values [B, A_f, 0, C_t]; widen the bounds or change theta0)"
+            )
         if values["cross_term"] not in (0.0, 1.0):
             raise GainError("gain 'cross_term' of abca must be 0 or 1")
         if values["x3d_derivative"] not in (0.0, 1.0):
@@ -95,8 +117,25 @@ class ABCA(Controller):
         return np.append(np.asarray(values["theta0"], float), np.nan)  # no x3d yet
 
 
+def model_theta(model: PlantParams) -> tuple[float, float, float, float]:
+    """The nominal theta = [B, A_f, d_n = 0, C_t] of the controller's believed plant."""
+    return (model.viscous_damping, model.coulomb_friction, 0.0, model.leakage)
+
+
+def model_bounds(nominal: tuple[float, ...], paper: tuple[float, ...]) -> tuple[float, ...]:
+    """A paper bound moved to the model: scaled by model / paper nominal, sign limits applied.
+
+    The ratio is exactly 1 for the paper's plant, so its bounds are the paper's to the bit.
+    """
+    out = []
+    for j, (value, bound, ref) in enumerate(zip(nominal, paper, PAPER_THETA_NOMINAL, strict=True)):
+        moved = bound if ref == 0.0 else bound * (value / ref)
+        out.append(max(moved, 0.0) if SIGN_LIMITED[j] else moved)
+    return tuple(out)
+
+
 @nb.njit(cache=True)
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (``s``) in place."""
     k1 = g[K1]
     k2 = g[K2]

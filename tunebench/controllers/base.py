@@ -3,12 +3,14 @@
 A controller is a Python description (this class) plus one compiled function with the common
 signature
 
-    control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt) -> u
+    control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max) -> u_demand
 
 where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its
 derivatives; ``g`` the packed gain vector; ``s`` the controller's state (updated in place, one
 sample later); ``mp`` the controller's *believed* plant (a :data:`~tunebench.plant.PLANT_DTYPE`
-record); ``dt`` the control period. ``u`` is in V and is held over the period.
+record); ``dt`` the control period; ``u_max`` the command limit (V, inf for none), which a
+controller may use against windup. It returns the demand u in V; the simulator clips it to
++-u_max, delays it and holds it over the period (see :mod:`tunebench.actuator`).
 """
 
 from __future__ import annotations

@@ -58,7 +58,7 @@ class BSMCA(Controller):
 
 
 @nb.njit(cache=True)
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     k1 = g[K1]
     k2 = g[K2]
     m = mp.mass

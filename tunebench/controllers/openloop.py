@@ -27,5 +27,5 @@ class OpenLoop(Controller):
 
 
 @nb.njit(cache=True)
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     return g[OFFSET] + g[AMPLITUDE] * math.sin(2.0 * math.pi * g[FREQUENCY] * t)

@@ -1,8 +1,11 @@
 """PID: the paper's baseline, u = kp e + ki int(e) dt + kd e' on e = x_d - x_p.
 
-The derivative uses the measured velocity (e' = x_d' - x_p'), not a differenced position, so
-it needs no filter; the integral is a forward-Euler sum at the control rate, with no
-anti-windup (the paper's scenarios do not saturate the valve).
+The derivative uses the measured velocity (e' = x_d' - x_p'; on a rig with
+``velocity = "difference"`` that is the filtered difference of the measured position); the
+integral is a forward-Euler sum at the control rate. ``anti_windup``: 0 (the paper's, whose
+scenarios do not saturate the valve) integrates always; 1 is conditional integration
+(clamping): while the demand is at or beyond the command limit and the error would drive it
+further out, the integral is held.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numba as nb
 from tunebench.controllers.base import Controller, Gain, GainError
 
 ID = 2
-KP, KI, KD = range(3)
+KP, KI, KD, ANTI_WINDUP = range(4)
 
 
 class PID(Controller):
@@ -26,6 +29,7 @@ class PID(Controller):
         Gain("kp", 20.0, "V/m", "proportional gain"),
         Gain("ki", 5.0, "V/(m s)", "integral gain"),
         Gain("kd", 3.0, "V s/m", "derivative gain"),
+        Gain("anti_windup", 0.0, "", "0: none (paper); 1: hold the integral at the limit"),
     )
     state_size = 1  # the integral of e, m s
 
@@ -34,11 +38,14 @@ class PID(Controller):
         for name in ("kp", "ki", "kd"):
             if values[name] < 0.0:
                 raise GainError(f"gain {name!r} of pid must be >= 0, got {values[name]!r}")
+        if values["anti_windup"] not in (0.0, 1.0):
+            raise GainError("gain 'anti_windup' of pid must be 0 or 1")
 
 
 @nb.njit(cache=True)
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt):
+def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     e = xd0 - y1
     u = g[KP] * e + g[KI] * s[0] + g[KD] * (xd1 - y2)
-    s[0] += dt * e
+    if not (g[ANTI_WINDUP] == 1.0 and abs(u) >= u_max and u * e > 0.0):
+        s[0] += dt * e
     return u

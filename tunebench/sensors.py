@@ -1,0 +1,135 @@
+"""What the controllers measure: position, velocity and chamber pressures through real sensors.
+
+All controllers get the same measurements, taken once per control period t_k = k dt:
+
+- position y1 = Q(x_p + n_x), n_x Gaussian with std ``noise_std``, Q the quantiser of step
+  ``resolution`` (round to nearest; 0 = none);
+- velocity y2 = x_p' (``velocity = "ideal"``, the paper) or ``"difference"``: the backward
+  difference of the measured position through a first-order low-pass,
+
+      v_k = (y1_k - y1_{k-1}) / dt,   y2_k = y2_{k-1} + alpha (v_k - y2_{k-1}),
+      alpha = 1 - exp(-2 pi f_c dt)   (the pole of 1 / (1 + s / (2 pi f_c)), matched),
+
+  i.e. H(z) = (1 - z^-1) / dt * alpha / (1 - (1 - alpha) z^-1), started at y2 = 0 with
+  y1_{-1} = y1_0 (a rig starts at rest);
+- pressures y3, y4 = Q(p_i + n_i), each channel with its own noise stream.
+
+The noise is counter-based (:func:`tunebench.signals.gaussian`): sample k of stream s is a pure
+function of (s, k), so a run draws the same noise wherever it sits in a batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numba as nb
+import numpy as np
+
+from tunebench.signals import gaussian, stream_seed
+
+__all__ = ["VELOCITY_MODES", "Sensor", "quantise", "velocity_filter_alpha"]
+
+VELOCITY_MODES = ("ideal", "difference")
+IDEAL, DIFFERENCE = range(len(VELOCITY_MODES))
+# Noise streams per channel: position keeps the sensor seed itself (as before pressures
+# were measured), the pressures get their own.
+POSITION, PRESSURE_1, PRESSURE_2 = range(3)
+# Slots of the compiled sensor row.
+(
+    NOISE_STD,
+    RESOLUTION,
+    VELOCITY,
+    ALPHA,
+    P_NOISE_STD,
+    P_RESOLUTION,
+) = range(6)
+N_SLOTS = 6
+
+
+@dataclasses.dataclass(frozen=True)
+class Sensor:
+    """Position noise std (m) and resolution (m), velocity estimate, pressure noise (Pa).
+
+    0 means ideal; the defaults are the paper's ideal measurements of the full state.
+    """
+
+    noise_std: float = 0.0
+    resolution: float = 0.0
+    seed: int = 0
+    velocity: str = "ideal"
+    velocity_cutoff: float = math.inf  # Hz, the low-pass of the "difference" estimate
+    pressure_noise_std: float = 0.0
+    pressure_resolution: float = 0.0
+
+    def __post_init__(self) -> None:
+        for key in ("noise_std", "resolution", "pressure_noise_std", "pressure_resolution"):
+            value = getattr(self, key)
+            if not (value >= 0.0 and math.isfinite(value)):
+                raise ValueError(f"{key} must be >= 0 and finite, got {value!r}")
+        if isinstance(self.seed, bool) or not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed must be an integer in [0, 2^63), got {self.seed!r}")
+        if self.velocity not in VELOCITY_MODES:
+            raise ValueError(
+                f"velocity must be one of {', '.join(VELOCITY_MODES)}, got {self.velocity!r}"
+            )
+        if not self.velocity_cutoff > 0.0:
+            raise ValueError(f"velocity_cutoff must be > 0 Hz, got {self.velocity_cutoff!r}")
+
+    def as_array(self, dt: float) -> np.ndarray:
+        """The compiled sensor row (slots above) for control period ``dt``."""
+        row = np.zeros(N_SLOTS)
+        row[NOISE_STD] = self.noise_std
+        row[RESOLUTION] = self.resolution
+        row[VELOCITY] = VELOCITY_MODES.index(self.velocity)
+        row[ALPHA] = velocity_filter_alpha(self.velocity_cutoff, dt)
+        row[P_NOISE_STD] = self.pressure_noise_std
+        row[P_RESOLUTION] = self.pressure_resolution
+        return row
+
+    def stream_seeds(self) -> np.ndarray:
+        """One noise stream per channel: position, p1, p2."""
+        return np.array([stream_seed(self.seed, ch) for ch in range(3)], dtype=np.uint64)
+
+
+def velocity_filter_alpha(cutoff: float, dt: float) -> float:
+    """alpha = 1 - exp(-2 pi f_c dt) of the velocity low-pass; 1 (no filter) for f_c = inf."""
+    return 1.0 if math.isinf(cutoff) else -math.expm1(-2.0 * math.pi * cutoff * dt)
+
+
+@nb.njit(cache=True)
+def quantise(y, step):
+    """Round y to the nearest multiple of ``step``; 0 = no quantisation."""
+    if step > 0.0:
+        return step * math.floor(y / step + 0.5)
+    return y
+
+
+@nb.njit(cache=True)
+def measure(n, x, row, seeds, dt, vel):
+    """(y1, y2, y3, y4) at control instant n from the true state ``x``.
+
+    ``vel`` = [previous y1, filtered velocity] is the velocity estimator's state, updated in
+    place (unused for the ideal velocity).
+    """
+    y1 = x[0]
+    if row[NOISE_STD] > 0.0:
+        y1 += row[NOISE_STD] * gaussian(seeds[POSITION], n)
+    y1 = quantise(y1, row[RESOLUTION])
+    if row[VELOCITY] == DIFFERENCE:
+        if n == 0:
+            vel[0] = y1
+        raw = (y1 - vel[0]) / dt
+        vel[1] += row[ALPHA] * (raw - vel[1])
+        vel[0] = y1
+        y2 = vel[1]
+    else:
+        y2 = x[1]
+    y3 = x[2]
+    y4 = x[3]
+    if row[P_NOISE_STD] > 0.0:
+        y3 += row[P_NOISE_STD] * gaussian(seeds[PRESSURE_1], n)
+        y4 += row[P_NOISE_STD] * gaussian(seeds[PRESSURE_2], n)
+    y3 = quantise(y3, row[P_RESOLUTION])
+    y4 = quantise(y4, row[P_RESOLUTION])
+    return y1, y2, y3, y4
