@@ -165,6 +165,8 @@ def test_records_are_json_ready():
     )
     table["max"] = math.inf
     table["diverged"] = np.bool_(True)
+    table["diverged_t"] = 0.5
+    table["diverged_reason"] = "chamber pressure out of range"
     (row,) = bench.records(table)
     assert list(row) == list(bench.ROW_KEYS)
     assert row["max"] is None and row["diverged"] is True

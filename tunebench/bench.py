@@ -82,7 +82,15 @@ FORMATS = ("table", "csv", "markdown", "json")
 TRACE_EVERY = 10  # trace every 10 steps: 2 ms at the paper's dt, enough for the figures
 
 # One bench row: identification, the metrics, the diverged flag (also the JSON keys).
-ROW_KEYS: tuple[str, ...] = ("scenario", "controller", "gains", *METRICS, "diverged")
+ROW_KEYS: tuple[str, ...] = (
+    "scenario",
+    "controller",
+    "gains",
+    *METRICS,
+    "diverged",
+    "diverged_t",
+    "diverged_reason",
+)
 # Table 2's layout (Max .. Peak to peak), then what the paper leaves out. Our "Rms" is the
 # root mean square; the paper's "Rms" column holds the standard deviation, our "Std".
 TABLE_LAYOUT: tuple[tuple[str, str], ...] = (
@@ -309,6 +317,10 @@ def _ratio(value: float, best: float) -> str:
 def _cell(value: Any) -> str:
     if isinstance(value, (bool, np.bool_)):
         return "yes" if value else "no"
+    if isinstance(value, str):
+        return value or "-"
+    if isinstance(value, (float, np.floating)) and math.isnan(value):
+        return "-"
     return f"{value:.3e}"
 
 
@@ -551,9 +563,10 @@ def simulate_one(
         console.file.write(json.dumps(row, indent=2, allow_nan=False) + "\n")
     else:
         table = Table(title=f"{sc.name}: {name} ({gs.label})", box=box.SIMPLE_HEAD)
+        table.add_column("metric")
+        table.add_column("value", justify="right", no_wrap=True)
         for key in ROW_KEYS[3:]:
-            table.add_column(key, justify="right", no_wrap=True)
-        table.add_row(*(_cell(result.metrics.loc[0, key]) for key in ROW_KEYS[3:]))
+            table.add_row(key, _cell(result.metrics.loc[0, key]))
         console.print(table)
         console.print(_UNITS_NOTE)
         for path in paths:

@@ -35,7 +35,14 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["EFFORT_METRICS", "METRICS", "TABLE2_COLUMNS", "accumulate", "finalize", "new_accumulator"]
+__all__ = [
+    "EFFORT_METRICS",
+    "METRICS",
+    "TABLE2_COLUMNS",
+    "accumulate",
+    "finalize",
+    "new_accumulator",
+]
 
 METRICS: tuple[str, ...] = (
     "max",

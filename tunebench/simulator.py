@@ -66,7 +66,7 @@ _N_BASE_TRACE = 12
 STATE_SIZE = 6  # x_p, x_p', p1, p2 (Eq. 1), then the spool x_v, x_v' (actuator.py)
 # Why a member stopped (column "diverged_reason" of the metrics table).
 DIVERGENCE_REASONS = (
-    "",
+    "-",
     "state not finite",
     "chamber pressure out of range",
     "piston left the cylinder",

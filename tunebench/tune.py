@@ -125,7 +125,7 @@ def _around(value: float) -> FloatDistribution:
 def _scalar_space(name: str, model: PlantParams) -> SearchSpace:
     """Every gain a positive scalar searched around its paper value (BSMCA, PID)."""
     paper = get_controller(name).defaults(model)
-    names = [g.name for g in get_controller(name).gains]
+    names = [g.name for g in get_controller(name).gains if not g.switch]
     return SearchSpace(
         controller=name,
         distributions={n: _around(float(paper[n])) for n in names},

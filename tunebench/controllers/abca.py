@@ -76,8 +76,20 @@ class ABCA(Controller):
         Gain("theta_min", (60.0, 0.0, -30.0, 4e-12), "", "lower bounds; default from the model"),
         Gain("theta_max", PAPER_THETA_MAX, "", "upper bounds of theta_hat; default the model's"),
         Gain("theta0", (80.0, 10.0, 0.0, 9e-12), "", "theta_hat(0); default the model's"),
-        Gain("cross_term", 0.0, "", "1 adds -k1^2 e1 to x3d (cancels Eq. 15's cross term)"),
-        Gain("x3d_derivative", 0.0, "", "0: analytic x3d'; 1: backward difference of x3d"),
+        Gain(
+            "cross_term",
+            0.0,
+            "",
+            "1 adds -k1^2 e1 to x3d (cancels Eq. 15's cross term)",
+            switch=True,
+        ),
+        Gain(
+            "x3d_derivative",
+            0.0,
+            "",
+            "0: analytic x3d'; 1: backward difference of x3d",
+            switch=True,
+        ),
     )
     state_size = 5
     traced_state = 4

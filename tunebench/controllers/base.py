@@ -36,6 +36,7 @@ class Gain:
     default: float | tuple[float, ...]
     unit: str
     doc: str
+    switch: bool = False  # 0/1 design choice, not a tunable number (the tuner leaves it)
 
     @property
     def size(self) -> int:

@@ -29,7 +29,13 @@ class PID(Controller):
         Gain("kp", 20.0, "V/m", "proportional gain"),
         Gain("ki", 5.0, "V/(m s)", "integral gain"),
         Gain("kd", 3.0, "V s/m", "derivative gain"),
-        Gain("anti_windup", 0.0, "", "0: none (paper); 1: hold the integral at the limit"),
+        Gain(
+            "anti_windup",
+            0.0,
+            "",
+            "0: none (paper); 1: hold the integral at the limit",
+            switch=True,
+        ),
     )
     state_size = 1  # the integral of e, m s
 
