@@ -77,10 +77,27 @@ def test_space_holds_the_paper_gains_exactly(name):
 def test_space_spans_two_decades_either_side(name):
     space = search_space(name)
     paper = space.encode(tb.get_controller(name).defaults(tb.PlantParams()))
+    # ABCA's lower bounds on B, A_f and C_t stop at 0 (their sign): the gap at the nominal
+    nominal = dict(zip(("1", "2", "4"), (80.0, 10.0, 9e-12), strict=True))
     for key, dist in space.distributions.items():
         assert dist.log, key
         assert dist.low == pytest.approx(paper[key] / 100, rel=1e-12), key
-        assert dist.high == pytest.approx(paper[key] * 100, rel=1e-12), key
+        if key.startswith("theta_min_gap_") and key[-1] in nominal:
+            assert dist.high == min(paper[key] * 100, nominal[key[-1]]), key
+        else:
+            assert dist.high == pytest.approx(paper[key] * 100, rel=1e-12), key
+
+
+def test_abca_space_keeps_the_physical_signs_and_follows_the_model():
+    """theta_min of B, A_f, C_t >= 0 over the whole space; a model with B = 120 moves it."""
+    for model in (tb.PlantParams(), tb.PlantParams(viscous_damping=120.0)):
+        space = search_space("abca", model)
+        corner = {k: d.high for k, d in space.distributions.items()}
+        lo = space.decode(corner)["theta_min"]
+        assert lo[0] == 0.0 and lo[1] == 0.0 and lo[3] == 0.0 and lo[2] < 0.0
+        tb.get_controller("abca").resolve(space.decode(corner), model)  # a valid gain set
+    paper = space.encode(tb.get_controller("abca").defaults(model))
+    assert space.decode(paper)["theta_min"][0] == 90.0  # 60 * 120 / 80
 
 
 @pytest.mark.parametrize("name", sorted(SPACES))
@@ -147,16 +164,18 @@ def test_diverged_and_over_limit_trials_are_recorded(short_files):
         assert diverged.state == TrialState.FAIL
         assert diverged.user_attrs["fail_reason"] == "diverged on short-sine, short-step"
         assert diverged.user_attrs["scores"] == {"short-sine": None, "short-step": None}
-        assert over.user_attrs["u_max_abs"] > 3.0
+        assert over.user_attrs["u_demand_max_abs"] > 3.0
         if infeasible_fails:
             assert over.state == TrialState.FAIL
-            assert over.user_attrs["fail_reason"].startswith("needs |u| up to")
+            assert over.user_attrs["fail_reason"].startswith("asks for |u| up to")
             assert over.constraints == {}
         else:
             assert over.state == TrialState.COMPLETE
-            assert over.constraints["u_max_abs_over_limit"] == pytest.approx(
-                over.user_attrs["u_max_abs"] - 3.0
+            assert over.constraints["u_demand_over_limit"] == pytest.approx(
+                over.user_attrs["u_demand_max_abs"] - 3.0
             )
+            # no command limit in these scenarios, so no saturation: that constraint is met
+            assert over.constraints["sat_fraction_over_limit"] == -0.01
 
 
 def test_default_study_names():
@@ -232,7 +251,7 @@ def test_a_small_real_tuning_beats_the_paper_gains(short_files, tmp_path):
     gs = read_gains_file(tmp_path / "real.toml", "abca")
     again = _objective(short_files).evaluate([gs.gains])[0]
     assert again.value == result.best_value
-    assert again.u_max_abs <= 10.0
+    assert again.u_demand_max_abs <= 10.0 and again.sat_fraction <= 0.01
     prov = gs.provenance
     assert prov["trial"] == result.best_number and prov["objective"] == result.best_value
     assert prov["seed"] == 0 and prov["scenarios"] == ["short-sine", "short-step"]
@@ -360,9 +379,11 @@ def _study_state(url: str, name: str):
         (["abca"], "tunes 'pid', not 'abca'"),
         (
             ["pid", "--metric", "iae"],
-            "optimises rms (mean) over short-sine with |u| <= 10.0 V, not iae (mean)",
+            "optimises rms (mean) over short-sine with |u| <= 10.0 V, sat_fraction <= 0.01,"
+            " not iae (mean)",
         ),
-        (["pid", "--u-limit", "5"], "not rms (mean) over short-sine with |u| <= 5.0 V;"),
+        (["pid", "--u-limit", "5"], "not rms (mean) over short-sine with |u| <= 5.0 V,"),
+        (["pid", "--max-sat-fraction", "0.5"], "sat_fraction <= 0.5; use another"),
     ],
 )
 def test_an_existing_study_for_something_else_is_refused_untouched(

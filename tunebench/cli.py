@@ -19,7 +19,13 @@ from tunebench import bench
 from tunebench import report as reproduction
 from tunebench.check import check_gains, render_check
 from tunebench.errors import TunebenchError
-from tunebench.tune import DEFAULT_STORAGE, DEFAULT_U_LIMIT, TuneInterrupted, tune_controller
+from tunebench.tune import (
+    DEFAULT_MAX_SAT_FRACTION,
+    DEFAULT_STORAGE,
+    DEFAULT_U_LIMIT,
+    TuneInterrupted,
+    tune_controller,
+)
 
 app = typer.Typer(
     name="tunebench",
@@ -162,6 +168,10 @@ def tune(
         float,
         typer.Option(help="Largest valve input (V) the gains may ask for; 'inf' for none."),
     ] = DEFAULT_U_LIMIT,
+    max_sat_fraction: Annotated[
+        float,
+        typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
+    ] = DEFAULT_MAX_SAT_FRACTION,
     sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
     batch: Annotated[int, typer.Option(help="Trials asked and simulated together.")] = 64,
     trials: Annotated[
@@ -194,6 +204,7 @@ def tune(
                 metric=metric,
                 aggregate=aggregate,
                 u_limit=u_limit,
+                max_sat_fraction=max_sat_fraction,
                 sampler=sampler,
                 batch=batch,
                 trials=trials,

@@ -55,6 +55,7 @@ from tunebench.simulator import Member, simulate_batch
 __all__ = [
     "AGGREGATES",
     "DEFAULT_STORAGE",
+    "DEFAULT_MAX_SAT_FRACTION",
     "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
     "SAMPLERS",
@@ -75,6 +76,11 @@ AGGREGATES: tuple[str, ...] = ("mean", "max")
 SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random")
 DEFAULT_STORAGE = "sqlite:///results/studies.db"
 DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
+# At most 1 % of the control steps with the demand at the command limit: a loop that tracks
+# within its actuator saturates only in short transients (the paper's gains on the rig: 0 %
+# to 0.001 %), while the bang-bang gains a search finds without the bound sit at the limit in
+# 60-100 % of the steps (measured on rig-table2; README "A realistic rig").
+DEFAULT_MAX_SAT_FRACTION = 0.01
 DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
 _ATTR = "tunebench"  # study user attribute that records what the study optimises
 
@@ -148,23 +154,35 @@ def _abca_space(model: PlantParams) -> SearchSpace:
     """k1, k2, k3, Gamma (4) and the projection bounds as gaps around the nominal theta.
 
     theta = [B, A_f, d_n, C_t] (abca.py); the nominal theta_n is the model's
-    [B, A_f, 0, C_t]. The gap ranges are centred on the paper's gaps at the default plant
-    (theta_min = [60, -20, -30, 4e-12], theta_max = [100, 20, 30, 1e-11] around
-    [80, 10, 0, 9e-12]), so theta3, whose nominal is 0, gets 0.3 .. 3000 N either side.
+    [B, A_f, 0, C_t]. Each gap range spans two decades either side of the default gap for this
+    model (the paper's bounds moved to the model, abca.model_bounds: for the paper's plant
+    theta_min = [60, 0, -30, 4e-12], theta_max = [100, 20, 30, 1e-11] around
+    [80, 10, 0, 9e-12]), so theta3, whose nominal is 0, gets 0.3 .. 3000 N either side. The
+    lower gaps of B, A_f and C_t stop at the nominal itself: theta_min >= 0, their physical
+    sign. A gap whose default is 0 (a model without friction, say) is not searched.
     """
+    from tunebench.controllers.abca import SIGN_LIMITED
+
     ctrl = get_controller("abca")
-    base = ctrl.defaults(PlantParams())
-    nominal = tuple(float(v) for v in ctrl.defaults(model)["theta0"])
-    base_nominal = np.asarray(base["theta0"])
-    gap_min = base_nominal - np.asarray(base["theta_min"])
-    gap_max = np.asarray(base["theta_max"]) - base_nominal
+    base = ctrl.defaults(model)
+    nominal = tuple(float(v) for v in base["theta0"])
+    gap_min = np.asarray(nominal) - np.asarray(base["theta_min"])
+    gap_max = np.asarray(base["theta_max"]) - np.asarray(nominal)
     dists = {n: _around(float(base[n])) for n in ("k1", "k2", "k3")}
     for j in range(4):
         dists[f"gamma_{j + 1}"] = _around(float(base["gamma"][j]))
     for j in range(4):
-        dists[f"theta_min_gap_{j + 1}"] = _around(float(gap_min[j]))
+        if gap_min[j] > 0.0:
+            low = _around(float(gap_min[j]))
+            high = min(low.high, nominal[j]) if SIGN_LIMITED[j] else low.high
+            dists[f"theta_min_gap_{j + 1}"] = FloatDistribution(low.low, high, log=True)
     for j in range(4):
-        dists[f"theta_max_gap_{j + 1}"] = _around(float(gap_max[j]))
+        if gap_max[j] > 0.0:
+            dists[f"theta_max_gap_{j + 1}"] = _around(float(gap_max[j]))
+
+    def bound(params: Mapping[str, float], key: str, j: int, sign: float) -> float:
+        name = f"{key}_gap_{j + 1}"
+        return nominal[j] + sign * params[name] if name in params else float(base[key][j])
 
     def decode(params: Mapping[str, float]) -> dict[str, Any]:
         return {
@@ -172,8 +190,8 @@ def _abca_space(model: PlantParams) -> SearchSpace:
             "k2": float(params["k2"]),
             "k3": float(params["k3"]),
             "gamma": [float(params[f"gamma_{j + 1}"]) for j in range(4)],
-            "theta_min": [nominal[j] - params[f"theta_min_gap_{j + 1}"] for j in range(4)],
-            "theta_max": [nominal[j] + params[f"theta_max_gap_{j + 1}"] for j in range(4)],
+            "theta_min": [bound(params, "theta_min", j, -1.0) for j in range(4)],
+            "theta_max": [bound(params, "theta_max", j, +1.0) for j in range(4)],
         }
 
     def encode(gains: Mapping[str, Any]) -> dict[str, float]:
@@ -182,7 +200,7 @@ def _abca_space(model: PlantParams) -> SearchSpace:
             params[f"gamma_{j + 1}"] = float(gains["gamma"][j])
             params[f"theta_min_gap_{j + 1}"] = nominal[j] - float(gains["theta_min"][j])
             params[f"theta_max_gap_{j + 1}"] = float(gains["theta_max"][j]) - nominal[j]
-        return params
+        return {k: v for k, v in params.items() if k in dists}
 
     return SearchSpace("abca", dists, decode, encode, anchor={"theta_nominal": list(nominal)})
 
@@ -208,17 +226,43 @@ def search_space(controller: str, model: PlantParams | None = None) -> SearchSpa
 
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
-    """One gain set over the objective's scenarios; ``value`` is None for a failed trial."""
+    """One gain set over the objective's scenarios; ``value`` is None for a failed trial.
+
+    ``constraints`` (name -> excess over the limit; > 0 makes the trial infeasible):
+    ``u_demand_over_limit`` (V) and ``sat_fraction_over_limit``.
+    """
 
     value: float | None
     scores: tuple[float, ...]  # the metric per scenario, inf where the loop diverged
-    u_max_abs: float  # V, the largest valve input over all scenarios
+    u_demand_max_abs: float  # V, the largest valve input asked for on any scenario
+    sat_fraction: float  # the largest fraction of steps at the command limit on any scenario
     reason: str = ""  # why it failed
-    excess: float = 0.0  # V, u_max_abs - u_limit; > 0 makes the trial infeasible
+    constraints: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def feasible(self) -> bool:
-        return self.value is not None and not self.excess > 0.0
+        return self.value is not None and not any(v > 0.0 for v in self.constraints.values())
+
+    def violations(self, objective: Objective) -> str:
+        """Which effort limits the gains break, for a trial's fail_reason and for check."""
+        return effort_violations(
+            self.u_demand_max_abs, self.sat_fraction, objective.u_limit, objective.max_sat_fraction
+        )
+
+
+def effort_violations(
+    u_demand: float, sat_fraction: float, u_limit: float, max_sat_fraction: float
+) -> str:
+    """'' when within both effort limits, else what is over which limit."""
+    parts = []
+    if not u_demand <= u_limit:
+        parts.append(f"asks for |u| up to {u_demand:.4g} V > u_limit {u_limit:.4g} V")
+    if not sat_fraction <= max_sat_fraction:
+        parts.append(
+            f"at the command limit in {100 * sat_fraction:.3g} % of the steps"
+            f" > max_sat_fraction {100 * max_sat_fraction:.3g} %"
+        )
+    return "; ".join(parts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,6 +280,7 @@ class Objective:
     metric: str = "rms"
     aggregate: str = "mean"
     u_limit: float = DEFAULT_U_LIMIT
+    max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controller", get_controller(self.controller).name)
@@ -249,6 +294,8 @@ class Objective:
             )
         if not self.u_limit > 0.0:
             raise TuneError(f"--u-limit must be > 0 V, got {self.u_limit!r}")
+        if not 0.0 <= self.max_sat_fraction <= 1.0:
+            raise TuneError(f"--max-sat-fraction must be in [0, 1], got {self.max_sat_fraction!r}")
         if not self.scenarios:
             raise TuneError("no scenarios to tune on")
         names = [sc.name for sc in self.scenarios]
@@ -270,6 +317,8 @@ class Objective:
             "scenarios": list(self.scenario_names),
             "scenario_digest": digest.hexdigest()[:16],
             "u_limit": self.u_limit if math.isfinite(self.u_limit) else "inf",
+            "u_limit_on": "demand",  # judged before the command limit (since the rig issue)
+            "max_sat_fraction": self.max_sat_fraction,
         }
 
     def combine(self, scores: Sequence[float]) -> float:
@@ -286,21 +335,29 @@ class Objective:
                 for sc in self.scenarios:
                     ctrl.resolve(gains, sc.model)
             except TunebenchError as exc:
-                out[i] = Evaluation(None, (math.inf,) * len(self.scenarios), math.inf, str(exc))
+                inf = math.inf
+                out[i] = Evaluation(None, (inf,) * len(self.scenarios), inf, inf, str(exc))
                 continue
             valid.append(i)
             members += [Member(sc, ctrl.name, gains, label=f"set{i}") for sc in self.scenarios]
         if members:
             table = simulate_batch(members).metrics
             n = len(self.scenarios)
-            scores = table[self.metric].to_numpy().reshape(len(valid), n)
-            u_max = table["u_max_abs"].to_numpy().reshape(len(valid), n)
-            diverged = table["diverged"].to_numpy().reshape(len(valid), n)
+            columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged")
+            per_set = [table[c].to_numpy().reshape(len(valid), n) for c in columns]
             for row, i in enumerate(valid):
-                out[i] = self._judge(scores[row], u_max[row], diverged[row])
+                out[i] = self.judge(*(a[row] for a in per_set))
         return [ev for ev in out if ev is not None]
 
-    def _judge(self, scores: np.ndarray, u_max: np.ndarray, diverged: np.ndarray) -> Evaluation:
+    def judge(
+        self,
+        scores: np.ndarray,
+        u_demand: np.ndarray,
+        sat_fraction: np.ndarray,
+        diverged: np.ndarray,
+    ) -> Evaluation:
+        """One gain set's metrics per scenario -> its value, or why it failed, and how far it
+        is over the effort limits (the valve demand before clipping, and the saturation)."""
         names = self.scenario_names
         reason = ""
         if diverged.any():
@@ -311,10 +368,13 @@ class Objective:
             bad = [n for n, s in zip(names, scores, strict=True) if not math.isfinite(s)]
             reason = f"{self.metric} not finite on " + ", ".join(bad)
         value = None if reason else self.combine(scores)
-        peak = float(np.max(u_max))
-        return Evaluation(
-            value, tuple(float(s) for s in scores), peak, reason, excess=peak - self.u_limit
-        )
+        peak = float(np.max(u_demand))
+        sat = float(np.max(sat_fraction))
+        constraints = {
+            "u_demand_over_limit": peak - self.u_limit,
+            "sat_fraction_over_limit": sat - self.max_sat_fraction,
+        }
+        return Evaluation(value, tuple(float(s) for s in scores), peak, sat, reason, constraints)
 
 
 # --- storage and studies -----------------------------------------------------------------------
@@ -359,6 +419,8 @@ def default_study_name(controller: str, objective: Objective) -> str:
         if len(part) > 80:
             part = f"{len(names)}-scenarios-{objective.describe()['scenario_digest'][:8]}"
     limit = "" if objective.u_limit == DEFAULT_U_LIMIT else f"-u{objective.u_limit:g}V"
+    if objective.max_sat_fraction != DEFAULT_MAX_SAT_FRACTION:
+        limit += f"-sat{objective.max_sat_fraction:g}"
     return f"{controller}-{objective.metric}-{objective.aggregate}-{part}{limit}"
 
 
@@ -431,6 +493,7 @@ def _objective_text(desc: Mapping[str, Any]) -> str:
     return (
         f"{desc.get('metric')} ({desc.get('aggregate')}) over {scenarios}"
         f" with |u| <= {desc.get('u_limit')} V"
+        + (f", sat_fraction <= {desc['max_sat_fraction']}" if "max_sat_fraction" in desc else "")
     )
 
 
@@ -535,7 +598,7 @@ class TuneResult:
     trials: int  # finished trials in the study at the end
     new_trials: int  # of which this run added
     failed: int  # failed trials in the study
-    infeasible: int  # complete trials over the input limit
+    infeasible: int  # complete trials over the effort limits
     best_number: int
     best_value: float
     best_gains: dict[str, Any]
@@ -593,14 +656,15 @@ def _evaluate_and_tell(
         trial.set_user_attr(
             "scores", dict(zip(objective.scenario_names, _json(ev.scores), strict=True))
         )
-        trial.set_user_attr("u_max_abs", _json([ev.u_max_abs])[0])
+        trial.set_user_attr("u_demand_max_abs", _json([ev.u_demand_max_abs])[0])
+        trial.set_user_attr("sat_fraction", _json([ev.sat_fraction])[0])
         over = ev.value is not None and not ev.feasible
-        if over and not infeasible_fails and math.isfinite(ev.excess):
-            trial.set_constraint("u_max_abs_over_limit", ev.excess)
+        if over and not infeasible_fails:
+            for name, excess in ev.constraints.items():
+                if math.isfinite(excess):
+                    trial.set_constraint(name, excess)
         if ev.value is None or (over and infeasible_fails):
-            reason = ev.reason or (
-                f"needs |u| up to {ev.u_max_abs:.4g} V > u_limit {objective.u_limit:.4g} V"
-            )
+            reason = ev.reason or ev.violations(objective)
             trial.set_user_attr("fail_reason", reason)
             memory.tell(trial, state=TrialState.FAIL)
         else:
@@ -683,6 +747,7 @@ def tune_controller(
     metric: str = "rms",
     aggregate: str = "mean",
     u_limit: float = DEFAULT_U_LIMIT,
+    max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
     sampler: str = "tpe",
     batch: int = 64,
     trials: int = 200,
@@ -716,7 +781,7 @@ def tune_controller(
     if not 0 <= seed < 2**32:
         raise TuneError(f"--seed must be in [0, 2^32), got {seed!r}")
     loaded = tuple(load_scenario(s) for s in (scenarios or PAPER_SCENARIOS))
-    objective = Objective(ctrl.name, loaded, metric, aggregate, u_limit)
+    objective = Objective(ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction)
     model = _common_model(ctrl.name, loaded)
     space = search_space(ctrl.name, model)
     paper_gains = ctrl.defaults(model)
@@ -815,7 +880,8 @@ def _result(
     if not feasible:
         raise TuneError(
             f"no trial of study {name!r} is usable: {len(everything) - len(complete)} failed,"
-            f" {len(complete)} over the input limit (see their fail_reason, u_max_abs)"
+            f" {len(complete)} over the effort limits (see their fail_reason, u_demand_max_abs,"
+            " sat_fraction)"
         )
     best = min(feasible, key=lambda t: t.value)  # the first of equals: the paper's if tied
     paper = next((t for t in everything if t.user_attrs.get("paper")), None)
@@ -860,6 +926,7 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "metric": result.objective.metric,
         "aggregate": result.objective.aggregate,
         "u_limit": result.objective.u_limit,
+        "max_sat_fraction": result.objective.max_sat_fraction,
         "scenarios": list(result.objective.scenario_names),
         "sampler": result.sampler,
         "seed": result.seed,
@@ -908,7 +975,8 @@ def render_result(result: TuneResult, console: Any) -> None:
     t = result.timings
     console.print(
         f"{result.trials} trials in the study ({result.new_trials} new, {result.failed} failed,"
-        f" {result.infeasible} over the {obj.u_limit:g} V input limit);"
+        f" {result.infeasible} over the effort limits |u_demand| <= {obj.u_limit:g} V,"
+        f" sat_fraction <= {obj.max_sat_fraction:g});"
         f" {result.wall:.1f} s: simulation {t['simulation']:.1f} s, sampler {t['sampler']:.1f} s,"
         f" storage {t['storage']:.1f} s"
     )
