@@ -4,10 +4,13 @@
 
 Each gains file (a *candidate*) and each baseline is simulated on each scenario, all in one
 batch; a candidate passes when its metric is strictly below every baseline's on every
-scenario. Baselines: ``paper`` = every paper controller at the paper's gains (so a tuned file
-also meets its own controller's paper gains), or gains files (say, the other controllers'
-tuned gains, for a fair comparison). A diverged loop scores +inf: a diverged candidate fails,
-a diverged baseline is beaten by any finite score.
+scenario, and stays within the effort limits the tuner applies (the valve demand before the
+command limit at most ``u_limit`` V, at most ``max_sat_fraction`` of the steps at the command
+limit): gains that track by hammering the valve fail whatever their error. Baselines:
+``paper`` = every paper controller at the paper's gains (so a tuned file also meets its own
+controller's paper gains), or gains files (say, the other controllers' tuned gains, for a fair
+comparison); the limits do not apply to baselines. A diverged loop scores +inf: a diverged
+candidate fails, a diverged baseline is beaten by any finite score.
 """
 
 from __future__ import annotations
@@ -25,7 +28,12 @@ from tunebench.errors import TunebenchError
 from tunebench.gains import read_gains_file
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.simulator import Member, simulate_batch
-from tunebench.tune import OBJECTIVE_METRICS
+from tunebench.tune import (
+    DEFAULT_MAX_SAT_FRACTION,
+    DEFAULT_U_LIMIT,
+    OBJECTIVE_METRICS,
+    effort_violations,
+)
 
 __all__ = ["CheckError", "CheckReport", "Contender", "check_gains", "render_check"]
 
@@ -54,6 +62,9 @@ class CheckReport:
     baselines: list[Contender]
     table: pd.DataFrame  # index: scenario; columns: contender labels; values: the metric
     failures: list[str]  # one line per failing cell
+    effort: pd.DataFrame | None = None  # u_demand_max_abs and sat_fraction per contender, scenario
+    u_limit: float = DEFAULT_U_LIMIT
+    max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION
 
     @property
     def passed(self) -> bool:
@@ -89,13 +100,20 @@ def check_gains(
     scenarios: Sequence[str | Path | Scenario] | None = None,
     metric: str = "rms",
     against: Sequence[str | Path] | None = None,
+    u_limit: float = DEFAULT_U_LIMIT,
+    max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
 ) -> CheckReport:
     """Re-simulate every gains file and baseline on every scenario and compare on ``metric``.
 
-    ``against``: ``"paper"`` and/or gains files; default ``["paper"]``.
+    ``against``: ``"paper"`` and/or gains files; default ``["paper"]``. ``u_limit`` (V, inf
+    for none) and ``max_sat_fraction`` (1 for any) bound each candidate's effort.
     """
     if metric not in OBJECTIVE_METRICS:
         raise CheckError(f"unknown metric {metric!r} (metrics: {', '.join(OBJECTIVE_METRICS)})")
+    if not u_limit > 0.0:
+        raise CheckError(f"--u-limit must be > 0 V, got {u_limit!r}")
+    if not 0.0 <= max_sat_fraction <= 1.0:
+        raise CheckError(f"--max-sat-fraction must be in [0, 1], got {max_sat_fraction!r}")
     if not gains_files:
         raise CheckError("no gains file to check")
     candidates = [_from_file(str(p)) for p in gains_files]
@@ -115,14 +133,23 @@ def check_gains(
     values = metrics[metric].to_numpy().reshape(len(everyone), len(loaded))
     table = pd.DataFrame(values.T, index=list(names), columns=[c.label for c in everyone])
     table.index.name = "scenario"
+    effort = metrics[["u_demand_max_abs", "sat_fraction"]].copy()
+    effort.insert(0, "scenario", [m.scenario.name for m in members])
+    effort.insert(0, "contender", [m.label for m in members])
 
     failures = []
-    for cand in candidates:
-        for sc in names:
+    for k, cand in enumerate(candidates):
+        for s, sc in enumerate(names):
             mine = table.at[sc, cand.label]
             if not math.isfinite(mine):
                 failures.append(f"{cand.label} diverged on {sc}")
                 continue
+            row = effort.iloc[k * len(names) + s]
+            over = effort_violations(
+                row["u_demand_max_abs"], row["sat_fraction"], u_limit, max_sat_fraction
+            )
+            if over:
+                failures.append(f"{cand.label} on {sc}: {over}")
             for base in baselines:
                 theirs = table.at[sc, base.label]
                 if not mine < theirs:
@@ -130,7 +157,9 @@ def check_gains(
                         f"{cand.label} vs {base.label} on {sc}: {metric} {mine:.4g}"
                         f" is not below {theirs:.4g}"
                     )
-    return CheckReport(metric, names, candidates, baselines, table, failures)
+    return CheckReport(
+        metric, names, candidates, baselines, table, failures, effort, u_limit, max_sat_fraction
+    )
 
 
 def render_check(report: CheckReport, console: Any) -> None:

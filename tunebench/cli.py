@@ -234,10 +234,26 @@ def check(
             " or a gains file; default paper."
         ),
     ] = None,
+    u_limit: Annotated[
+        float,
+        typer.Option(help="Largest valve input (V) a gains file may ask for; 'inf' for none."),
+    ] = DEFAULT_U_LIMIT,
+    max_sat_fraction: Annotated[
+        float,
+        typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
+    ] = DEFAULT_MAX_SAT_FRACTION,
 ) -> None:
-    """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)."""
+    """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
+    within the effort limits."""
     with _fail():
-        report = check_gains(gains_file, scenarios=scenario or None, metric=metric, against=against)
+        report = check_gains(
+            gains_file,
+            scenarios=scenario or None,
+            metric=metric,
+            against=against,
+            u_limit=u_limit,
+            max_sat_fraction=max_sat_fraction,
+        )
     render_check(report, Console())
     if not report.passed:
         raise typer.Exit(1)
