@@ -16,8 +16,18 @@ runner = CliRunner()
 
 # Slow ABCA gains: rms ~2e-2 m on the short scenarios, against ~5e-4 at the paper's.
 BAD_ABCA = {"k1": 5.0, "k2": 3.0, "k3": 0.5}
-# High-gain ABCA gains found by a short tuning run (|u| < 10 V): rms ~6e-6 m.
+# ABCA gains tuned over the paper scenarios (results/gains/abca.toml of the first tuning,
+# rounded): rms ~1e-6 m on the short scenarios, |u| <= 8.6 V.
 GOOD_ABCA = {
+    "k1": 931.29,
+    "k2": 28452.9,
+    "k3": 1192.39,
+    "gamma": [1.6543, 1.1751, 0.038646, 3.7941e-26],
+    "theta_min": [79.785, -20.754, -0.37781, 1.4422e-12],
+    "theta_max": [99.283, 31.270, 1201.87, 9.0251e-12],
+}
+# High-gain ABCA gains a search finds without an input limit: rms ~1e-5 m, but |u| ~1600 V.
+LOUD_ABCA = {
     "k1": 8298.0,
     "k2": 78.3,
     "k3": 2616.0,
@@ -50,6 +60,23 @@ def test_worse_gains_fail_and_the_failing_cells_are_named(short_files, tmp_path)
     assert "FAIL bad.toml vs abca paper on short-step: rms" in out
     assert "FAIL bad.toml vs bsmca paper on short-sine" in out
     assert "check failed" in out
+
+
+def test_gains_over_the_effort_limits_fail_whatever_their_error(short_files, tmp_path):
+    loud = _file(tmp_path, "loud", LOUD_ABCA)
+    result = _check(loud, *_scenarios(short_files))
+    assert result.exit_code == 1
+    assert "FAIL loud.toml on short-sine: asks for |u| up to 1626 V > u_limit 10 V" in result.stdout
+    assert "vs abca paper" not in result.stdout  # its error does beat every baseline
+    assert _check(loud, *_scenarios(short_files), "--u-limit", "2000").exit_code == 0
+    # saturation: a 1 V command limit is hit by the paper gains' demand of ~5 V
+    for sc in short_files:
+        text = Path(sc).read_text() + "[actuator]\nu_max = 1.0\n"
+        Path(sc).with_suffix(".1v.toml").write_text(text.replace('name = "', 'name = "1v-'))
+    sat = [a for s in short_files for a in ("-s", str(Path(s).with_suffix(".1v.toml")))]
+    result = _check(_file(tmp_path, "good", GOOD_ABCA), *sat, "--u-limit", "inf")
+    assert result.exit_code == 1, result.stdout
+    assert "FAIL good.toml on 1v-short-sine: at the command limit in" in result.stdout
 
 
 def test_better_gains_pass(short_files, tmp_path):
