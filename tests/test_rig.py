@@ -202,13 +202,15 @@ def test_velocity_filter_gain_and_phase(freq):
     sensor = Sensor(velocity="difference", velocity_cutoff=cutoff)
     row, seeds = sensor.as_array(dt), sensor.stream_seeds()
     big_w = 2 * math.pi * freq
-    n = np.arange(int(round(2.0 / dt)))
+    n = np.arange(round(2.0 / dt))
     t = n * dt
     vel = np.zeros(2)
-    y2 = np.array(
-        [measure(k, np.array([math.sin(big_w * tk), 0.0, 3e6, 3e6, 0.0, 0.0]), row, seeds, dt, vel)[1]
-         for k, tk in zip(n, t, strict=True)]
-    )  # fmt: skip
+    state = np.array([0.0, 0.0, 3e6, 3e6, 0.0, 0.0])
+    y2 = []
+    for k, tk in zip(n, t, strict=True):
+        state[0] = math.sin(big_w * tk)
+        y2.append(measure(k, state, row, seeds, dt, vel)[1])
+    y2 = np.array(y2)
     late = t >= 1.0
     basis = np.column_stack([np.sin(big_w * t[late]), np.cos(big_w * t[late])])
     (a, b), *_ = np.linalg.lstsq(basis, y2[late], rcond=None)
@@ -317,6 +319,6 @@ def test_check_fails_gains_over_the_input_limit(tmp_path, short_files):
     # the same gains pass once the limit is lifted: the failure was the limit, not the error
     assert tb.check_gains([wild], scenarios=short_files, u_limit=math.inf).passed
     result = CliRunner().invoke(
-        app, ["check", str(wild), *sum((["-s", s] for s in short_files), [])]
+        app, ["check", str(wild), *(a for s in short_files for a in ("-s", s))]
     )
     assert result.exit_code == 1 and "FAIL wild.toml on short-sine: asks for |u|" in result.stdout

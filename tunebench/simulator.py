@@ -3,8 +3,8 @@
 Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
 the measured signals, :mod:`tunebench.sensors`) whose demand is clipped, delayed and held over
 the step (:mod:`tunebench.actuator`), driving the valve spool and the plant of Eq. (1),
-integrated together with an explicit Runge-Kutta step. Members are independent and run in parallel over the cores; a single
-run is a batch of one through the same compiled code, so member i of a batch reproduces the
+integrated together with an explicit Runge-Kutta step. Members are independent and run in
+parallel over the cores; a single run is a batch of one through the same compiled code, so member i of a batch reproduces the
 single run of member i bit for bit. Metrics are accumulated on the fly (memory O(batch)); a
 decimated trace can be asked for.
 
@@ -27,8 +27,8 @@ import numpy as np
 import pandas as pd
 
 from tunebench import metrics
-from tunebench.controllers import GainError, control, get_controller
 from tunebench.actuator import largest_stable_bandwidth
+from tunebench.controllers import GainError, control, get_controller
 from tunebench.integrators import RK4, TABLEAUS, Tableau, rk_step
 from tunebench.plant import PLANT_DTYPE, PlantParams
 from tunebench.scenario import Scenario, ScenarioError, load_scenario, plant_overrides

@@ -54,8 +54,8 @@ from tunebench.simulator import Member, simulate_batch
 
 __all__ = [
     "AGGREGATES",
-    "DEFAULT_STORAGE",
     "DEFAULT_MAX_SAT_FRACTION",
+    "DEFAULT_STORAGE",
     "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
     "SAMPLERS",
