@@ -77,9 +77,9 @@ SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random")
 DEFAULT_STORAGE = "sqlite:///results/studies.db"
 DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
 # At most 1 % of the control steps with the demand at the command limit: a loop that tracks
-# within its actuator saturates only in short transients (the paper's gains on the rig: 0 %
-# to 0.001 %), while the bang-bang gains a search finds without the bound sit at the limit in
-# 60-100 % of the steps (measured on rig-table2; README "A realistic rig").
+# within its actuator saturates only in short transients (the paper's ABCA on rig-table2:
+# 0.0008 %), while the best ABCA a search finds with neither effort bound sits at the limit in
+# 53 % of the steps (README "A realistic rig").
 DEFAULT_MAX_SAT_FRACTION = 0.01
 DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
 _ATTR = "tunebench"  # study user attribute that records what the study optimises
