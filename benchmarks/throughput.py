@@ -4,9 +4,11 @@
     python benchmarks/throughput.py --quick    # smaller batches, for a smoke test
 
 Prints one table: time per 25 s closed loop (125,000 steps at dt = 0.2 ms) at batch 1 and at
-large batches, the same PID loop under scipy's solve_ivp (LSODA, rtol 1e-8), the compile cost
-(cold cache vs. warm cache, each in a fresh process) and the peak resident memory of a batch
-of 4096 closed loops. Nothing here is asserted; the figures go to the README.
+large batches, on paper-table2 and on rig-table2 (the valve spool, delay and sensor chain on),
+with the rig's cost relative to the paper's; the same PID loop under scipy's solve_ivp
+(LSODA, rtol 1e-8), the compile cost (cold cache vs. warm cache, each in a fresh process)
+and the peak resident memory of a batch of 4096 closed loops. Nothing here is asserted; the
+figures go to the README.
 """
 
 from __future__ import annotations
@@ -25,11 +27,12 @@ from scipy.integrate import solve_ivp
 import tunebench as tb
 
 SCENARIO = "paper-table2"
+RIG = "rig-table2"
 
 
-def per_loop(controller: str, batch: int, repeats: int) -> float:
+def per_loop(controller: str, batch: int, repeats: int, scenario: str = SCENARIO) -> float:
     """Best-of-``repeats`` wall time per closed loop, s."""
-    sc = tb.load_scenario(SCENARIO)
+    sc = tb.load_scenario(scenario)
     gains = [{}] * batch
     tb.simulate(sc, controller, gains[:1])  # warm-up (compile or load the cache)
     best = math.inf
@@ -73,7 +76,7 @@ def lsoda_pid() -> float:
             err,
         ]
 
-    x0 = [*sc.initial_state(), 0.0]
+    x0 = [*sc.initial_state()[:4], 0.0]
     t0 = time.perf_counter()
     sol = solve_ivp(rhs, (0, sc.duration), x0, method="LSODA", rtol=1e-8, atol=1e-10)
     elapsed = time.perf_counter() - t0
@@ -122,10 +125,15 @@ def main() -> None:
         rows.append((f"{name}, batch 1", per_loop(name, 1, 5)))
     for name in ("pid", "abca", "bsmca"):
         rows.append((f"{name}, batch {big}", per_loop(name, big, repeats)))
+    for name in ("pid", "abca", "bsmca"):
+        rows.append((f"{name}, batch {big}, {RIG}", per_loop(name, big, repeats, RIG)))
     lsoda = lsoda_pid()
     rows.append(("pid, solve_ivp LSODA rtol 1e-8", lsoda))
     for label, seconds in rows:
         print(f"{label:36s} {1e3 * seconds:9.2f} ms per 25 s closed loop")
+    for name in ("pid", "abca", "bsmca"):
+        ratio = dict(rows)[f"{name}, batch {big}, {RIG}"] / dict(rows)[f"{name}, batch {big}"]
+        print(f"{f'{name}: {RIG} / {SCENARIO}':36s} {ratio:9.2f} x")
     pid1 = dict(rows)["pid, batch 1"]
     print(f"{'speed-up over LSODA (pid, batch 1)':36s} {lsoda / pid1:9.1f} x")
     pidb = dict(rows)[f"pid, batch {big}"]

@@ -105,7 +105,7 @@ def _report(args, runs, table, gate, fair, rig) -> list[str]:
         f" {datetime.date.today().isoformat()} ({os.cpu_count()} cores), tunebench"
         f" {tb.__version__}.",
         "",
-        f"- Scenarios: {', '.join(obj.scenario_names)} (README, \"A realistic rig\").",
+        f'- Scenarios: {", ".join(obj.scenario_names)} (README, "A realistic rig").',
         f"- Budget: {args.trials} trials per controller (the paper's gains are trial 0),"
         f" asked and simulated in batches of {args.batch}; sampler {args.sampler},"
         f" seed {args.seed}.",

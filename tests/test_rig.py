@@ -322,3 +322,28 @@ def test_check_fails_gains_over_the_input_limit(tmp_path, short_files):
         app, ["check", str(wild), *(a for s in short_files for a in ("-s", s))]
     )
     assert result.exit_code == 1 and "FAIL wild.toml on short-sine: asks for |u|" in result.stdout
+
+
+def test_a_batch_run_in_chunks_of_steps_is_bit_for_bit_the_whole_run(short, monkeypatch):
+    """Chunks (so Ctrl-C is answered between them) carry every state: plant, spool, delay line,
+    velocity filter, controller, metrics, trace rows; a member that diverges mid-chunk stops."""
+    from tunebench import simulator
+
+    rig = short("rig-table2", duration=0.6)
+    members = [
+        tb.Member(rig, "abca"),
+        tb.Member(rig, "pid", {"kp": 50.0, "anti_windup": 1.0}),
+        tb.Member(short(duration=0.4), "bsmca"),
+        tb.Member(short(duration=0.5), "abca", {"k3": 1e5}),  # k3 dt = 20: diverges
+    ]
+    whole = tb.simulate_batch(members, trace=True, trace_every=7)
+    monkeypatch.setattr(simulator, "CHUNK_MEMBER_STEPS", 4 * 113)  # 113 steps a chunk
+    parts = tb.simulate_batch(members, trace=True, trace_every=7)
+    assert whole.metrics.diverged.tolist() == [False, False, False, True]
+    assert whole.metrics.equals(parts.metrics)
+    np.testing.assert_array_equal(whole.final_state, parts.final_state)
+    np.testing.assert_array_equal(whole.trace, parts.trace)
+    # when and why: 8 steps in, the chamber pressures left [p_r - dp, p_s + dp]
+    assert whole.metrics.diverged_reason[3] == "chamber pressure out of range"
+    assert whole.metrics.diverged_t[3] == pytest.approx(0.0016, abs=1e-12)
+    assert whole.trace_rows[3] == 2  # rows at steps 0 and 7, then it stopped

@@ -91,22 +91,22 @@ def _divergence(x, u, lo, hi, x_lo, x_hi):
 
 @nb.njit(cache=True)
 def _run_member(
-    cid, g, s, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out,
+    cid, g, s, plant, model, x, ref, dist, dt, n0, n1, act, sensor, seeds,
+    a, b, c, traced_state, trace_every, acc, line, vel, trace_out, rows,
 ):  # fmt: skip
-    """One closed loop; returns (divergence reason or 0, its step, trace rows written)."""
-    x = x0.copy()
-    acc = metrics.new_accumulator()
+    """Steps n0 .. n1 - 1 of one closed loop, resumable: ``x`` (the rig state), ``s`` (the
+    controller's), ``acc`` (the metrics'), ``line`` (the delay line: commands computed, not
+    yet applied) and ``vel`` (the velocity estimator's) carry it from one call to the next.
+
+    Returns (divergence reason or 0, the step it happened at or -1, trace rows written).
+    """
     u_max = act[0]
     delay = int(act[3])
-    line = np.zeros(max(delay, 1))  # the delay line: commands computed, not yet applied
-    vel = np.zeros(2)  # the velocity estimator's state (sensors.measure)
     lo = plant.return_pressure - (plant.supply_pressure - plant.return_pressure)
     hi = plant.supply_pressure + (plant.supply_pressure - plant.return_pressure)
     x_lo = -plant.volume_1 / plant.piston_area
     x_hi = plant.volume_2 / plant.piston_area
-    rows = 0
-    for n in range(n_steps):
+    for n in range(n0, n1):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
         y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
@@ -139,25 +139,48 @@ def _run_member(
         rk_step(t, x, applied, dt, a, b, c, dist, plant, act)
         reason = _divergence(x, u, lo, hi, x_lo, x_hi)
         if reason:
-            metrics_out[:] = np.inf
-            final_out[:] = x
             return reason, n, rows
-    metrics.finalize(acc, dt, metrics_out)
-    final_out[:] = x
     return 0, -1, rows
 
 
 @nb.njit(cache=True, parallel=True)
 def _run_batch(
-    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out, reason, step, rows,
+    cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
+    a, b, c, traced_state, trace_every, acc, line, vel, trace_out, reason, step, rows, n0, n1,
 ):  # fmt: skip
+    """Steps n0 .. n1 - 1 of every member still running (a member stops at its n_steps or
+    when it diverges); the per-member arrays carry each loop between calls."""
     for i in nb.prange(cid.shape[0]):
-        reason[i], step[i], rows[i] = _run_member(
-            cid[i], gains[i], cstate[i], plant[i], model[i], x0[i], ref[i], dist[i], dt[i],
-            n_steps[i], act[i], sensor[i], seeds[i], a, b, c, traced_state[i], trace_every,
-            metrics_out[i], final_out[i], trace_out[i],
-        )  # fmt: skip
+        end = min(n1, n_steps[i])
+        if reason[i] == 0 and n0 < end:
+            reason[i], step[i], rows[i] = _run_member(
+                cid[i], gains[i], cstate[i], plant[i], model[i], state[i], ref[i], dist[i],
+                dt[i], n0, end, act[i], sensor[i], seeds[i], a, b, c, traced_state[i],
+                trace_every, acc[i], line[i], vel[i], trace_out[i], rows[i],
+            )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _finish(acc, dt, reason, metrics_out):
+    """The metrics of every member; +inf for a diverged one."""
+    for i in range(acc.shape[0]):
+        if reason[i]:
+            metrics_out[i, :] = np.inf
+        else:
+            metrics.finalize(acc[i], dt[i], metrics_out[i])
+
+
+@nb.njit(cache=True)
+def _new_accumulators(batch):
+    acc = np.zeros((batch, metrics.new_accumulator().shape[0]))
+    for i in range(batch):
+        acc[i] = metrics.new_accumulator()
+    return acc
+
+
+# Member-steps per compiled call: a long batch runs in chunks of steps so that Ctrl-C is
+# answered between two chunks (~0.1-0.5 s apart on 2 cores) instead of after the whole run.
+CHUNK_MEMBER_STEPS = 2_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -280,15 +303,23 @@ def simulate_batch(
     else:
         trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
     metrics_out = np.zeros((batch, len(metrics.METRICS)))
-    final_out = np.zeros((batch, STATE_SIZE))
+    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
+    acc = _new_accumulators(batch)
+    line = np.zeros((batch, max(1, int(act[:, 3].max()))))
+    vel = np.zeros((batch, 2))
     reason = np.zeros(batch, dtype=np.int64)
-    step = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
     rows = np.zeros(batch, dtype=np.int64)
-    _run_batch(
-        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-        tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
-        metrics_out, final_out, trace_out, reason, step, rows,
-    )  # fmt: skip
+    longest = int(n_steps.max())
+    chunk = max(1, CHUNK_MEMBER_STEPS // batch)
+    for n0 in range(0, longest, chunk):
+        _run_batch(
+            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
+            tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
+            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
+        )  # fmt: skip
+    _finish(acc, dt, reason, metrics_out)
+    final_out = state
 
     table = pd.DataFrame(
         {
