@@ -36,10 +36,12 @@ import numba as nb
 import numpy as np
 
 __all__ = [
+    "AGGREGATES",
     "EFFORT_METRICS",
     "METRICS",
     "TABLE2_COLUMNS",
     "accumulate",
+    "aggregate",
     "finalize",
     "new_accumulator",
 ]
@@ -126,3 +128,38 @@ def finalize(acc, dt, out):
     out[10] = acc[_DEMAND_MAX]
     out[11] = acc[_N_SAT] / n
     out[12] = acc[_TV] / (n * dt)
+
+
+# How a set of per-loop values (scenarios x Monte Carlo samples) becomes one number.
+AGGREGATES: tuple[str, ...] = ("mean", "max", "p90", "p95", "cvar90", "worst")
+
+
+def aggregate(values: np.ndarray, how: str) -> float:
+    """Aggregate per-loop metric values; ``inf`` (a diverged loop) propagates where it counts.
+
+    mean; max and worst (the same: the largest); p90, p95: the 90th / 95th percentile
+    (numpy's linear interpolation between order statistics); cvar90: the mean of the worst
+    10 % of the values, ceil(0.1 n) of them (the conditional value at risk: unlike p90 it sees
+    how bad the tail is).
+    """
+    v = np.asarray(values, dtype=float).ravel()
+    if v.size == 0:
+        raise ValueError("nothing to aggregate")
+    if how == "mean":
+        return float(np.mean(v))
+    if how in ("max", "worst"):
+        return float(np.max(v))
+    if how in ("p90", "p95"):
+        q = 0.9 if how == "p90" else 0.95
+        # numpy's linear rule, written out: np.quantile turns inf - inf into nan
+        s = np.sort(v)
+        pos = q * (v.size - 1)
+        lo, hi = s[math.floor(pos)], s[math.ceil(pos)]
+        frac = pos - math.floor(pos)
+        if math.isinf(hi):
+            return float(hi if frac > 0.0 or math.isinf(lo) else lo)
+        return float(lo + (hi - lo) * frac)
+    if how == "cvar90":
+        k = math.ceil(0.1 * v.size)
+        return float(np.mean(np.sort(v)[-k:]))
+    raise ValueError(f"unknown aggregate {how!r} (aggregates: {', '.join(AGGREGATES)})")

@@ -55,6 +55,7 @@ from tunebench.integrators import RK4
 from tunebench.plant import PLANT_FIELDS, PlantParams
 from tunebench.sensors import Sensor
 from tunebench.signals import DISTURBANCE_KINDS, Disturbance, Reference
+from tunebench.uncertainty import Uncertainty, parse_uncertainty, sample_seed
 
 __all__ = [
     "Actuator",
@@ -93,6 +94,8 @@ class Scenario:
     sensor: Sensor = Sensor()
     initial: tuple[float, float, float | None, float | None] = (0.0, 0.0, None, None)
     source: str = ""  # the file it was read from, for provenance
+    uncertainty: Uncertainty = Uncertainty()
+    sample: int = -1  # which Monte Carlo sample this is (-1: the nominal scenario)
 
     @property
     def n_steps(self) -> int:
@@ -111,6 +114,32 @@ class Scenario:
         x_p, v, p1, p2 = self.initial
         half = 0.5 * (plant or self.plant).supply_pressure
         return np.array([x_p, v, half if p1 is None else p1, half if p2 is None else p2, 0, 0])
+
+    def draw(self, index: int, seed: int | None = None) -> Scenario:
+        """Monte Carlo sample ``index`` (draw seed ``seed``, default the file's): the true
+        plant x the drawn factors, the drawn actuator and sensor levels, its own noise streams;
+        the controllers' model is left as it is (see :mod:`tunebench.uncertainty`)."""
+        where = f"{self.source or self.name}: [uncertainty] sample {index}"
+        drawn = self.uncertainty.values(index, seed)
+        factors = {k: getattr(self.plant, k) * v for k, v in drawn["plant"].items()}
+        try:
+            plant = self.plant.replace(**factors)
+            actuator = dataclasses.replace(self.actuator, **drawn["actuator"])
+            sensor = dataclasses.replace(
+                self.sensor, **drawn["sensor"], seed=sample_seed(self.sensor.seed, index)
+            )
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+        return dataclasses.replace(
+            self, plant=plant, actuator=actuator, sensor=sensor, sample=index
+        )
+
+    def samples(self, n: int | None = None, seed: int | None = None) -> list[Scenario]:
+        """``n`` Monte Carlo samples (default the file's ``samples``); 0: the nominal only."""
+        n = self.uncertainty.samples if n is None else n
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ScenarioError(f"--samples must be an integer >= 0, got {n!r}")
+        return [self.draw(k, seed) for k in range(n)] if n else [self]
 
     def with_plant(self, **changes: float) -> Scenario:
         """The same scenario with the true plant changed (the believed model is kept)."""
@@ -210,11 +239,16 @@ def plant_overrides(base: PlantParams, changes: Mapping[str, Any], source: str) 
 def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
     """Build a Scenario from parsed TOML; every error names ``source`` and the key."""
     for key in data:
-        if key not in _TOP and key not in _TABLES and key != "disturbance":
-            allowed = ", ".join([*_TOP, *_TABLES, "disturbance"])
+        if key not in _TOP and key not in _TABLES and key not in ("disturbance", "uncertainty"):
+            allowed = ", ".join([*_TOP, *_TABLES, "disturbance", "uncertainty"])
             raise ScenarioError(f"{source}: unknown key '{key}' (allowed: {allowed})")
     top = {k: _typed(source, k, data[k], t) for k, t in _TOP.items() if k in data}
     tables = {k: _table(source, k, data.get(k, {}), s) for k, s in _TABLES.items()}
+    try:
+        uncertainty = parse_uncertainty(data.get("uncertainty", {}), PLANT_FIELDS)
+    except ValueError as exc:
+        key, _, rest = str(exc).partition(": ")
+        raise ScenarioError(f"{source}: key '{key}': {rest}") from None
 
     duration = top.get("duration", 25.0)
     dt = top.get("dt", 2.0e-4)
@@ -277,6 +311,7 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
         sensor=sensor,
         initial=initial,
         source=source,
+        uncertainty=uncertainty,
     )
 
 

@@ -333,6 +333,7 @@ def simulate_batch(
     # when (s, the control instant after which the state left the valid region) and why
     table["diverged_t"] = np.where(reason > 0, (step + 1) * dt, np.nan)
     table["diverged_reason"] = [DIVERGENCE_REASONS[r] for r in reason]
+    table["sample"] = [m.scenario.sample for m in members]
     return Result(
         members=list(members),
         metrics=table,
@@ -348,14 +349,20 @@ def simulate(
     gains: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
     *,
     plants: Sequence[Mapping[str, float]] | None = None,
+    samples: int | None = None,
+    sample_seed: int | None = None,
     trace: bool = False,
     trace_every: int = 10,
     tableau: Tableau = RK4,
 ) -> Result:
     """Closed loops of one controller over gain sets x scenarios x plant samples, in one batch.
 
-    ``gains``: None for the paper's gains, one (partial) dict, or a list of them; the members
-    are ordered gain set (outer), scenario, plant sample (inner).
+    ``gains``: None for the paper's gains, one (partial) dict, or a list of them. ``samples``:
+    Monte Carlo samples of each scenario's ``[uncertainty]`` (default the file's ``samples``;
+    0 = the nominal scenario), drawn with ``sample_seed`` (default the file's). ``plants``:
+    true-plant overrides, crossed with everything else. The members are ordered gain set
+    (outer), scenario, Monte Carlo sample, plant override (inner); column ``sample`` of the
+    metrics says which sample a row is (-1: nominal).
     """
     scenarios = (
         [load_scenario(scenario)]
@@ -366,10 +373,12 @@ def simulate(
     if not all(isinstance(g, Mapping) for g in gain_sets):
         raise GainError("gains must be a dict of gain name -> value, or a list of such dicts")
     plant_sets = list(plants) if plants else [{}]
+    drawn = [sc.samples(samples, sample_seed) for sc in scenarios]
     members = [
-        Member(sc, controller, g, p, label="paper" if not g else f"gains[{j}]")
+        Member(sample, controller, g, p, label="paper" if not g else f"gains[{j}]")
         for j, g in enumerate(gain_sets)
-        for sc in scenarios
+        for draws in drawn
+        for sample in draws
         for p in plant_sets
     ]
     return simulate_batch(members, trace=trace, trace_every=trace_every, tableau=tableau)
