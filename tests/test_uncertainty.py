@@ -2,12 +2,14 @@
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import stats
 
 import tunebench as tb
+from tunebench.gains import read_gains_file
 from tunebench.metrics import aggregate
 from tunebench.uncertainty import Draw, sample_seed, uniform01
 
@@ -18,9 +20,15 @@ duration = 0.5
 kind = "sine"
 amplitude = 20.0
 frequency = 2.0
+[actuator]
+u_max = 10.0
+bandwidth = 100.0
+delay = 1
 [sensor]
 noise_std = 2e-6
 seed = 3
+velocity = "difference"
+velocity_cutoff = 100.0
 [uncertainty]
 samples = 5
 seed = 1
@@ -153,3 +161,63 @@ def test_aggregates_against_numpy_on_known_arrays():
     assert aggregate(w, "p90") == 10.0 and aggregate(w, "p95") == math.inf
     with pytest.raises(ValueError, match="unknown aggregate 'median'"):
         aggregate(v, "median")
+
+
+# --- the held-out Monte Carlo gate -----------------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+GOOD_ABCA = read_gains_file(REPO / "results" / "gains" / "rig" / "abca.toml").gains
+SLOW_ABCA = {"k1": 5.0, "k2": 3.0, "k3": 0.5}
+
+
+def _gains(tmp_path, name, gains, **provenance):
+    from tunebench.gains import write_gains_file
+
+    path = tmp_path / f"{name}.toml"
+    write_gains_file(path, "abca", gains, {"note": "test", **provenance})
+    return str(path)
+
+
+def test_the_gate_passes_better_gains_on_held_out_samples(tmp_path, spread):
+    good = _gains(tmp_path, "good", GOOD_ABCA, sample_seed=1)
+    # the rig-tuned ABCA, tuned on the nominal rig, asks for more than 10 V on most plants of
+    # the spread: the effort limits apply sample by sample
+    strict = tb.check_gains([good], scenarios=[spread], samples=8, sample_seed=2)
+    assert (
+        strict.failures == [line for line in strict.failures if "over the effort limits in" in line]
+        and strict.failures
+    )
+    report = tb.check_gains(
+        [good], scenarios=[spread], samples=8, sample_seed=2, u_limit=math.inf, max_sat_fraction=1
+    )
+    assert report.passed, report.failures
+    assert report.samples == 8 and len(report.paired) == 3
+    assert all(t["p"] < 0.01 and t["median_ratio"] < 1.0 for t in report.paired)
+    # the aggregate is the mean over the 8 held-out samples, recomputed here from simulate
+    rms = tb.simulate(spread, "abca", GOOD_ABCA, samples=8, sample_seed=2).metrics.rms
+    assert report.table.at["spread", "good.toml"] == pytest.approx(rms.mean(), rel=1e-12)
+
+
+def test_the_gate_fails_worse_gains_and_refuses_the_tuning_seed(tmp_path, spread):
+    slow = _gains(tmp_path, "slow", SLOW_ABCA, sample_seed=1)
+    report = tb.check_gains([slow], scenarios=[spread], samples=8, sample_seed=2)
+    assert not report.passed
+    assert any(
+        line.startswith("slow.toml vs abca paper on spread: mean rms") for line in report.failures
+    )
+    with pytest.raises(tb.TunebenchError, match=r"tuned on sample seed 1 .* held-out"):
+        tb.check_gains([slow], scenarios=[spread], samples=8)  # the file's seed is 1
+
+
+def test_wilcoxon_on_known_pairs():
+    from tunebench.check import _wilcoxon_less
+
+    a = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
+    b = a + np.array([0.5, 0.1, 0.7, 0.2, 0.9, 0.3, 0.4, 0.6])
+    t = _wilcoxon_less(a, b)
+    assert t["p"] == stats.wilcoxon(a, b, alternative="less").pvalue == pytest.approx(1 / 256)
+    assert t["median_ratio"] == pytest.approx(np.median(a / b))
+    # a diverged baseline sample ranks above every finite one; a diverged candidate below none
+    worse = _wilcoxon_less(np.r_[a[:-1], np.inf], b)
+    assert worse["p"] > t["p"]
+    assert _wilcoxon_less(a, a)["p"] == 1.0

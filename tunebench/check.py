@@ -11,6 +11,14 @@ limit): gains that track by hammering the valve fail whatever their error. Basel
 controller's paper gains), or gains files (say, the other controllers' tuned gains, for a fair
 comparison); the limits do not apply to baselines. A diverged loop scores +inf: a diverged
 candidate fails, a diverged baseline is beaten by any finite score.
+
+With Monte Carlo samples (``samples``, a scenario's ``[uncertainty]``) the gate runs on
+HELD-OUT draws: a ``sample_seed`` equal to the one a gains file was tuned on (its provenance)
+is refused. Per scenario each candidate meets each baseline sample by sample (the same plants
+and noise: common random numbers) and passes only if its ``aggregate`` of the metric is lower
+AND a one-sided Wilcoxon signed-rank test on the paired differences gives p < ``alpha``; the
+effect size (the median of the per-sample ratios candidate / baseline) is reported. The effort
+limits apply to every sample.
 """
 
 from __future__ import annotations
@@ -21,11 +29,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
+from scipy import stats
 
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
 from tunebench.errors import TunebenchError
 from tunebench.gains import read_gains_file
+from tunebench.metrics import AGGREGATES
+from tunebench.metrics import aggregate as combine
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.simulator import Member, simulate_batch
 from tunebench.tune import (
@@ -52,6 +64,7 @@ class Contender:
     controller: str
     gains: dict[str, Any]
     path: str = ""  # the gains file, "" for the paper's gains
+    provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -65,6 +78,9 @@ class CheckReport:
     effort: pd.DataFrame | None = None  # u_demand_max_abs and sat_fraction per contender, scenario
     u_limit: float = DEFAULT_U_LIMIT
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION
+    samples: int = 0  # Monte Carlo samples per scenario (0: the nominal scenarios)
+    aggregate: str = ""  # over the samples (Monte Carlo only)
+    paired: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # Wilcoxon tests
 
     @property
     def passed(self) -> bool:
@@ -73,7 +89,7 @@ class CheckReport:
 
 def _from_file(path: str) -> Contender:
     gs = read_gains_file(path)
-    return Contender(label=path, controller=gs.controller, gains=gs.gains, path=gs.path)
+    return Contender(path, gs.controller, gs.gains, gs.path, dict(gs.provenance or {}))
 
 
 def _paper_baselines() -> list[Contender]:
@@ -102,11 +118,17 @@ def check_gains(
     against: Sequence[str | Path] | None = None,
     u_limit: float = DEFAULT_U_LIMIT,
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
+    samples: int | None = None,
+    sample_seed: int | None = None,
+    aggregate: str = "mean",
+    alpha: float = 0.01,
 ) -> CheckReport:
     """Re-simulate every gains file and baseline on every scenario and compare on ``metric``.
 
     ``against``: ``"paper"`` and/or gains files; default ``["paper"]``. ``u_limit`` (V, inf
-    for none) and ``max_sat_fraction`` (1 for any) bound each candidate's effort.
+    for none) and ``max_sat_fraction`` (1 for any) bound each candidate's effort. ``samples``
+    (default each scenario's ``[uncertainty] samples``; 0 = nominal only), ``sample_seed``,
+    ``aggregate`` and ``alpha``: the held-out Monte Carlo gate of the module docstring.
     """
     if metric not in OBJECTIVE_METRICS:
         raise CheckError(f"unknown metric {metric!r} (metrics: {', '.join(OBJECTIVE_METRICS)})")
@@ -126,6 +148,24 @@ def check_gains(
     names = tuple(sc.name for sc in loaded)
     if len(set(names)) != len(names):
         raise CheckError(f"scenario names repeat: {', '.join(names)}")
+
+    if aggregate not in AGGREGATES:
+        raise CheckError(f"unknown aggregate {aggregate!r} (aggregates: {', '.join(AGGREGATES)})")
+    if not 0.0 < alpha < 1.0:
+        raise CheckError(f"alpha must be in (0, 1), got {alpha!r}")
+    draws = [sc.samples(samples, sample_seed) for sc in loaded]
+    if any(d.sample >= 0 for ds in draws for d in ds):
+        for cand, sc in ((c, sc) for c in candidates for sc in loaded):
+            seed = sc.uncertainty.seed if sample_seed is None else sample_seed
+            if cand.provenance.get("sample_seed") == seed:
+                raise CheckError(
+                    f"{cand.path}: tuned on sample seed {seed} (its provenance); the gate needs"
+                    " held-out draws: give another --sample-seed"
+                )
+        return _paired_gate(
+            candidates, baselines, names, draws, metric, aggregate, alpha, u_limit,
+            max_sat_fraction,
+        )  # fmt: skip
 
     everyone = candidates + baselines
     members = [Member(sc, c.controller, c.gains, label=c.label) for c in everyone for sc in loaded]
@@ -162,11 +202,114 @@ def check_gains(
     )
 
 
+def _paired_gate(
+    candidates: list[Contender],
+    baselines: list[Contender],
+    names: tuple[str, ...],
+    draws: list[list[Scenario]],
+    metric: str,
+    aggregate: str,
+    alpha: float,
+    u_limit: float,
+    max_sat_fraction: float,
+) -> CheckReport:
+    """The Monte Carlo gate: every contender on every sample of every scenario, one batch."""
+    everyone = candidates + baselines
+    members = [
+        Member(d, c.controller, c.gains, label=c.label)
+        for c in everyone
+        for ds in draws
+        for d in ds
+    ]
+    metrics = simulate_batch(members).metrics
+    per: dict[tuple[str, str], pd.DataFrame] = {}
+    start = 0
+    for c in everyone:
+        for name, ds in zip(names, draws, strict=True):
+            per[c.label, name] = metrics.iloc[start : start + len(ds)]
+            start += len(ds)
+    table = pd.DataFrame(
+        [[combine(per[c.label, n][metric].to_numpy(), aggregate) for c in everyone] for n in names],
+        index=list(names),
+        columns=[c.label for c in everyone],
+    )
+    table.index.name = "scenario"
+    failures, paired = [], []
+    for cand in candidates:
+        for name in names:
+            mine = per[cand.label, name]
+            bad = mine[mine.diverged]
+            if len(bad):
+                failures.append(
+                    f"{cand.label} diverged on {len(bad)} of {len(mine)} samples of {name}"
+                )
+            over = [
+                f"sample {s}: " + v
+                for s, v in zip(
+                    mine["sample"],
+                    (
+                        effort_violations(d, f, u_limit, max_sat_fraction)
+                        for d, f in zip(mine.u_demand_max_abs, mine.sat_fraction, strict=True)
+                    ),
+                    strict=True,
+                )
+                if v
+            ]
+            if over:
+                failures.append(
+                    f"{cand.label} on {name}: over the effort limits in {len(over)} of"
+                    f" {len(mine)} samples ({over[0]})"
+                )
+            for base in baselines:
+                a = mine[metric].to_numpy(dtype=float)
+                b = per[base.label, name][metric].to_numpy(dtype=float)
+                test = _wilcoxon_less(a, b)
+                paired.append({"candidate": cand.label, "baseline": base.label, "scenario": name,
+                               **test})  # fmt: skip
+                ours, theirs = table.at[name, cand.label], table.at[name, base.label]
+                if not ours < theirs:
+                    failures.append(
+                        f"{cand.label} vs {base.label} on {name}: {aggregate} {metric}"
+                        f" {ours:.4g} is not below {theirs:.4g}"
+                    )
+                elif not test["p"] < alpha:
+                    failures.append(
+                        f"{cand.label} vs {base.label} on {name}: not significant, Wilcoxon"
+                        f" p = {test['p']:.3g} >= {alpha:g} over {len(a)} paired samples"
+                        f" (median ratio {test['median_ratio']:.3g})"
+                    )
+    n = len(draws[0])
+    return CheckReport(
+        metric, names, candidates, baselines, table, failures, None, u_limit, max_sat_fraction,
+        samples=n, aggregate=aggregate, paired=paired,
+    )  # fmt: skip
+
+
+def _wilcoxon_less(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """One-sided Wilcoxon signed-rank test of a < b on paired samples, and the effect size.
+
+    A diverged loop (+inf) ranks above every finite value: it is replaced by a number larger
+    than all of them, so the ranks, which are all the test uses, are right.
+    """
+    both = np.concatenate([a, b])
+    finite = both[np.isfinite(both)]
+    big = 2.0 * (np.max(np.abs(finite)) if finite.size else 1.0) + 1.0
+    a2, b2 = np.where(np.isfinite(a), a, big), np.where(np.isfinite(b), b, big)
+    if np.all(a2 == b2):
+        p = 1.0
+    else:
+        p = float(stats.wilcoxon(a2, b2, alternative="less").pvalue)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = float(np.median(a2 / b2))
+    return {"p": p, "median_ratio": ratio, "n": float(len(a))}
+
+
 def render_check(report: CheckReport, console: Any) -> None:
     """The comparison table (candidates first, a cell red where it loses), then the verdict."""
     from rich.table import Table
 
-    table = Table(title=f"check: {report.metric} per scenario (lower is better)")
+    over = f" ({report.aggregate} over {report.samples} samples)" if report.samples else ""
+    table = Table(title=f"check: {report.metric}{over} per scenario (lower is better)")
     table.add_column("scenario")
     for c in report.candidates:
         table.add_column(f"[bold]{c.label}[/bold]\n{get_controller(c.controller).name}",
@@ -184,6 +327,13 @@ def render_check(report: CheckReport, console: Any) -> None:
         cells += [f"{row[b]:.4g}" for b in base_labels]
         table.add_row(sc, *cells)
     console.print(table)
+    for t in report.paired:
+        console.print(
+            f"{t['candidate']} vs {t['baseline']} on {t['scenario']}: Wilcoxon p = {t['p']:.3g},"
+            f" median ratio {t['median_ratio']:.3g} over {int(t['n'])} paired samples",
+            markup=False,
+            highlight=False,
+        )
     if report.passed:
         console.print(
             f"check passed: {len(report.candidates)} gains file(s) beat"

@@ -242,9 +242,23 @@ def check(
         float,
         typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
     ] = DEFAULT_MAX_SAT_FRACTION,
+    samples: Annotated[
+        int | None,
+        typer.Option(
+            help="Monte Carlo samples of each scenario's [uncertainty] (0: nominal only;"
+            " default the scenario's)."
+        ),
+    ] = None,
+    sample_seed: Annotated[
+        int | None,
+        typer.Option(help="Seed of the held-out draws (must differ from the tuning seed)."),
+    ] = None,
+    aggregate: Annotated[
+        str, typer.Option(help="Over the samples: mean, max, p90, p95, cvar90, worst.")
+    ] = "mean",
 ) -> None:
     """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
-    within the effort limits."""
+    within the effort limits; with samples, on held-out draws and significantly (Wilcoxon)."""
     with _fail():
         report = check_gains(
             gains_file,
@@ -253,6 +267,9 @@ def check(
             against=against,
             u_limit=u_limit,
             max_sat_fraction=max_sat_fraction,
+            samples=samples,
+            sample_seed=sample_seed,
+            aggregate=aggregate,
         )
     render_check(report, Console())
     if not report.passed:
