@@ -221,3 +221,20 @@ def test_wilcoxon_on_known_pairs():
     worse = _wilcoxon_less(np.r_[a[:-1], np.inf], b)
     assert worse["p"] > t["p"]
     assert _wilcoxon_less(a, a)["p"] == 1.0
+
+
+def test_monte_carlo_summary_against_numpy(spread):
+    from tunebench.robust import SUMMARY_KEYS, summarise
+
+    res = tb.simulate(spread, "pid", [{}, {"kp": 2.0}], samples=6, sample_seed=4)
+    table = res.metrics.copy()
+    table.loc[1, ["rms", "diverged"]] = [math.inf, True]  # as if sample 1 had diverged
+    amp = {"spread": 0.2}
+    out = summarise(table, amp, lost_fraction=0.01)
+    assert list(out.columns) == list(SUMMARY_KEYS) and len(out) == 2
+    first = table.iloc[:6]
+    row = out.iloc[0]
+    assert row.rms == np.median(first.rms) and row.rms_worst == math.inf
+    assert row.max_abs_p95 == np.quantile(first.max_abs, 0.95)
+    assert row.samples == 6 and row.diverged_rate == 1 / 6
+    assert row.lost_rate == np.mean(first.diverged | (first.rms > 0.01 * 0.2))
