@@ -3,3 +3,7 @@
 
 class TunebenchError(ValueError):
     """Bad input: a malformed file, an unknown name, an impossible value."""
+
+
+class TuneError(TunebenchError):
+    """Bad tuning input: an unknown name, an impossible budget, an incompatible study."""

@@ -3,24 +3,17 @@
     tune_controller("abca") -> TuneResult; results/gains/abca.toml
 
 One step of the loop asks ``batch`` trials, simulates every trial x scenario in ONE
-:func:`~tunebench.simulator.simulate_batch` call and tells all of them. The parts:
+:func:`~tunebench.simulator.simulate_batch` call and tells all of them. The parts live in their
+own modules: the search spaces in :mod:`tunebench.spaces`, the objective in
+:mod:`tunebench.objective`, storages, studies and the in-memory mirror in
+:mod:`tunebench.storage`; this module holds the samplers, the loop, the result and its
+provenance.
 
-- **Search spaces** (:data:`SPACES`, one per tunable controller): every gain log-uniform over
-  two decades either side of the paper's value. ABCA's bounds on theta_hat are searched as gaps
-  below and above the model's nominal theta (theta_min = theta_n - gap_min,
-  theta_max = theta_n + gap_max, both gaps > 0), so theta_min < theta_n < theta_max holds by
-  construction and theta_hat(0) = theta_n is always admissible. The paper's gains are a point of
-  every space and are enqueued as trial 0, so the tuned objective is never worse than the paper's.
-- **Objective** (:class:`Objective`): one error metric (rms, max_abs, iae, ...) per scenario,
-  aggregated over the scenarios by mean or max. A trial whose closed loop diverges on any
-  scenario is a FAILED trial with the reason in its user attribute ``fail_reason``.
 - **Storage**: the sampler reads and writes an in-memory copy of the study; each finished batch
   is then written to the persistent storage (``--storage``, an Optuna RDB URL or
   ``journal:PATH``) and trials other processes wrote there are read back. Only finished trials
   ever reach the storage, so a run killed at any point leaves no half-done trial behind, and
-  the same command resumes where the storage stands (``--trials`` is the study's total). The
-  reason is speed: with constant-liar TPE, asking against SQLite directly costs ~0.6 s a
-  trial on average over 1000 trials; in memory ~15 ms.
+  the same command resumes where the storage stands (``--trials`` is the study's total).
 """
 
 from __future__ import annotations
@@ -28,29 +21,41 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
-import hashlib
 import importlib.util
 import math
 import os
-import re
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import optuna
-from optuna.distributions import FloatDistribution
 from optuna.trial import FrozenTrial, TrialState
 
 import tunebench
 from tunebench.controllers import get_controller
-from tunebench.errors import TunebenchError
+from tunebench.errors import TuneError
 from tunebench.gains import write_gains_file
+from tunebench.objective import (
+    AGGREGATES,
+    DEFAULT_U_LIMIT,
+    OBJECTIVE_METRICS,
+    Evaluation,
+    Objective,
+)
 from tunebench.plant import PlantParams
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
-from tunebench.simulator import Member, simulate_batch
+from tunebench.spaces import SPACES, SearchSpace, search_space
+from tunebench.storage import (
+    DEFAULT_STORAGE,
+    Mirror,
+    default_study_name,
+    open_storage,
+    open_study,
+    redact,
+)
 
 __all__ = [
     "AGGREGATES",
@@ -64,425 +69,15 @@ __all__ = [
     "SearchSpace",
     "TuneError",
     "TuneResult",
+    "default_study_name",
     "open_storage",
+    "open_study",
+    "redact",
     "search_space",
     "tune_controller",
 ]
 
-# Error metrics where smaller is better (see metrics.py); the objective picks one.
-OBJECTIVE_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "std", "peak_to_peak")
-AGGREGATES: tuple[str, ...] = ("mean", "max")
 SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random")
-DEFAULT_STORAGE = "sqlite:///results/studies.db"
-DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
-DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
-_ATTR = "tunebench"  # study user attribute that records what the study optimises
-
-
-class TuneError(TunebenchError):
-    """Bad tuning input: an unknown name, an impossible budget, an incompatible study."""
-
-
-# --- search spaces -----------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class SearchSpace:
-    """Optuna parameters of one controller and the map between them and its gains.
-
-    ``decode`` turns trial parameters into a (partial) gains dict the controller resolves;
-    ``encode`` is its inverse on gains that lie in the space (used to enqueue the paper's).
-    ``anchor`` records what decoding depends on besides the parameters (ABCA's nominal theta).
-    """
-
-    controller: str
-    distributions: dict[str, FloatDistribution]
-    decode: Callable[[Mapping[str, float]], dict[str, Any]]
-    encode: Callable[[Mapping[str, Any]], dict[str, float]]
-    anchor: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-    def describe(self) -> dict[str, Any]:
-        """JSON-able identity of the space; a study may only be resumed with an equal one."""
-        return {
-            "controller": self.controller,
-            "params": {
-                name: [d.low, d.high, d.log] for name, d in sorted(self.distributions.items())
-            },
-            "anchor": self.anchor,
-        }
-
-    def contains(self, params: Mapping[str, float]) -> bool:
-        return set(params) == set(self.distributions) and all(
-            d.low <= params[n] <= d.high for n, d in self.distributions.items()
-        )
-
-
-def _around(value: float) -> FloatDistribution:
-    """Log-uniform over two decades either side of ``value`` (> 0)."""
-    return FloatDistribution(value * 10.0**-DECADES, value * 10.0**DECADES, log=True)
-
-
-def _scalar_space(name: str, model: PlantParams) -> SearchSpace:
-    """Every gain a positive scalar searched around its paper value (BSMCA, PID)."""
-    paper = get_controller(name).defaults(model)
-    names = [g.name for g in get_controller(name).gains]
-    return SearchSpace(
-        controller=name,
-        distributions={n: _around(float(paper[n])) for n in names},
-        decode=lambda params: {n: float(params[n]) for n in names},
-        encode=lambda gains: {n: float(gains[n]) for n in names},
-    )
-
-
-def _bsmca_space(model: PlantParams) -> SearchSpace:
-    """k1, k2, k3, eta (switching gain, N/s), phi (boundary layer, N)."""
-    return _scalar_space("bsmca", model)
-
-
-def _pid_space(model: PlantParams) -> SearchSpace:
-    """kp, ki, kd."""
-    return _scalar_space("pid", model)
-
-
-def _abca_space(model: PlantParams) -> SearchSpace:
-    """k1, k2, k3, Gamma (4) and the projection bounds as gaps around the nominal theta.
-
-    theta = [B, A_f, d_n, C_t] (abca.py); the nominal theta_n is the model's
-    [B, A_f, 0, C_t]. The gap ranges are centred on the paper's gaps at the default plant
-    (theta_min = [60, -20, -30, 4e-12], theta_max = [100, 20, 30, 1e-11] around
-    [80, 10, 0, 9e-12]), so theta3, whose nominal is 0, gets 0.3 .. 3000 N either side.
-    """
-    ctrl = get_controller("abca")
-    base = ctrl.defaults(PlantParams())
-    nominal = tuple(float(v) for v in ctrl.defaults(model)["theta0"])
-    base_nominal = np.asarray(base["theta0"])
-    gap_min = base_nominal - np.asarray(base["theta_min"])
-    gap_max = np.asarray(base["theta_max"]) - base_nominal
-    dists = {n: _around(float(base[n])) for n in ("k1", "k2", "k3")}
-    for j in range(4):
-        dists[f"gamma_{j + 1}"] = _around(float(base["gamma"][j]))
-    for j in range(4):
-        dists[f"theta_min_gap_{j + 1}"] = _around(float(gap_min[j]))
-    for j in range(4):
-        dists[f"theta_max_gap_{j + 1}"] = _around(float(gap_max[j]))
-
-    def decode(params: Mapping[str, float]) -> dict[str, Any]:
-        return {
-            "k1": float(params["k1"]),
-            "k2": float(params["k2"]),
-            "k3": float(params["k3"]),
-            "gamma": [float(params[f"gamma_{j + 1}"]) for j in range(4)],
-            "theta_min": [nominal[j] - params[f"theta_min_gap_{j + 1}"] for j in range(4)],
-            "theta_max": [nominal[j] + params[f"theta_max_gap_{j + 1}"] for j in range(4)],
-        }
-
-    def encode(gains: Mapping[str, Any]) -> dict[str, float]:
-        params = {n: float(gains[n]) for n in ("k1", "k2", "k3")}
-        for j in range(4):
-            params[f"gamma_{j + 1}"] = float(gains["gamma"][j])
-            params[f"theta_min_gap_{j + 1}"] = nominal[j] - float(gains["theta_min"][j])
-            params[f"theta_max_gap_{j + 1}"] = float(gains["theta_max"][j]) - nominal[j]
-        return params
-
-    return SearchSpace("abca", dists, decode, encode, anchor={"theta_nominal": list(nominal)})
-
-
-# The tunable controllers, name -> space builder given the controllers' believed plant.
-SPACES: dict[str, Callable[[PlantParams], SearchSpace]] = {
-    "abca": _abca_space,
-    "bsmca": _bsmca_space,
-    "pid": _pid_space,
-}
-
-
-def search_space(controller: str, model: PlantParams | None = None) -> SearchSpace:
-    """The search space of a tunable controller for the believed plant ``model``."""
-    name = get_controller(controller).name
-    if name not in SPACES:
-        raise TuneError(f"controller {name!r} has no search space (tunable: {', '.join(SPACES)})")
-    return SPACES[name](model or PlantParams())
-
-
-# --- objective ---------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Evaluation:
-    """One gain set over the objective's scenarios; ``value`` is None for a failed trial."""
-
-    value: float | None
-    scores: tuple[float, ...]  # the metric per scenario, inf where the loop diverged
-    u_max_abs: float  # V, the largest valve input over all scenarios
-    reason: str = ""  # why it failed
-    excess: float = 0.0  # V, u_max_abs - u_limit; > 0 makes the trial infeasible
-
-    @property
-    def feasible(self) -> bool:
-        return self.value is not None and not self.excess > 0.0
-
-
-@dataclasses.dataclass(frozen=True)
-class Objective:
-    """A metric of one controller's closed loop per scenario, aggregated over scenarios.
-
-    ``u_limit`` (V) bounds the valve input the gains may ask for on any scenario: the paper's
-    scenarios do not saturate the valve, so without a bound the search would buy tracking with
-    inputs of kilovolts. A gain set over the bound is infeasible (an Optuna constraint
-    u_max_abs - u_limit > 0), never the best. ``inf`` switches it off.
-    """
-
-    controller: str
-    scenarios: tuple[Scenario, ...]
-    metric: str = "rms"
-    aggregate: str = "mean"
-    u_limit: float = DEFAULT_U_LIMIT
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "controller", get_controller(self.controller).name)
-        if self.metric not in OBJECTIVE_METRICS:
-            raise TuneError(
-                f"unknown metric {self.metric!r} (metrics: {', '.join(OBJECTIVE_METRICS)})"
-            )
-        if self.aggregate not in AGGREGATES:
-            raise TuneError(
-                f"unknown aggregate {self.aggregate!r} (aggregates: {', '.join(AGGREGATES)})"
-            )
-        if not self.u_limit > 0.0:
-            raise TuneError(f"--u-limit must be > 0 V, got {self.u_limit!r}")
-        if not self.scenarios:
-            raise TuneError("no scenarios to tune on")
-        names = [sc.name for sc in self.scenarios]
-        if len(set(names)) != len(names):
-            raise TuneError(f"scenario names repeat: {', '.join(names)}")
-
-    @property
-    def scenario_names(self) -> tuple[str, ...]:
-        return tuple(sc.name for sc in self.scenarios)
-
-    def describe(self) -> dict[str, Any]:
-        """JSON-able identity: metric, aggregate, scenario names and a digest of their content."""
-        digest = hashlib.sha256()
-        for sc in self.scenarios:
-            digest.update(repr(dataclasses.replace(sc, source="")).encode())
-        return {
-            "metric": self.metric,
-            "aggregate": self.aggregate,
-            "scenarios": list(self.scenario_names),
-            "scenario_digest": digest.hexdigest()[:16],
-            "u_limit": self.u_limit if math.isfinite(self.u_limit) else "inf",
-        }
-
-    def combine(self, scores: Sequence[float]) -> float:
-        return float(np.mean(scores) if self.aggregate == "mean" else np.max(scores))
-
-    def evaluate(self, gain_sets: Sequence[Mapping[str, Any]]) -> list[Evaluation]:
-        """Every gain set on every scenario in one batch simulation."""
-        ctrl = get_controller(self.controller)
-        out: list[Evaluation | None] = [None] * len(gain_sets)
-        members = []
-        valid = []
-        for i, gains in enumerate(gain_sets):
-            try:
-                for sc in self.scenarios:
-                    ctrl.resolve(gains, sc.model)
-            except TunebenchError as exc:
-                out[i] = Evaluation(None, (math.inf,) * len(self.scenarios), math.inf, str(exc))
-                continue
-            valid.append(i)
-            members += [Member(sc, ctrl.name, gains, label=f"set{i}") for sc in self.scenarios]
-        if members:
-            table = simulate_batch(members).metrics
-            n = len(self.scenarios)
-            scores = table[self.metric].to_numpy().reshape(len(valid), n)
-            u_max = table["u_max_abs"].to_numpy().reshape(len(valid), n)
-            diverged = table["diverged"].to_numpy().reshape(len(valid), n)
-            for row, i in enumerate(valid):
-                out[i] = self._judge(scores[row], u_max[row], diverged[row])
-        return [ev for ev in out if ev is not None]
-
-    def _judge(self, scores: np.ndarray, u_max: np.ndarray, diverged: np.ndarray) -> Evaluation:
-        names = self.scenario_names
-        reason = ""
-        if diverged.any():
-            reason = "diverged on " + ", ".join(
-                n for n, d in zip(names, diverged, strict=True) if d
-            )
-        elif not np.isfinite(scores).all():
-            bad = [n for n, s in zip(names, scores, strict=True) if not math.isfinite(s)]
-            reason = f"{self.metric} not finite on " + ", ".join(bad)
-        value = None if reason else self.combine(scores)
-        peak = float(np.max(u_max))
-        return Evaluation(
-            value, tuple(float(s) for s in scores), peak, reason, excess=peak - self.u_limit
-        )
-
-
-# --- storage and studies -----------------------------------------------------------------------
-
-
-def redact(url: str) -> str:
-    """The storage URL with any password replaced, fit for messages and provenance."""
-    return re.sub(r"(://[^:/@]+:)[^@/]*@", r"\1***@", url)
-
-
-def open_storage(url: str) -> optuna.storages.BaseStorage:
-    """An Optuna storage: ``journal:PATH`` (a journal file) or any Optuna RDB URL.
-
-    A relative SQLite path is relative to the working directory; its folder is created.
-    """
-    try:
-        if url.startswith("journal:"):
-            path = Path(url.removeprefix("journal:").removeprefix("//"))
-            path.parent.mkdir(parents=True, exist_ok=True)
-            backend = optuna.storages.journal.JournalFileBackend(str(path))
-            return optuna.storages.JournalStorage(backend)
-        match = re.match(r"sqlite:///(.+)$", url)
-        if match and match.group(1) != ":memory:":
-            Path(match.group(1)).parent.mkdir(parents=True, exist_ok=True)
-        return optuna.storages.get_storage(url)
-    except Exception as exc:  # sqlalchemy, drivers, the file system: all one-line errors
-        raise TuneError(f"cannot open storage {redact(url)!r}: {_first_line(exc)}") from None
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-
-
-def default_study_name(controller: str, objective: Objective) -> str:
-    """controller-metric-aggregate-scenarios[-uLIMIT], e.g. ``abca-rms-mean-paper``."""
-    names = objective.scenario_names
-    if names == PAPER_SCENARIOS:
-        part = "paper"
-    else:
-        part = "+".join(names)
-        if len(part) > 80:
-            part = f"{len(names)}-scenarios-{objective.describe()['scenario_digest'][:8]}"
-    limit = "" if objective.u_limit == DEFAULT_U_LIMIT else f"-u{objective.u_limit:g}V"
-    return f"{controller}-{objective.metric}-{objective.aggregate}-{part}{limit}"
-
-
-def _identity(space: SearchSpace, objective: Objective) -> dict[str, Any]:
-    return {"search_space": space.describe(), "objective": objective.describe()}
-
-
-def open_study(
-    storage: optuna.storages.BaseStorage,
-    name: str,
-    space: SearchSpace,
-    objective: Objective,
-    url: str = "",
-) -> optuna.Study:
-    """Load or create a minimising study; refuse one made for something else, untouched."""
-    wanted = _identity(space, objective)
-    where = f"study {name!r} in {redact(url) or 'the storage'}"
-    try:
-        study = optuna.load_study(study_name=name, storage=storage)
-    except KeyError:
-        study = None
-    except Exception as exc:
-        raise TuneError(f"cannot read {where}: {_first_line(exc)}") from None
-    if study is not None:
-        if study.directions != [optuna.study.StudyDirection.MINIMIZE]:
-            raise TuneError(f"{where} is not a single-objective minimisation")
-        found = study.user_attrs.get(_ATTR)
-        n_trials = len(study.get_trials(deepcopy=False))
-        if found is None and n_trials:
-            raise TuneError(f"{where} was not made by tunebench tune; use another --study")
-        if found is not None:
-            _compare(where, found, wanted)
-            return study
-    else:
-        try:
-            study = optuna.create_study(
-                storage=storage, study_name=name, direction="minimize", load_if_exists=True
-            )
-        except Exception as exc:
-            raise TuneError(f"cannot create {where}: {_first_line(exc)}") from None
-    study.set_user_attr(_ATTR, {**wanted, "created_by": f"tunebench {tunebench.__version__}"})
-    return study
-
-
-def _compare(where: str, found: Mapping[str, Any], wanted: Mapping[str, Any]) -> None:
-    have_space, want_space = found.get("search_space", {}), wanted["search_space"]
-    if have_space.get("controller") != want_space["controller"]:
-        raise TuneError(
-            f"{where} tunes {have_space.get('controller')!r}, not {want_space['controller']!r};"
-            " use another --study"
-        )
-    if have_space != want_space:
-        raise TuneError(
-            f"{where} has another search space for {want_space['controller']}"
-            f" (made by {found.get('created_by', 'another version')}); use another --study"
-        )
-    have, want = found.get("objective", {}), wanted["objective"]
-    if have != want:
-        changed = {k: v for k, v in have.items() if k != "scenario_digest"} == {
-            k: v for k, v in want.items() if k != "scenario_digest"
-        }
-        raise TuneError(
-            f"{where} optimises {_objective_text(have)}, not {_objective_text(want)}"
-            f"{' (the scenario files changed)' if changed else ''}; use another --study"
-        )
-
-
-def _objective_text(desc: Mapping[str, Any]) -> str:
-    scenarios = ", ".join(desc.get("scenarios", []))
-    return (
-        f"{desc.get('metric')} ({desc.get('aggregate')}) over {scenarios}"
-        f" with |u| <= {desc.get('u_limit')} V"
-    )
-
-
-class _Mirror:
-    """The in-memory study the sampler works on, kept in step with the persistent one."""
-
-    def __init__(
-        self,
-        stored: optuna.Study,
-        storage: optuna.storages.BaseStorage,
-        sampler: optuna.samplers.BaseSampler,
-    ) -> None:
-        self.stored = stored
-        self.memory = optuna.create_study(sampler=sampler, direction="minimize")
-        self._storage = storage
-        self._study_id = storage.get_study_id_from_name(stored.study_name)
-        self._mirrored: set[int] = set()  # numbers of stored trials present in memory
-        self._numbers: dict[int, int] = {}  # memory trial number -> stored trial number
-
-    def pull(self) -> int:
-        """Copy finished stored trials not yet in memory; returns the stored finished count."""
-        with _storage_errors(self.stored.study_name):
-            finished = self.stored.get_trials(
-                deepcopy=False, states=(TrialState.COMPLETE, TrialState.FAIL)
-            )
-        for trial in finished:
-            if trial.number not in self._mirrored:
-                self.memory.add_trial(trial)
-                self._mirrored.add(trial.number)
-                self._numbers[len(self.memory.get_trials(deepcopy=False)) - 1] = trial.number
-        return len(finished)
-
-    def push(self, trials: Sequence[FrozenTrial]) -> None:
-        """Write finished memory trials to the storage, each in one transaction."""
-        with _storage_errors(self.stored.study_name):
-            for trial in trials:
-                trial_id = self._storage.create_new_trial(self._study_id, template_trial=trial)
-                number = self._storage.get_trial_number_from_id(trial_id)
-                self._mirrored.add(number)
-                self._numbers[trial.number] = number
-
-    def stored_number(self, trial: FrozenTrial) -> int:
-        return self._numbers.get(trial.number, trial.number)
-
-
-@contextlib.contextmanager
-def _storage_errors(study: str) -> Iterator[None]:
-    try:
-        yield
-    except Exception as exc:  # a lost database connection, a locked file, ...
-        raise TuneError(f"storage of study {study!r}: {_first_line(exc)}") from None
-
 
 # --- samplers ----------------------------------------------------------------------------------
 
@@ -733,9 +328,7 @@ def tune_controller(
         backend = open_storage(storage)
         stored = open_study(backend, name, space, objective, storage)
         n_start = _finished(stored)
-        mirror = _Mirror(
-            stored, backend, make_sampler(sampler, _sampler_seed(seed, n_start), batch)
-        )
+        mirror = Mirror(stored, backend, make_sampler(sampler, _sampler_seed(seed, n_start), batch))
         n_done = mirror.pull()
         timings["storage"] += time.perf_counter() - t0
         if n_done == 0:
@@ -803,7 +396,7 @@ def _result(
     sampler: str,
     seed: int,
     batch: int,
-    mirror: _Mirror,
+    mirror: Mirror,
     n_start: int,
     space: SearchSpace,
     paper_gains: dict[str, Any],

@@ -1,0 +1,143 @@
+"""Search spaces: which gains ``tune`` searches, and the map between trial parameters and gains.
+
+Every gain is log-uniform over two decades either side of the paper's value. ABCA's bounds on
+theta_hat are searched as gaps below and above the model's nominal theta
+(theta_min = theta_n - gap_min, theta_max = theta_n + gap_max, both gaps > 0), so
+theta_min < theta_n < theta_max holds by construction and theta_hat(0) = theta_n is always
+admissible. The paper's gains are a point of every space (``tune`` evaluates them first), so the
+tuned objective is never worse than the paper's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+from optuna.distributions import FloatDistribution
+
+from tunebench.controllers import get_controller
+from tunebench.errors import TuneError
+from tunebench.plant import PlantParams
+
+__all__ = ["DECADES", "SPACES", "SearchSpace", "search_space"]
+
+DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchSpace:
+    """Optuna parameters of one controller and the map between them and its gains.
+
+    ``decode`` turns trial parameters into a (partial) gains dict the controller resolves;
+    ``encode`` is its inverse on gains that lie in the space (used to enqueue the paper's).
+    ``anchor`` records what decoding depends on besides the parameters (ABCA's nominal theta).
+    """
+
+    controller: str
+    distributions: dict[str, FloatDistribution]
+    decode: Callable[[Mapping[str, float]], dict[str, Any]]
+    encode: Callable[[Mapping[str, Any]], dict[str, float]]
+    anchor: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able identity of the space; a study may only be resumed with an equal one."""
+        return {
+            "controller": self.controller,
+            "params": {
+                name: [d.low, d.high, d.log] for name, d in sorted(self.distributions.items())
+            },
+            "anchor": self.anchor,
+        }
+
+    def contains(self, params: Mapping[str, float]) -> bool:
+        return set(params) == set(self.distributions) and all(
+            d.low <= params[n] <= d.high for n, d in self.distributions.items()
+        )
+
+
+def _around(value: float) -> FloatDistribution:
+    """Log-uniform over two decades either side of ``value`` (> 0)."""
+    return FloatDistribution(value * 10.0**-DECADES, value * 10.0**DECADES, log=True)
+
+
+def _scalar_space(name: str, model: PlantParams) -> SearchSpace:
+    """Every gain a positive scalar searched around its paper value (BSMCA, PID)."""
+    paper = get_controller(name).defaults(model)
+    names = [g.name for g in get_controller(name).gains]
+    return SearchSpace(
+        controller=name,
+        distributions={n: _around(float(paper[n])) for n in names},
+        decode=lambda params: {n: float(params[n]) for n in names},
+        encode=lambda gains: {n: float(gains[n]) for n in names},
+    )
+
+
+def _bsmca_space(model: PlantParams) -> SearchSpace:
+    """k1, k2, k3, eta (switching gain, N/s), phi (boundary layer, N)."""
+    return _scalar_space("bsmca", model)
+
+
+def _pid_space(model: PlantParams) -> SearchSpace:
+    """kp, ki, kd."""
+    return _scalar_space("pid", model)
+
+
+def _abca_space(model: PlantParams) -> SearchSpace:
+    """k1, k2, k3, Gamma (4) and the projection bounds as gaps around the nominal theta.
+
+    theta = [B, A_f, d_n, C_t] (abca.py); the nominal theta_n is the model's
+    [B, A_f, 0, C_t]. The gap ranges are centred on the paper's gaps at the default plant
+    (theta_min = [60, -20, -30, 4e-12], theta_max = [100, 20, 30, 1e-11] around
+    [80, 10, 0, 9e-12]), so theta3, whose nominal is 0, gets 0.3 .. 3000 N either side.
+    """
+    ctrl = get_controller("abca")
+    base = ctrl.defaults(PlantParams())
+    nominal = tuple(float(v) for v in ctrl.defaults(model)["theta0"])
+    base_nominal = np.asarray(base["theta0"])
+    gap_min = base_nominal - np.asarray(base["theta_min"])
+    gap_max = np.asarray(base["theta_max"]) - base_nominal
+    dists = {n: _around(float(base[n])) for n in ("k1", "k2", "k3")}
+    for j in range(4):
+        dists[f"gamma_{j + 1}"] = _around(float(base["gamma"][j]))
+    for j in range(4):
+        dists[f"theta_min_gap_{j + 1}"] = _around(float(gap_min[j]))
+    for j in range(4):
+        dists[f"theta_max_gap_{j + 1}"] = _around(float(gap_max[j]))
+
+    def decode(params: Mapping[str, float]) -> dict[str, Any]:
+        return {
+            "k1": float(params["k1"]),
+            "k2": float(params["k2"]),
+            "k3": float(params["k3"]),
+            "gamma": [float(params[f"gamma_{j + 1}"]) for j in range(4)],
+            "theta_min": [nominal[j] - params[f"theta_min_gap_{j + 1}"] for j in range(4)],
+            "theta_max": [nominal[j] + params[f"theta_max_gap_{j + 1}"] for j in range(4)],
+        }
+
+    def encode(gains: Mapping[str, Any]) -> dict[str, float]:
+        params = {n: float(gains[n]) for n in ("k1", "k2", "k3")}
+        for j in range(4):
+            params[f"gamma_{j + 1}"] = float(gains["gamma"][j])
+            params[f"theta_min_gap_{j + 1}"] = nominal[j] - float(gains["theta_min"][j])
+            params[f"theta_max_gap_{j + 1}"] = float(gains["theta_max"][j]) - nominal[j]
+        return params
+
+    return SearchSpace("abca", dists, decode, encode, anchor={"theta_nominal": list(nominal)})
+
+
+# The tunable controllers, name -> space builder given the controllers' believed plant.
+SPACES: dict[str, Callable[[PlantParams], SearchSpace]] = {
+    "abca": _abca_space,
+    "bsmca": _bsmca_space,
+    "pid": _pid_space,
+}
+
+
+def search_space(controller: str, model: PlantParams | None = None) -> SearchSpace:
+    """The search space of a tunable controller for the believed plant ``model``."""
+    name = get_controller(controller).name
+    if name not in SPACES:
+        raise TuneError(f"controller {name!r} has no search space (tunable: {', '.join(SPACES)})")
+    return SPACES[name](model or PlantParams())
