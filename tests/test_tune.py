@@ -446,8 +446,12 @@ def test_resume_after_the_process_is_killed(short_files, tmp_path):
     _wait_for_trials(proc, url, 10)
     proc.kill()
     proc.wait()
-    kept = _trials(url, "k")
-    assert all(t.state in FINISHED for t in kept)  # no half-done trial left behind
+    before = _trials(url, "k")
+    kept = [t for t in before if t.state in FINISHED]
+    open_claims = [t for t in before if t.state == TrialState.RUNNING]
+    # what a kill leaves: finished trials, and the claims of the batch it was on (at most one
+    # batch of 2), which have no parameters
+    assert len(open_claims) <= 2 and all(not t.params for t in open_claims)
     n = len(kept) + 6
     result = _cli(
         "tune", "pid", "-s", short_files[0], "--trials", str(n), "--batch", "4", "--seed", "5",
@@ -455,10 +459,17 @@ def test_resume_after_the_process_is_killed(short_files, tmp_path):
     )  # fmt: skip
     assert result.exit_code == 0, result.stderr
     trials = _trials(url, "k")
-    assert [t.number for t in trials] == list(range(n))
-    assert all(t.state in FINISHED for t in trials)
-    assert [t.params for t in trials[: len(kept)]] == [t.params for t in kept]
-    params = [tuple(sorted(t.params.items())) for t in trials]
+    finished = [t for t in trials if t.state in FINISHED]
+    assert len(finished) == n
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+    # the dead worker's claims were retired on the same host at once (no lease to wait out)
+    retired = [t for t in trials if t.state == TrialState.PRUNED]
+    assert [t.number for t in retired] == [t.number for t in open_claims]
+    assert all(not t.params for t in retired)
+    assert [(t.number, t.params) for t in finished[: len(kept)]] == [
+        (t.number, t.params) for t in kept
+    ]
+    params = [tuple(sorted(t.params.items())) for t in finished]
     assert len(set(params)) == n
     assert sum(bool(t.user_attrs.get("paper")) for t in trials) == 1
 
@@ -470,7 +481,14 @@ def test_ctrl_c_keeps_the_finished_trials_and_says_so(short_files, tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
-    kept = len(_trials(url, "k"))
+    trials = _trials(url, "k")
+    kept = [t for t in trials if t.state in FINISHED]
+    assert not [t for t in trials if t.state == TrialState.RUNNING]  # its claims given back
     assert err.decode().strip().splitlines()[-1] == (
-        f"interrupted: study 'k' keeps {kept} finished trials; run the same command to resume"
+        f"interrupted: study 'k' keeps {len(kept)} finished trials; run the same command to"
+        f" resume; best so far written to {tmp_path / 'g.toml'}"
     )
+    # the best-so-far file is the best finished trial, written atomically
+    gains = read_gains_file(tmp_path / "g.toml", "pid")
+    best = min((t for t in kept if t.state == TrialState.COMPLETE), key=lambda t: t.value)
+    assert gains.provenance["trial"] == best.number

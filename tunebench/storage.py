@@ -10,19 +10,24 @@ directly costs ~0.6 s a trial with constant-liar TPE over 1000 trials, in memory
 from __future__ import annotations
 
 import contextlib
+import json
+import random
 import re
-from collections.abc import Iterator, Mapping, Sequence
+import subprocess
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import optuna
-from optuna.trial import FrozenTrial, TrialState
+from optuna.trial import FrozenTrial
 
 import tunebench
 from tunebench.errors import TuneError
 from tunebench.objective import DEFAULT_U_LIMIT, Objective
 from tunebench.scenario import PAPER_SCENARIOS
 from tunebench.spaces import SearchSpace
+from tunebench.workers import Worker
 
 __all__ = [
     "DEFAULT_STORAGE",
@@ -35,30 +40,144 @@ __all__ = [
 
 DEFAULT_STORAGE = "sqlite:///results/studies.db"
 _ATTR = "tunebench"  # study user attribute that records what the study optimises
+T = TypeVar("T")
+
+
+def printable(text: str) -> str:
+    """``text`` fit for a terminal, a TOML file or a log: undecodable bytes of a path (kept by
+    Python as lone surrogates) become ``\\xNN`` escapes instead of crashing the writer."""
+    try:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 def redact(url: str) -> str:
     """The storage URL with any password replaced, fit for messages and provenance."""
-    return re.sub(r"(://[^:/@]+:)[^@/]*@", r"\1***@", url)
+    return printable(re.sub(r"(://[^:/@]+:)[^@/]*@", r"\1***@", url))
+
+
+# Errors of workers racing to create the same schema, version row or study: another process
+# won, so the next attempt finds what it made. Matched on the message, which is all that the
+# drivers (sqlite3, psycopg) have in common.
+_RACES = (
+    "already exists",
+    "unique constraint",
+    "duplicate key",
+    "database is locked",
+    "alembic_version",
+    "version_info",
+    "could not serialize",
+    "deadlock detected",
+)
+_ATTEMPTS = 20
+
+
+def _is_race(exc: BaseException) -> bool:
+    if isinstance(exc, optuna.exceptions.DuplicatedStudyError):
+        return True
+    text = " ".join(str(e) for e in (exc, exc.__cause__, exc.__context__) if e is not None)
+    return any(pattern in text.lower() for pattern in _RACES)
+
+
+def _retry_races(action: Callable[[], T]) -> T:
+    """Run ``action``; on a creation race retry after a short random pause (then give up)."""
+    for attempt in range(_ATTEMPTS):
+        try:
+            return action()
+        except Exception as exc:
+            if attempt == _ATTEMPTS - 1 or not _is_race(exc):
+                raise
+            time.sleep(random.uniform(0.05, 0.3))
+    raise AssertionError("unreachable")
 
 
 def open_storage(url: str) -> optuna.storages.BaseStorage:
     """An Optuna storage: ``journal:PATH`` (a journal file) or any Optuna RDB URL.
 
     A relative SQLite path is relative to the working directory; its folder is created.
+    Several workers may open a fresh SQLite file or an empty PostgreSQL database at once: the
+    one that loses the race to create the schema retries and finds it made. A journal file
+    that is not an Optuna journal is refused before anything is written to it.
     """
     try:
         if url.startswith("journal:"):
             path = Path(url.removeprefix("journal:").removeprefix("//"))
+            _check_journal(path, url)
             path.parent.mkdir(parents=True, exist_ok=True)
             backend = optuna.storages.journal.JournalFileBackend(str(path))
             return optuna.storages.JournalStorage(backend)
+        kwargs: dict[str, Any] = {}
         match = re.match(r"sqlite:///(.+)$", url)
         if match and match.group(1) != ":memory:":
             Path(match.group(1)).parent.mkdir(parents=True, exist_ok=True)
-        return optuna.storages.get_storage(url)
+            # several processes write one file: wait for the lock instead of failing at 5 s
+            kwargs = {"engine_kwargs": {"connect_args": {"timeout": 120.0}}}
+        return _retry_races(
+            lambda: optuna.storages.get_storage(optuna.storages.RDBStorage(url, **kwargs))
+        )
+    except TuneError:
+        raise
     except Exception as exc:  # sqlalchemy, drivers, the file system: all one-line errors
         raise TuneError(f"cannot open storage {redact(url)!r}: {_first_line(exc)}") from None
+
+
+def storage_file(url: str) -> Path | None:
+    """The file a storage URL keeps its studies in (SQLite, journal), or None (a server)."""
+    if url.startswith("journal:"):
+        return Path(url.removeprefix("journal:").removeprefix("//"))
+    match = re.match(r"sqlite:///(.+)$", url)
+    if match and match.group(1) != ":memory:":
+        return Path(match.group(1))
+    return None
+
+
+def storage_note(url: str) -> str:
+    """A warning for provenance when the study cannot be found from the repository: its file
+    is not committed (or is ignored), or it lives on a database server. Empty if committed."""
+    path = storage_file(url)
+    if path is None:
+        return "the study lives on a database server, not in the repository"
+    shown = printable(str(path))
+    folder = path.resolve().parent
+    if not folder.is_dir():
+        return f"{shown} does not exist"
+
+    def git(*args: str) -> subprocess.CompletedProcess[bytes]:
+        return subprocess.run(
+            ["git", "-C", str(folder), *args], capture_output=True, check=False, timeout=30
+        )
+
+    try:
+        if git("rev-parse", "--is-inside-work-tree").returncode != 0:
+            return f"{shown} is not in a git repository"
+        if git("ls-files", "--error-unmatch", "--", path.name).returncode != 0:
+            ignored = git("check-ignore", "-q", "--", path.name).returncode == 0
+            return f"{shown} is not committed{' (git ignores it)' if ignored else ''}"
+        if git("diff", "--quiet", "HEAD", "--", path.name).returncode != 0:
+            return f"{shown} has changes that are not committed"
+    except (OSError, subprocess.SubprocessError):
+        return f"{shown}: git could not say whether it is committed"
+    return ""
+
+
+def _check_journal(path: Path, url: str) -> None:
+    """Refuse an existing file that is not an Optuna journal (one JSON object a line)."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return
+    with path.open("rb") as fh:
+        for number, line in enumerate(fh, start=1):
+            if not line.endswith(b"\n") and line.startswith(b"{"):
+                break  # the last line, being appended by another worker right now
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                entry = None
+            if not isinstance(entry, dict) or "op_code" not in entry:
+                raise TuneError(
+                    f"cannot open storage {redact(url)!r}: line {number} is not an Optuna"
+                    " journal entry (not a journal file?); the file was not changed"
+                )
 
 
 def _first_line(exc: BaseException) -> str:
@@ -90,7 +209,21 @@ def open_study(
     objective: Objective,
     url: str = "",
 ) -> optuna.Study:
-    """Load or create a minimising study; refuse one made for something else, untouched."""
+    """Load or create a minimising study; refuse one made for something else, untouched.
+
+    Workers starting together race to create the study and record its identity; the losers
+    retry and load what the winner made.
+    """
+    return _retry_races(lambda: _open_study(storage, name, space, objective, url))
+
+
+def _open_study(
+    storage: optuna.storages.BaseStorage,
+    name: str,
+    space: SearchSpace,
+    objective: Objective,
+    url: str = "",
+) -> optuna.Study:
     wanted = _identity(space, objective)
     where = f"study {name!r} in {redact(url) or 'the storage'}"
     try:
@@ -117,6 +250,9 @@ def open_study(
         except Exception as exc:
             raise TuneError(f"cannot create {where}: {_first_line(exc)}") from None
     study.set_user_attr(_ATTR, {**wanted, "created_by": f"tunebench {tunebench.__version__}"})
+    # another worker may have recorded a different identity at the same moment: the last write
+    # stands, and whoever lost finds out here
+    _compare(where, optuna.load_study(study_name=name, storage=storage).user_attrs[_ATTR], wanted)
     return study
 
 
@@ -152,27 +288,23 @@ def _objective_text(desc: Mapping[str, Any]) -> str:
 
 
 class Mirror:
-    """The in-memory study the sampler works on, kept in step with the persistent one."""
+    """The in-memory study the sampler works on, kept in step with the persistent one.
 
-    def __init__(
-        self,
-        stored: optuna.Study,
-        storage: optuna.storages.BaseStorage,
-        sampler: optuna.samplers.BaseSampler,
-    ) -> None:
+    The sampler is set once the worker knows its stream (after its first claim); finished
+    stored trials are copied in, and trials told in memory are written into their claims.
+    """
+
+    def __init__(self, stored: optuna.Study) -> None:
         self.stored = stored
-        self.memory = optuna.create_study(sampler=sampler, direction="minimize")
-        self._storage = storage
-        self._study_id = storage.get_study_id_from_name(stored.study_name)
+        self.memory = optuna.create_study(
+            sampler=optuna.samplers.RandomSampler(), direction="minimize"
+        )
         self._mirrored: set[int] = set()  # numbers of stored trials present in memory
         self._numbers: dict[int, int] = {}  # memory trial number -> stored trial number
+        self.dropped: set[int] = set()  # memory numbers whose claim was retired meanwhile
 
-    def pull(self) -> int:
-        """Copy finished stored trials not yet in memory; returns the stored finished count."""
-        with _storage_errors(self.stored.study_name):
-            finished = self.stored.get_trials(
-                deepcopy=False, states=(TrialState.COMPLETE, TrialState.FAIL)
-            )
+    def pull(self, finished: Sequence[FrozenTrial]) -> int:
+        """Copy finished stored trials not yet in memory; returns how many are finished."""
         for trial in finished:
             if trial.number not in self._mirrored:
                 self.memory.add_trial(trial)
@@ -180,21 +312,27 @@ class Mirror:
                 self._numbers[len(self.memory.get_trials(deepcopy=False)) - 1] = trial.number
         return len(finished)
 
-    def push(self, trials: Sequence[FrozenTrial]) -> None:
-        """Write finished memory trials to the storage, each in one transaction."""
-        with _storage_errors(self.stored.study_name):
-            for trial in trials:
-                trial_id = self._storage.create_new_trial(self._study_id, template_trial=trial)
-                number = self._storage.get_trial_number_from_id(trial_id)
-                self._mirrored.add(number)
-                self._numbers[trial.number] = number
+    def push(
+        self, worker: Worker, claims: Sequence[FrozenTrial], told: Sequence[FrozenTrial]
+    ) -> int:
+        """Write told memory trials into their claims; returns how many were stored."""
+        stored = 0
+        with storage_errors(self.stored.study_name):
+            for claim, trial in zip(claims, told, strict=True):
+                if worker.finish(claim, trial):
+                    self._mirrored.add(claim.number)
+                    self._numbers[trial.number] = claim.number
+                    stored += 1
+                else:
+                    self.dropped.add(trial.number)
+        return stored
 
     def stored_number(self, trial: FrozenTrial) -> int:
         return self._numbers.get(trial.number, trial.number)
 
 
 @contextlib.contextmanager
-def _storage_errors(study: str) -> Iterator[None]:
+def storage_errors(study: str) -> Iterator[None]:
     try:
         yield
     except Exception as exc:  # a lost database connection, a locked file, ...

@@ -37,7 +37,6 @@ from optuna.trial import FrozenTrial, TrialState
 import tunebench
 from tunebench.controllers import get_controller
 from tunebench.errors import TuneError
-from tunebench.gains import write_gains_file
 from tunebench.objective import (
     AGGREGATES,
     DEFAULT_U_LIMIT,
@@ -45,6 +44,7 @@ from tunebench.objective import (
     Evaluation,
     Objective,
 )
+from tunebench.outputs import Placed, check_writable, place_gains
 from tunebench.plant import PlantParams
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.spaces import SPACES, SearchSpace, search_space
@@ -54,8 +54,12 @@ from tunebench.storage import (
     default_study_name,
     open_storage,
     open_study,
+    printable,
     redact,
+    storage_errors,
+    storage_note,
 )
+from tunebench.workers import DEFAULT_LEASE, RUN_PREFIX, Worker, read_view
 
 __all__ = [
     "AGGREGATES",
@@ -141,6 +145,12 @@ class TuneResult:
     out: str | None
     wall: float
     timings: dict[str, float]
+    proposer: dict[str, Any] = dataclasses.field(default_factory=dict)  # of the best trial
+    runs: dict[str, Any] = dataclasses.field(default_factory=dict)  # the study's history
+    storage_note: str = ""  # e.g. that the study's database is not committed
+    placed: Placed | None = None  # where the gains went, and why
+
+    best_is_paper: bool = False  # the paper's gains were not beaten
 
 
 def _check_budget(trials: int, batch: int, timeout: float | None) -> None:
@@ -286,16 +296,23 @@ def tune_controller(
     storage: str = DEFAULT_STORAGE,
     study: str | None = None,
     out: str | Path | None = None,
+    force: bool = False,
+    lease: float = DEFAULT_LEASE,
+    poll: float = 1.0,
     console: Any = None,
 ) -> TuneResult:
     """Tune ``controller`` until its study holds ``trials`` finished trials (or ``timeout`` s).
 
     ``scenarios``: names or .toml paths, default :data:`PAPER_SCENARIOS`. ``seed``: the
     sampler's seed (drawn and recorded when None). ``out``: the gains file, default
-    ``results/gains/CONTROLLER.toml``. ``console``: a rich Console for the progress bar
-    (on stderr) and the final table; None is silent. Every input is checked before the
-    storage is touched; an existing study made for another controller, search space or
-    objective raises TuneError and is left as it was.
+    ``results/gains/CONTROLLER.toml``; an existing one with a better objective for the same
+    objective is kept unless ``force`` (see :func:`tunebench.outputs.place_gains`).
+    ``lease`` (s): how long other hosts wait for this worker's heartbeat before they take
+    back its claims; ``poll`` (s): how often a worker with nothing left to claim looks again.
+    ``console``: a rich Console for the progress bar (on stderr) and the final table; None is
+    silent. Every input is checked before the storage is touched; an existing study made for
+    another controller, search space or objective raises TuneError and is left as it was.
+    Any number of processes may run this on one study at once (see :mod:`tunebench.workers`).
     """
     wall0 = time.perf_counter()
     ctrl = get_controller(controller)
@@ -306,6 +323,8 @@ def tune_controller(
     if sampler not in SAMPLERS:
         raise TuneError(f"unknown sampler {sampler!r} (samplers: {', '.join(SAMPLERS)})")
     _check_budget(trials, batch, timeout)
+    if not (lease > 0 and math.isfinite(lease)):
+        raise TuneError(f"--lease must be > 0 seconds, got {lease!r}")
     if seed is None:
         seed = int.from_bytes(os.urandom(4), "little")
     if not 0 <= seed < 2**32:
@@ -321,55 +340,112 @@ def tune_controller(
     make_sampler(sampler, seed, batch)  # a missing optional dependency fails before storage
     name = study or default_study_name(ctrl.name, objective)
     out_path = Path(out) if out is not None else Path("results") / "gains" / f"{ctrl.name}.toml"
+    check_writable(out_path)  # before the first trial, not after the last
 
     timings = {"simulation": 0.0, "sampler": 0.0, "storage": 0.0}
+    started = datetime.datetime.now(datetime.UTC)
     with _quiet():
         t0 = time.perf_counter()
         backend = open_storage(storage)
         stored = open_study(backend, name, space, objective, storage)
-        n_start = _finished(stored)
-        mirror = Mirror(stored, backend, make_sampler(sampler, _sampler_seed(seed, n_start), batch))
-        n_done = mirror.pull()
+        with storage_errors(name):
+            worker = Worker(backend, stored._study_id, trials, lease)
+            run_key = f"{started:%Y%m%dT%H%M%S}-{worker.token}"
+            run = {
+                "worker": worker.token, "host": printable(worker.host), "pid": worker.pid,
+                "sampler": sampler, "seed": seed, "batch": batch, "budget": trials,
+                "started": started.isoformat(timespec="seconds"), "trials": 0,
+                "tunebench": tunebench.__version__,
+            }  # fmt: skip
+            worker.record_run(run_key, run)
+            view = read_view(backend, stored._study_id)
+        mirror = Mirror(stored)
+        n_start = mirror.pull(view.finished)
         timings["storage"] += time.perf_counter() - t0
-        if n_done == 0:
-            mirror.memory.enqueue_trial(paper_params, user_attrs={"paper": True})
+        tags = {"run": run_key, "worker": worker.token, "sampler": sampler, "seed": seed}
         deadline = None if timeout is None else time.perf_counter() + timeout
+        claims: list[FrozenTrial] = []
+        added = 0
         try:
             with _Progress(console, trials) as bar:
-                bar.update(n_done, _best(mirror.memory))
-                while n_done < trials:
+                bar.update(n_start, _best(mirror.memory))
+                while True:
                     t0 = time.perf_counter()
-                    asked = [
-                        mirror.memory.ask(space.distributions)
-                        for _ in range(min(batch, trials - n_done))
-                    ]
+                    with storage_errors(name):
+                        worker.beat()
+                        view = read_view(backend, stored._study_id)
+                        if worker.retire_dead(view):
+                            view = read_view(backend, stored._study_id)
+                        n_done = mirror.pull(view.finished)
+                        claims, paper, view = (
+                            worker.claim(batch, view) if n_done < trials else ([], False, view)
+                        )
+                    timings["storage"] += time.perf_counter() - t0
+                    bar.update(n_done, _best(mirror.memory))
+                    if not claims:
+                        if n_done >= trials or (deadline and time.perf_counter() >= deadline):
+                            break
+                        time.sleep(poll if view.claims else 0.0)  # others hold the rest
+                        continue
+                    t0 = time.perf_counter()
+                    if "sampler_seed" not in tags:  # this worker's stream: seed and first claim
+                        tags["sampler_seed"] = _sampler_seed(seed, claims[0].number)
+                        mirror.memory.sampler = make_sampler(sampler, tags["sampler_seed"], batch)
+                        run["sampler_seed"] = tags["sampler_seed"]
+                        run["stream"] = claims[0].number
+                    if paper:
+                        mirror.memory.enqueue_trial(paper_params, user_attrs={"paper": True})
+                    asked = [mirror.memory.ask(space.distributions) for _ in claims]
+                    for trial in asked:  # who proposed it, for the gains file's provenance
+                        for key, value in tags.items():
+                            if key in ("run", "worker") or not trial.user_attrs.get("paper"):
+                                trial.set_user_attr(key, value)
                     timings["sampler"] += time.perf_counter() - t0
                     _evaluate_and_tell(
                         mirror.memory, asked, space, objective, timings, sampler == "cmaes"
                     )
                     t0 = time.perf_counter()
                     told = mirror.memory.get_trials(deepcopy=False)
-                    mirror.push([told[tr.number] for tr in asked])
-                    n_done = mirror.pull()
+                    added += mirror.push(worker, claims, [told[tr.number] for tr in asked])
+                    claims = []
                     timings["storage"] += time.perf_counter() - t0
-                    bar.update(n_done, _best(mirror.memory))
                     if deadline is not None and time.perf_counter() >= deadline:
                         break
         except KeyboardInterrupt:
-            kept = _finished(stored)
-            raise TuneInterrupted(
-                f"study {name!r} keeps {kept} finished trials; run the same command to resume"
-            ) from None
+            with contextlib.suppress(Exception):
+                worker.release(claims)
+                _end_run(worker, run_key, run, added)
+            kept = len(read_view(backend, stored._study_id).finished)
+            message = f"study {name!r} keeps {kept} finished trials; run the same command to resume"
+            with contextlib.suppress(TuneError):
+                result = _result(
+                    ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start,
+                    added, space, paper_gains, out_path,
+                )  # fmt: skip
+                written = place_gains(out_path, ctrl.name, result.best_gains,
+                                      _provenance(result), force)  # fmt: skip
+                message += f"; best so far written to {printable(str(written.path))}"
+            raise TuneInterrupted(message) from None
+        with storage_errors(name):
+            n_done = mirror.pull(read_view(backend, stored._study_id).finished)
+            _end_run(worker, run_key, run, added)
         result = _result(
-            ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start, space,
-            paper_gains, out_path,
+            ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start, added,
+            space, paper_gains, out_path,
         )  # fmt: skip
     result.wall = time.perf_counter() - wall0
     result.timings = timings
-    write_gains_file(out_path, ctrl.name, result.best_gains, _provenance(result))
+    result.placed = place_gains(out_path, ctrl.name, result.best_gains, _provenance(result), force)
+    result.out = printable(str(result.placed.path))
     if console is not None:
         render_result(result, console)
     return result
+
+
+def _end_run(worker: Worker, key: str, run: dict[str, Any], added: int) -> None:
+    run["trials"] = added
+    run["ended"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    worker.record_run(key, run)
 
 
 def _finished(study: optuna.Study) -> int:
@@ -398,11 +474,16 @@ def _result(
     batch: int,
     mirror: Mirror,
     n_start: int,
+    added: int,
     space: SearchSpace,
     paper_gains: dict[str, Any],
     out: Path,
 ) -> TuneResult:
-    everything = mirror.memory.get_trials(deepcopy=False)
+    everything = [
+        t
+        for t in mirror.memory.get_trials(deepcopy=False)
+        if t.state.is_finished() and t.number not in mirror.dropped
+    ]
     complete = [t for t in everything if t.state == TrialState.COMPLETE]
     feasible = [t for t in complete if not any(v > 0.0 for v in t.constraints.values())]
     if not feasible:
@@ -426,7 +507,7 @@ def _result(
         seed=seed,
         batch=batch,
         trials=len(everything),
-        new_trials=len(everything) - n_start,
+        new_trials=added,
         failed=len(everything) - len(complete),
         infeasible=len(complete) - len(feasible),
         best_number=mirror.stored_number(best),
@@ -436,14 +517,35 @@ def _result(
         paper_value=float(paper_value),
         paper_gains=paper_gains,
         paper_scores=paper_scores,
-        out=str(out),
+        out=printable(str(out)),
         wall=0.0,
         timings={},
+        proposer=_proposer(best),
+        best_is_paper=bool(best.user_attrs.get("paper")),
+        runs=_runs(mirror.stored),
+        storage_note=storage_note(storage),
     )
 
 
+def _proposer(trial: FrozenTrial) -> dict[str, Any]:
+    """Sampler, seed, stream and worker of the run that proposed ``trial``, from its own
+    attributes (a trial of the paper's gains was proposed by no sampler)."""
+    attrs = trial.user_attrs
+    return {k: attrs[k] for k in ("sampler", "seed", "sampler_seed", "worker", "run") if k in attrs}
+
+
+def _runs(study: optuna.Study) -> dict[str, Any]:
+    """The study's history of runs, oldest first (study user attributes ``run:<key>``)."""
+    attrs = study._storage.get_study_user_attrs(study._study_id)
+    return {k.removeprefix(RUN_PREFIX): attrs[k] for k in sorted(attrs) if k.startswith(RUN_PREFIX)}
+
+
 def _provenance(result: TuneResult) -> dict[str, Any]:
-    return {
+    """What the gains file records. sampler, seed and worker are those of the run that proposed
+    the best trial (not of this run, which may have resumed someone else's study)."""
+    who = result.proposer
+    best_run = result.runs.get(who.get("run", ""), {})
+    prov = {
         "tunebench": tunebench.__version__,
         "study": result.study,
         "storage": result.storage,
@@ -454,12 +556,22 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "aggregate": result.objective.aggregate,
         "u_limit": result.objective.u_limit,
         "scenarios": list(result.objective.scenario_names),
-        "sampler": result.sampler,
-        "seed": result.seed,
-        "batch": result.batch,
+        "sampler": who.get("sampler", "unknown (the trial predates run records)"),
+        "seed": who.get("seed", -1),
+        "batch": best_run.get("batch", result.batch),
         "trials": result.trials,
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "objective_id": result.objective.describe(),
+        "runs": len(result.runs),
     }
+    if result.best_is_paper:
+        prov["sampler"] = "none (the paper's gains)"
+    for key in ("sampler_seed", "worker", "run"):
+        if key in who:
+            prov[key] = who[key]
+    if result.storage_note:
+        prov["storage_note"] = result.storage_note
+    return prov
 
 
 def format_gain(value: Any) -> str:

@@ -1,0 +1,103 @@
+"""Where ``tune`` puts its best gains: never over a better file for the same objective.
+
+    place_gains(out, "pid", gains, provenance) -> Placed
+
+``out`` is written (atomically) when it does not exist, when it records a worse or equal
+objective value for the same objective, or with ``force``. Otherwise the existing file is kept
+and this run's best goes beside it as ``<stem>.candidate.toml``: a quick ``tune --trials 8``
+cannot replace the committed, CI-gated gains with worse ones. A file tuned for another
+objective (metric, aggregate, scenarios, input limit) is not comparable, so it too is replaced
+only with ``force``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from tunebench.errors import TunebenchError, TuneError
+from tunebench.gains import read_gains_file, write_gains_file
+from tunebench.storage import printable
+
+__all__ = ["Placed", "candidate_path", "check_writable", "place_gains"]
+
+# Keys of a gains file's provenance that say what was optimised; older files lack
+# ``objective_id`` and are compared on these.
+_OBJECTIVE_KEYS = ("metric", "aggregate", "u_limit", "scenarios")
+
+
+@dataclasses.dataclass(frozen=True)
+class Placed:
+    """``path``: the file written; ``kept``: the better file left in place, if any; ``why``."""
+
+    path: Path
+    kept: Path | None = None
+    why: str = ""
+
+
+def candidate_path(out: Path) -> Path:
+    return out.with_name(f"{out.stem}.candidate.toml")
+
+
+def check_writable(out: Path) -> None:
+    """Refuse an ``out`` that cannot be written, before any trial is run.
+
+    Nothing is created: the nearest existing folder must be a writable folder (the gains file
+    and its candidate are written through a temporary file and a rename there).
+    """
+    shown = printable(str(out))
+    if out.is_dir():
+        raise TuneError(f"--out {shown} is a folder; give a gains file name")
+    folder = out.parent
+    while not folder.exists():
+        if folder.parent == folder:
+            break
+        folder = folder.parent
+    if not folder.is_dir():
+        raise TuneError(f"--out {shown}: {printable(str(folder))} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise TuneError(f"--out {shown}: cannot write in {printable(str(folder))}")
+
+
+def _same_objective(old: Mapping[str, Any], new: Mapping[str, Any]) -> bool:
+    if "objective_id" in old:
+        return old["objective_id"] == new["objective_id"]
+    return all(old.get(k) == new.get(k) for k in _OBJECTIVE_KEYS)
+
+
+def place_gains(
+    out: str | Path,
+    controller: str,
+    gains: Mapping[str, Any],
+    provenance: Mapping[str, Any],
+    force: bool = False,
+) -> Placed:
+    """Write the gains to ``out``, or beside it when ``out`` holds better ones (see above)."""
+    out = Path(out)
+    why = ""
+    if out.exists() and not force:
+        try:
+            old = read_gains_file(out, controller).provenance
+        except TunebenchError as exc:
+            old, why = None, f"{printable(str(out))} is not a gains file of {controller} ({exc})"
+        if old is not None:
+            value = old.get("objective")
+            if not _same_objective(old, provenance):
+                why = f"{printable(str(out))} was tuned for another objective"
+            elif isinstance(value, (int, float)) and value < provenance["objective"]:
+                why = (
+                    f"{printable(str(out))} records a better objective"
+                    f" ({value:.4g} < {provenance['objective']:.4g})"
+                )
+            elif not isinstance(value, (int, float)) or math.isnan(value):
+                why = f"{printable(str(out))} records no objective value"
+    if why:
+        target = candidate_path(out)
+        write_gains_file(target, controller, gains, provenance)
+        return Placed(target, kept=out, why=why)
+    write_gains_file(out, controller, gains, provenance)
+    return Placed(out)
