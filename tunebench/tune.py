@@ -364,7 +364,6 @@ def tune_controller(
         timings["storage"] += time.perf_counter() - t0
         tags = {"run": run_key, "worker": worker.token, "sampler": sampler, "seed": seed}
         deadline = None if timeout is None else time.perf_counter() + timeout
-        claims: list[FrozenTrial] = []
         added = 0
         try:
             with _Progress(console, trials) as bar:
@@ -407,13 +406,12 @@ def tune_controller(
                     t0 = time.perf_counter()
                     told = mirror.memory.get_trials(deepcopy=False)
                     added += mirror.push(worker, claims, [told[tr.number] for tr in asked])
-                    claims = []
                     timings["storage"] += time.perf_counter() - t0
                     if deadline is not None and time.perf_counter() >= deadline:
                         break
         except KeyboardInterrupt:
             with contextlib.suppress(Exception):
-                worker.release(claims)
+                worker.release_all()
                 _end_run(worker, run_key, run, added)
             kept = len(read_view(backend, stored._study_id).finished)
             message = f"study {name!r} keeps {kept} finished trials; run the same command to resume"

@@ -44,7 +44,6 @@ import os
 import socket
 import time
 import uuid
-from collections.abc import Sequence
 from typing import Any
 
 import optuna
@@ -259,11 +258,16 @@ class Worker:
             return False
         return True
 
-    def release(self, claims: Sequence[FrozenTrial]) -> None:
-        """Give unevaluated claims back (Ctrl-C, a timeout): RUNNING -> PRUNED."""
-        for trial in claims:
-            with contextlib.suppress(UpdateFinishedTrialError):
-                self.storage.set_trial_state_values(trial._trial_id, TrialState.PRUNED)
+    def release_all(self) -> None:
+        """Give back every claim this worker still holds (Ctrl-C): RUNNING -> PRUNED.
+
+        Read from the storage, not from the loop's list: the interrupt may come while the
+        claims are being made.
+        """
+        for trial in read_view(self.storage, self.study_id).claims:
+            if trial.system_attrs[CLAIM] == self.token:
+                with contextlib.suppress(UpdateFinishedTrialError):
+                    self.storage.set_trial_state_values(trial._trial_id, TrialState.PRUNED)
 
 
 def _finish_generic(storage: optuna.storages.BaseStorage, trial_id: int, told: FrozenTrial) -> None:
