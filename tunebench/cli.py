@@ -20,6 +20,7 @@ from tunebench import report as reproduction
 from tunebench.check import check_gains, render_check
 from tunebench.errors import TunebenchError
 from tunebench.tune import DEFAULT_STORAGE, DEFAULT_U_LIMIT, TuneInterrupted, tune_controller
+from tunebench.workers import DEFAULT_LEASE
 
 app = typer.Typer(
     name="tunebench",
@@ -184,8 +185,21 @@ def tune(
     out: Annotated[
         str | None, typer.Option(help="Gains file to write; default results/gains/CONTROLLER.toml.")
     ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(help="Overwrite --out even if it records a better or another objective."),
+    ] = False,
+    lease: Annotated[
+        float,
+        typer.Option(
+            help="Seconds other hosts wait for this worker's heartbeat before taking"
+            " back its claimed trials."
+        ),
+    ] = DEFAULT_LEASE,
 ) -> None:
-    """Tune a controller's gains with a batched Optuna search; write the best to a gains file."""
+    """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
+
+    Any number of processes, on any number of machines, may tune one study at once."""
     try:
         with _fail():
             tune_controller(
@@ -202,6 +216,8 @@ def tune(
                 storage=storage,
                 study=study,
                 out=out,
+                force=force,
+                lease=lease,
                 console=Console(),
             )
     except TuneInterrupted as exc:

@@ -392,6 +392,7 @@ def tune_controller(
                         mirror.memory.sampler = make_sampler(sampler, tags["sampler_seed"], batch)
                         run["sampler_seed"] = tags["sampler_seed"]
                         run["stream"] = claims[0].number
+                        worker.record_run(run_key, run)
                     if paper:
                         mirror.memory.enqueue_trial(paper_params, user_attrs={"paper": True})
                     asked = [mirror.memory.ask(space.distributions) for _ in claims]
@@ -615,4 +616,13 @@ def render_result(result: TuneResult, console: Any) -> None:
         f" {result.wall:.1f} s: simulation {t['simulation']:.1f} s, sampler {t['sampler']:.1f} s,"
         f" storage {t['storage']:.1f} s"
     )
-    console.print(f"best gains written to {result.out}")
+    placed = result.placed
+    if placed is not None and placed.kept is not None:
+        console.print(
+            f"kept {printable(str(placed.kept))}: {placed.why}; this run's best written to"
+            f" {result.out} (--force overwrites)"
+        )
+    else:
+        console.print(f"best gains written to {result.out}")
+    if result.storage_note:
+        console.print(f"note: {result.storage_note} (recorded in the gains file)")

@@ -1,0 +1,227 @@
+"""Several workers on one study: exact budgets, dead workers, the paper's trial once, seeds.
+
+The in-process tests drive two :class:`~tunebench.workers.Worker` objects by hand through the
+interleavings that broke the budget; the slow ones run real ``tunebench tune`` processes on
+SQLite, a journal file and a throwaway PostgreSQL server, kill one with SIGKILL mid-run and
+restart it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+from optuna.trial import FrozenTrial, TrialState
+from pgserver import find_pg_bin, throwaway_postgres
+
+import tunebench as tb
+from tunebench.storage import open_storage
+from tunebench.tune import tune_controller
+from tunebench.workers import CLAIM, PAPER, WORKER_PREFIX, Worker, read_view
+
+REPO = Path(tb.__file__).resolve().parents[1]
+FINISHED = (TrialState.COMPLETE, TrialState.FAIL)
+
+
+def _study(url: str, name: str = "w"):
+    storage = open_storage(url)
+    study = optuna.create_study(storage=storage, study_name=name)
+    return storage, study._study_id
+
+
+# --- the claim rule, in process ----------------------------------------------------------------
+
+
+def test_racing_claims_never_exceed_the_budget(tmp_path):
+    storage, sid = _study(f"sqlite:///{tmp_path / 'c.db'}")
+    a, b = Worker(storage, sid, budget=5), Worker(storage, sid, budget=5)
+    stale = read_view(storage, sid)  # both read the empty study before either claims
+    kept_a, paper_a, _ = a.claim(4, stale)
+    kept_b, paper_b, _ = b.claim(4, stale)
+    assert [t.number for t in kept_a] == [0, 1, 2, 3]
+    assert [t.number for t in kept_b] == [4]  # the rest of B's claims were given back
+    states = [t.state for t in storage.get_all_trials(sid)]
+    assert states == [TrialState.RUNNING] * 5 + [TrialState.PRUNED] * 3
+    # both asked for the paper's gains; the lower claim keeps it
+    assert (paper_a, paper_b) == (True, False)
+    assert storage.get_trial(kept_b[0]._trial_id).system_attrs[PAPER] is False
+
+
+def test_a_finished_trial_counts_whatever_its_number(tmp_path):
+    storage, sid = _study(f"sqlite:///{tmp_path / 'c.db'}")
+    a, b = Worker(storage, sid, budget=3), Worker(storage, sid, budget=3)
+    (first,), _, _ = a.claim(1, read_view(storage, sid))
+    stale = read_view(storage, sid)  # sees A's running claim 0: 2 left
+    _finish(a, first)
+    kept, _, _ = b.claim(2, stale)
+    assert [t.number for t in kept] == [1, 2]
+    c = Worker(storage, sid, budget=3)
+    assert c.claim(5, stale)[0] == []  # 1 finished + 2 claimed: nothing left
+
+
+def _finish(worker: Worker, claim: FrozenTrial, value: float = 1.0) -> None:
+    told = optuna.trial.create_trial(
+        params={"x": value}, distributions={"x": optuna.distributions.FloatDistribution(0, 9)},
+        value=value,
+    )  # fmt: skip
+    assert worker.finish(claim, told)
+
+
+def test_a_claim_of_a_silent_worker_elsewhere_is_retired_after_its_lease(tmp_path):
+    storage, sid = _study(f"sqlite:///{tmp_path / 'c.db'}")
+    ghost = Worker(storage, sid, budget=4, lease=0.2)
+    storage.set_study_system_attr(  # as if it ran on another machine and went silent
+        sid, WORKER_PREFIX + ghost.token, {"host": "elsewhere", "pid": 1, "lease": 0.2, "beat": 7}
+    )
+    (claim,), _, _ = ghost.claim(1, read_view(storage, sid))
+    me = Worker(storage, sid, budget=4)
+    assert me.retire_dead(read_view(storage, sid)) == 0  # first sight starts its clock
+    while me.retire_dead(read_view(storage, sid)) == 0:
+        time.sleep(0.05)
+    assert storage.get_trial(claim._trial_id).state == TrialState.PRUNED
+    # the ghost comes back: its late result is refused instead of overshooting
+    told = optuna.trial.create_trial(
+        params={"x": 1.0}, distributions={"x": optuna.distributions.FloatDistribution(0, 9)},
+        value=1.0,
+    )  # fmt: skip
+    assert ghost.finish(claim, told) is False
+    assert storage.get_trial(claim._trial_id).params == {}
+
+
+def test_a_live_worker_elsewhere_keeps_its_claims(tmp_path):
+    storage, sid = _study(f"sqlite:///{tmp_path / 'c.db'}")
+    other = Worker(storage, sid, budget=4, lease=0.2)
+    other.host = "elsewhere"
+    other.beat()
+    other.claim(1, read_view(storage, sid))
+    me = Worker(storage, sid, budget=4)
+    for _ in range(5):
+        other.beat()
+        assert me.retire_dead(read_view(storage, sid)) == 0
+        time.sleep(0.1)
+
+
+def test_tune_waits_out_a_dead_claim_and_fills_the_budget(short_files, tmp_path):
+    url = f"sqlite:///{tmp_path / 'c.db'}"
+    space = tb.search_space("pid")
+    storage = open_storage(url)
+    tune_controller(
+        "pid", scenarios=short_files[:1], trials=3, batch=3, seed=1, storage=url, study="s",
+        out=tmp_path / "g.toml",
+    )  # fmt: skip
+    sid = storage.get_study_id_from_name("s")
+    ghost = Worker(storage, sid, budget=6, lease=0.3)
+    storage.set_study_system_attr(
+        sid, WORKER_PREFIX + ghost.token, {"host": "elsewhere", "pid": 1, "lease": 0.3, "beat": 1}
+    )
+    ghost.claim(2, read_view(storage, sid))
+    result = tune_controller(
+        "pid", scenarios=short_files[:1], trials=6, batch=3, seed=1, storage=url, study="s",
+        out=tmp_path / "g.toml", poll=0.05,
+    )  # fmt: skip
+    trials = storage.get_all_trials(sid)
+    assert len([t for t in trials if t.state in FINISHED]) == 6 == result.trials
+    assert [t.state for t in trials if t.system_attrs.get(CLAIM) == ghost.token] == [
+        TrialState.PRUNED
+    ] * 2
+    assert all(space.contains(t.params) for t in trials if t.state in FINISHED)
+
+
+def test_two_workers_with_one_seed_draw_different_points(short_files, tmp_path):
+    """The second run on a study gets its own stream (seed and the number of its first claim),
+    recorded in the study; a single worker's stream is the bare seed, as before."""
+    url = f"sqlite:///{tmp_path / 'c.db'}"
+    kw = dict(scenarios=short_files[:1], batch=4, seed=3, storage=url, study="s",
+              out=tmp_path / "g.toml", sampler="random")  # fmt: skip
+    tune_controller("pid", trials=4, **kw)
+    tune_controller("pid", trials=8, **kw)
+    study = optuna.load_study(study_name="s", storage=url)
+    runs = [v for k, v in sorted(study.user_attrs.items()) if k.startswith("run:")]
+    assert [(r["seed"], r["stream"], r["trials"]) for r in runs] == [(3, 0, 4), (3, 4, 4)]
+    assert runs[0]["sampler_seed"] == 3 and runs[1]["sampler_seed"] != 3
+    params = [tuple(sorted(t.params.items())) for t in study.trials]
+    assert len(set(params)) == 8
+
+
+# --- real processes ----------------------------------------------------------------------------
+
+
+def _worker(url: str, scenario: str, out: Path, trials: int, log: Path) -> subprocess.Popen:
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+    }
+    cmd = [
+        sys.executable, "-m", "tunebench", "tune", "pid", "-s", scenario, "--trials", str(trials),
+        "--batch", "3", "--seed", "0", "--storage", url, "--study", "many", "--out", str(out),
+    ]  # fmt: skip
+    return subprocess.Popen(cmd, env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT)
+
+
+def _finished_count(url: str) -> int:
+    try:
+        study = optuna.load_study(study_name="many", storage=open_storage(url))
+    except KeyError:
+        return 0
+    return len(study.get_trials(deepcopy=False, states=FINISHED))
+
+
+def _run_many(url: str, short_files: list[str], tmp_path: Path, trials: int = 45) -> None:
+    """Three workers started together on a fresh storage; one killed mid-run and restarted."""
+    logs = [tmp_path / f"w{i}.log" for i in range(4)]
+    procs = [_worker(url, short_files[0], tmp_path / "g.toml", trials, logs[i]) for i in range(3)]
+    deadline = time.monotonic() + 300
+    while _finished_count(url) < 9:
+        assert all(p.poll() is None for p in procs), [log.read_text() for log in logs]
+        assert time.monotonic() < deadline, "the workers stored no trials"
+        time.sleep(0.1)
+    procs[1].send_signal(signal.SIGKILL)
+    procs[1].wait()
+    procs.append(_worker(url, short_files[0], tmp_path / "g.toml", trials, logs[3]))
+    for i, proc in enumerate(procs):
+        if i != 1:
+            assert proc.wait(timeout=300) == 0, logs[i].read_text()
+    study = optuna.load_study(study_name="many", storage=open_storage(url))
+    trials_ = study.get_trials(deepcopy=False)
+    finished = [t for t in trials_ if t.state in FINISHED]
+    assert len(finished) == trials
+    assert not [t for t in trials_ if t.state in (TrialState.RUNNING, TrialState.WAITING)]
+    params = [tuple(sorted(t.params.items())) for t in finished]
+    assert len(set(params)) == trials
+    assert sum(bool(t.user_attrs.get("paper")) for t in trials_) == 1
+    assert all(not t.params for t in trials_ if t.state == TrialState.PRUNED)
+    # four runs recorded, each with its own stream; the killed one never wrote its end
+    runs = [v for k, v in study.user_attrs.items() if k.startswith("run:")]
+    streams = [r["sampler_seed"] for r in runs if "sampler_seed" in r]
+    assert len(runs) == 4 and len(streams) >= 3 and len(set(streams)) == len(streams)
+    assert sum("ended" in r for r in runs) == 3
+
+
+@pytest.mark.slow
+def test_three_workers_on_sqlite(short_files, tmp_path):
+    _run_many(f"sqlite:///{tmp_path / 'many.db'}", short_files, tmp_path)
+
+
+@pytest.mark.slow
+def test_three_workers_on_a_journal_file(short_files, tmp_path):
+    _run_many(f"journal:{tmp_path / 'many.log'}", short_files, tmp_path)
+
+
+@pytest.fixture(scope="module")
+def postgres_url():
+    if find_pg_bin() is None:
+        pytest.skip("no PostgreSQL server binaries (initdb, pg_ctl): apt-get install postgresql")
+    pytest.importorskip("psycopg", reason="pip install -e '.[postgres]'")
+    with throwaway_postgres() as url:
+        yield url
+
+
+@pytest.mark.slow
+def test_three_workers_on_postgresql(postgres_url, short_files, tmp_path):
+    _run_many(postgres_url, short_files, tmp_path)
