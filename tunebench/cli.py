@@ -246,3 +246,45 @@ def check(
     render_check(report, Console())
     if not report.passed:
         raise typer.Exit(1)
+
+
+# --- studies (issue 10) ---
+
+studies_app = typer.Typer(
+    help="List the studies in a storage, or show one (its runs; --csv exports its trials).",
+    invoke_without_command=True,
+)
+app.add_typer(studies_app, name="studies")
+
+StorageOption = Annotated[
+    str, typer.Option(help="Optuna storage URL, or journal:PATH for a journal file.")
+]
+
+
+@studies_app.callback()
+def studies(ctx: typer.Context, storage: StorageOption = DEFAULT_STORAGE) -> None:
+    """List the studies in a storage: controller, objective, trials, best value, runs."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from tunebench.studies import list_studies, render_studies
+
+    with _fail():
+        found = list_studies(storage)
+    render_studies(found, storage, Console())
+
+
+@studies_app.command("show")
+def studies_show(
+    name: Annotated[str, typer.Argument(help="Study name (see `tunebench studies`).")],
+    storage: StorageOption = DEFAULT_STORAGE,
+    csv: Annotated[
+        str | None,
+        typer.Option(help="Also write the study's trials to this CSV file (one row a trial)."),
+    ] = None,
+) -> None:
+    """Show one study: what it optimises, its best trial and who proposed it, its runs."""
+    from tunebench.studies import render_study, show_study
+
+    with _fail():
+        detail = show_study(storage, name, csv=csv)
+    render_study(detail, Console())
