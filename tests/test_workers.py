@@ -8,6 +8,7 @@ restart it.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import subprocess
@@ -215,9 +216,17 @@ def test_three_workers_on_a_journal_file(short_files, tmp_path):
 
 @pytest.fixture(scope="module")
 def postgres_url():
+    """A throwaway server; skipped without the server binaries or psycopg, except in CI, where
+    ``.ci/run`` sets TUNEBENCH_REQUIRE_POSTGRES=1 so that a missing server fails the run."""
+    missing = ""
     if find_pg_bin() is None:
-        pytest.skip("no PostgreSQL server binaries (initdb, pg_ctl): apt-get install postgresql")
-    pytest.importorskip("psycopg", reason="pip install -e '.[postgres]'")
+        missing = "no PostgreSQL server binaries (initdb, pg_ctl): apt-get install postgresql"
+    elif importlib.util.find_spec("psycopg") is None:
+        missing = "no psycopg: pip install -e '.[postgres]'"
+    if missing and os.environ.get("TUNEBENCH_REQUIRE_POSTGRES") == "1":
+        pytest.fail(missing)
+    if missing:
+        pytest.skip(missing)
     with throwaway_postgres() as url:
         yield url
 

@@ -9,11 +9,16 @@ own modules: the search spaces in :mod:`tunebench.spaces`, the objective in
 :mod:`tunebench.storage`; this module holds the samplers, the loop, the result and its
 provenance.
 
-- **Storage**: the sampler reads and writes an in-memory copy of the study; each finished batch
-  is then written to the persistent storage (``--storage``, an Optuna RDB URL or
-  ``journal:PATH``) and trials other processes wrote there are read back. Only finished trials
-  ever reach the storage, so a run killed at any point leaves no half-done trial behind, and
-  the same command resumes where the storage stands (``--trials`` is the study's total).
+- **The loop** (one worker): claim up to ``batch`` trials against the study's budget
+  (:mod:`tunebench.workers`), ask them of the sampler's in-memory copy of the study, simulate,
+  tell, write each into its claim, read back what other workers finished; until the study holds
+  ``--trials`` finished trials. A killed worker leaves finished trials and at most one batch of
+  claims without parameters, which other workers retire; the same command resumes.
+- **Streams**: a worker's sampler seed is ``--seed`` for the first claim of a fresh study (so a
+  single worker's run is what it was before workers existed) and is derived from the seed and
+  the number of its first claim otherwise, so workers with one ``--seed`` draw different points.
+- **Output**: the best feasible trial's gains go to ``--out`` by the rule of
+  :mod:`tunebench.outputs`; its provenance names the run that proposed that trial.
 """
 
 from __future__ import annotations
@@ -106,15 +111,17 @@ def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSample
     raise TuneError(f"unknown sampler {name!r} (samplers: {', '.join(SAMPLERS)})")
 
 
-def _sampler_seed(seed: int, n_stored: int) -> int:
-    """The sampler's seed: ``seed`` on a fresh study, a fresh stream on each resume.
+def _sampler_seed(seed: int, first_claim: int) -> int:
+    """A worker's sampler seed: ``seed`` for the study's first claim, else a stream of its own.
 
-    Re-seeding a resumed run with the bare seed would replay the random start of the first
-    run and evaluate the same points again.
+    ``first_claim`` is the number of the worker's first claimed trial, unique in the study and
+    recorded in its run (``stream``). Re-seeding a second worker, or a resumed run, with the bare
+    seed would replay the first run's random start and evaluate the same points again. For a
+    single worker the first claim is the number of trials already stored, as before claims.
     """
-    if n_stored == 0:
+    if first_claim == 0:
         return seed
-    return int(np.random.SeedSequence([seed, n_stored]).generate_state(1)[0])
+    return int(np.random.SeedSequence([seed, first_claim]).generate_state(1)[0])
 
 
 # --- the loop ----------------------------------------------------------------------------------
@@ -556,13 +563,15 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "u_limit": result.objective.u_limit,
         "scenarios": list(result.objective.scenario_names),
         "sampler": who.get("sampler", "unknown (the trial predates run records)"),
-        "seed": who.get("seed", -1),
+        "seed": who.get("seed"),
         "batch": best_run.get("batch", result.batch),
         "trials": result.trials,
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "objective_id": result.objective.describe(),
         "runs": len(result.runs),
     }
+    if prov["seed"] is None:  # the paper's gains, or a trial from before run records
+        del prov["seed"]
     if result.best_is_paper:
         prov["sampler"] = "none (the paper's gains)"
     for key in ("sampler_seed", "worker", "run"):
