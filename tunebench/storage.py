@@ -301,7 +301,6 @@ class Mirror:
         )
         self._mirrored: set[int] = set()  # numbers of stored trials present in memory
         self._numbers: dict[int, int] = {}  # memory trial number -> stored trial number
-        self.dropped: set[int] = set()  # memory numbers whose claim was retired meanwhile
 
     def pull(self, finished: Sequence[FrozenTrial]) -> int:
         """Copy finished stored trials not yet in memory; returns how many are finished."""
@@ -323,9 +322,13 @@ class Mirror:
                     self._mirrored.add(claim.number)
                     self._numbers[trial.number] = claim.number
                     stored += 1
-                else:
-                    self.dropped.add(trial.number)
+                # else: a claim retired while this worker was presumed dead; its result is
+                # dropped (kept in memory for the sampler, never in the storage or the result)
         return stored
+
+    def is_stored(self, trial: FrozenTrial) -> bool:
+        """Whether the memory trial is in the storage (pulled, or written into its claim)."""
+        return trial.number in self._numbers
 
     def stored_number(self, trial: FrozenTrial) -> int:
         return self._numbers.get(trial.number, trial.number)

@@ -29,6 +29,8 @@ import datetime
 import importlib.util
 import math
 import os
+import signal
+import threading
 import time
 import warnings
 from collections.abc import Iterator, Sequence
@@ -284,6 +286,23 @@ def _quiet() -> Iterator[None]:
         optuna.logging.set_verbosity(verbosity)
 
 
+@contextlib.contextmanager
+def _interrupt_after() -> Iterator[None]:
+    """Hold Ctrl-C until the block is done: a claim half made or a trial half written would
+    leave an open transaction (and, on SQLite, a held lock) behind the interrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
 class TuneInterrupted(KeyboardInterrupt):
     """Ctrl-C during a run; the message says what the storage keeps."""
 
@@ -377,7 +396,7 @@ def tune_controller(
                 bar.update(n_start, _best(mirror.memory))
                 while True:
                     t0 = time.perf_counter()
-                    with storage_errors(name):
+                    with _interrupt_after(), storage_errors(name):
                         worker.beat()
                         view = read_view(backend, stored._study_id)
                         if worker.retire_dead(view):
@@ -413,7 +432,8 @@ def tune_controller(
                     )
                     t0 = time.perf_counter()
                     told = mirror.memory.get_trials(deepcopy=False)
-                    added += mirror.push(worker, claims, [told[tr.number] for tr in asked])
+                    with _interrupt_after():
+                        added += mirror.push(worker, claims, [told[tr.number] for tr in asked])
                     timings["storage"] += time.perf_counter() - t0
                     if deadline is not None and time.perf_counter() >= deadline:
                         break
@@ -488,7 +508,7 @@ def _result(
     everything = [
         t
         for t in mirror.memory.get_trials(deepcopy=False)
-        if t.state.is_finished() and t.number not in mirror.dropped
+        if t.state.is_finished() and mirror.is_stored(t)
     ]
     complete = [t for t in everything if t.state == TrialState.COMPLETE]
     feasible = [t for t in complete if not any(v > 0.0 for v in t.constraints.values())]
