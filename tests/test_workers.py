@@ -71,7 +71,7 @@ def _finish(worker: Worker, claim: FrozenTrial, value: float = 1.0) -> None:
         params={"x": value}, distributions={"x": optuna.distributions.FloatDistribution(0, 9)},
         value=value,
     )  # fmt: skip
-    assert worker.finish(claim, told)
+    assert worker.finish([claim], [told]) == [True]
 
 
 def test_a_claim_of_a_silent_worker_elsewhere_is_retired_after_its_lease(tmp_path):
@@ -91,7 +91,7 @@ def test_a_claim_of_a_silent_worker_elsewhere_is_retired_after_its_lease(tmp_pat
         params={"x": 1.0}, distributions={"x": optuna.distributions.FloatDistribution(0, 9)},
         value=1.0,
     )  # fmt: skip
-    assert ghost.finish(claim, told) is False
+    assert ghost.finish([claim], [told]) == [False]
     assert storage.get_trial(claim._trial_id).params == {}
 
 

@@ -315,16 +315,15 @@ class Mirror:
         self, worker: Worker, claims: Sequence[FrozenTrial], told: Sequence[FrozenTrial]
     ) -> int:
         """Write told memory trials into their claims; returns how many were stored."""
-        stored = 0
         with storage_errors(self.stored.study_name):
-            for claim, trial in zip(claims, told, strict=True):
-                if worker.finish(claim, trial):
-                    self._mirrored.add(claim.number)
-                    self._numbers[trial.number] = claim.number
-                    stored += 1
-                # else: a claim retired while this worker was presumed dead; its result is
-                # dropped (kept in memory for the sampler, never in the storage or the result)
-        return stored
+            done = worker.finish(claims, told)
+        for claim, trial, ok in zip(claims, told, done, strict=True):
+            # not ok: a claim retired while this worker was presumed dead; its result is
+            # dropped (kept in memory for the sampler, never in the storage or the result)
+            if ok:
+                self._mirrored.add(claim.number)
+                self._numbers[trial.number] = claim.number
+        return sum(done)
 
     def is_stored(self, trial: FrozenTrial) -> bool:
         """Whether the memory trial is in the storage (pulled, or written into its claim)."""

@@ -44,6 +44,7 @@ import os
 import socket
 import time
 import uuid
+from collections.abc import Sequence
 from typing import Any
 
 import optuna
@@ -216,14 +217,28 @@ class Worker:
             return [], False, view
         want_paper = not view.has_paper()
         now = datetime.datetime.now()
-        for i in range(k):
-            template = FrozenTrial(
-                number=-1, state=TrialState.RUNNING, value=None, datetime_start=now,
-                datetime_complete=None, params={}, distributions={}, user_attrs={},
+        templates = [
+            FrozenTrial(
+                number=-1,
+                state=TrialState.RUNNING,
+                value=None,
+                datetime_start=now,
+                datetime_complete=None,
+                params={},
+                distributions={},
+                user_attrs={},
                 system_attrs={CLAIM: self.token, PAPER: want_paper and i == 0},
-                intermediate_values={}, trial_id=-1,
-            )  # fmt: skip
-            self.storage.create_new_trial(self.study_id, template_trial=template)
+                intermediate_values={},
+                trial_id=-1,
+            )
+            for i in range(k)
+        ]
+        rdb = _rdb(self.storage)
+        if rdb is not None:
+            _create_rdb(rdb, self.study_id, templates)
+        else:
+            for template in templates:
+                self.storage.create_new_trial(self.study_id, template_trial=template)
         after = read_view(self.storage, self.study_id)
         n_finished = len(after.finished)
         mine = [t for t in after.claims if t.system_attrs[CLAIM] == self.token]
@@ -246,17 +261,30 @@ class Worker:
                 self.storage.set_trial_system_attr(kept[0]._trial_id, PAPER, False)
         return kept, paper, after
 
-    def finish(self, claim: FrozenTrial, told: FrozenTrial) -> bool:
-        """Write the told trial into its claim; False if the claim was retired meanwhile."""
-        try:
-            rdb = getattr(self.storage, "_backend", self.storage)  # under optuna's cache
-            if isinstance(rdb, optuna.storages.RDBStorage):
-                _finish_rdb(rdb, claim._trial_id, told)
-            else:
-                _finish_generic(self.storage, claim._trial_id, told)
-        except UpdateFinishedTrialError:
-            return False
-        return True
+    def finish(self, claims: Sequence[FrozenTrial], told: Sequence[FrozenTrial]) -> list[bool]:
+        """Write each told trial into its claim; False where the claim was retired meanwhile.
+
+        On an RDB storage the whole batch is one transaction (one commit instead of one per
+        trial); if a claim of it was retired, each trial is then written on its own.
+        """
+        rdb = _rdb(self.storage)
+        if rdb is not None:
+            try:
+                _finish_rdb(rdb, [c._trial_id for c in claims], told)
+                return [True] * len(claims)
+            except UpdateFinishedTrialError:
+                pass
+        done = []
+        for claim, trial in zip(claims, told, strict=True):
+            try:
+                if rdb is not None:
+                    _finish_rdb(rdb, [claim._trial_id], [trial])
+                else:
+                    _finish_generic(self.storage, claim._trial_id, trial)
+                done.append(True)
+            except UpdateFinishedTrialError:
+                done.append(False)
+        return done
 
     def release_all(self) -> None:
         """Give back every claim this worker still holds (Ctrl-C): RUNNING -> PRUNED.
@@ -283,33 +311,71 @@ def _finish_generic(storage: optuna.storages.BaseStorage, trial_id: int, told: F
     storage.set_trial_state_values(trial_id, told.state, told.values)
 
 
-def _finish_rdb(storage: optuna.storages.RDBStorage, trial_id: int, told: FrozenTrial) -> None:
-    """One transaction: the claim becomes the finished trial at once, or not at all.
+def _rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
+    """The RDB storage under optuna's cache, or None (a journal)."""
+    rdb = getattr(storage, "_backend", storage)
+    return rdb if isinstance(rdb, optuna.storages.RDBStorage) else None
 
-    Optuna's public API would commit each parameter and attribute separately (about 25
-    commits for an ABCA trial); its own ``create_new_trial`` uses these same helpers.
-    """
+
+# The RDB paths below use Optuna's RDB models and session helper, as its own create_new_trial
+# does: Optuna's public API commits every parameter and attribute on its own (about 50
+# statements and a commit per ABCA trial), which made storage the largest cost of a batch.
+
+
+def _create_rdb(
+    storage: optuna.storages.RDBStorage, study_id: int, templates: Sequence[FrozenTrial]
+) -> None:
+    """Create the claims in one transaction, under the study-row lock that numbers trials."""
     from optuna.storages._rdb import models
     from optuna.storages._rdb.storage import _create_scoped_session
 
     with _create_scoped_session(storage.scoped_session) as session:
-        trial = models.TrialModel.find_or_raise_by_id(trial_id, session, for_update=True)
-        storage.check_trial_is_updatable(trial_id, trial.state)
-        for name, value in told.params.items():
-            dist = told.distributions[name]
-            storage._set_trial_param_without_commit(
-                session, trial_id, name, dist.to_internal_repr(value), dist, dist
-            )
-        for key, value in told.user_attrs.items():
-            storage._set_trial_attr_without_commit(
-                session, models.TrialUserAttributeModel, trial_id, key, value
-            )
-        for key, value in told.system_attrs.items():
-            if key not in (CLAIM, PAPER):
-                storage._set_trial_attr_without_commit(
-                    session, models.TrialSystemAttributeModel, trial_id, key, value
+        models.StudyModel.find_or_raise_by_id(study_id, session, for_update=True)
+        for template in templates:
+            storage._get_prepared_new_trial(study_id, template, session)
+            session.flush()  # the next trial's number counts this one
+
+
+def _finish_rdb(
+    storage: optuna.storages.RDBStorage, trial_ids: Sequence[int], told: Sequence[FrozenTrial]
+) -> None:
+    """One transaction: the claims become the finished trials at once, or none does."""
+    import json
+
+    from optuna.distributions import distribution_to_json
+    from optuna.storages._rdb import models
+    from optuna.storages._rdb.storage import _create_scoped_session
+
+    with _create_scoped_session(storage.scoped_session) as session:
+        now = datetime.datetime.now()
+        for trial_id, trial in zip(trial_ids, told, strict=True):
+            row = models.TrialModel.find_or_raise_by_id(trial_id, session, for_update=True)
+            storage.check_trial_is_updatable(trial_id, row.state)  # retired by another worker
+            rows: list[Any] = [
+                models.TrialParamModel(
+                    trial_id=trial_id,
+                    param_name=name,
+                    param_value=trial.distributions[name].to_internal_repr(value),
+                    distribution_json=distribution_to_json(trial.distributions[name]),
                 )
-        if told.value is not None:
-            storage._set_trial_value_without_commit(session, trial, 0, told.value)
-        trial.state = told.state
-        trial.datetime_complete = datetime.datetime.now()
+                for name, value in trial.params.items()
+            ]
+            rows += [
+                models.TrialUserAttributeModel(trial_id=trial_id, key=k, value_json=json.dumps(v))
+                for k, v in trial.user_attrs.items()
+            ]
+            rows += [  # the claim's own system attributes are already there
+                models.TrialSystemAttributeModel(trial_id=trial_id, key=k, value_json=json.dumps(v))
+                for k, v in trial.system_attrs.items()
+                if k not in (CLAIM, PAPER)
+            ]
+            if trial.value is not None:
+                stored, kind = models.TrialValueModel.value_to_stored_repr(trial.value)
+                rows.append(
+                    models.TrialValueModel(
+                        trial_id=trial_id, objective=0, value=stored, value_type=kind
+                    )
+                )
+            session.add_all(rows)
+            row.state = trial.state
+            row.datetime_complete = now
