@@ -74,8 +74,10 @@ def _finish(worker: Worker, claim: FrozenTrial, value: float = 1.0) -> None:
     assert worker.finish([claim], [told]) == [True]
 
 
-def test_a_claim_of_a_silent_worker_elsewhere_is_retired_after_its_lease(tmp_path):
-    storage, sid = _study(f"sqlite:///{tmp_path / 'c.db'}")
+@pytest.mark.parametrize("kind", ["sqlite", "journal"])
+def test_a_claim_of_a_silent_worker_elsewhere_is_retired_after_its_lease(tmp_path, kind):
+    url = f"sqlite:///{tmp_path / 'c.db'}" if kind == "sqlite" else f"journal:{tmp_path / 'j'}"
+    storage, sid = _study(url)
     ghost = Worker(storage, sid, budget=4, lease=0.2)
     storage.set_study_system_attr(  # as if it ran on another machine and went silent
         sid, WORKER_PREFIX + ghost.token, {"host": "elsewhere", "pid": 1, "lease": 0.2, "beat": 7}

@@ -274,6 +274,10 @@ class Worker:
                 return [True] * len(claims)
             except UpdateFinishedTrialError:
                 pass
+        elif isinstance(self.storage, optuna.storages.JournalStorage) and hasattr(
+            self.storage, "_backend"
+        ):
+            return _finish_journal(self.storage, [c._trial_id for c in claims], told)
         done = []
         for claim, trial in zip(claims, told, strict=True):
             try:
@@ -309,6 +313,50 @@ def _finish_generic(storage: optuna.storages.BaseStorage, trial_id: int, told: F
         if key not in (CLAIM, PAPER):
             storage.set_trial_system_attr(trial_id, key, value)
     storage.set_trial_state_values(trial_id, told.state, told.values)
+
+
+def _finish_journal(
+    storage: optuna.storages.JournalStorage, trial_ids: Sequence[int], told: Sequence[FrozenTrial]
+) -> list[bool]:
+    """Append every operation of the batch in one write (one line each, in one ``write``), so
+    a killed worker leaves a claim either untouched or finished; then replay and see which
+    claims became our trials (a retired claim rejects our operations on replay)."""
+    from optuna.distributions import distribution_to_json
+    from optuna.storages.journal._storage import JournalOperation as Op
+
+    complete = datetime.datetime.now(datetime.UTC).isoformat(timespec="microseconds")
+    with storage._thread_lock:
+        worker_id = storage._replay_result.worker_id
+        logs: list[dict[str, Any]] = []
+        for trial_id, trial in zip(trial_ids, told, strict=True):
+            for name, value in trial.params.items():
+                dist = trial.distributions[name]
+                logs.append({"op_code": Op.SET_TRIAL_PARAM, "trial_id": trial_id,
+                             "param_name": name, "param_value_internal":
+                             dist.to_internal_repr(value),
+                             "distribution": distribution_to_json(dist)})  # fmt: skip
+            for key, value in trial.user_attrs.items():
+                logs.append({"op_code": Op.SET_TRIAL_USER_ATTR, "trial_id": trial_id,
+                             "user_attr": {key: value}})  # fmt: skip
+            for key, value in trial.system_attrs.items():
+                if key not in (CLAIM, PAPER):
+                    logs.append({"op_code": Op.SET_TRIAL_SYSTEM_ATTR, "trial_id": trial_id,
+                                 "system_attr": {key: value}})  # fmt: skip
+            logs.append({"op_code": Op.SET_TRIAL_STATE_VALUES, "trial_id": trial_id,
+                         "state": trial.state, "values": trial.values,
+                         "datetime_complete": complete})  # fmt: skip
+        storage._backend.append_logs([{**log, "worker_id": worker_id} for log in logs])
+        for _ in range(len(logs) + 1):  # each rejected operation of ours raises once
+            try:
+                storage._sync_with_backend()
+                break
+            except UpdateFinishedTrialError:
+                continue
+    return [
+        storage.get_trial(trial_id).state == trial.state
+        and bool(storage.get_trial(trial_id).params)
+        for trial_id, trial in zip(trial_ids, told, strict=True)
+    ]
 
 
 def _rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
