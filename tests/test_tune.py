@@ -316,6 +316,8 @@ BAD = [
     (["tune", "abca", "--timeout", "0"], "--timeout must be > 0"),
     (["tune", "abca", "--seed", "-3"], "--seed must be in"),
     (["tune", "abca", "--u-limit", "0"], "--u-limit must be > 0"),
+    (["tune", "abca", "--lease", "0"], "--lease must be > 0"),
+    (["tune", "abca", "--out", "."], "is a folder"),
     (["tune", "abca", "-s", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
     (["tune", "abca", "--storage", "nosuchdialect://x"], "cannot open storage"),
 ]

@@ -39,7 +39,7 @@ def test_a_worse_result_does_not_replace_a_better_file(short_files, tmp_path):
     assert (tmp_path / "g.toml").read_bytes() == before
     candidate = read_gains_file(tmp_path / "g.candidate.toml", "pid")
     assert candidate.provenance["objective"] > best
-    assert f"kept {tmp_path / 'g.toml'}: {tmp_path / 'g.toml'} records a better objective" in (
+    assert f"kept {tmp_path / 'g.toml'}: it records a better objective" in (
         " ".join(worse.stdout.split())
     )
     forced = _tune(short_files, tmp_path, "--trials", "1", "--force", db="w.db")

@@ -32,7 +32,7 @@ _OBJECTIVE_KEYS = ("metric", "aggregate", "u_limit", "scenarios")
 
 @dataclasses.dataclass(frozen=True)
 class Placed:
-    """``path``: the file written; ``kept``: the better file left in place, if any; ``why``."""
+    """``path``: the file written; ``kept``: the file left in place, if any, and ``why``."""
 
     path: Path
     kept: Path | None = None
@@ -83,18 +83,15 @@ def place_gains(
         try:
             old = read_gains_file(out, controller).provenance
         except TunebenchError as exc:
-            old, why = None, f"{printable(str(out))} is not a gains file of {controller} ({exc})"
+            old, why = None, f"it is not a gains file of {controller} ({exc})"
         if old is not None:
             value = old.get("objective")
             if not _same_objective(old, provenance):
-                why = f"{printable(str(out))} was tuned for another objective"
+                why = "it was tuned for another objective"
             elif isinstance(value, (int, float)) and value < provenance["objective"]:
-                why = (
-                    f"{printable(str(out))} records a better objective"
-                    f" ({value:.4g} < {provenance['objective']:.4g})"
-                )
+                why = f"it records a better objective ({value:.4g} < {provenance['objective']:.4g})"
             elif not isinstance(value, (int, float)) or math.isnan(value):
-                why = f"{printable(str(out))} records no objective value"
+                why = "it records no objective value"
     if why:
         target = candidate_path(out)
         write_gains_file(target, controller, gains, provenance)
