@@ -145,7 +145,9 @@ def test_two_workers_with_one_seed_draw_different_points(short_files, tmp_path):
     tune_controller("pid", trials=4, **kw)
     tune_controller("pid", trials=8, **kw)
     study = optuna.load_study(study_name="s", storage=url)
-    runs = [v for k, v in sorted(study.user_attrs.items()) if k.startswith("run:")]
+    runs = sorted(
+        (v for k, v in study.user_attrs.items() if k.startswith("run:")), key=lambda r: r["stream"]
+    )
     assert [(r["seed"], r["stream"], r["trials"]) for r in runs] == [(3, 0, 4), (3, 4, 4)]
     assert runs[0]["sampler_seed"] == 3 and runs[1]["sampler_seed"] != 3
     params = [tuple(sorted(t.params.items())) for t in study.trials]

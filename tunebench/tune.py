@@ -376,7 +376,7 @@ def tune_controller(
         stored = open_study(backend, name, space, objective, storage)
         with storage_errors(name):
             worker = Worker(backend, stored._study_id, trials, lease)
-            run_key = f"{started:%Y%m%dT%H%M%S}-{worker.token}"
+            run_key = f"{started:%Y%m%dT%H%M%S.%f}-{worker.token}"
             run = {
                 "worker": worker.token, "host": printable(worker.host), "pid": worker.pid,
                 "sampler": sampler, "seed": seed, "batch": batch, "budget": trials,
