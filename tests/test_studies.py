@@ -43,6 +43,8 @@ def test_list_show_and_csv(short_files, tmp_path):
     assert set(frame["state"]) <= {"COMPLETE", "FAIL"}
     assert json.loads(frame["user_attrs_scores"][0]) == study.trials[0].user_attrs["scores"]
     assert set(frame["user_attrs_sampler"].dropna()) == {"tpe"}
+    result = runner.invoke(app, ["studies", "--storage", url, "show", "b"])
+    assert result.exit_code == 0 and "study 'b': bsmca" in result.stdout
     detail = show_study(url, "p")
     assert [r["trials"] for r in detail.runs.values()] == [6]
 

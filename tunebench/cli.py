@@ -264,6 +264,7 @@ StorageOption = Annotated[
 @studies_app.callback()
 def studies(ctx: typer.Context, storage: StorageOption = DEFAULT_STORAGE) -> None:
     """List the studies in a storage: controller, objective, trials, best value, runs."""
+    ctx.obj = storage  # `studies --storage URL show NAME` works too
     if ctx.invoked_subcommand is not None:
         return
     from tunebench.studies import list_studies, render_studies
@@ -275,8 +276,12 @@ def studies(ctx: typer.Context, storage: StorageOption = DEFAULT_STORAGE) -> Non
 
 @studies_app.command("show")
 def studies_show(
+    ctx: typer.Context,
     name: Annotated[str, typer.Argument(help="Study name (see `tunebench studies`).")],
-    storage: StorageOption = DEFAULT_STORAGE,
+    storage: Annotated[
+        str | None,
+        typer.Option(help="Optuna storage URL, or journal:PATH; default that of `studies`."),
+    ] = None,
     csv: Annotated[
         str | None,
         typer.Option(help="Also write the study's trials to this CSV file (one row a trial)."),
@@ -286,5 +291,5 @@ def studies_show(
     from tunebench.studies import render_study, show_study
 
     with _fail():
-        detail = show_study(storage, name, csv=csv)
+        detail = show_study(storage or ctx.obj or DEFAULT_STORAGE, name, csv=csv)
     render_study(detail, Console())
