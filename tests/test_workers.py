@@ -238,3 +238,47 @@ def postgres_url():
 @pytest.mark.slow
 def test_three_workers_on_postgresql(postgres_url, short_files, tmp_path):
     _run_many(postgres_url, short_files, tmp_path)
+
+
+@pytest.mark.slow
+def test_three_controllers_start_together_on_a_fresh_sqlite_file(short_files, tmp_path):
+    """`tune abca & tune bsmca & tune pid` on a fresh checkout: all three create the schema
+    at once; each must start, and each study hold its budget."""
+    url = f"sqlite:///{tmp_path / 'fresh.db'}"
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+    }
+    procs = {
+        name: subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tunebench",
+                "tune",
+                name,
+                "-s",
+                short_files[0],
+                "--trials",
+                "4",
+                "--batch",
+                "2",
+                "--storage",
+                url,
+                "--out",
+                str(tmp_path / f"{name}.toml"),
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        for name in ("abca", "bsmca", "pid")
+    }
+    for name, proc in procs.items():
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, f"{name}: {err.decode()}"
+    storage = open_storage(url)
+    for study in storage.get_all_studies():
+        finished = storage.get_all_trials(study._study_id, states=FINISHED)
+        assert len(finished) == 4, study.study_name
+    assert len(storage.get_all_studies()) == 3
