@@ -38,14 +38,14 @@ from tunebench.errors import TunebenchError
 from tunebench.gains import read_gains_file
 from tunebench.metrics import AGGREGATES
 from tunebench.metrics import aggregate as combine
-from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
-from tunebench.simulator import Member, simulate_batch
-from tunebench.tune import (
+from tunebench.objective import (
     DEFAULT_MAX_SAT_FRACTION,
     DEFAULT_U_LIMIT,
     OBJECTIVE_METRICS,
     effort_violations,
 )
+from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
+from tunebench.simulator import Member, simulate_batch
 
 __all__ = ["CheckError", "CheckReport", "Contender", "check_gains", "render_check"]
 

@@ -26,6 +26,7 @@ from tunebench.tune import (
     TuneInterrupted,
     tune_controller,
 )
+from tunebench.workers import DEFAULT_LEASE
 
 app = typer.Typer(
     name="tunebench",
@@ -194,8 +195,21 @@ def tune(
     out: Annotated[
         str | None, typer.Option(help="Gains file to write; default results/gains/CONTROLLER.toml.")
     ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(help="Overwrite --out even if it records a better or another objective."),
+    ] = False,
+    lease: Annotated[
+        float,
+        typer.Option(
+            help="Seconds other hosts wait for this worker's heartbeat before taking"
+            " back its claimed trials."
+        ),
+    ] = DEFAULT_LEASE,
 ) -> None:
-    """Tune a controller's gains with a batched Optuna search; write the best to a gains file."""
+    """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
+
+    Any number of processes, on any number of machines, may tune one study at once."""
     try:
         with _fail():
             tune_controller(
@@ -213,6 +227,8 @@ def tune(
                 storage=storage,
                 study=study,
                 out=out,
+                force=force,
+                lease=lease,
                 console=Console(),
             )
     except TuneInterrupted as exc:
@@ -274,3 +290,50 @@ def check(
     render_check(report, Console())
     if not report.passed:
         raise typer.Exit(1)
+
+
+# --- studies (issue 10) ---
+
+studies_app = typer.Typer(
+    help="List the studies in a storage, or show one (its runs; --csv exports its trials).",
+    invoke_without_command=True,
+)
+app.add_typer(studies_app, name="studies")
+
+StorageOption = Annotated[
+    str, typer.Option(help="Optuna storage URL, or journal:PATH for a journal file.")
+]
+
+
+@studies_app.callback()
+def studies(ctx: typer.Context, storage: StorageOption = DEFAULT_STORAGE) -> None:
+    """List the studies in a storage: controller, objective, trials, best value, runs."""
+    ctx.obj = storage  # `studies --storage URL show NAME` works too
+    if ctx.invoked_subcommand is not None:
+        return
+    from tunebench.studies import list_studies, render_studies
+
+    with _fail():
+        found = list_studies(storage)
+    render_studies(found, storage, Console())
+
+
+@studies_app.command("show")
+def studies_show(
+    ctx: typer.Context,
+    name: Annotated[str, typer.Argument(help="Study name (see `tunebench studies`).")],
+    storage: Annotated[
+        str | None,
+        typer.Option(help="Optuna storage URL, or journal:PATH; default that of `studies`."),
+    ] = None,
+    csv: Annotated[
+        str | None,
+        typer.Option(help="Also write the study's trials to this CSV file (one row a trial)."),
+    ] = None,
+) -> None:
+    """Show one study: what it optimises, its best trial and who proposed it, its runs."""
+    from tunebench.studies import render_study, show_study
+
+    with _fail():
+        detail = show_study(storage or ctx.obj or DEFAULT_STORAGE, name, csv=csv)
+    render_study(detail, Console())
