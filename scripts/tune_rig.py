@@ -67,6 +67,7 @@ def main() -> None:
             seed=args.seed,
             storage=storage,
             out=results / "gains" / "rig" / f"{name}.toml",
+            force=True,  # this script regenerates the committed results: its files are the record
         )
         r = runs[name]
         print(f"{name}: best {r.best_value:.4g} (paper {r.paper_value:.4g}) in {r.wall:.0f} s")
