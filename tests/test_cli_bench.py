@@ -216,12 +216,17 @@ def test_scenarios_lists_shipped_and_local(work):
     assert rows["paper-table2"]["duration"] == 25.0
 
 
-def test_scenarios_fails_on_a_malformed_local_file(work):
+def test_scenarios_lists_the_rest_and_marks_a_malformed_local_file(work):
     (work / "scenarios").mkdir()
     (work / "scenarios" / "broken.toml").write_text("duration = -1.0\n")
     result = invoke("scenarios")
-    assert result.exit_code == 2
-    assert "broken.toml: key 'duration' must be > 0" in result.stderr
+    assert result.exit_code == 0, result.output
+    line = next(line for line in result.stdout.splitlines() if "broken" in line)
+    assert "BROKEN:" in line and "broken.toml: key 'duration' must be > 0" in line
+    assert all(name in result.stdout for name in tb.PAPER_SCENARIOS)
+    rows = {r["name"]: r for r in json.loads(invoke("scenarios", "-f", "json").stdout)}
+    assert "key 'duration' must be > 0" in rows["broken"]["error"]
+    assert rows["broken"]["duration"] is None and rows["paper-table2"]["error"] is None
 
 
 def test_report_command_writes_the_report(work, monkeypatch):

@@ -4,14 +4,21 @@ A bench row set is a controller with a gain set: the paper's gains (label ``pape
 file given with ``--gains`` (label = the file's stem), or a tuned file found in
 ``results/gains/``. Every row set runs on every scenario, all in one compiled batch.
 
-Outputs (written atomically, see :func:`tunebench.gains.write_atomic`):
+Outputs, written into a fresh folder that replaces ``--out`` whole at the end (see
+:mod:`tunebench.outdir`: after a ``kill -9`` the folder holds one complete run, and figures of
+earlier runs are gone; files the bench does not own, like ``simulate``'s, are kept):
 
 - ``table.csv``: long format, one row per scenario x controller x gains, columns
   :data:`ROW_KEYS` (the same keys as ``--format json``); metrics of a diverged run are ``inf``;
 - ``table.md``: one table per scenario in the paper's Table 2 layout, and who wins;
 - ``summary.json``: tunebench version, date, integrator, each scenario file's text and SHA-256,
   each gain set with its source and provenance, the resolved gains of every run, the rows;
-- figures like the paper's Figs. 3-5 (see :mod:`tunebench.plots`).
+- figures like the paper's Figs. 3-5 (see :mod:`tunebench.plots`), one file stem per scenario
+  (:func:`tunebench.plots.file_stem`).
+
+Traces cost memory (and, for ``simulate``, disk): their size is estimated before simulating
+(:func:`trace_size`); above ``max_trace_mb`` the run is refused, above :data:`WARN_TRACE_MB` a
+:class:`TraceSizeWarning` says how big.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -33,6 +41,7 @@ import numpy as np
 import pandas as pd
 from rich import box
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -45,11 +54,20 @@ from rich.table import Table
 
 import tunebench
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
-from tunebench.errors import TunebenchError
-from tunebench.gains import GainSet, GainsFileError, read_gains_file, write_atomic
+from tunebench.display import output_console, text
+from tunebench.errors import TunebenchError, TunebenchWarning
+from tunebench.gains import GainSet, GainsFileError, read_gains_file
 from tunebench.metrics import METRICS
-from tunebench.scenario import PAPER_SCENARIOS, Scenario, available_scenarios, load_scenario
-from tunebench.simulator import Member, Result, simulate_batch
+from tunebench.outdir import check_replaceable, owned_by, replaced_folder, write_together
+from tunebench.scenario import (
+    PAPER_SCENARIOS,
+    Scenario,
+    ScenarioError,
+    available_scenarios,
+    load_scenario,
+    shadowed_scenarios,
+)
+from tunebench.simulator import TRACE_COLUMNS, Member, Result, simulate_batch
 
 __all__ = [
     "DEFAULT_OUT",
@@ -59,7 +77,10 @@ __all__ = [
     "TUNED_GAINS_DIR",
     "Bench",
     "BenchError",
+    "TraceSize",
+    "TraceSizeWarning",
     "bench",
+    "bench_figures",
     "check_out_dir",
     "list_scenarios",
     "load_scenarios",
@@ -72,6 +93,7 @@ __all__ = [
     "simulate_one",
     "summary",
     "table_csv",
+    "trace_size",
     "winners",
     "write_outputs",
 ]
@@ -80,6 +102,15 @@ DEFAULT_OUT = Path("results/bench")
 TUNED_GAINS_DIR = Path("results/gains")  # relative to the working directory
 FORMATS = ("table", "csv", "markdown", "json")
 TRACE_EVERY = 10  # trace every 10 steps: 2 ms at the paper's dt, enough for the figures
+# Trace sizes. A trace value is a float64 in memory; in the CSV, the shortest repr of a float
+# and its comma take 13-18 bytes in the shipped scenarios' traces (ABCA 18.3, PID 12.7), so 20
+# errs high. Refused above DEFAULT_MAX_TRACE_MB (memory or CSV, whichever is larger): 1 GB is
+# more than any figure or analysis of ours needs, and well inside a CI runner's 7 GB of memory.
+CSV_BYTES_PER_VALUE = 20
+DEFAULT_MAX_TRACE_MB = 1000.0
+WARN_TRACE_MB = 250.0
+# The bench's files in its folder (dropped when a new run replaces it; others are kept).
+BENCH_FILES = ("table.csv", "table.md", "summary.json", "tracking.png", "error-*.png", "zoom-*.png")
 
 # One bench row: identification, the metrics, the diverged flag (also the JSON keys).
 ROW_KEYS: tuple[str, ...] = ("scenario", "controller", "gains", *METRICS, "diverged")
@@ -106,6 +137,10 @@ class BenchError(TunebenchError):
     """A bench request that cannot run: conflicting names, an unusable output folder."""
 
 
+class TraceSizeWarning(TunebenchWarning):
+    """A trace big enough to notice (above :data:`WARN_TRACE_MB`)."""
+
+
 @dataclasses.dataclass
 class Bench:
     """A finished bench: what ran (scenarios x gain sets, scenario-major) and what came out."""
@@ -123,6 +158,16 @@ class Bench:
     def member_index(self, scenario: str, gain_set: GainSet) -> int:
         s = [sc.name for sc in self.scenarios].index(scenario)
         return s * len(self.gain_sets) + self.gain_sets.index(gain_set)
+
+    def rows(self, scenario: str) -> list[tuple[str, pd.DataFrame]]:
+        """(label, trace) of every row set on ``scenario``, as :mod:`tunebench.plots` takes."""
+        return [
+            (
+                f"{gs.controller} ({gs.label})",
+                self.result.trace_frame(self.member_index(scenario, gs)),
+            )
+            for gs in self.gain_sets
+        ]
 
 
 # --- what to run -------------------------------------------------------------------------
@@ -188,7 +233,7 @@ def select_gain_sets(
             continue
         seen_files.add(key)
         if (gs.controller, gs.label) in labels:  # same stem twice: name it by its path
-            gs = dataclasses.replace(gs, label=gs.path)
+            gs = dataclasses.replace(gs, label=text(gs.path))
         labels.add((gs.controller, gs.label))
         sets.append(gs)
     # Table order: by controller (in the order asked), the paper's gains first.
@@ -214,6 +259,57 @@ def check_out_dir(out: Path) -> None:
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
         raise BenchError(f"cannot write to output folder {out}: {reason}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class TraceSize:
+    """The estimated size of a batch's trace, before it is simulated."""
+
+    members: int
+    rows: int  # per member: the longest scenario's, as the simulator allocates
+    memory_mb: float  # the trace array (and ``copies`` of it), 1 MB = 1e6 bytes
+    csv_mb: float  # the trace CSV, 0 when none is written
+
+    @property
+    def largest_mb(self) -> float:
+        return max(self.memory_mb, self.csv_mb)
+
+    def describe(self) -> str:
+        where = f"{self.csv_mb:,.0f} MB of CSV and " if self.csv_mb else ""
+        shape = f"{self.members} x " if self.members > 1 else ""
+        return (
+            f"{where}{self.memory_mb:,.0f} MB of memory"
+            f" ({shape}{self.rows:,} rows x {len(TRACE_COLUMNS)} values)"
+        )
+
+
+def trace_size(
+    scenarios: Sequence[Scenario], per_scenario: int, every: int, *, csv: bool, copies: int = 1
+) -> TraceSize:
+    """The trace of ``per_scenario`` members on each scenario, every ``every`` steps.
+
+    ``copies``: how many times the rows are held at once (the array, and a DataFrame of it).
+    """
+    rows = max(-(-sc.n_steps // every) for sc in scenarios)
+    members = per_scenario * len(scenarios)
+    values = rows * len(TRACE_COLUMNS)
+    return TraceSize(
+        members=members,
+        rows=rows,
+        memory_mb=copies * members * values * 8 / 1e6,
+        csv_mb=(members * values * CSV_BYTES_PER_VALUE / 1e6) if csv else 0.0,
+    )
+
+
+def check_trace_size(size: TraceSize, max_trace_mb: float, remedy: str) -> None:
+    """Refuse a trace above ``max_trace_mb``; warn above :data:`WARN_TRACE_MB`."""
+    if size.largest_mb > max_trace_mb:
+        raise BenchError(
+            f"the trace would take about {size.describe()}, above --max-trace-mb"
+            f" {max_trace_mb:g}; {remedy}, or raise --max-trace-mb"
+        )
+    if size.largest_mb > WARN_TRACE_MB:
+        warnings.warn(f"the trace will take about {size.describe()}", TraceSizeWarning, 2)
 
 
 # --- running -----------------------------------------------------------------------------
@@ -384,20 +480,20 @@ def summary(bench: Bench, files: Sequence[Path] = ()) -> dict[str, Any]:
     """``summary.json``: where every number came from."""
     scenarios = []
     for sc in bench.scenarios:
-        text = Path(sc.source).read_text(encoding="utf-8") if sc.source else ""
+        toml = Path(sc.source).read_text(encoding="utf-8") if sc.source else ""
         scenarios.append(
             {
                 "name": sc.name,
-                "source": sc.source,
-                "sha256": hashlib.sha256(text.encode()).hexdigest(),
-                "toml": text,
+                "source": text(sc.source),
+                "sha256": hashlib.sha256(toml.encode()).hexdigest(),
+                "toml": toml,
             }
         )
     gain_sets = [
         {
             "controller": gs.controller,
             "label": gs.label,
-            "source": gs.path or "paper (the controller's defaults)",
+            "source": text(gs.path) if gs.path else "paper (the controller's defaults)",
             "gains": gs.gains,
             "provenance": gs.provenance,
         }
@@ -429,31 +525,69 @@ def table_csv(table: pd.DataFrame) -> str:
     return buf.getvalue()
 
 
+def bench_figures(bench: Bench) -> list[tuple[str, Callable[[], Any]]]:
+    """(file name, drawing function) of every bench figure, drawn lazily one by one."""
+    from tunebench import plots  # matplotlib is slow to import; only when needed
+
+    figures: list[tuple[str, Callable[[], Any]]] = [
+        (
+            "tracking.png",
+            lambda: plots.tracking_figure([(s.name, bench.rows(s.name)) for s in bench.scenarios]),
+        )
+    ]
+    for sc in bench.scenarios:
+        stem = plots.file_stem(sc.name)
+        figures.append(
+            (f"error-{stem}.png", lambda sc=sc: plots.error_figure(sc.name, bench.rows(sc.name)))
+        )
+        figures.append(
+            (
+                f"zoom-{stem}.png",
+                lambda sc=sc: plots.zoom_figure(sc.name, sc.duration, bench.rows(sc.name)),
+            )
+        )
+    return figures
+
+
+def _previous_run(out: Path) -> list[str]:
+    """The files the bench run now in ``out`` wrote (its summary.json's list), if any."""
+    try:
+        files = json.loads((out / "summary.json").read_text(encoding="utf-8")).get("files", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [f for f in files if isinstance(f, str)] if isinstance(files, list) else []
+
+
 def write_outputs(
     bench: Bench,
     out: Path,
     plots: bool = True,
     step: Callable[[str], None] = lambda description: None,
 ) -> list[Path]:
-    """Write table.csv, table.md, summary.json and (``plots``) the figures into ``out``."""
-    from tunebench import plots as figures  # matplotlib is slow to import; only when needed
+    """Write table.csv, table.md, summary.json and (``plots``) the figures; they replace the
+    previous run in ``out`` in one step (:func:`tunebench.outdir.replaced_folder`)."""
+    from tunebench.plots import png_bytes
 
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    step("writing tables")
-    for name, text in (("table.csv", table_csv(bench.table)), ("table.md", markdown_tables(bench))):
-        write_atomic(out / name, text.encode())
-        written.append(out / name)
-    if plots:
-        for name, draw in figures.bench_figures(bench):
-            step(f"plotting {name}")
-            figures.save(draw(), out / name)
-            written.append(out / name)
-    step("writing summary.json")
-    written.append(out / "summary.json")
-    text = json.dumps(summary(bench, written), indent=2, allow_nan=False)
-    write_atomic(out / "summary.json", (text + "\n").encode())
-    return written
+    names = []
+    owned = owned_by(_previous_run(out), BENCH_FILES)
+    with replaced_folder(out, owned) as stage:
+        step("writing tables")
+        for name, body in (
+            ("table.csv", table_csv(bench.table)),
+            ("table.md", markdown_tables(bench)),
+        ):
+            (stage / name).write_bytes(body.encode())
+            names.append(name)
+        if plots:
+            for name, draw in bench_figures(bench):
+                step(f"plotting {name}")
+                (stage / name).write_bytes(png_bytes(draw()))
+                names.append(name)
+        step("writing summary.json")
+        names.append("summary.json")
+        doc = json.dumps(summary(bench, [out / n for n in names]), indent=2, allow_nan=False)
+        (stage / "summary.json").write_bytes((doc + "\n").encode())
+    return [out / name for name in names]
 
 
 def bench(
@@ -465,20 +599,26 @@ def bench(
     fmt: str = "table",
     plots: bool = True,
     tuned_dir: Path | None = TUNED_GAINS_DIR,
+    max_trace_mb: float = DEFAULT_MAX_TRACE_MB,
     console: Console | None = None,
 ) -> Bench:
     """The ``bench`` command: run, write the files into ``out``, print in ``fmt``.
 
     ``fmt``: table (rich tables and who wins), csv, markdown or json (a JSON array with keys
-    :data:`ROW_KEYS`, nothing else on stdout, no progress bar).
+    :data:`ROW_KEYS`, nothing else on stdout, no progress bar). ``max_trace_mb``: refuse
+    figures whose traces would take more memory (MB) than this.
     """
     if fmt not in FORMATS:
         raise BenchError(f"unknown format {fmt!r} (formats: {', '.join(FORMATS)})")
-    console = console or Console(width=None if os.isatty(1) else 160)
+    console = console or output_console()
     # Bad names and files fail here, before anything is simulated or written.
     loaded = load_scenarios(scenarios)
     gain_sets = select_gain_sets(controllers, gains_files, tuned_dir)
     check_out_dir(out)
+    check_replaceable(out)
+    if plots:
+        size = trace_size(loaded, len(gain_sets), TRACE_EVERY, csv=False)
+        check_trace_size(size, max_trace_mb, "shorten the scenarios or use --no-plots")
     n_figures = (1 + 2 * len(loaded)) if plots else 0
     with progress_steps(fmt != "json", total=3 + n_figures) as step:
         result = run(loaded, gain_sets, trace=plots, step=step)
@@ -500,7 +640,7 @@ def _print(result: Bench, fmt: str, console: Console, out: Path, written: list[P
         console.print(_UNITS_NOTE)
         for line in winners(result.table):
             console.print(line, markup=False, highlight=False)
-        console.print(f"wrote {len(written)} files to {out}", markup=False, highlight=False)
+        console.print(f"wrote {len(written)} files to {text(out)}", markup=False, highlight=False)
 
 
 # --- one closed loop ---------------------------------------------------------------------
@@ -514,12 +654,15 @@ def simulate_one(
     out: Path = DEFAULT_OUT,
     fmt: str = "table",
     every: int = TRACE_EVERY,
+    max_trace_mb: float = DEFAULT_MAX_TRACE_MB,
     console: Console | None = None,
 ) -> tuple[Result, list[Path]]:
     """The ``simulate`` command: one closed loop; print its metrics, write trace and plot.
 
     Files in ``out``: ``simulate-<scenario>-<controller>-<gains>.csv`` (the trace every
-    ``every`` steps, columns :data:`tunebench.TRACE_COLUMNS`) and the same name ``.png``.
+    ``every`` steps, columns :data:`tunebench.TRACE_COLUMNS`) and the same name ``.png``,
+    written together (both or neither). A trace whose CSV or memory would exceed
+    ``max_trace_mb`` (MB) is refused before simulating.
     ``fmt``: table, or json (one object with :data:`ROW_KEYS`, ``trace_csv`` and ``plot``).
     """
     from tunebench import plots
@@ -528,36 +671,44 @@ def simulate_one(
         raise BenchError(f"unknown format {fmt!r} (formats: table, json)")
     if every < 1:
         raise BenchError(f"--every must be >= 1 (steps between trace rows), got {every}")
-    console = console or Console(width=None if os.isatty(1) else 160)
+    console = console or output_console()
     name = get_controller(controller).name
     sc = load_scenario(scenario)
     gs = read_gains_file(gains_file, name) if gains_file else GainSet(name, {}, "paper")
     check_out_dir(out)
+    # The array and the DataFrame made of it are held at once.
+    size = trace_size([sc], 1, every, csv=True, copies=2)
+    check_trace_size(size, max_trace_mb, "write fewer rows with a larger --every")
     stem = "-".join(plots.file_stem(s) for s in ("simulate", sc.name, name, gs.label))
+    paths = [out / f"{stem}.csv", out / f"{stem}.png"]
+    title = f"{sc.name}: {name} ({gs.label})"
     with progress_steps(fmt != "json", total=3) as step:
         step(f"simulating {name} on {sc.name}")
         member = Member(sc, name, gs.gains, label=gs.label)
         result = simulate_batch([member], trace=True, trace_every=every)
         frame = result.trace_frame(0)
-        step("writing the trace")
-        paths = [out / f"{stem}.csv", out / f"{stem}.png"]
-        write_atomic(paths[0], table_csv(frame).encode())
         step("plotting")
-        title = f"{sc.name}: {name} ({gs.label})"
-        plots.save(plots.trace_figure(frame, title), paths[1])
+        png = plots.png_bytes(plots.trace_figure(frame, title))
+        step("writing the trace")
+        write_together(
+            [
+                (paths[0], lambda fh: frame.to_csv(fh, index=False)),
+                (paths[1], lambda fh: fh.write(png)),
+            ]
+        )
     row = records(result.metrics)[0]
     if fmt == "json":
-        row |= {"trace_csv": str(paths[0]), "plot": str(paths[1])}
+        row |= {"trace_csv": text(paths[0]), "plot": text(paths[1])}
         console.file.write(json.dumps(row, indent=2, allow_nan=False) + "\n")
     else:
-        table = Table(title=f"{sc.name}: {name} ({gs.label})", box=box.SIMPLE_HEAD)
+        table = Table(title=title, box=box.SIMPLE_HEAD)
         for key in ROW_KEYS[3:]:
             table.add_column(key, justify="right", no_wrap=True)
         table.add_row(*(_cell(result.metrics.loc[0, key]) for key in ROW_KEYS[3:]))
         console.print(table)
         console.print(_UNITS_NOTE)
         for path in paths:
-            console.print(f"wrote {path}", markup=False, highlight=False)
+            console.print(f"wrote {text(path)}", markup=False, highlight=False)
     return result, paths
 
 
@@ -611,23 +762,38 @@ def _realism_text(sc: Scenario) -> str:
 
 
 def scenario_overview() -> list[dict[str, Any]]:
-    """Every scenario that can be named: name, duration, dt, disturbance, realism, source."""
+    """Every scenario that can be named: name, duration, dt, disturbance, realism, source;
+    ``shadows``: the shipped file a ./scenarios file hides; ``error``: why a file cannot be
+    loaded (its other fields are then None), so one broken file does not hide the rest."""
     rows = []
     local = (Path.cwd() / "scenarios").resolve()
+    hidden = shadowed_scenarios()
     for name, path in available_scenarios().items():
-        sc = load_scenario(path)
-        rows.append(
-            {
-                "name": name,
+        row: dict[str, Any] = {
+            "name": name,
+            "duration": None,
+            "dt": None,
+            "disturbance": None,
+            "realism": None,
+            "source": "./scenarios" if path.resolve().parent == local else "shipped",
+            "shadows": text(hidden[name]) if name in hidden else None,
+            "path": text(path),
+            "description": None,
+            "error": None,
+        }
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as exc:
+            row["error"] = str(exc)
+        else:
+            row |= {
                 "duration": sc.duration,
                 "dt": sc.dt,
                 "disturbance": _disturbance_text(sc),
                 "realism": _realism_text(sc),
-                "source": "./scenarios" if path.resolve().parent == local else "shipped",
-                "path": str(path),
                 "description": sc.description,
             }
-        )
+        rows.append(row)
     return rows
 
 
@@ -635,7 +801,7 @@ def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[d
     """The ``scenarios`` command: :func:`scenario_overview` as a table or JSON."""
     if fmt not in ("table", "json"):
         raise BenchError(f"unknown format {fmt!r} (formats: table, json)")
-    console = console or Console(width=None if os.isatty(1) else 160)
+    console = console or output_console()
     rows = scenario_overview()
     if fmt == "json":
         console.file.write(json.dumps(rows, indent=2) + "\n")
@@ -644,13 +810,19 @@ def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[d
     for title in ("Name", "Duration (s)", "dt (s)", "Disturbance f", "Realism", "Source"):
         table.add_column(title, overflow="fold")
     for row in rows:
+        source = row["source"] + (", shadows the shipped file" if row["shadows"] else "")
+        if row["error"]:
+            table.add_row(
+                row["name"], "-", "-", f"BROKEN: {escape(row['error'])}", "", source, style="red"
+            )
+            continue
         table.add_row(
             row["name"],
             f"{row['duration']:g}",
             f"{row['dt']:g}",
             row["disturbance"],
             row["realism"],
-            row["source"],
+            source,
         )
     console.print(table)
     return rows

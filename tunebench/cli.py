@@ -1,43 +1,118 @@
 """The command line: thin Typer commands, each calling one library function.
 
-Bad input raises :class:`~tunebench.errors.TunebenchError` somewhere below; :func:`_fail`
-turns it into one line on stderr and exit code 2, never a traceback.
+Every failure is one ``error: ...`` line on stderr and exit code 2, never a traceback
+(:class:`OneLineErrors`): bad input (:class:`~tunebench.errors.TunebenchError`, an OSError), a
+mistyped command line (a mistyped option, ``--trials abc``, a number out of range), and any
+other exception, which is a bug and says so; ``--debug`` or ``TUNEBENCH_DEBUG=1`` adds its
+traceback. ``check`` exits 1 only for "gains worse"; an interrupted ``tune`` exits 130.
+Warnings are one ``warning: ...`` line each.
 """
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
+import os
+import sys
+import traceback
+import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
+from typer.core import TyperGroup
 
 import tunebench
 from tunebench import bench
 from tunebench import report as reproduction
 from tunebench.check import check_gains, render_check
+from tunebench.display import output_console, text
 from tunebench.errors import TunebenchError
 from tunebench.tune import DEFAULT_STORAGE, DEFAULT_U_LIMIT, TuneInterrupted, tune_controller
+
+try:  # typer >= 0.24 carries its own copy of click
+    from typer._click.exceptions import ClickException
+except ImportError:  # pragma: no cover - older typer on top of click
+    from click.exceptions import ClickException
+
+DEBUG_ENV = "TUNEBENCH_DEBUG"
+
+# Upper bounds of the integer options (click checks them; the library checks the lower ones,
+# with its own messages): what the compiled simulator (int64) and the samplers (32-bit seeds)
+# take, and far beyond any run that finishes.
+EVERY_MAX = 2**62  # steps; any value above a run's steps gives one row
+TRIALS_MAX = 10**9
+BATCH_MAX = 2**20  # members simulated together; each holds its arrays in memory
+SEED_MAX = 2**32 - 1
+TRACE_MB_MAX = 10**9
+
+
+def _error(message: str) -> None:
+    """One line on stderr: whitespace (a newline inside a message) folded, text printable."""
+    typer.echo(f"error: {' '.join(text(message).split())}", err=True)
+
+
+def _show_warning(message: Any, category: Any, filename: str, lineno: int, *_: Any) -> None:
+    typer.echo(f"warning: {' '.join(text(str(message)).split())}", err=True)
+
+
+def _debug_requested() -> bool:
+    return os.environ.get(DEBUG_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
+class OneLineErrors(TyperGroup):
+    """The app's root command: runs it with ``standalone_mode=False`` so that every failure
+    comes back here and leaves as one ``error:`` line (see the module docstring)."""
+
+    debug = False  # set by --debug (the callback runs before any command)
+
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        **extra: Any,
+    ) -> Any:
+        self.debug = _debug_requested()
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            code = self._run(args, prog_name, complete_var, **extra)
+        if standalone_mode:
+            sys.exit(code)
+        return code
+
+    def _run(self, args: Any, prog_name: Any, complete_var: Any, **extra: Any) -> int:
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except ClickException as exc:  # the command line: a bad option, value or command
+            if type(exc).__name__ != "NoArgsIsHelpError":  # (the help is printed already)
+                _error(exc.format_message())
+            return exc.exit_code
+        except typer.Abort:  # end of input at a prompt
+            _error("aborted")
+            return 1
+        except (TunebenchError, OSError) as exc:  # bad input
+            _error(str(exc))
+            return 2
+        except Exception as exc:  # a bug: say so in one line, the traceback only if asked
+            if self.debug:
+                traceback.print_exc()
+            _error(
+                f"internal error: {type(exc).__name__}: {exc}"
+                f" (rerun with --debug or {DEBUG_ENV}=1 for the traceback)"
+            )
+            return 2
+        return rv if isinstance(rv, int) else 0  # an int: the code of a typer.Exit
+
 
 app = typer.Typer(
     name="tunebench",
     help="Reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID).",
+    cls=OneLineErrors,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-
-
-@contextlib.contextmanager
-def _fail() -> Iterator[None]:
-    """Bad input -> 'error: <one line>' on stderr, exit code 2."""
-    try:
-        yield
-    except (TunebenchError, OSError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
 
 
 def _version(value: bool) -> None:
@@ -46,13 +121,40 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
+def _debug(ctx: typer.Context, value: bool) -> None:
+    if value:
+        root = ctx.find_root().command
+        if isinstance(root, OneLineErrors):
+            root.debug = True
+
+
 @app.callback()
 def main(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Show the version.")
     ] = False,
+    debug: Annotated[
+        bool,
+        typer.Option(
+            "--debug",
+            callback=_debug,
+            is_eager=True,
+            help=f"Show the traceback of an unexpected error (or set {DEBUG_ENV}=1).",
+        ),
+    ] = False,
 ) -> None:
     """Reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID)."""
+
+
+MaxTraceOption = Annotated[
+    float,
+    typer.Option(
+        min=1,
+        max=TRACE_MB_MAX,
+        help="Refuse a trace that would take more MB (memory, or CSV on disk) than this;"
+        f" a warning above {bench.WARN_TRACE_MB:g} MB.",
+    ),
+]
 
 
 # --- bench, simulate, scenarios, report (issue 3) ---
@@ -76,8 +178,7 @@ def scenarios(
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """List the scenarios that can be named: shipped ones and ./scenarios/*.toml."""
-    with _fail():
-        bench.list_scenarios(fmt)
+    bench.list_scenarios(fmt)
 
 
 @app.command()
@@ -91,11 +192,15 @@ def simulate(
     ] = None,
     out: OutOption = bench.DEFAULT_OUT,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
-    every: Annotated[int, typer.Option(help="Write every that many steps to the trace.")] = 10,
+    every: Annotated[
+        int, typer.Option(max=EVERY_MAX, help="Write every that many steps to the trace.")
+    ] = bench.TRACE_EVERY,
+    max_trace_mb: MaxTraceOption = bench.DEFAULT_MAX_TRACE_MB,
 ) -> None:
     """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot."""
-    with _fail():
-        bench.simulate_one(controller, scenario, gains, out=out, fmt=fmt, every=every)
+    bench.simulate_one(
+        controller, scenario, gains, out=out, fmt=fmt, every=every, max_trace_mb=max_trace_mb
+    )
 
 
 @app.command("bench")
@@ -119,21 +224,22 @@ def bench_command(
     tuned: Annotated[
         bool, typer.Option(help="Add every tuned gains file in results/gains/*.toml.")
     ] = True,
+    max_trace_mb: MaxTraceOption = bench.DEFAULT_MAX_TRACE_MB,
 ) -> None:
     """Scenarios x controllers (paper gains, gains files, tuned files) in Table 2's layout.
 
     Writes table.csv, table.md, summary.json and PNG figures to --out.
     """
-    with _fail():
-        bench.bench(
-            scenario,
-            controller,
-            gains or (),
-            out=out,
-            fmt=fmt,
-            plots=plots,
-            tuned_dir=bench.TUNED_GAINS_DIR if tuned else None,
-        )
+    bench.bench(
+        scenario,
+        controller,
+        gains or (),
+        out=out,
+        fmt=fmt,
+        plots=plots,
+        tuned_dir=bench.TUNED_GAINS_DIR if tuned else None,
+        max_trace_mb=max_trace_mb,
+    )
 
 
 @app.command()
@@ -143,8 +249,7 @@ def report(
     ] = reproduction.DEFAULT_REPORT,
 ) -> None:
     """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours."""
-    with _fail():
-        reproduction.write_report(out)
+    reproduction.write_report(out)
 
 
 # --- tune, check (issue 4) ---
@@ -163,16 +268,20 @@ def tune(
         typer.Option(help="Largest valve input (V) the gains may ask for; 'inf' for none."),
     ] = DEFAULT_U_LIMIT,
     sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
-    batch: Annotated[int, typer.Option(help="Trials asked and simulated together.")] = 64,
+    batch: Annotated[
+        int, typer.Option(max=BATCH_MAX, help="Trials asked and simulated together.")
+    ] = 64,
     trials: Annotated[
-        int, typer.Option(help="Total trials in the study; a rerun tops up to this.")
+        int,
+        typer.Option(max=TRIALS_MAX, help="Total trials in the study; a rerun tops up to this."),
     ] = 200,
     timeout: Annotated[
         float | None,
         typer.Option(help="Start no new batch after this many seconds (one always runs)."),
     ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="Sampler seed (drawn and recorded when absent).")
+        int | None,
+        typer.Option(max=SEED_MAX, help="Sampler seed (drawn and recorded when absent)."),
     ] = None,
     storage: Annotated[
         str, typer.Option(help="Optuna storage URL, or journal:PATH for a journal file.")
@@ -187,23 +296,22 @@ def tune(
 ) -> None:
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file."""
     try:
-        with _fail():
-            tune_controller(
-                controller,
-                scenarios=scenario or None,
-                metric=metric,
-                aggregate=aggregate,
-                u_limit=u_limit,
-                sampler=sampler,
-                batch=batch,
-                trials=trials,
-                timeout=timeout,
-                seed=seed,
-                storage=storage,
-                study=study,
-                out=out,
-                console=Console(),
-            )
+        tune_controller(
+            controller,
+            scenarios=scenario or None,
+            metric=metric,
+            aggregate=aggregate,
+            u_limit=u_limit,
+            sampler=sampler,
+            batch=batch,
+            trials=trials,
+            timeout=timeout,
+            seed=seed,
+            storage=storage,
+            study=study,
+            out=out,
+            console=output_console(),
+        )
     except TuneInterrupted as exc:
         typer.echo(f"interrupted: {exc}", err=True)
         raise typer.Exit(130) from None
@@ -225,8 +333,7 @@ def check(
     ] = None,
 ) -> None:
     """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)."""
-    with _fail():
-        report = check_gains(gains_file, scenarios=scenario or None, metric=metric, against=against)
-    render_check(report, Console())
+    report = check_gains(gains_file, scenarios=scenario or None, metric=metric, against=against)
+    render_check(report, output_console())
     if not report.passed:
         raise typer.Exit(1)

@@ -21,6 +21,7 @@ from typing import Any
 import tomli_w
 
 from tunebench.controllers import get_controller
+from tunebench.display import text
 from tunebench.errors import TunebenchError
 from tunebench.plant import PlantParams
 
@@ -78,7 +79,8 @@ def read_gains_file(path: str | Path, controller: str | None = None) -> GainSet:
         ctrl.resolve(gains, PlantParams())
     except TunebenchError as exc:
         raise GainsFileError(f"{source}: key 'gains': {exc}") from None
-    return GainSet(ctrl.name, dict(gains), path.stem, dict(provenance), source)
+    # The label reaches tables, figures and JSON: printable text even for a non-UTF-8 name.
+    return GainSet(ctrl.name, dict(gains), text(path.stem), dict(provenance), source)
 
 
 def write_atomic(path: str | Path, data: bytes) -> None:

@@ -24,7 +24,8 @@ Keys (SI units; a missing key takes its default)::
                                    # default p_s / 2 each)
 
 Shipped scenarios live in the repository's ``scenarios/`` folder (packaged into the wheel);
-files in ``./scenarios/`` of the working directory can be named too and take precedence.
+files in ``./scenarios/`` of the working directory can be named too and take precedence (a
+:class:`ScenarioShadowWarning` says so when one hides a different shipped file).
 """
 
 from __future__ import annotations
@@ -32,17 +33,27 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tunebench.errors import TunebenchError
+from tunebench.display import text as display_text
+from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.plant import PLANT_FIELDS, PlantParams
 from tunebench.signals import DISTURBANCE_KINDS, Disturbance, Reference
 
-__all__ = ["Scenario", "ScenarioError", "Sensor", "available_scenarios", "load_scenario"]
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "ScenarioShadowWarning",
+    "Sensor",
+    "available_scenarios",
+    "load_scenario",
+    "shadowed_scenarios",
+]
 
 PAPER_SCENARIOS: tuple[str, ...] = (
     "paper-table2",
@@ -55,6 +66,10 @@ PAPER_SCENARIOS: tuple[str, ...] = (
 
 class ScenarioError(TunebenchError):
     """A scenario file or name that cannot be used; the message names the file and the key."""
+
+
+class ScenarioShadowWarning(TunebenchWarning):
+    """A scenario name resolved to ./scenarios/<name>.toml, not the shipped file it hides."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,6 +167,31 @@ def _params(source: str, prefix: str, base: PlantParams, values: dict[str, float
         raise ScenarioError(f"{source}: key '{prefix}.{field}': {exc}") from None
 
 
+def _initial_state(
+    source: str, plant: PlantParams, ini: Mapping[str, float]
+) -> tuple[float, float, float | None, float | None]:
+    """``[initial]`` checked against the true plant: the piston strictly inside the cylinder
+    (both chamber volumes > 0, else the first step divides by zero) and each given pressure
+    in [p_r, p_s], the only pressures the valve can make."""
+    x_lo = -plant.volume_1 / plant.piston_area  # m, chamber 1 empty
+    x_hi = plant.volume_2 / plant.piston_area  # m, chamber 2 empty
+    position = ini.get("position", 0.0)
+    if not x_lo < position < x_hi:
+        raise ScenarioError(
+            f"{source}: key 'initial.position' must be inside the cylinder,"
+            f" {x_lo:g} < position < {x_hi:g} m (-volume_1/piston_area, volume_2/piston_area),"
+            f" got {position!r}"
+        )
+    p_r, p_s = plant.return_pressure, plant.supply_pressure
+    for key in ("pressure_1", "pressure_2"):
+        if key in ini and not p_r <= ini[key] <= p_s:
+            raise ScenarioError(
+                f"{source}: key 'initial.{key}' must be in [return_pressure, supply_pressure]"
+                f" = [{p_r:g}, {p_s:g}] Pa, got {ini[key]!r}"
+            )
+    return (position, ini.get("velocity", 0.0), ini.get("pressure_1"), ini.get("pressure_2"))
+
+
 def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
     """Build a Scenario from parsed TOML; every error names ``source`` and the key."""
     for key in data:
@@ -207,13 +247,7 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
             raise ScenarioError(f"{source}: key 'sensor.{key}' must be >= 0")
     if not 0 <= sensor.seed < 2**63:
         raise ScenarioError(f"{source}: key 'sensor.seed' must be in [0, 2^63)")
-    ini = tables["initial"]
-    initial = (
-        ini.get("position", 0.0),
-        ini.get("velocity", 0.0),
-        ini.get("pressure_1"),
-        ini.get("pressure_2"),
-    )
+    initial = _initial_state(source, plant, tables["initial"])
     return Scenario(
         name=top.get("name", default_name),
         description=top.get("description", ""),
@@ -242,7 +276,7 @@ def read_scenario_file(path: Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
-    return parse_scenario(data, source, path.stem)
+    return parse_scenario(data, source, display_text(path.stem))
 
 
 def shipped_scenario_dirs() -> list[Path]:
@@ -251,14 +285,39 @@ def shipped_scenario_dirs() -> list[Path]:
     return [d for d in (here / "scenarios", here.parent / "scenarios") if d.is_dir()]
 
 
+def _scenario_files() -> dict[str, list[Path]]:
+    """Scenario name (file stem) -> its files, ./scenarios/ of the working directory first;
+    a folder that is both (the source checkout) counts once."""
+    found: dict[str, list[Path]] = {}
+    folders: list[Path] = []
+    for folder in [Path.cwd() / "scenarios", *shipped_scenario_dirs()]:
+        if folder.is_dir() and folder.resolve() not in {f.resolve() for f in folders}:
+            folders.append(folder)
+    for folder in folders:
+        for path in sorted(folder.glob("*.toml")):
+            found.setdefault(path.stem, []).append(path)
+    return found
+
+
 def available_scenarios() -> dict[str, Path]:
     """Scenario name (file stem) -> file; ./scenarios/ of the working directory wins."""
-    found: dict[str, Path] = {}
-    for folder in [Path.cwd() / "scenarios", *shipped_scenario_dirs()]:
-        if folder.is_dir():
-            for path in sorted(folder.glob("*.toml")):
-                found.setdefault(path.stem, path)
-    return found
+    return {name: paths[0] for name, paths in _scenario_files().items()}
+
+
+def shadowed_scenarios() -> dict[str, Path]:
+    """Name -> the shipped file that a different ./scenarios/<name>.toml hides."""
+    hidden = {}
+    for name, paths in _scenario_files().items():
+        if len(paths) > 1 and _read_bytes(paths[0]) != _read_bytes(paths[1]):
+            hidden[name] = paths[1]
+    return hidden
+
+
+def _read_bytes(path: Path) -> bytes | None:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
 
 
 def load_scenario(spec: str | Path | Scenario) -> Scenario:
@@ -271,4 +330,11 @@ def load_scenario(spec: str | Path | Scenario) -> Scenario:
     known = available_scenarios()
     if text not in known:
         raise ScenarioError(f"unknown scenario {text!r} (scenarios: {', '.join(known) or 'none'})")
+    if hidden := shadowed_scenarios().get(text):  # say so: CI would silently gate on it
+        warnings.warn(
+            f"scenario {text!r} is read from {display_text(known[text].absolute())},"
+            f" which shadows the shipped {display_text(hidden)}",
+            ScenarioShadowWarning,
+            stacklevel=2,
+        )
     return read_scenario_file(known[text])
