@@ -31,6 +31,7 @@ import io
 import json
 import math
 import os
+import sys
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -317,8 +318,9 @@ def check_trace_size(size: TraceSize, max_trace_mb: float, remedy: str) -> None:
 
 @contextlib.contextmanager
 def progress_steps(enabled: bool, total: int) -> Iterator[Callable[[str], None]]:
-    """A rich progress bar on stderr, advanced by calling ``step(description)`` per stage."""
-    if not enabled:
+    """A rich progress bar on stderr, advanced by calling ``step(description)`` per stage;
+    none when stderr is not a terminal (a CI log would get a stray blank line, nothing else)."""
+    if not enabled or not sys.stderr.isatty():
         yield lambda description: None
         return
     columns = (
@@ -614,11 +616,11 @@ def bench(
     # Bad names and files fail here, before anything is simulated or written.
     loaded = load_scenarios(scenarios)
     gain_sets = select_gain_sets(controllers, gains_files, tuned_dir)
-    check_out_dir(out)
-    check_replaceable(out)
     if plots:
         size = trace_size(loaded, len(gain_sets), TRACE_EVERY, csv=False)
         check_trace_size(size, max_trace_mb, "shorten the scenarios or use --no-plots")
+    check_replaceable(out)
+    check_out_dir(out)
     n_figures = (1 + 2 * len(loaded)) if plots else 0
     with progress_steps(fmt != "json", total=3 + n_figures) as step:
         result = run(loaded, gain_sets, trace=plots, step=step)
@@ -675,10 +677,10 @@ def simulate_one(
     name = get_controller(controller).name
     sc = load_scenario(scenario)
     gs = read_gains_file(gains_file, name) if gains_file else GainSet(name, {}, "paper")
-    check_out_dir(out)
     # The array and the DataFrame made of it are held at once.
     size = trace_size([sc], 1, every, csv=True, copies=2)
     check_trace_size(size, max_trace_mb, "write fewer rows with a larger --every")
+    check_out_dir(out)
     stem = "-".join(plots.file_stem(s) for s in ("simulate", sc.name, name, gs.label))
     paths = [out / f"{stem}.csv", out / f"{stem}.png"]
     title = f"{sc.name}: {name} ({gs.label})"
