@@ -178,7 +178,12 @@ def test_an_interrupted_tune_still_exits_130(work, monkeypatch):
     ],
     ids=lambda a: " ".join(a) if isinstance(a, tuple) else a,
 )
-def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option):
+def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, monkeypatch):
+    def never(*args, **kwargs):  # the command line is refused before anything runs
+        raise AssertionError("ran with an out-of-range option")
+
+    monkeypatch.setattr(cli, "tune_controller", never)
+    monkeypatch.setattr(bench, "simulate_batch", never)
     before = listing(work)
     result = invoke(*args)
     assert result.exit_code == 2, result.output
@@ -194,7 +199,11 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option):
     ],
     ids=lambda c: c[0],
 )
-def test_a_huge_trace_is_refused_up_front_with_its_size(work, command):
+def test_a_huge_trace_is_refused_up_front_with_its_size(work, command, monkeypatch):
+    def never(*args, **kwargs):
+        raise AssertionError("simulated a trace of 48 GB")
+
+    monkeypatch.setattr(bench, "simulate_batch", never)
     (work / "huge.toml").write_text("duration = 1.0e6\n")  # 5e9 steps, 5e8 trace rows
     before = listing(work)
     result = invoke(*command)
