@@ -210,25 +210,32 @@ def test_a_huge_trace_is_refused_up_front_with_its_size(work, command, monkeypat
     assert result.exit_code == 2, result.output
     line = one_error_line(result.stderr)
     assert "the trace would take about" in line and "MB of memory" in line
-    assert "500,000,000 rows x 12 values" in line
+    assert f"500,000,000 rows x {len(tb.TRACE_COLUMNS)} values" in line
     assert "above --max-trace-mb 1000" in line
     assert listing(work) == before
 
 
 def test_the_trace_limit_is_settable_and_a_big_trace_is_announced(work, monkeypatch):
-    # 0.5 s at every step: 2,500 rows, 0.6 MB of CSV (20 bytes a value), 0.48 MB of memory.
+    # 0.5 s at every step: 2,500 rows of C values, 20 bytes each in the CSV, 2 x 8 in memory.
+    columns = len(tb.TRACE_COLUMNS)
     size = bench.trace_size([tb.load_scenario("short.toml")], 1, 1, csv=True, copies=2)
-    assert (size.rows, size.csv_mb, size.memory_mb) == (2500, 0.6, 0.48)
-    (work / "two.toml").write_text(SHORT.format(name="two", duration=2.0))  # 2.4 MB of CSV
+    assert size.rows == 2500
+    assert size.csv_mb == pytest.approx(2500 * columns * 20 / 1e6)
+    assert size.memory_mb == pytest.approx(2500 * columns * 16 / 1e6)
+    (work / "two.toml").write_text(SHORT.format(name="two", duration=2.0))  # > 2 MB of CSV
     result = invoke("simulate", "pid", "-s", "two.toml", "--every", "1", "--max-trace-mb", "1")
     assert result.exit_code == 2
-    assert "about 2 MB of CSV" in one_error_line(result.stderr)
+    assert "MB of CSV" in one_error_line(result.stderr)
 
     monkeypatch.setattr(bench, "WARN_TRACE_MB", 0.1)
     result = invoke("simulate", "pid", "-s", "short.toml", "--every", "1", "-o", "out")
     assert result.exit_code == 0, result.output
     (line,) = result.stderr.splitlines()
-    assert line.startswith("warning: the trace will take about 1 MB of CSV and 0 MB of memory")
+    csv, memory = f"{size.csv_mb:.2g}", f"{size.memory_mb:.2g}"
+    assert line == (
+        f"warning: the trace will take about {csv} MB of CSV and {memory} MB of memory"
+        f" (2,500 rows x {columns} values)"
+    )
     assert len(listing(work / "out")) == 2
 
 

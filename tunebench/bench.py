@@ -114,7 +114,15 @@ WARN_TRACE_MB = 250.0
 BENCH_FILES = ("table.csv", "table.md", "summary.json", "tracking.png", "error-*.png", "zoom-*.png")
 
 # One bench row: identification, the metrics, the diverged flag (also the JSON keys).
-ROW_KEYS: tuple[str, ...] = ("scenario", "controller", "gains", *METRICS, "diverged")
+ROW_KEYS: tuple[str, ...] = (
+    "scenario",
+    "controller",
+    "gains",
+    *METRICS,
+    "diverged",
+    "diverged_t",
+    "diverged_reason",
+)
 # Table 2's layout (Max .. Peak to peak), then what the paper leaves out. Our "Rms" is the
 # root mean square; the paper's "Rms" column holds the standard deviation, our "Std".
 TABLE_LAYOUT: tuple[tuple[str, str], ...] = (
@@ -276,12 +284,16 @@ class TraceSize:
         return max(self.memory_mb, self.csv_mb)
 
     def describe(self) -> str:
-        where = f"{self.csv_mb:,.0f} MB of CSV and " if self.csv_mb else ""
+        where = f"{_mb(self.csv_mb)} MB of CSV and " if self.csv_mb else ""
         shape = f"{self.members} x " if self.members > 1 else ""
         return (
-            f"{where}{self.memory_mb:,.0f} MB of memory"
+            f"{where}{_mb(self.memory_mb)} MB of memory"
             f" ({shape}{self.rows:,} rows x {len(TRACE_COLUMNS)} values)"
         )
+
+
+def _mb(value: float) -> str:
+    return f"{value:,.0f}" if value >= 10.0 else f"{value:.2g}"
 
 
 def trace_size(
@@ -407,6 +419,10 @@ def _ratio(value: float, best: float) -> str:
 def _cell(value: Any) -> str:
     if isinstance(value, (bool, np.bool_)):
         return "yes" if value else "no"
+    if isinstance(value, str):
+        return value or "-"
+    if isinstance(value, (float, np.floating)) and math.isnan(value):
+        return "-"
     return f"{value:.3e}"
 
 
@@ -704,9 +720,10 @@ def simulate_one(
         console.file.write(json.dumps(row, indent=2, allow_nan=False) + "\n")
     else:
         table = Table(title=title, box=box.SIMPLE_HEAD)
+        table.add_column("metric")
+        table.add_column("value", justify="right", no_wrap=True)
         for key in ROW_KEYS[3:]:
-            table.add_column(key, justify="right", no_wrap=True)
-        table.add_row(*(_cell(result.metrics.loc[0, key]) for key in ROW_KEYS[3:]))
+            table.add_row(key, _cell(result.metrics.loc[0, key]))
         console.print(table)
         console.print(_UNITS_NOTE)
         for path in paths:

@@ -27,7 +27,13 @@ from tunebench import report as reproduction
 from tunebench.check import check_gains, render_check
 from tunebench.display import output_console, text
 from tunebench.errors import TunebenchError
-from tunebench.tune import DEFAULT_STORAGE, DEFAULT_U_LIMIT, TuneInterrupted, tune_controller
+from tunebench.tune import (
+    DEFAULT_MAX_SAT_FRACTION,
+    DEFAULT_STORAGE,
+    DEFAULT_U_LIMIT,
+    TuneInterrupted,
+    tune_controller,
+)
 
 try:  # typer >= 0.24 carries its own copy of click
     from typer._click.exceptions import ClickException
@@ -267,6 +273,10 @@ def tune(
         float,
         typer.Option(help="Largest valve input (V) the gains may ask for; 'inf' for none."),
     ] = DEFAULT_U_LIMIT,
+    max_sat_fraction: Annotated[
+        float,
+        typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
+    ] = DEFAULT_MAX_SAT_FRACTION,
     sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
     batch: Annotated[
         int, typer.Option(max=BATCH_MAX, help="Trials asked and simulated together.")
@@ -302,6 +312,7 @@ def tune(
             metric=metric,
             aggregate=aggregate,
             u_limit=u_limit,
+            max_sat_fraction=max_sat_fraction,
             sampler=sampler,
             batch=batch,
             trials=trials,
@@ -331,9 +342,25 @@ def check(
             " or a gains file; default paper."
         ),
     ] = None,
+    u_limit: Annotated[
+        float,
+        typer.Option(help="Largest valve input (V) a gains file may ask for; 'inf' for none."),
+    ] = DEFAULT_U_LIMIT,
+    max_sat_fraction: Annotated[
+        float,
+        typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
+    ] = DEFAULT_MAX_SAT_FRACTION,
 ) -> None:
-    """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)."""
-    report = check_gains(gains_file, scenarios=scenario or None, metric=metric, against=against)
+    """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
+    within the effort limits."""
+    report = check_gains(
+        gains_file,
+        scenarios=scenario or None,
+        metric=metric,
+        against=against,
+        u_limit=u_limit,
+        max_sat_fraction=max_sat_fraction,
+    )
     render_check(report, output_console())
     if not report.passed:
         raise typer.Exit(1)

@@ -1,20 +1,23 @@
 """The batch simulator: many closed loops (gain sets x scenarios x plant samples) in one call.
 
 Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
-the measured signals and held over it) driving the plant of Eq. (1), integrated with an
-explicit Runge-Kutta step. Members are independent and run in parallel over the cores; a single
-run is a batch of one through the same compiled code, so member i of a batch reproduces the
-single run of member i bit for bit. Metrics are accumulated on the fly (memory O(batch)); a
-decimated trace can be asked for.
+the measured signals, :mod:`tunebench.sensors`) whose demand is clipped, delayed and held over
+the step (:mod:`tunebench.actuator`), driving the valve spool and the plant of Eq. (1),
+integrated together with an explicit Runge-Kutta step. Members are independent and run in
+parallel over the cores; a single run is a batch of one through the same compiled code, so
+member i of a batch reproduces the single run of member i bit for bit. Metrics are
+accumulated on the fly (memory O(batch)); a decimated trace can be asked for.
 
 A member diverges when its state is not finite, a chamber pressure leaves
 [p_r - (p_s - p_r), p_s + (p_s - p_r)], or the piston leaves the cylinder (a chamber volume
-<= 0). It is then stopped, flagged, and its metrics are +inf; the others are untouched.
+<= 0). It is then stopped, flagged with when and why (``diverged_t``, ``diverged_reason``),
+and its metrics are +inf; the others are untouched.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -24,13 +27,22 @@ import numpy as np
 import pandas as pd
 
 from tunebench import metrics
+from tunebench.actuator import largest_stable_bandwidth
 from tunebench.controllers import GainError, control, get_controller
-from tunebench.integrators import RK4, Tableau, rk_step
-from tunebench.plant import PLANT_DTYPE
-from tunebench.scenario import Scenario, load_scenario
-from tunebench.signals import disturbance, disturbance_table, gaussian, reference
+from tunebench.integrators import RK4, TABLEAUS, Tableau, rk_step
+from tunebench.plant import PLANT_DTYPE, PlantParams
+from tunebench.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
+from tunebench.sensors import N_SLOTS, measure
+from tunebench.signals import disturbance, disturbance_table, reference
 
-__all__ = ["TRACE_COLUMNS", "Member", "Result", "simulate", "simulate_batch"]
+__all__ = [
+    "DIVERGENCE_REASONS",
+    "TRACE_COLUMNS",
+    "Member",
+    "Result",
+    "simulate",
+    "simulate_batch",
+]
 
 TRACE_COLUMNS: tuple[str, ...] = (
     "t",
@@ -41,41 +53,72 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "f",
     "p1",
     "p2",
+    "u_demand",
+    "u_applied",
+    "x_v",
+    "v_measured",
     "theta_hat_1",
     "theta_hat_2",
     "theta_hat_3",
     "theta_hat_4",
 )
-_N_BASE_TRACE = 8
+_N_BASE_TRACE = 12
+STATE_SIZE = 6  # x_p, x_p', p1, p2 (Eq. 1), then the spool x_v, x_v' (actuator.py)
+# Why a member stopped (column "diverged_reason" of the metrics table).
+DIVERGENCE_REASONS = (
+    "-",
+    "state not finite",
+    "chamber pressure out of range",
+    "piston left the cylinder",
+)
+_NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
+
+
+@nb.njit(cache=True)
+def _divergence(x, u, lo, hi, x_lo, x_hi):
+    """0 while the member is in the plant's valid region, else the reason's code."""
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return _NOT_FINITE
+    if not math.isfinite(u):
+        return _NOT_FINITE
+    if not (lo <= x[2] <= hi and lo <= x[3] <= hi):
+        return _PRESSURE
+    if not x_lo < x[0] < x_hi:
+        return _STROKE
+    return 0
 
 
 @nb.njit(cache=True)
 def _run_member(
-    cid, g, s, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
-    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out,
+    cid, g, s, plant, model, x, ref, dist, dt, n0, n1, act, sensor, seeds,
+    a, b, c, traced_state, trace_every, acc, line, vel, trace_out, rows,
 ):  # fmt: skip
-    """One closed loop; returns (diverged, number of trace rows written)."""
-    x = x0.copy()
-    acc = metrics.new_accumulator()
-    noise_std = sensor[0]
-    resolution = sensor[1]
+    """Steps n0 .. n1 - 1 of one closed loop, resumable: ``x`` (the rig state), ``s`` (the
+    controller's), ``acc`` (the metrics'), ``line`` (the delay line: commands computed, not
+    yet applied) and ``vel`` (the velocity estimator's) carry it from one call to the next.
+
+    Returns (divergence reason or 0, the step it happened at or -1, trace rows written).
+    """
+    u_max = act[0]
+    delay = int(act[3])
     lo = plant.return_pressure - (plant.supply_pressure - plant.return_pressure)
     hi = plant.supply_pressure + (plant.supply_pressure - plant.return_pressure)
     x_lo = -plant.volume_1 / plant.piston_area
     x_hi = plant.volume_2 / plant.piston_area
-    rows = 0
-    for n in range(n_steps):
+    for n in range(n0, n1):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
-        y1 = x[0]
-        if noise_std > 0.0:
-            y1 += noise_std * gaussian(seed, n)
-        if resolution > 0.0:
-            y1 = resolution * math.floor(y1 / resolution + 0.5)
-        u = control(cid, t, y1, x[1], x[2], x[3], xd0, xd1, xd2, xd3, g, s, model, dt)
-        u = min(max(u, -u_max), u_max)
+        y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
+        demand = control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, model, dt, u_max)
+        u = min(max(demand, -u_max), u_max)
+        if delay == 0:
+            applied = u
+        else:
+            applied = line[n % delay]  # computed at step n - delay (0 before the first)
+            line[n % delay] = u
         e = x[0] - xd0
-        metrics.accumulate(acc, e, u)
+        metrics.accumulate(acc, e, u, demand, u_max, applied)
         if trace_every > 0 and n % trace_every == 0 and rows < trace_out.shape[0]:
             row = trace_out[rows]
             row[0] = t
@@ -86,37 +129,58 @@ def _run_member(
             row[5] = disturbance(t, dist)
             row[6] = x[2]
             row[7] = x[3]
+            row[8] = demand
+            row[9] = applied
+            row[10] = applied if act[1] == 0.0 else x[4]
+            row[11] = y2
             for j in range(traced_state):
                 row[_N_BASE_TRACE + j] = s[j]
             rows += 1
-        rk_step(t, x, u, dt, a, b, c, dist, plant)
-        ok = (
-            lo <= x[2] <= hi
-            and lo <= x[3] <= hi
-            and x_lo < x[0] < x_hi
-            and math.isfinite(x[1])
-            and math.isfinite(u)
-        )
-        if not ok:
-            metrics_out[:] = np.inf
-            final_out[:] = x
-            return True, rows
-    metrics.finalize(acc, dt, metrics_out)
-    final_out[:] = x
-    return False, rows
+        rk_step(t, x, applied, dt, a, b, c, dist, plant, act)
+        reason = _divergence(x, u, lo, hi, x_lo, x_hi)
+        if reason:
+            return reason, n, rows
+    return 0, -1, rows
 
 
 @nb.njit(cache=True, parallel=True)
 def _run_batch(
-    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
-    a, b, c, traced_state, trace_every, metrics_out, final_out, trace_out, diverged, rows,
+    cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
+    a, b, c, traced_state, trace_every, acc, line, vel, trace_out, reason, step, rows, n0, n1,
 ):  # fmt: skip
+    """Steps n0 .. n1 - 1 of every member still running (a member stops at its n_steps or
+    when it diverges); the per-member arrays carry each loop between calls."""
     for i in nb.prange(cid.shape[0]):
-        diverged[i], rows[i] = _run_member(
-            cid[i], gains[i], cstate[i], plant[i], model[i], x0[i], ref[i], dist[i], dt[i],
-            n_steps[i], u_max[i], sensor[i], seed[i], a, b, c, traced_state[i], trace_every,
-            metrics_out[i], final_out[i], trace_out[i],
-        )  # fmt: skip
+        end = min(n1, n_steps[i])
+        if reason[i] == 0 and n0 < end:
+            reason[i], step[i], rows[i] = _run_member(
+                cid[i], gains[i], cstate[i], plant[i], model[i], state[i], ref[i], dist[i],
+                dt[i], n0, end, act[i], sensor[i], seeds[i], a, b, c, traced_state[i],
+                trace_every, acc[i], line[i], vel[i], trace_out[i], rows[i],
+            )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _finish(acc, dt, reason, metrics_out):
+    """The metrics of every member; +inf for a diverged one."""
+    for i in range(acc.shape[0]):
+        if reason[i]:
+            metrics_out[i, :] = np.inf
+        else:
+            metrics.finalize(acc[i], dt[i], metrics_out[i])
+
+
+@nb.njit(cache=True)
+def _new_accumulators(batch):
+    acc = np.zeros((batch, metrics.new_accumulator().shape[0]))
+    for i in range(batch):
+        acc[i] = metrics.new_accumulator()
+    return acc
+
+
+# Member-steps per compiled call: a long batch runs in chunks of steps so that Ctrl-C is
+# answered between two chunks (~0.1-0.5 s apart on 2 cores) instead of after the whole run.
+CHUNK_MEMBER_STEPS = 2_000_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,8 +199,8 @@ class Result:
     """What a batch returns; row i of every array belongs to member i."""
 
     members: list[Member]
-    metrics: pd.DataFrame  # identification columns + METRICS + diverged
-    final_state: np.ndarray  # (batch, 4): x_p, x_p', p1, p2 at the end (or at divergence)
+    metrics: pd.DataFrame  # identification, METRICS, diverged, diverged_t, diverged_reason
+    final_state: np.ndarray  # (batch, 6): x_p, x_p', p1, p2, x_v, x_v' at the end/divergence
     trace: np.ndarray | None  # (batch, rows, len(TRACE_COLUMNS)), NaN past each member's rows
     trace_rows: np.ndarray  # (batch,) rows written per member
 
@@ -145,6 +209,33 @@ class Result:
         if self.trace is None:
             raise ValueError("simulated without trace=True")
         return pd.DataFrame(self.trace[i, : self.trace_rows[i]], columns=list(TRACE_COLUMNS))
+
+
+def true_plant_of(member: Member, index: int) -> PlantParams:
+    """The member's true plant: its scenario's ``[plant]`` with the member's overrides, checked
+    like a scenario file's ``[plant]`` table (one-line error naming the member and the key)."""
+    if not member.plant:
+        return member.scenario.plant
+    if not isinstance(member.plant, Mapping):
+        raise ScenarioError(f"plants[{index}]: must be a dict of plant field -> value")
+    return plant_overrides(member.scenario.plant, member.plant, f"plants[{index}]")
+
+
+@functools.lru_cache(maxsize=64)
+def _stable_bandwidth(damping: float, dt: float, tableau: str) -> float:
+    tab = TABLEAUS[tableau]
+    return largest_stable_bandwidth(damping, dt, tab.a, tab.b)
+
+
+def _check_spool(sc: Scenario, tableau: Tableau) -> None:
+    """The scenario's spool must be stable under ``tableau`` (files are checked for RK4)."""
+    limit = _stable_bandwidth(sc.actuator.damping, sc.dt, tableau.name)
+    if sc.actuator.bandwidth > limit:
+        raise ScenarioError(
+            f"{sc.source or sc.name}: key 'actuator.bandwidth' = {sc.actuator.bandwidth:g} Hz"
+            f" is unstable under {tableau.name} at dt = {sc.dt:g} s (largest stable:"
+            f" {limit:.6g} Hz)"
+        )
 
 
 def simulate_batch(
@@ -175,14 +266,14 @@ def simulate_batch(
     traced = np.zeros(batch, dtype=np.int64)
     plant = np.zeros(batch, dtype=PLANT_DTYPE)
     model = np.zeros(batch, dtype=PLANT_DTYPE)
-    x0 = np.zeros((batch, 4))
+    x0 = np.zeros((batch, STATE_SIZE))
     ref = np.zeros((batch, 3))
     dist = np.zeros((batch, n_dist, 5))
     dt = np.zeros(batch)
     n_steps = np.zeros(batch, dtype=np.int64)
-    u_max = np.zeros(batch)
-    sensor = np.zeros((batch, 2))
-    seed = np.zeros(batch, dtype=np.uint64)
+    act = np.zeros((batch, 4))
+    sensor = np.zeros((batch, N_SLOTS))
+    seeds = np.zeros((batch, 3), dtype=np.uint64)
     for i, (m, (ctrl, values)) in enumerate(zip(members, resolved, strict=True)):
         sc = m.scenario
         vec = ctrl.pack(values)
@@ -190,17 +281,19 @@ def simulate_batch(
         st = ctrl.initial_state(values)
         cstate[i, : st.size] = st
         traced[i] = ctrl.traced_state
-        true_plant = sc.plant.replace(**m.plant) if m.plant else sc.plant
+        true_plant = true_plant_of(m, i)
         plant[i] = true_plant.to_record()
         model[i] = sc.model.to_record()
-        x0[i] = sc.initial_state()
+        x0[i] = sc.initial_state(true_plant)
         ref[i] = sc.reference.as_array()
         dist[i] = disturbance_table(sc.disturbances, n_dist)
         dt[i] = sc.dt
         n_steps[i] = sc.n_steps
-        u_max[i] = sc.u_max
-        sensor[i] = (sc.sensor.noise_std, sc.sensor.resolution)
-        seed[i] = sc.sensor.seed
+        if not sc.actuator.instant:
+            _check_spool(sc, tableau)
+        act[i] = sc.actuator.as_array()
+        sensor[i] = sc.sensor.as_array(sc.dt)
+        seeds[i] = sc.sensor.stream_seeds()
 
     if trace:
         if trace_every < 1:
@@ -210,14 +303,23 @@ def simulate_batch(
     else:
         trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
     metrics_out = np.zeros((batch, len(metrics.METRICS)))
-    final_out = np.zeros((batch, 4))
-    diverged = np.zeros(batch, dtype=np.bool_)
+    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
+    acc = _new_accumulators(batch)
+    line = np.zeros((batch, max(1, int(act[:, 3].max()))))
+    vel = np.zeros((batch, 2))
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
     rows = np.zeros(batch, dtype=np.int64)
-    _run_batch(
-        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, u_max, sensor, seed,
-        tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
-        metrics_out, final_out, trace_out, diverged, rows,
-    )  # fmt: skip
+    longest = int(n_steps.max())
+    chunk = max(1, CHUNK_MEMBER_STEPS // batch)
+    for n0 in range(0, longest, chunk):
+        _run_batch(
+            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
+            tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
+            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
+        )  # fmt: skip
+    _finish(acc, dt, reason, metrics_out)
+    final_out = state
 
     table = pd.DataFrame(
         {
@@ -227,7 +329,10 @@ def simulate_batch(
         }
     )
     table = pd.concat([table, pd.DataFrame(metrics_out, columns=list(metrics.METRICS))], axis=1)
-    table["diverged"] = diverged
+    table["diverged"] = reason > 0
+    # when (s, the control instant after which the state left the valid region) and why
+    table["diverged_t"] = np.where(reason > 0, (step + 1) * dt, np.nan)
+    table["diverged_reason"] = [DIVERGENCE_REASONS[r] for r in reason]
     return Result(
         members=list(members),
         metrics=table,
