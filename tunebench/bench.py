@@ -104,7 +104,7 @@ TUNED_GAINS_DIR = Path("results/gains")  # relative to the working directory
 FORMATS = ("table", "csv", "markdown", "json")
 TRACE_EVERY = 10  # trace every 10 steps: 2 ms at the paper's dt, enough for the figures
 # Trace sizes. A trace value is a float64 in memory; in the CSV, the shortest repr of a float
-# and its comma take 13-18 bytes in the shipped scenarios' traces (ABCA 18.3, PID 12.7), so 20
+# and its comma take 14-19 bytes in the shipped scenarios' traces (ABCA 18.6, PID 14.5), so 20
 # errs high. Refused above DEFAULT_MAX_TRACE_MB (memory or CSV, whichever is larger): 1 GB is
 # more than any figure or analysis of ours needs, and well inside a CI runner's 7 GB of memory.
 CSV_BYTES_PER_VALUE = 20
