@@ -472,3 +472,15 @@ def test_plots_does_not_import_bench():
         elif isinstance(node, ast.Import):
             imported.update(a.name for a in node.names)
     assert "tunebench.bench" not in imported
+
+
+def test_the_swap_without_an_atomic_exchange_gives_the_same_folder(work, monkeypatch):
+    from tunebench import outdir
+
+    monkeypatch.setattr(outdir, "_exchange", lambda a, b: False)  # not Linux, or no renameat2
+    for name in ("one", "two"):
+        (work / f"{name}.toml").write_text(SHORT.format(name=name, duration=0.5))
+        assert invoke("bench", "-s", f"{name}.toml", "-c", "pid", "-o", "out").exit_code == 0
+    summary = complete_run(work / "out")
+    assert [s["name"] for s in summary["scenarios"]] == ["two"]
+    assert not [p.name for p in work.iterdir() if p.name.startswith(".out.")]
