@@ -29,7 +29,14 @@ from typing import BinaryIO
 from tunebench.display import text
 from tunebench.errors import TunebenchError
 
-__all__ = ["OutputError", "check_replaceable", "replaced_folder", "write_together"]
+__all__ = [
+    "OutputError",
+    "check_replaceable",
+    "owned_by",
+    "remove_stale_stages",
+    "replaced_folder",
+    "write_together",
+]
 
 _STAGE = "tunebench"  # hidden sibling folders are named .<out>.tunebench-<pid>-<random>
 
@@ -76,13 +83,13 @@ def remove_stale_stages(out: Path) -> None:
     prefix = _stage_prefix(out)
     if not out.parent.is_dir():
         return
-    for path in out.parent.glob(f"{glob_escape(prefix)}*"):
+    for path in out.parent.glob(f"{_glob_escape(prefix)}*"):
         pid_text = path.name[len(prefix) :].split("-", 1)[0]
         if pid_text.isdigit() and int(pid_text) != os.getpid() and not _alive(int(pid_text)):
             shutil.rmtree(path, ignore_errors=True)
 
 
-def glob_escape(name: str) -> str:
+def _glob_escape(name: str) -> str:
     """``name`` as a glob pattern matching only itself."""
     return "".join(f"[{c}]" if c in "*?[" else c for c in name)
 
@@ -140,6 +147,7 @@ def replaced_folder(out: Path, owned: Callable[[str], bool]) -> Iterator[Path]:
 
     ``owned(name)``: whether a file name in the old ``out`` belongs to the run (and is dropped).
     """
+    check_replaceable(out)
     out = Path(os.path.abspath(out))
     remove_stale_stages(out)
     try:
