@@ -175,6 +175,8 @@ def test_an_interrupted_tune_still_exits_130(work, monkeypatch):
         (("tune", "pid", "--batch", "99999999999999999999999"), "'--batch'"),
         (("tune", "pid", "--seed", str(2**32)), "'--seed'"),
         (("bench", "--max-trace-mb", "1e30"), "'--max-trace-mb'"),
+        (("check", "g.toml", "--samples", "99999999999999999999999"), "'--samples'"),
+        (("check", "g.toml", "--sample-seed", str(2**63)), "'--sample-seed'"),
     ],
     ids=lambda a: " ".join(a) if isinstance(a, tuple) else a,
 )
@@ -183,6 +185,7 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, m
         raise AssertionError("ran with an out-of-range option")
 
     monkeypatch.setattr(cli, "tune_controller", never)
+    monkeypatch.setattr(cli, "check_gains", never)
     monkeypatch.setattr(bench, "simulate_batch", never)
     before = listing(work)
     result = invoke(*args)

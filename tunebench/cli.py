@@ -49,6 +49,8 @@ EVERY_MAX = 2**62  # steps; any value above a run's steps gives one row
 TRIALS_MAX = 10**9
 BATCH_MAX = 2**20  # members simulated together; each holds its arrays in memory
 SEED_MAX = 2**32 - 1
+SAMPLES_MAX = 10**5  # Monte Carlo samples: each is a closed loop per contender and scenario
+SAMPLE_SEED_MAX = 2**63 - 1  # an [uncertainty] seed's range
 TRACE_MB_MAX = 10**9
 
 
@@ -350,9 +352,28 @@ def check(
         float,
         typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
     ] = DEFAULT_MAX_SAT_FRACTION,
+    samples: Annotated[
+        int | None,
+        typer.Option(
+            max=SAMPLES_MAX,
+            help="Monte Carlo samples of each scenario's [uncertainty] (0: nominal only;"
+            " default the scenario's).",
+        ),
+    ] = None,
+    sample_seed: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            max=SAMPLE_SEED_MAX,
+            help="Seed of the held-out draws (must differ from the tuning seed).",
+        ),
+    ] = None,
+    aggregate: Annotated[
+        str, typer.Option(help="Over the samples: mean, max, p90, p95, cvar90, worst.")
+    ] = "mean",
 ) -> None:
     """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
-    within the effort limits."""
+    within the effort limits; with samples, on held-out draws and significantly (Wilcoxon)."""
     report = check_gains(
         gains_file,
         scenarios=scenario or None,
@@ -360,6 +381,9 @@ def check(
         against=against,
         u_limit=u_limit,
         max_sat_fraction=max_sat_fraction,
+        samples=samples,
+        sample_seed=sample_seed,
+        aggregate=aggregate,
     )
     render_check(report, output_console())
     if not report.passed:
