@@ -134,11 +134,16 @@ TABLE_LAYOUT: tuple[tuple[str, str], ...] = (
     ("Std", "std"),
     ("Max abs", "max_abs"),
     ("Max abs u (V)", "u_max_abs"),
+    ("Max abs u demand (V)", "u_demand_max_abs"),
+    ("Sat", "sat_fraction"),
+    ("u TV (V/s)", "u_tv"),
     ("Diverged", "diverged"),
 )
 _UNITS_NOTE = (
     "Error e = x_p - x_d in m, valve input u in V. Rms is sqrt(mean(e^2)); the paper's Table 2"
-    ' column "Rms" holds the standard deviation, so compare it with Std.'
+    ' column "Rms" holds the standard deviation, so compare it with Std. u demand: what the'
+    " controller asked for, before the command limit; Sat: fraction of steps at that limit;"
+    " u TV: total variation of the applied input per second (chattering)."
 )
 
 
@@ -770,13 +775,29 @@ def _realism_text(sc: Scenario) -> str:
         parts.append("reference " + ", ".join(changed))
     if math.isfinite(sc.u_max):
         parts.append(f"u_max {sc.u_max:g} V")
+    if not sc.actuator.instant:
+        parts.append(f"valve {sc.actuator.bandwidth:g} Hz, zeta {sc.actuator.damping:g}")
+    if sc.actuator.delay:
+        parts.append(f"delay {sc.actuator.delay} periods")
     if sc.sensor.noise_std > 0.0:
         parts.append(f"noise {sc.sensor.noise_std:g} m (seed {sc.sensor.seed})")
     if sc.sensor.resolution > 0.0:
         parts.append(f"resolution {sc.sensor.resolution:g} m")
+    if sc.sensor.velocity != "ideal":
+        parts.append(f"velocity by {sc.sensor.velocity} at {sc.sensor.velocity_cutoff:g} Hz")
+    if sc.sensor.pressure_noise_std > 0.0 or sc.sensor.pressure_resolution > 0.0:
+        parts.append(
+            f"pressure noise {sc.sensor.pressure_noise_std:g} Pa,"
+            f" resolution {sc.sensor.pressure_resolution:g} Pa"
+        )
+    if sc.uncertainty.draws:
+        parts.append(
+            f"uncertainty {', '.join(f'{d.table}.{d.name}' for d in sc.uncertainty.draws)}"
+            f" ({sc.uncertainty.samples} samples)"
+        )
     x_p, v, p1, p2 = sc.initial
     if x_p or v or p1 is not None or p2 is not None:
-        parts.append(f"initial state {', '.join(f'{x:g}' for x in sc.initial_state())}")
+        parts.append(f"initial state {', '.join(f'{x:g}' for x in sc.initial_state()[:4])}")
     return "; ".join(parts) or "none (paper plant, ideal sensor)"
 
 

@@ -113,6 +113,16 @@ class OneLineErrors(TyperGroup):
             return 2
         return rv if isinstance(rv, int) else 0  # an int: the code of a typer.Exit
 
+    def invoke(self, ctx: Any) -> Any:
+        """Ctrl-C, answered between two simulator chunks (simulator.CHUNK_MEMBER_STEPS), is one
+        line and exit 130; ``tune`` says what its study keeps itself. Output is written whole
+        or not at all (outdir.py, gains.write_atomic), so nothing is left half-written."""
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            _error("interrupted (Ctrl-C); no output was changed")
+            raise typer.Exit(130) from None
+
 
 app = typer.Typer(
     name="tunebench",

@@ -1,0 +1,34 @@
+"""Ctrl-C during a long run is answered between two simulator chunks, in one line."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+
+def test_ctrl_c_during_a_long_bench_is_answered_at_once(tmp_path):
+    # 3 controllers x 20,000 s: ~40 s of simulation on 2 cores, far longer than we wait
+    (tmp_path / "long.toml").write_text(
+        'name = "long"\nduration = 20000.0\n[[disturbance]]\nkind = "sine"\namplitude = 20.0\n'
+    )
+    env = dict(os.environ, COLUMNS="200")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tunebench", "bench", "-s", "long.toml", "--no-tuned",
+         "--no-plots", "-o", "out"],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(6.0)  # start-up (the compiled code is cached by the other tests) and running
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, err = proc.communicate(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("Ctrl-C was not answered within 10 s") from None
+    assert proc.returncode == 130, (out, err)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines == ["error: interrupted (Ctrl-C); no output was changed"], err
+    out = tmp_path / "out"  # checked writable (so created) up front, never filled
+    assert not out.exists() or not any(out.iterdir())
+    assert [p.name for p in tmp_path.iterdir()] == ["long.toml", "out"] or not out.exists()
