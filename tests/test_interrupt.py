@@ -31,4 +31,4 @@ def test_ctrl_c_during_a_long_bench_is_answered_at_once(tmp_path):
     assert lines == ["error: interrupted (Ctrl-C); no output was changed"], err
     out = tmp_path / "out"  # checked writable (so created) up front, never filled
     assert not out.exists() or not any(out.iterdir())
-    assert sorted(p.name for p in tmp_path.iterdir()) <= ["long.toml", "out"]  # no temp folder
+    assert {p.name for p in tmp_path.iterdir()} <= {"long.toml", "out"}  # no temp folder left
