@@ -269,3 +269,19 @@ def test_a_diverged_run_is_flagged_null_in_json_and_inf_in_csv(work):
     assert "edge: openloop (paper) wins" in result.stdout
     assert "diverged: openloop (wide)" in result.stdout
     assert (work / "out" / "error-edge.png").stat().st_size > 0
+
+
+def test_a_diverged_simulate_says_when_and_why(work):
+    """Issue 11 item 9: the table, the JSON and the plot's title name the time and the bound."""
+    (work / "edge.toml").write_text("duration = 0.5\n[initial]\nposition = 9.9\n")
+    write_gains_file(work / "wide.toml", "openloop", {"offset": 1000.0})
+    args = ("simulate", "openloop", "-s", "edge.toml", "-g", "wide.toml", "-o", "out")
+    row = json.loads(invoke(*args, "-f", "json").stdout)
+    expected = tb.simulate("edge.toml", "openloop", {"offset": 1000.0}).metrics.iloc[0]
+    assert row["diverged"] is True and row["diverged_reason"] == expected["diverged_reason"]
+    assert row["diverged_reason"] in tb.simulator.DIVERGENCE_REASONS[1:]  # a bound, not "-"
+    assert row["diverged_t"] == expected["diverged_t"] > 0.0
+    trace = pd.read_csv(row["trace_csv"])
+    assert trace.t.max() < row["diverged_t"]  # the trace runs up to the divergence
+    table = invoke(*args).stdout
+    assert row["diverged_reason"] in table and f"{row['diverged_t']:.3e}" in table

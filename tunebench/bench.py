@@ -710,6 +710,9 @@ def simulate_one(
         member = Member(sc, name, gs.gains, label=gs.label)
         result = simulate_batch([member], trace=True, trace_every=every)
         frame = result.trace_frame(0)
+        row = result.metrics.iloc[0]
+        if row["diverged"]:  # the trace ends there; say when and why
+            title += f": diverged at t = {row['diverged_t']:.6g} s ({row['diverged_reason']})"
         step("plotting")
         png = plots.png_bytes(plots.trace_figure(frame, title))
         step("writing the trace")
