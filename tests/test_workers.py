@@ -177,18 +177,35 @@ def _finished_count(url: str) -> int:
     return len(study.get_trials(deepcopy=False, states=FINISHED))
 
 
+def _streams_count(url: str) -> int:
+    """Runs that have claimed trials (a run records its sampler stream at its first claim)."""
+    try:
+        study = optuna.load_study(study_name="many", storage=open_storage(url))
+    except KeyError:
+        return 0
+    runs = [v for k, v in study.user_attrs.items() if k.startswith("run:")]
+    return sum("sampler_seed" in r for r in runs)
+
+
 def _run_many(url: str, short_files: list[str], tmp_path: Path, trials: int = 45) -> None:
     """Three workers started together on a fresh storage; one killed mid-run and restarted."""
     logs = [tmp_path / f"w{i}.log" for i in range(4)]
-    procs = [_worker(url, short_files[0], tmp_path / "g.toml", trials, logs[i]) for i in range(3)]
+    # 6 s loops (not the 2 s of short_files): slow enough that all three workers claim trials
+    # before the others have finished the budget, on an idle machine too
+    scenario = tmp_path / "six.toml"
+    text = Path(short_files[0]).read_text()
+    scenario.write_text(text.replace("duration = 2.0", "duration = 6.0"))
+    procs = [_worker(url, str(scenario), tmp_path / "g.toml", trials, logs[i]) for i in range(3)]
     deadline = time.monotonic() + 300
-    while _finished_count(url) < 9:
+    # kill mid-run: once 9 trials are stored and all three workers have claimed trials (a
+    # worker still starting up when the others reach 9 would otherwise die before it began)
+    while _finished_count(url) < 9 or _streams_count(url) < 3:
         assert all(p.poll() is None for p in procs), [log.read_text() for log in logs]
         assert time.monotonic() < deadline, "the workers stored no trials"
         time.sleep(0.1)
     procs[1].send_signal(signal.SIGKILL)
     procs[1].wait()
-    procs.append(_worker(url, short_files[0], tmp_path / "g.toml", trials, logs[3]))
+    procs.append(_worker(url, str(scenario), tmp_path / "g.toml", trials, logs[3]))
     for i, proc in enumerate(procs):
         if i != 1:
             assert proc.wait(timeout=300) == 0, logs[i].read_text()
