@@ -166,15 +166,21 @@ def _report(args, runs, table, gate, fair) -> list[str]:
             fair,
         ),
     ):
-        verdict = "passes" if report.passed else f"FAILS ({len(report.failures)} cells)"
-        out += [f"{title}: {verdict}.", ""]
-        cols = list(report.table.columns)
-        out.append("| scenario | " + " | ".join(cols) + " |")
-        out.append("| --- |" + " ---: |" * len(cols))
-        for sc, row in report.table.iterrows():
-            out.append(f"| {sc} | " + " | ".join(f"{row[c]:.4g}" for c in cols) + " |")
-        out += [f"- {line}" for line in report.failures]
-        out.append("")
+        out += gate_lines(title, report)
+    return out
+
+
+def gate_lines(title: str, report) -> list[str]:
+    """A `tunebench check` result as Markdown: the command, its verdict, its table, its FAILs."""
+    verdict = "passes" if report.passed else f"FAILS ({len(report.failures)} cells)"
+    out = [f"{title}: {verdict}.", ""]
+    cols = list(report.table.columns)
+    out.append("| scenario | " + " | ".join(cols) + " |")
+    out.append("| --- |" + " ---: |" * len(cols))
+    for sc, row in report.table.iterrows():
+        out.append(f"| {sc} | " + " | ".join(f"{row[c]:.4g}" for c in cols) + " |")
+    out += [f"- {line}" for line in report.failures]
+    out.append("")
     return out
 
 

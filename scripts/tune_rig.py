@@ -20,6 +20,7 @@ import os
 from pathlib import Path
 
 import optuna
+from tune_paper import gate_lines  # scripts/ is on the path when a script runs
 
 import tunebench as tb
 from tunebench.check import check_gains
@@ -173,15 +174,7 @@ def _report(args, runs, table, gate, fair, rig) -> list[str]:
             fair,
         ),
     ):
-        verdict = "passes" if report.passed else f"FAILS ({len(report.failures)} cells)"
-        out += [f"{title}: {verdict}.", ""]
-        cols = list(report.table.columns)
-        out.append("| scenario | " + " | ".join(cols) + " |")
-        out.append("| --- |" + " ---: |" * len(cols))
-        for sc, row in report.table.iterrows():
-            out.append(f"| {sc} | " + " | ".join(f"{row[c]:.4g}" for c in cols) + " |")
-        out += [f"- {line}" for line in report.failures]
-        out.append("")
+        out += gate_lines(title, report)
     return out
 
 

@@ -187,6 +187,19 @@ ScenarioOption = Annotated[
         " Default: the five paper scenarios.",
     ),
 ]
+# The effort limits, the same for tune (trials over them are infeasible) and check (files over
+# them fail); objective.py says why the defaults are what they are.
+ULimitOption = Annotated[
+    float,
+    typer.Option(
+        help="Largest valve input (V) the gains may ask for, before the command limit;"
+        " 'inf' for none."
+    ),
+]
+MaxSatOption = Annotated[
+    float,
+    typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
+]
 OutOption = Annotated[
     Path, typer.Option("--out", "-o", help="Folder for the output files (created if missing).")
 ]
@@ -282,14 +295,8 @@ def tune(
         str, typer.Option(help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.")
     ] = "rms",
     aggregate: Annotated[str, typer.Option(help="Over scenarios: mean or max.")] = "mean",
-    u_limit: Annotated[
-        float,
-        typer.Option(help="Largest valve input (V) the gains may ask for; 'inf' for none."),
-    ] = DEFAULT_U_LIMIT,
-    max_sat_fraction: Annotated[
-        float,
-        typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
-    ] = DEFAULT_MAX_SAT_FRACTION,
+    u_limit: ULimitOption = DEFAULT_U_LIMIT,
+    max_sat_fraction: MaxSatOption = DEFAULT_MAX_SAT_FRACTION,
     sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
     batch: Annotated[
         int, typer.Option(max=BATCH_MAX, help="Trials asked and simulated together.")
@@ -370,14 +377,8 @@ def check(
             " or a gains file; default paper."
         ),
     ] = None,
-    u_limit: Annotated[
-        float,
-        typer.Option(help="Largest valve input (V) a gains file may ask for; 'inf' for none."),
-    ] = DEFAULT_U_LIMIT,
-    max_sat_fraction: Annotated[
-        float,
-        typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
-    ] = DEFAULT_MAX_SAT_FRACTION,
+    u_limit: ULimitOption = DEFAULT_U_LIMIT,
+    max_sat_fraction: MaxSatOption = DEFAULT_MAX_SAT_FRACTION,
     samples: Annotated[
         int | None,
         typer.Option(
