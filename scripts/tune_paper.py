@@ -35,8 +35,9 @@ PAPER_TABLE2_ABCA_MAX = 1.688e-4
 PAPER_TABLE2_ABCA_MIN = -1.653e-4
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def arguments(doc: str) -> tuple[argparse.Namespace, Path, str]:
+    """The options both tuning scripts take; (args, results folder, storage URL)."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--trials", type=int, default=640)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
@@ -48,12 +49,21 @@ def main() -> None:
     args = parser.parse_args()
     results = Path(args.results)
     storage = DEFAULT_STORAGE if args.results == "results" else f"sqlite:///{results}/studies.db"
+    return args, results, storage
+
+
+def delete_studies(storage: str, scenarios: tuple[tb.Scenario, ...]) -> None:
+    """Drop the three controllers' default studies over ``scenarios`` (for --fresh)."""
+    for name in tb.PAPER_CONTROLLERS:
+        study = default_study_name(name, Objective(name, scenarios))
+        with contextlib.suppress(KeyError):
+            optuna.delete_study(study_name=study, storage=open_storage(storage))
+
+
+def main() -> None:
+    args, results, storage = arguments(__doc__)
     if args.fresh:
-        objective = Objective("abca", tuple(tb.load_scenario(s) for s in tb.PAPER_SCENARIOS))
-        for name in tb.PAPER_CONTROLLERS:
-            study = default_study_name(name, objective)
-            with contextlib.suppress(KeyError):
-                optuna.delete_study(study_name=study, storage=open_storage(storage))
+        delete_studies(storage, tuple(tb.load_scenario(s) for s in tb.PAPER_SCENARIOS))
 
     runs = {}
     for name in tb.PAPER_CONTROLLERS:

@@ -13,24 +13,16 @@ re-simulated on the rig, with the effort metrics, and the CI gates on the rig.
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import datetime
 import os
-from pathlib import Path
 
-import optuna
-from tune_paper import gate_lines  # scripts/ is on the path when a script runs
+from tune_paper import arguments, delete_studies, gate_lines  # scripts/ is on the path
 
 import tunebench as tb
 from tunebench.check import check_gains
 from tunebench.gains import read_gains_file
 from tunebench.tune import (
-    DEFAULT_STORAGE,
-    Objective,
-    default_study_name,
     format_gain,
-    open_storage,
     tune_controller,
 )
 
@@ -38,24 +30,10 @@ RIG_SCENARIOS = ("rig-table2", "rig-step")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=640)
-    parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--sampler", default="tpe")
-    parser.add_argument("--results", default="results")
-    parser.add_argument(
-        "--fresh", action="store_true", help="delete the three studies first (else: top up)"
-    )
-    args = parser.parse_args()
-    results = Path(args.results)
-    storage = DEFAULT_STORAGE if args.results == "results" else f"sqlite:///{results}/studies.db"
+    args, results, storage = arguments(__doc__)
     scenarios = tuple(tb.load_scenario(s) for s in RIG_SCENARIOS)
     if args.fresh:
-        for name in tb.PAPER_CONTROLLERS:
-            study = default_study_name(name, Objective(name, scenarios))
-            with contextlib.suppress(KeyError):
-                optuna.delete_study(study_name=study, storage=open_storage(storage))
+        delete_studies(storage, scenarios)
 
     runs = {}
     for name in tb.PAPER_CONTROLLERS:
