@@ -1,0 +1,288 @@
+"""Pareto fronts: filtering, knee, --pick, hypervolume, front files, the dominance statement."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tunebench import pareto as P
+
+# --- non-dominated filtering against a brute-force check ---------------------------------------
+
+
+def _brute_front(points: np.ndarray) -> np.ndarray:
+    n = len(points)
+    keep = np.zeros(n, dtype=bool)
+    for i in range(n):
+        dominated = any(
+            all(points[j] <= points[i]) and any(points[j] < points[i]) for j in range(n) if j != i
+        )
+        duplicate = any((points[j] == points[i]).all() for j in range(i))
+        keep[i] = not dominated and not duplicate
+    return keep
+
+
+@pytest.mark.parametrize("k", [2, 3])
+@pytest.mark.parametrize("seed", range(4))
+def test_non_dominated_equals_brute_force(k, seed):
+    rng = np.random.default_rng(seed)
+    # integers on a small grid: many ties and duplicate points, the hard cases
+    points = rng.integers(0, 6, size=(60, k)).astype(float)
+    assert (P.non_dominated(points) == _brute_front(points)).all()
+    # and continuous log-normal points as objectives come out of a study
+    points = np.exp(rng.normal(size=(150, k)))
+    assert (P.non_dominated(points) == _brute_front(points)).all()
+
+
+def test_non_dominated_small_cases():
+    assert P.non_dominated(np.empty((0, 2))).tolist() == []
+    assert P.non_dominated([[1.0, 2.0]]).tolist() == [True]
+    assert P.non_dominated([[1, 2], [1, 2], [2, 1], [2, 2]]).tolist() == [True, False, True, False]
+    assert P.non_dominated([[np.nan, 0.0], [1.0, 1.0]]).tolist() == [False, True]
+
+
+# --- the knee on known points ------------------------------------------------------------------
+
+
+def test_knee_two_objectives_known_points():
+    # in log10 the extremes are (0, 3) and (3, 0) decades; (10, 10) sits 1 decade from each
+    # axis, the farthest below the line; (100, 2) is below it too, but less far
+    front = np.array([[1.0, 1000.0], [10.0, 10.0], [100.0, 2.0], [1000.0, 1.0]])
+    assert P.knee(front) == 1
+    # units do not matter (log scale, normalised): the same front in um and mV/s
+    assert P.knee(front * [1e6, 1e3]) == 1
+    # the row order does not matter
+    assert P.knee(front[::-1]) == 2
+
+
+def test_knee_straight_front_is_the_first_objective_extreme():
+    front = np.array([[1.0, 1000.0], [10.0, 100.0], [100.0, 10.0], [1000.0, 1.0]])
+    assert P.knee(front) == 0  # all on the line in log scale: the lowest error
+    assert P.knee(front[::-1]) == 3
+    assert P.knee([[5.0, 5.0]]) == 0
+    # concave in log scale: every inner point lies above the line
+    concave = np.array([[1.0, 1000.0], [500.0, 500.0], [1000.0, 1.0]])
+    assert P.knee(concave) == 0
+
+
+def test_knee_against_a_brute_force_distance_to_the_line():
+    def cross(u, v):
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        u = rng.normal(size=300)  # a trade-off: error falls as effort rises, with scatter
+        pts = np.exp(np.column_stack([3 * u, -3 * u]) + rng.normal(size=(300, 2)))
+        front = pts[P.non_dominated(pts)]
+        assert len(front) >= 5
+        z = np.log10(front)
+        z = (z - z.min(axis=0)) / (z.max(axis=0) - z.min(axis=0))
+        a, b = z[np.argmin(z[:, 0])], z[np.argmin(z[:, 1])]
+        # signed distance to the line through a and b, positive on the origin's side
+        d = cross(b - a, z - a) / np.linalg.norm(b - a) * np.sign(cross(b - a, -a))
+        assert d.max() > 0.01
+        assert P.knee(front) == int(np.argmax(d))
+
+
+def test_knee_three_objectives():
+    # the three extremes span the plane z1 + z2 + z3 = 1 in normalised log scale; the knee
+    # is the one point far below it
+    front = np.array(
+        [[1.0, 100.0, 100.0], [100.0, 1.0, 100.0], [100.0, 100.0, 1.0], [3.0, 3.0, 3.0],
+         [10.0, 10.0, 5.0]]
+    )  # fmt: skip
+    assert P.knee(front) == 3
+    # with a plane through the extremes that is not z1+z2+z3=1: extremes (0,1,1),(1,0,1),(1,1,0)
+    # in normalised scale, i.e. the plane z1 + z2 + z3 = 2; a point at (0.5, 0.5, 0.6) lies
+    # below it (sum 1.6) and a point at (0.1, 0.9, 0.8) lies below by less (sum 1.8)
+    lo, hi = 1.0, 10.0
+    d = lambda z: lo * (hi / lo) ** np.asarray(z)  # noqa: E731 (normalised -> raw)
+    front = np.vstack([d([0, 1, 1]), d([1, 0, 1]), d([1, 1, 0]), d([0.1, 0.9, 0.8]),
+                       d([0.5, 0.5, 0.6])])  # fmt: skip
+    assert P.knee(front) == 4
+
+
+# --- --pick ------------------------------------------------------------------------------------
+
+
+def test_parse_pick_forms_and_errors():
+    objs = ("rms", "u_tv", "sat_fraction")
+    b = P.parse_pick(["u_tv<=2000", " sat_fraction < 1e-3 , rms<=1"], objs)
+    assert [(x.metric, x.op, x.value) for x in b] == [
+        ("u_tv", "<=", 2000.0),
+        ("sat_fraction", "<", 1e-3),
+        ("rms", "<=", 1.0),
+    ]
+    for text, words in [
+        ("u_tv=<2000", "'u_tv=<2000': not a bound"),
+        ("u_tv>=5", "'u_tv>=5': only upper bounds"),
+        ("u_rms<=5", "'u_rms' is not an objective of this study (objectives: rms, u_tv"),
+        ("u_tv<=abc", "'abc' is not a number"),
+        ("u_tv<=nan", "the bound is NaN"),
+        ("rms<=1,", "'': not a bound"),
+    ]:
+        with pytest.raises(P.PickError, match=r"^--pick ") as exc:
+            P.parse_pick(text, objs)
+        assert words in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_pick_is_the_lowest_first_objective_within_the_bounds():
+    rng = np.random.default_rng(5)
+    pts = np.exp(rng.normal(size=(400, 3)))
+    objs = ("rms", "u_tv", "sat_fraction")
+    for limits in [(1.0, 2.0), (0.3, 5.0), (2.0, 0.5)]:
+        bounds = P.parse_pick(f"u_tv<={limits[0]},sat_fraction<{limits[1]}", objs)
+        ok = [i for i in range(len(pts)) if pts[i, 1] <= limits[0] and pts[i, 2] < limits[1]]
+        assert P.pick(pts, objs, bounds) == min(ok, key=lambda i: pts[i, 0])
+        # the point lies on the front: picking from the front alone gives the same point
+        front = np.flatnonzero(P.non_dominated(pts))
+        assert front[P.pick(pts[front], objs, bounds)] == P.pick(pts, objs, bounds)
+    with pytest.raises(P.PickError, match=r"no point of the front is within it .*u_tv from"):
+        P.pick(pts, objs, P.parse_pick("u_tv<=0", objs))
+
+
+# --- hypervolume against counting unit cells ---------------------------------------------------
+
+
+def _cells(points: np.ndarray, ref: np.ndarray) -> int:
+    """The dominated volume of integer points below an integer reference, cell by cell."""
+    count = 0
+    for cell in itertools.product(*(range(int(r)) for r in ref)):
+        corner = np.asarray(cell, dtype=float)  # the cell [c, c+1) is dominated when some
+        if ((points <= corner).all(axis=1)).any():  # point is <= its lower corner
+            count += 1
+    return count
+
+
+@pytest.mark.parametrize("k", [2, 3])
+@pytest.mark.parametrize("seed", range(3))
+def test_hypervolume_equals_cell_count(k, seed):
+    rng = np.random.default_rng(seed)
+    ref = np.full(k, 9.0)
+    pts = rng.integers(0, 10, size=(25, k)).astype(float)  # some on or beyond the reference
+    assert P.hypervolume(pts, ref) == _cells(pts, ref)
+    front = pts[P.non_dominated(pts)]
+    assert P.hypervolume(front, ref) == P.hypervolume(pts, ref)  # dominated points add nothing
+
+
+def test_hypervolume_simple():
+    assert P.hypervolume([[1.0, 1.0]], [2.0, 3.0]) == 2.0
+    assert P.hypervolume([[3.0, 1.0]], [2.0, 3.0]) == 0.0
+    assert P.hypervolume(np.empty((0, 2)), [1.0, 1.0]) == 0.0
+    assert P.hypervolume([[0.0, 0.0, 0.0]], [1.0, 2.0, 3.0]) == 6.0
+
+
+# --- front files -------------------------------------------------------------------------------
+
+
+def _table() -> pd.DataFrame:
+    values = np.array([[1e-5, 3000.0], [2e-5 + 1e-21, 800.0], [math.pi * 1e-4, 12.5]])
+    gains = [{"k1": 1.0 / 3.0, "gamma": [0.1, 1e-25, 3.0, 4.0]}] * 3
+    return P.front_table("abca", ("rms", "u_tv"), [7, 3, 12], values, gains)
+
+
+def test_front_file_round_trips(tmp_path):
+    table = _table()
+    path = tmp_path / "abca-pareto.csv"
+    P.write_front(path, table)
+    front = P.read_front(path)
+    assert front.controller == "abca" and front.objectives == ("rms", "u_tv")
+    assert front.gain_columns == ["k1", "gamma[0]", "gamma[1]", "gamma[2]", "gamma[3]"]
+    pd.testing.assert_frame_equal(front.table, table, check_exact=True)
+    assert front.table["trial"].tolist() == [7, 3, 12]  # sorted by the first objective
+    assert not list(tmp_path.glob(".*tmp"))  # atomic: no temporary left
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "not a CSV front file"),
+        ("trial,controller,rms,u_tv\n1,pid,1,2\n", "column 1 must be 'controller'"),
+        ("controller,trial,rms,kp\npid,1,1,2\n", "needs 2 or 3 objective columns"),
+        ("controller,trial,rms,u_tv\n", "the front has no rows"),
+        ("controller,trial,rms,u_tv\npid,1,1,x\n", "column 'u_tv' row 1: 'x' is not a finite"),
+        ("controller,trial,rms,u_tv\npid,1,1,2\npid,2,-1,3\n", "column 'rms' row 2"),
+        ("controller,trial,rms,u_tv\npid,1.5,1,2\n", "column 'trial' row 1"),
+        ("controller,trial,rms,u_tv,kp\npid,1,1,2,inf\n", "column 'kp' row 1"),
+        ("controller,trial,rms,u_tv\npid,1,1,2\nabca,2,2,1\n", "column 'controller' must name"),
+        ("controller,trial,rms,u_tv\npid,1,1,2\npid,2,2,3\n", "row 2 (trial 2) is dominated"),
+        ('controller,trial,rms,u_tv\npid,1,"1,2\n', "not a CSV front file"),
+    ],
+)
+def test_bad_front_files_are_one_line_naming_file_and_column(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(P.FrontFileError) as exc:
+        P.read_front(path)
+    assert str(exc.value).startswith(f"{path}: ") and message in str(exc.value)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(P.FrontFileError, match="no such front file"):
+        P.read_front(tmp_path / "missing.csv")
+
+
+# --- the dominance statement on synthetic fronts -----------------------------------------------
+
+
+def _line(err0: float, slope: float, efforts: np.ndarray) -> np.ndarray:
+    """A straight front in log-log: error = err0 * effort^-slope."""
+    return np.column_stack([err0 * efforts**-slope, efforts])
+
+
+def test_a_front_three_times_lower_dominates_everywhere():
+    efforts = np.logspace(1, 4, 7)
+    a = _line(1.0, 1.0, efforts)
+    b = a * [3.0, 1.0]
+    c = a * [10.0, 2.0]
+    d = P.dominance([b, a, c], ["bsmca", "abca", "pid"], ["rms", "u_tv"])
+    # abca is lowest at every effort from its cheapest point on
+    assert [s.leader for s in d.stretches] == ["abca"]
+    (s,) = d.stretches
+    assert (s.low, s.high) == (10.0, c[:, 1].max())
+    assert s.runner_up == "bsmca" and s.ratio == pytest.approx(3.0) and s.ratio_min == 3.0
+    assert d.dominated_by == {"bsmca": ("abca",), "abca": (), "pid": ("bsmca", "abca")}
+    assert d.dominated_everywhere == ("bsmca", "pid")
+    assert "at u_tv 10–2e+04: abca reaches 3× lower rms than bsmca" in d.lines
+    assert "pid's front is dominated everywhere by bsmca, abca's" in d.lines
+    hv = d.hypervolume
+    assert hv["abca"] > hv["bsmca"] > hv["pid"] > 0
+
+
+def test_crossing_fronts_split_the_effort_axis():
+    # A: error 1e-3 at effort 10 falling slowly; B: needs effort 100 but falls fast, and
+    # crosses A at effort 1000 (both 1e-4 there: 1e-3 * (1000/10)^-0.5 = 1e-1 * 1000^-1)
+    efforts = np.logspace(1, 5, 41)
+    a = _line(1e-3 * 10**0.5, 0.5, efforts)
+    b = _line(1e-1, 1.0, efforts[efforts >= 100])
+    d = P.dominance([a, b], ["A", "B"], ["rms", "u_tv"])
+    leaders = [(s.leader, s.runner_up) for s in d.stretches]
+    assert leaders[0] == ("A", None)  # below effort 100 only A has a point
+    assert d.stretches[0].high < 100 <= d.stretches[1].low
+    # the fronts tie at effort 1000; B's next point, at 10^3.1, is the first below A's steps
+    assert leaders[1] == ("A", "B") and 1000 <= d.stretches[1].high < 10**3.1
+    assert leaders[2:] == [("B", "A")] and 1000 < d.stretches[2].low <= 10**3.1
+    assert d.stretches[-1].high == 1e5
+    # at the largest effort A's error is 1e-3*10^0.5*1e5^-0.5 = 1e-5, B's 1e-6: 10x
+    assert d.stretches[-1].ratio_max == pytest.approx(10.0)
+    assert d.dominated_everywhere == ()
+    assert d.lines[0].startswith("at u_tv 10–") and "only A has a point" in d.lines[0]
+
+
+def test_shared_reference_point_and_hypervolume_in_decades():
+    a = np.array([[1e-4, 10.0], [1e-6, 1000.0]])
+    b = np.array([[1e-3, 100.0]])
+    d = P.dominance([a, b], ["a", "b"], ["rms", "u_tv"])
+    # worst: rms 1e-3 (-3 decades), u_tv 1000 (3 decades); ranges 3 and 2 decades
+    assert d.reference == pytest.approx((-3 + 0.3, 3 + 0.2))
+    assert d.hypervolume["b"] == pytest.approx(0.3 * 1.2)
+    assert d.hypervolume["a"] == pytest.approx(P.hypervolume(np.log10(a), d.reference))
+
+
+def test_plot_fronts_writes_a_png(tmp_path):
+    a = _line(1.0, 1.0, np.logspace(1, 3, 5))
+    path = tmp_path / "fronts.png"
+    P.plot_fronts(path, [a, a * 2], ["x", "y"], ["rms", "u_tv"], [("paper", 50.0, 0.1)], [2, 0])
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
