@@ -263,7 +263,8 @@ def test_crossing_fronts_split_the_effort_axis():
     assert d.stretches[0].high < 100 <= d.stretches[1].low
     # the fronts tie at effort 1000; B's next point, at 10^3.1, is the first below A's steps
     assert leaders[1] == ("A", "B") and 1000 <= d.stretches[1].high < 10**3.1
-    assert leaders[2:] == [("B", "A")] and 1000 < d.stretches[2].low <= 10**3.1
+    step = 10 ** (4 / (P.GRID_POINTS - 1))  # the grid's resolution
+    assert leaders[2:] == [("B", "A")] and 10**3.1 <= d.stretches[2].low < 10**3.1 * step
     assert d.stretches[-1].high == 1e5
     # at the largest effort A's error is 1e-3*10^0.5*1e5^-0.5 = 1e-5, B's 1e-6: 10x
     assert d.stretches[-1].ratio_max == pytest.approx(10.0)
