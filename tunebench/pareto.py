@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -74,6 +75,7 @@ GRID_POINTS = 256  # effort grid of the dominance statement
 REF_MARGIN = 0.1  # the reference point lies 10 % of each objective's range beyond its worst
 # The columns of a front file before the objectives; the gains follow the objectives.
 META_COLUMNS: tuple[str, ...] = ("controller", "trial")
+META_PREFIX = "# tunebench-front "  # the optional first line: JSON metadata
 
 
 class FrontFileError(TunebenchError):
@@ -313,6 +315,7 @@ class Front:
     table: pd.DataFrame
     path: str = ""
     label: str = ""
+    meta: dict[str, Any] = dataclasses.field(default_factory=dict)  # study, scenarios, ...
 
     @property
     def points(self) -> np.ndarray:
@@ -357,11 +360,19 @@ def front_table(
     return table
 
 
-def write_front(path: str | Path, table: pd.DataFrame) -> None:
-    """Write a front file atomically (never half-written); floats round-trip exactly."""
+def write_front(
+    path: str | Path, table: pd.DataFrame, meta: Mapping[str, Any] | None = None
+) -> None:
+    """Write a front file atomically (never half-written); floats round-trip exactly.
+
+    ``meta`` (JSON-able: study, scenarios, aggregate, limits, version) goes in a first line
+    ``# tunebench-front {...}``, which :func:`read_front` returns as ``Front.meta``.
+    """
     from tunebench.gains import write_atomic
 
     buf = io.StringIO()
+    if meta:
+        buf.write(f"{META_PREFIX}{json.dumps(dict(meta), sort_keys=True)}\n")
     table.to_csv(buf, index=False, float_format="%.17g", lineterminator="\n")
     write_atomic(path, buf.getvalue().encode())
 
@@ -376,6 +387,17 @@ def read_front(path: str | Path) -> Front:
         raise FrontFileError(f"{source}: no such front file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FrontFileError(f"{source}: cannot read: {exc}") from None
+    meta: dict[str, Any] = {}
+    if text.startswith(META_PREFIX):
+        first, _, text = text.partition("\n")
+        try:
+            meta = json.loads(first[len(META_PREFIX) :])
+        except json.JSONDecodeError as exc:
+            raise FrontFileError(
+                f"{source}: line 1: not JSON after {META_PREFIX!r}: {exc}"
+            ) from None
+        if not isinstance(meta, dict):
+            raise FrontFileError(f"{source}: line 1: the metadata must be a JSON object")
     try:
         table = pd.read_csv(io.StringIO(text), dtype={"controller": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as exc:
@@ -429,7 +451,7 @@ def read_front(path: str | Path) -> Front:
             f"{source}: row {row + 1} (trial {table['trial'].iloc[row]}) is dominated by"
             " another row: not a Pareto front"
         )
-    return Front(str(controllers[0]), tuple(objectives), table, source, str(controllers[0]))
+    return Front(str(controllers[0]), tuple(objectives), table, source, str(controllers[0]), meta)
 
 
 # --- comparing fronts ----------------------------------------------------------------------------
@@ -638,3 +660,128 @@ def plot_fronts(
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     write_atomic(path, buf.getvalue())
+
+
+# --- tunebench front ---------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Mark:
+    """A single marked point of the figure and the table: the paper's gains, a gains file."""
+
+    label: str
+    values: tuple[float, ...]  # the fronts' objectives, in their order
+    front: str = ""  # the front whose scenarios it was simulated on
+
+
+@dataclasses.dataclass(frozen=True)
+class FrontReport:
+    """What ``tunebench front`` prints: the fronts, their knees, the comparison, the marks."""
+
+    fronts: tuple[Front, ...]
+    knees: tuple[int, ...]
+    dominance: Dominance | None  # None for a single front
+    marks: tuple[Mark, ...] = ()
+    png: str | None = None
+
+
+def _labels(fronts: Sequence[Front]) -> list[str]:
+    """Controller names; file stems where a controller repeats, paths where stems repeat."""
+    names = [f.controller for f in fronts]
+    if len(set(names)) == len(names):
+        return names
+    names = [Path(f.path).stem for f in fronts]
+    if len(set(names)) == len(names):
+        return names
+    return [f.path for f in fronts]
+
+
+def load_fronts(paths: Sequence[str | Path]) -> list[Front]:
+    """Read front files that share their objectives; labelled for the comparison. Fronts
+    recorded for other scenarios or another aggregate are compared with a warning."""
+    import warnings
+
+    from tunebench.errors import TunebenchWarning
+
+    if not paths:
+        raise FrontFileError("no front file given")
+    fronts = [read_front(p) for p in paths]
+    first = fronts[0]
+    for f in fronts[1:]:
+        if f.objectives != first.objectives:
+            raise FrontFileError(
+                f"{f.path}: objectives {', '.join(f.objectives)} differ from"
+                f" {first.path}'s {', '.join(first.objectives)}; fronts compare on the same ones"
+            )
+        for key in ("scenarios", "aggregate"):
+            if key in f.meta and key in first.meta and f.meta[key] != first.meta[key]:
+                warnings.warn(
+                    f"{f.path} and {first.path} were tuned for different {key}"
+                    f" ({f.meta[key]} vs {first.meta[key]}); the comparison mixes them",
+                    TunebenchWarning,
+                    stacklevel=2,
+                )
+    return [
+        dataclasses.replace(f, label=lab) for f, lab in zip(fronts, _labels(fronts), strict=True)
+    ]
+
+
+def compare_fronts(
+    fronts: Sequence[Front], marks: Sequence[Mark] = (), png: str | Path | None = None
+) -> FrontReport:
+    """Knees, the dominance statement (two fronts or more) and the figure of ``fronts``."""
+    knees = tuple(knee(f.points) for f in fronts)
+    objectives = fronts[0].objectives
+    stated = None
+    if len(fronts) >= 2:
+        stated = dominance([f.points for f in fronts], [f.label for f in fronts], objectives)
+    if png is not None:
+        plot_fronts(
+            png,
+            [f.points for f in fronts],
+            [f.label for f in fronts],
+            objectives,
+            [(m.label, m.values[1], m.values[0]) for m in marks],
+            knees,
+        )
+    return FrontReport(
+        tuple(fronts), knees, stated, tuple(marks), None if png is None else str(png)
+    )
+
+
+def render_fronts(report: FrontReport, console: Any) -> None:
+    """One table of every front's extremes and knee and the marked points, then the
+    dominance statement, a sentence a line."""
+    from rich.table import Table
+
+    from tunebench.display import text
+
+    objectives = report.fronts[0].objectives
+    table = Table(title=f"Pareto fronts: {', '.join(objectives)} (lower is better)")
+    table.add_column("front")
+    table.add_column("point")
+    table.add_column("trial", justify="right")
+    for m in objectives:
+        table.add_column(m, justify="right")
+    for f, k in zip(report.fronts, report.knees, strict=True):
+        p = f.points
+        rows = [("lowest " + objectives[0], int(np.argmin(p[:, 0])))]
+        rows.append(("knee", k))
+        rows.append(("lowest " + objectives[1], _extreme(p[:, [1, 0, *range(2, p.shape[1])]], 0)))
+        for i, (what, r) in enumerate(rows):
+            table.add_row(
+                f"{text(f.label)} ({len(p)} points)" if i == 0 else "",
+                what,
+                str(int(f.table["trial"].iloc[r])),
+                *(f"{v:.4g}" for v in p[r]),
+            )
+        table.add_section()
+    for m in report.marks:
+        table.add_row(text(m.label), f"on {m.front}'s scenarios" if m.front else "", "",
+                      *(f"{v:.4g}" for v in m.values))  # fmt: skip
+    console.print(table)
+    if report.dominance is not None:
+        for line in report.dominance.lines:
+            console.print(line, markup=False, highlight=False)
+    if report.png:
+        console.print(f"figure written to {text(report.png)}", markup=False, highlight=False)
