@@ -1,5 +1,9 @@
 """The tuning objective: one error metric per scenario, aggregated over the scenarios.
 
+A multi-objective study (``objectives``, 2 or 3 metrics, e.g. rms and u_tv: the Pareto front
+of :mod:`tunebench.pareto`) aggregates each metric the same way; the first is ``metric``, and
+one objective is exactly the single-objective case.
+
 A gain set is simulated on every scenario (all gain sets of a batch in one compiled call) and
 judged by :meth:`Objective.judge`: its value, whether it failed (diverged, metric not finite)
 and by how much it exceeds the effort limits (Optuna constraints): the valve demand before the
@@ -18,6 +22,7 @@ import numpy as np
 
 from tunebench.controllers import get_controller
 from tunebench.errors import TunebenchError, TuneError
+from tunebench.metrics import EFFORT_METRICS
 from tunebench.scenario import Scenario
 from tunebench.simulator import Member, simulate_batch
 
@@ -26,6 +31,7 @@ __all__ = [
     "DEFAULT_MAX_SAT_FRACTION",
     "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
+    "PARETO_METRICS",
     "Evaluation",
     "Objective",
     "effort_violations",
@@ -33,6 +39,8 @@ __all__ = [
 
 # Error metrics where smaller is better (see metrics.py); the objective picks one.
 OBJECTIVE_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "std", "peak_to_peak")
+# A multi-objective study may also minimise an effort: error against effort is the trade-off.
+PARETO_METRICS: tuple[str, ...] = OBJECTIVE_METRICS + EFFORT_METRICS
 AGGREGATES: tuple[str, ...] = ("mean", "max")
 DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
 # At most 1 % of the control steps with the demand at the command limit: a loop that tracks
@@ -56,6 +64,7 @@ class Evaluation:
     sat_fraction: float  # the largest fraction of steps at the command limit on any scenario
     reason: str = ""  # why it failed
     constraints: dict[str, float] = dataclasses.field(default_factory=dict)
+    values: tuple[float, ...] = ()  # every objective (value first) of a multi-objective study
 
     @property
     def feasible(self) -> bool:
@@ -99,9 +108,31 @@ class Objective:
     aggregate: str = "mean"
     u_limit: float = DEFAULT_U_LIMIT
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION
+    objectives: tuple[str, ...] = ()  # several: a multi-objective study, metric first
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controller", get_controller(self.controller).name)
+        objectives = tuple(self.objectives)
+        if len(objectives) == 1:  # one objective is the single-objective study
+            object.__setattr__(self, "metric", objectives[0])
+            objectives = ()
+        object.__setattr__(self, "objectives", objectives)
+        if objectives:
+            if not 2 <= len(objectives) <= 3:
+                raise TuneError(f"--objective: 2 or 3 objectives, got {len(objectives)}")
+            for m in objectives:
+                if m not in PARETO_METRICS:
+                    raise TuneError(
+                        f"--objective: unknown metric {m!r} (metrics: {', '.join(PARETO_METRICS)})"
+                    )
+            if objectives[0] not in OBJECTIVE_METRICS:
+                raise TuneError(
+                    f"--objective: the first objective is the error, one of"
+                    f" {', '.join(OBJECTIVE_METRICS)}; got {objectives[0]!r}"
+                )
+            if len(set(objectives)) != len(objectives):
+                raise TuneError(f"--objective: a metric repeats: {', '.join(objectives)}")
+            object.__setattr__(self, "metric", objectives[0])
         if self.metric not in OBJECTIVE_METRICS:
             raise TuneError(
                 f"unknown metric {self.metric!r} (metrics: {', '.join(OBJECTIVE_METRICS)})"
@@ -124,13 +155,20 @@ class Objective:
     def scenario_names(self) -> tuple[str, ...]:
         return tuple(sc.name for sc in self.scenarios)
 
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        """What the study minimises: ``metric``, or every one of a multi-objective study."""
+        return self.objectives or (self.metric,)
+
     def describe(self) -> dict[str, Any]:
         """JSON-able identity: metric, aggregate, scenario names and a digest of their content."""
         digest = hashlib.sha256()
         for sc in self.scenarios:
             digest.update(repr(dataclasses.replace(sc, source="")).encode())
+        multi = {"objectives": list(self.objectives)} if self.objectives else {}
         return {
             "metric": self.metric,
+            **multi,
             "aggregate": self.aggregate,
             "scenarios": list(self.scenario_names),
             "scenario_digest": digest.hexdigest()[:16],
@@ -161,10 +199,12 @@ class Objective:
         if members:
             table = simulate_batch(members).metrics
             n = len(self.scenarios)
-            columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged")
+            columns = (*self.metrics, "u_demand_max_abs", "sat_fraction", "diverged")
             per_set = [table[c].to_numpy().reshape(len(valid), n) for c in columns]
+            k = len(self.metrics)
             for row, i in enumerate(valid):
-                out[i] = self.judge(*(a[row] for a in per_set))
+                first, *others = (a[row] for a in per_set[:k])
+                out[i] = self.judge(first, *(a[row] for a in per_set[k:]), others=others)
         return [ev for ev in out if ev is not None]
 
     def judge(
@@ -173,23 +213,30 @@ class Objective:
         u_demand: np.ndarray,
         sat_fraction: np.ndarray,
         diverged: np.ndarray,
+        others: Sequence[np.ndarray] = (),
     ) -> Evaluation:
         """One gain set's metrics per scenario -> its value, or why it failed, and how far it
-        is over the effort limits (the valve demand before clipping, and the saturation)."""
+        is over the effort limits (the valve demand before clipping, and the saturation).
+        ``others``: the other objectives' metrics per scenario, in ``objectives`` order."""
         names = self.scenario_names
         reason = ""
         if diverged.any():
             reason = "diverged on " + ", ".join(
                 n for n, d in zip(names, diverged, strict=True) if d
             )
-        elif not np.isfinite(scores).all():
-            bad = [n for n, s in zip(names, scores, strict=True) if not math.isfinite(s)]
-            reason = f"{self.metric} not finite on " + ", ".join(bad)
+        for metric, values in zip(self.metrics, (scores, *others), strict=True):
+            if reason:
+                break
+            if not np.isfinite(values).all():
+                bad = [n for n, s in zip(names, values, strict=True) if not math.isfinite(s)]
+                reason = f"{metric} not finite on " + ", ".join(bad)
         value = None if reason else self.combine(scores)
+        values = () if reason else (value, *(self.combine(v) for v in others))
         peak = float(np.max(u_demand))
         sat = float(np.max(sat_fraction))
         constraints = {
             "u_demand_over_limit": peak - self.u_limit,
             "sat_fraction_over_limit": sat - self.max_sat_fraction,
         }
-        return Evaluation(value, tuple(float(s) for s in scores), peak, sat, reason, constraints)
+        scores_ = tuple(float(s) for s in scores)
+        return Evaluation(value, scores_, peak, sat, reason, constraints, values)

@@ -42,8 +42,10 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 import tunebench
+from tunebench import pareto as fronts
 from tunebench.controllers import get_controller
-from tunebench.errors import TuneError
+from tunebench.errors import TunebenchError, TuneError
+from tunebench.gains import read_gains_file
 from tunebench.objective import (
     AGGREGATES,
     DEFAULT_MAX_SAT_FRACTION,
@@ -57,8 +59,13 @@ from tunebench.plant import PlantParams
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.spaces import SPACES, SearchSpace, search_space
 from tunebench.storage import (
+    _ATTR,
     DEFAULT_STORAGE,
     Mirror,
+    _compare,
+    _first_line,
+    _identity,
+    _retry_races,
     default_study_name,
     open_storage,
     open_study,
@@ -90,7 +97,7 @@ __all__ = [
     "tune_controller",
 ]
 
-SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random")
+SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random", "nsga2")
 
 # --- samplers ----------------------------------------------------------------------------------
 
@@ -99,7 +106,9 @@ def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSample
     """tpe: multivariate TPE with constant liar (a batch asked at once stays diverse);
     cmaes: CMA-ES with one generation per batch, centred on the paper's gains (every
     range is symmetric about them in log scale, and CMA-ES starts at the centre);
-    gp: Gaussian-process BO (needs PyTorch); random: uniform in the (log) space."""
+    gp: Gaussian-process BO (needs PyTorch); random: uniform in the (log) space;
+    nsga2: NSGA-II with one generation per batch (for several objectives; it reads the
+    constraints, so infeasible trials lose to feasible ones)."""
     if name == "tpe":
         return optuna.samplers.TPESampler(seed=seed, constant_liar=True, multivariate=True)
     if name == "cmaes":
@@ -112,6 +121,8 @@ def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSample
         return optuna.samplers.GPSampler(seed=seed, deterministic_objective=True)
     if name == "random":
         return optuna.samplers.RandomSampler(seed=seed)
+    if name == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=seed, population_size=max(batch, 2))
     raise TuneError(f"unknown sampler {name!r} (samplers: {', '.join(SAMPLERS)})")
 
 
@@ -162,6 +173,11 @@ class TuneResult:
     placed: Placed | None = None  # where the gains went, and why
 
     best_is_paper: bool = False  # the paper's gains were not beaten
+    # several objectives: the chosen point's values, the front and how the point was chosen
+    best_values: tuple[float, ...] = ()
+    front: Any = None  # pandas DataFrame, the rows of the --pareto file
+    picked: str = ""
+    pareto: str | None = None  # the front file written
 
 
 def _check_budget(trials: int, batch: int, timeout: float | None) -> None:
@@ -221,7 +237,7 @@ def _evaluate_and_tell(
             trial.set_user_attr("fail_reason", reason)
             memory.tell(trial, state=TrialState.FAIL)
         else:
-            memory.tell(trial, ev.value)
+            memory.tell(trial, list(ev.values) if objective.objectives else ev.value)
     timings["simulation"] += t1 - t0
     timings["sampler"] += time.perf_counter() - t1
     return evals
@@ -318,6 +334,9 @@ def tune_controller(
     aggregate: str = "mean",
     u_limit: float = DEFAULT_U_LIMIT,
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
+    objectives: Sequence[str] = (),
+    pick: Sequence[str] = (),
+    pareto: str | Path | None = None,
     sampler: str = "tpe",
     batch: int = 64,
     trials: int = 200,
@@ -343,6 +362,12 @@ def tune_controller(
     silent. Every input is checked before the storage is touched; an existing study made for
     another controller, search space or objective raises TuneError and is left as it was.
     Any number of processes may run this on one study at once (see :mod:`tunebench.workers`).
+
+    ``objectives`` (2 or 3 metrics, the first an error; one is ``metric``): a multi-objective
+    study; its non-dominated feasible trials go to ``pareto`` (default ``OUT-pareto.csv``
+    beside ``out``) and the gains file holds the knee of that front, or with ``pick`` (bounds
+    like ``"u_tv<=2000"``) the lowest first objective within the bounds (:mod:`tunebench.pareto`).
+    Such a study needs a ``journal:`` storage: an RDB storage takes one value per trial here.
     """
     wall0 = time.perf_counter()
     ctrl = get_controller(controller)
@@ -360,7 +385,18 @@ def tune_controller(
     if not 0 <= seed < 2**32:
         raise TuneError(f"--seed must be in [0, 2^32), got {seed!r}")
     loaded = tuple(load_scenario(s) for s in (scenarios or PAPER_SCENARIOS))
-    objective = Objective(ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction)
+    objective = Objective(
+        ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction, tuple(objectives)
+    )
+    multi = bool(objective.objectives)
+    bounds = fronts.parse_pick(pick, objective.metrics) if pick else ()
+    if (pick or pareto is not None) and not multi:
+        raise TuneError("--pick and --pareto need two or three --objective")
+    if multi and not storage.startswith("journal:"):
+        raise TuneError(
+            f"--storage {redact(storage)}: several --objective need a journal:PATH storage"
+            " (an RDB storage records one objective value per trial in this version)"
+        )
     model = _common_model(ctrl.name, loaded)
     space = search_space(ctrl.name, model)
     paper_gains = ctrl.defaults(model)
@@ -368,16 +404,21 @@ def tune_controller(
     if not space.contains(paper_params):
         raise TuneError(f"the paper's {ctrl.name} gains lie outside its search space here")
     make_sampler(sampler, seed, batch)  # a missing optional dependency fails before storage
-    name = study or default_study_name(ctrl.name, objective)
+    name = study or _study_name(ctrl.name, objective)
     out_path = Path(out) if out is not None else Path("results") / "gains" / f"{ctrl.name}.toml"
     check_writable(out_path)  # before the first trial, not after the last
+    pareto_path = None
+    if multi:
+        pareto_path = Path(pareto) if pareto is not None else pareto_file(out_path)
+        if pareto_path.is_dir():
+            raise TuneError(f"--pareto {printable(str(pareto_path))} is a folder; give a file")
 
     timings = {"simulation": 0.0, "sampler": 0.0, "storage": 0.0}
     started = datetime.datetime.now(datetime.UTC)
     with _quiet():
         t0 = time.perf_counter()
         backend = open_storage(storage)
-        stored = open_study(backend, name, space, objective, storage)
+        stored = (_open_multi if multi else open_study)(backend, name, space, objective, storage)
         with storage_errors(name):
             worker = Worker(backend, stored._study_id, trials, lease)
             run_key = f"{started:%Y%m%dT%H%M%S.%f}-{worker.token}"
@@ -390,6 +431,10 @@ def tune_controller(
             worker.record_run(run_key, run)
             view = read_view(backend, stored._study_id)
         mirror = Mirror(stored)
+        if multi:  # the mirror is made for one objective
+            mirror.memory = optuna.create_study(
+                sampler=optuna.samplers.RandomSampler(), directions=stored.directions
+            )
         n_start = mirror.pull(view.finished)
         timings["storage"] += time.perf_counter() - t0
         tags = {"run": run_key, "worker": worker.token, "sampler": sampler, "seed": seed}
@@ -450,7 +495,7 @@ def tune_controller(
             with contextlib.suppress(TuneError):
                 result = _result(
                     ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start,
-                    added, space, paper_gains, out_path,
+                    added, space, paper_gains, out_path, bounds,
                 )  # fmt: skip
                 written = place_gains(out_path, ctrl.name, result.best_gains,
                                       _provenance(result), force)  # fmt: skip
@@ -461,10 +506,16 @@ def tune_controller(
             _end_run(worker, run_key, run, added)
         result = _result(
             ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start, added,
-            space, paper_gains, out_path,
+            space, paper_gains, out_path, bounds,
         )  # fmt: skip
     result.wall = time.perf_counter() - wall0
     result.timings = timings
+    if pareto_path is not None:
+        result.pareto = printable(str(pareto_path))
+        fronts.write_front(pareto_path, result.front, _front_meta(result))
+        # a multi-objective study's point is re-chosen from its whole front at every run:
+        # the file of the same study is replaced, whatever its first objective
+        force = force or _recorded_objective_id(out_path, ctrl.name) == objective.describe()
     result.placed = place_gains(out_path, ctrl.name, result.best_gains, _provenance(result), force)
     result.out = printable(str(result.placed.path))
     if console is not None:
@@ -483,6 +534,8 @@ def _finished(study: optuna.Study) -> int:
 
 
 def _best(study: optuna.Study) -> float | None:
+    if len(study.directions) > 1:  # a front has no best value
+        return None
     try:
         return study.best_value
     except ValueError:
@@ -508,6 +561,7 @@ def _result(
     space: SearchSpace,
     paper_gains: dict[str, Any],
     out: Path,
+    bounds: Sequence[fronts.Bound] = (),
 ) -> TuneResult:
     everything = [
         t
@@ -522,13 +576,17 @@ def _result(
             f" {len(complete)} over the effort limits (see their fail_reason, u_demand_max_abs,"
             " sat_fraction)"
         )
-    best = min(feasible, key=lambda t: t.value)  # the first of equals: the paper's if tied
+    picked, front = "", None
+    if objective.objectives:
+        best, front, picked = _choose(controller, objective, feasible, mirror, space, bounds)
+    else:
+        best = min(feasible, key=lambda t: t.value)  # the first of equals: the paper's if tied
     paper = next((t for t in everything if t.user_attrs.get("paper")), None)
     if paper is None or paper.state != TrialState.COMPLETE:
         ev = objective.evaluate([paper_gains])[0]
         paper_value, paper_scores = (math.inf if ev.value is None else ev.value), ev.scores
     else:
-        paper_value, paper_scores = paper.value, _scores(paper, objective.scenario_names)
+        paper_value, paper_scores = paper.values[0], _scores(paper, objective.scenario_names)
     return TuneResult(
         controller=controller,
         study=name,
@@ -542,7 +600,10 @@ def _result(
         failed=len(everything) - len(complete),
         infeasible=len(complete) - len(feasible),
         best_number=mirror.stored_number(best),
-        best_value=float(best.value),
+        best_value=float(best.values[0]),
+        best_values=tuple(float(v) for v in best.values),
+        front=front,
+        picked=picked,
         best_gains=space.decode(best.params),
         best_scores=_scores(best, objective.scenario_names),
         paper_value=float(paper_value),
@@ -556,6 +617,122 @@ def _result(
         runs=_runs(mirror.stored),
         storage_note=storage_note(storage),
     )
+
+
+def _choose(
+    controller: str,
+    objective: Objective,
+    feasible: Sequence[FrozenTrial],
+    mirror: Mirror,
+    space: SearchSpace,
+    bounds: Sequence[fronts.Bound],
+) -> tuple[FrozenTrial, Any, str]:
+    """The point of a multi-objective study's front that goes into the gains file: the knee,
+    or the lowest first objective within ``bounds``; the front's rows; how it was chosen."""
+    values = np.array([t.values for t in feasible], dtype=float)
+    on = np.flatnonzero(fronts.non_dominated(values))
+    points = values[on]
+    metrics = objective.metrics
+    if bounds:
+        i = fronts.pick(points, metrics, bounds)
+        how = (
+            f"lowest {metrics[0]} with {', '.join(str(b) for b in bounds)}"
+            f" of the {len(on)}-point front"
+        )
+    else:
+        i = fronts.knee(points)
+        how = (
+            f"knee of the {len(on)}-point front (farthest from the"
+            f" {'line' if len(metrics) == 2 else 'plane'} through its extremes,"
+            " log10-normalised objectives)"
+        )
+    chosen = [feasible[j] for j in on]
+    table = fronts.front_table(
+        controller,
+        metrics,
+        [mirror.stored_number(t) for t in chosen],
+        points,
+        [space.decode(t.params) for t in chosen],
+    )
+    return chosen[i], table, how
+
+
+def pareto_file(out: Path) -> Path:
+    """The default --pareto: ``results/gains/pid.toml`` -> ``results/gains/pid-pareto.csv``."""
+    return out.with_name(f"{out.stem}-pareto.csv")
+
+
+def _study_name(controller: str, objective: Objective) -> str:
+    """The default study name; a multi-objective study names all its objectives."""
+    name = default_study_name(controller, objective)
+    if objective.objectives:
+        head = f"{controller}-{objective.metric}-"
+        name = f"{controller}-{'+'.join(objective.objectives)}-" + name.removeprefix(head)
+    return name
+
+
+def _open_multi(
+    storage: optuna.storages.BaseStorage,
+    name: str,
+    space: SearchSpace,
+    objective: Objective,
+    url: str = "",
+) -> optuna.Study:
+    """:func:`tunebench.storage.open_study` for a multi-objective study (that one opens
+    single-objective studies): load or create it, refuse one made for something else."""
+    wanted = _identity(space, objective)
+    where = f"study {name!r} in {redact(url) or 'the storage'}"
+    directions = ["minimize"] * len(objective.metrics)
+
+    def open_() -> optuna.Study:
+        try:
+            study = optuna.create_study(
+                storage=storage, study_name=name, directions=directions, load_if_exists=True
+            )
+        except Exception as exc:
+            raise TuneError(f"cannot open {where}: {_first_line(exc)}") from None
+        if len(study.directions) != len(directions) or any(
+            d != optuna.study.StudyDirection.MINIMIZE for d in study.directions
+        ):
+            raise TuneError(f"{where} is not a {len(directions)}-objective minimisation")
+        found = study.user_attrs.get(_ATTR)
+        if found is None and study.get_trials(deepcopy=False):
+            raise TuneError(f"{where} was not made by tunebench tune; use another --study")
+        if found is not None:
+            _compare(where, found, wanted)
+            return study
+        study.set_user_attr(_ATTR, {**wanted, "created_by": f"tunebench {tunebench.__version__}"})
+        _compare(
+            where, optuna.load_study(study_name=name, storage=storage).user_attrs[_ATTR], wanted
+        )
+        return study
+
+    return _retry_races(open_)
+
+
+def _recorded_objective_id(out: Path, controller: str) -> Any:
+    try:
+        return read_gains_file(out, controller).provenance.get("objective_id")
+    except (TunebenchError, OSError):
+        return None
+
+
+def _front_meta(result: TuneResult) -> dict[str, Any]:
+    """The first line of a front file: what it is a front of."""
+    obj = result.objective
+    return {
+        "tunebench": tunebench.__version__,
+        "study": result.study,
+        "storage": result.storage,
+        "objectives": list(obj.metrics),
+        "aggregate": obj.aggregate,
+        "scenarios": list(obj.scenario_names),
+        "scenario_files": [sc.source for sc in obj.scenarios],
+        "objective_id": obj.describe(),
+        "trials": result.trials,
+        "chosen_trial": result.best_number,
+        "picked": result.picked,
+    }
 
 
 def _proposer(trial: FrozenTrial) -> dict[str, Any]:
@@ -605,6 +782,14 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
             prov[key] = who[key]
     if result.storage_note:
         prov["storage_note"] = result.storage_note
+    if result.objective.objectives:
+        prov["objectives"] = list(result.objective.metrics)
+        prov["objective_values"] = dict(
+            zip(result.objective.metrics, result.best_values, strict=True)
+        )
+        prov["picked"] = result.picked
+        if result.pareto is not None:
+            prov["pareto"] = result.pareto
     return prov
 
 
@@ -660,5 +845,14 @@ def render_result(result: TuneResult, console: Any) -> None:
         )
     else:
         console.print(f"best gains written to {result.out}")
+    if result.objective.objectives:
+        values = ", ".join(
+            f"{m} {v:.4g}" for m, v in zip(obj.metrics, result.best_values, strict=True)
+        )
+        console.print(
+            f"the gains file holds trial {result.best_number}, the {result.picked}: {values}"
+        )
+        if result.pareto is not None:
+            console.print(f"front written to {result.pareto} ({len(result.front)} points)")
     if result.storage_note:
         console.print(f"note: {result.storage_note} (recorded in the gains file)")
