@@ -297,7 +297,25 @@ def tune(
     aggregate: Annotated[str, typer.Option(help="Over scenarios: mean or max.")] = "mean",
     u_limit: ULimitOption = DEFAULT_U_LIMIT,
     max_sat_fraction: MaxSatOption = DEFAULT_MAX_SAT_FRACTION,
-    sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
+    objective: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Objective metric, repeat for 2 or 3 (e.g. rms and u_tv): a Pareto front;"
+            " replaces --metric. Needs a journal:PATH --storage."
+        ),
+    ] = None,
+    pick: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="With several objectives: the lowest first objective within bounds like"
+            " 'u_tv<=2000' (repeatable, or comma-separated); default the front's knee."
+        ),
+    ] = None,
+    pareto: Annotated[
+        str | None,
+        typer.Option(help="Front file (CSV) to write; default OUT-pareto.csv beside --out."),
+    ] = None,
+    sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp, random or nsga2.")] = "tpe",
     batch: Annotated[
         int, typer.Option(max=BATCH_MAX, help="Trials asked and simulated together.")
     ] = 64,
@@ -346,6 +364,9 @@ def tune(
             aggregate=aggregate,
             u_limit=u_limit,
             max_sat_fraction=max_sat_fraction,
+            objectives=objective or (),
+            pick=pick or (),
+            pareto=pareto,
             sampler=sampler,
             batch=batch,
             trials=trials,
@@ -415,6 +436,28 @@ def check(
     render_check(report, output_console())
     if not report.passed:
         raise typer.Exit(1)
+
+
+# --- front (issue 9) ---
+
+
+@app.command()
+def front(
+    csv: Annotated[list[Path], typer.Argument(help="Front files (tune --pareto), one a front.")],
+    gains: Annotated[
+        list[Path] | None,
+        typer.Option("--gains", "-g", help="Mark a gains file's point; repeatable."),
+    ] = None,
+    png: Annotated[Path | None, typer.Option(help="Write the figure (log-log PNG) here.")] = None,
+    paper: Annotated[
+        bool, typer.Option("--paper", help="Mark each front controller's paper gains.")
+    ] = False,
+) -> None:
+    """Compare Pareto fronts: extremes and knees, which front is lowest at which effort,
+    which are dominated, hypervolumes; marked points simulated on the first front's scenarios."""
+    from tunebench.pareto import front_report, render_fronts
+
+    render_fronts(front_report(csv, gains or (), paper, png), output_console())
 
 
 # --- studies (issue 10) ---

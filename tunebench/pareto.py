@@ -785,3 +785,80 @@ def render_fronts(report: FrontReport, console: Any) -> None:
             console.print(line, markup=False, highlight=False)
     if report.png:
         console.print(f"figure written to {text(report.png)}", markup=False, highlight=False)
+
+
+def mark_points(
+    fronts: Sequence[Front], gains_files: Sequence[str | Path] = (), paper: bool = False
+) -> list[Mark]:
+    """The paper's gains of each front's controller (``paper``) and gains files, simulated
+    on the scenarios, aggregate and effort limits the first front records (its line 1), as
+    points in the fronts' objectives. A point over the effort limits says so in its label."""
+    import warnings
+
+    from tunebench.controllers import get_controller
+    from tunebench.errors import TunebenchWarning
+    from tunebench.gains import read_gains_file
+    from tunebench.objective import Objective
+    from tunebench.scenario import load_scenario
+
+    if not gains_files and not paper:
+        return []
+    ref = fronts[0]
+    meta = ref.meta
+    if not isinstance(meta.get("scenarios"), list) or not meta["scenarios"]:
+        raise FrontFileError(
+            f"{ref.path}: line 1 records no scenarios; --paper and --gains simulate on them"
+        )
+    files = meta.get("scenario_files") or [""] * len(meta["scenarios"])
+    scenarios = tuple(
+        load_scenario(file if file and Path(file).is_file() else name)
+        for name, file in zip(meta["scenarios"], files, strict=True)
+    )
+    ident = meta.get("objective_id", {})
+    limits = {}
+    if "u_limit" in ident:
+        limits["u_limit"] = float(ident["u_limit"])  # "inf" reads as inf
+    if "max_sat_fraction" in ident:
+        limits["max_sat_fraction"] = float(ident["max_sat_fraction"])
+    wanted: list[tuple[str, str, dict[str, Any]]] = []
+    if paper:
+        for name in dict.fromkeys(f.controller for f in fronts):
+            ctrl = get_controller(name)
+            wanted.append(
+                (f"{ctrl.name} paper gains", ctrl.name, ctrl.defaults(scenarios[0].model))
+            )
+    for path in gains_files:
+        gs = read_gains_file(path)
+        wanted.append((gs.label, gs.controller, gs.gains))
+    marks = []
+    for label, controller, gains in wanted:
+        objective = Objective(
+            controller,
+            scenarios,
+            aggregate=str(meta.get("aggregate", "mean")),
+            objectives=ref.objectives,
+            **limits,
+        )
+        (ev,) = objective.evaluate([gains])
+        if ev.value is None:
+            warnings.warn(
+                f"{label}: not marked, no point on {ref.label}'s scenarios: {ev.reason}",
+                TunebenchWarning,
+                stacklevel=2,
+            )
+            continue
+        if not ev.feasible:
+            label += " (over the effort limits)"
+        marks.append(Mark(label, tuple(ev.values), ref.label))
+    return marks
+
+
+def front_report(
+    paths: Sequence[str | Path],
+    gains_files: Sequence[str | Path] = (),
+    paper: bool = False,
+    png: str | Path | None = None,
+) -> FrontReport:
+    """``tunebench front``: read the fronts, simulate the marked points, compare, plot."""
+    loaded = load_fronts(paths)
+    return compare_fronts(loaded, mark_points(loaded, gains_files, paper), png)
