@@ -6,10 +6,18 @@ import itertools
 import math
 
 import numpy as np
+import optuna
 import pandas as pd
 import pytest
+from optuna.trial import TrialState
+from typer.testing import CliRunner
 
+import tunebench as tb
 from tunebench import pareto as P
+from tunebench.cli import app
+from tunebench.gains import read_gains_file
+from tunebench.objective import Objective
+from tunebench.tune import TuneError, search_space, tune_controller
 
 # --- non-dominated filtering against a brute-force check ---------------------------------------
 
@@ -287,3 +295,223 @@ def test_plot_fronts_writes_a_png(tmp_path):
     path = tmp_path / "fronts.png"
     P.plot_fronts(path, [a, a * 2], ["x", "y"], ["rms", "u_tv"], [("paper", 50.0, 0.1)], [2, 0])
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# --- multi-objective tune ----------------------------------------------------------------------
+
+
+runner = CliRunner()
+# the provenance keys that name the run (its time, its process), not what it computed
+RUN_KEYS = {"date", "run", "worker", "storage", "storage_note", "study"}
+
+
+def _journal(path) -> optuna.storages.JournalStorage:
+    return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(path)))
+
+
+def _tune(short_files, tmp_path, name, **kw):
+    kw.setdefault("trials", 24)
+    kw.setdefault("batch", 8)
+    kw.setdefault("seed", 3)
+    return tune_controller(
+        kw.pop("controller", "pid"),
+        scenarios=short_files,
+        storage=f"journal:{tmp_path / name}.log",
+        out=tmp_path / f"{name}.toml",
+        **kw,
+    )
+
+
+def _comparable(trial: optuna.trial.FrozenTrial):
+    attrs = {k: v for k, v in trial.user_attrs.items() if k not in ("run", "worker")}
+    return trial.number, trial.state, trial.params, trial.values, attrs, trial.constraints
+
+
+def test_one_objective_is_the_single_objective_tune_bit_for_bit(short_files, tmp_path):
+    """--objective rms alone is --metric rms: same study, same trials, same gains file."""
+    a = _tune(short_files, tmp_path, "a", controller="abca", trials=12, batch=4)
+    b = _tune(short_files, tmp_path, "b", controller="abca", trials=12, batch=4, objectives=["rms"])
+    assert a.study == b.study == "abca-rms-mean-short-sine+short-step"
+    assert a.objective.describe() == b.objective.describe()
+    ta = optuna.load_study(study_name=a.study, storage=_journal(tmp_path / "a.log")).trials
+    tb_ = optuna.load_study(study_name=b.study, storage=_journal(tmp_path / "b.log")).trials
+    assert len(ta) == 12 and [_comparable(t) for t in ta] == [_comparable(t) for t in tb_]
+    assert (a.best_number, a.best_value, a.best_gains) == (
+        b.best_number,
+        b.best_value,
+        b.best_gains,
+    )
+    fa, fb = read_gains_file(tmp_path / "a.toml"), read_gains_file(tmp_path / "b.toml")
+    assert fa.gains == fb.gains
+    strip = lambda p: {k: v for k, v in p.items() if k not in RUN_KEYS}  # noqa: E731
+    assert strip(fa.provenance) == strip(fb.provenance)
+    assert "objectives" not in fa.provenance and "picked" not in fa.provenance
+    assert not list(tmp_path.glob("*.csv"))  # no front for one objective
+
+
+def _feasible_values(log, study):
+    trials = optuna.load_study(study_name=study, storage=_journal(log)).trials
+    done = [t for t in trials if t.state == TrialState.COMPLETE]
+    return [t for t in done if not any(v > 0 for v in t.constraints.values())], trials
+
+
+@pytest.mark.parametrize("sampler", ["tpe", "nsga2"])
+def test_two_objectives_write_the_front_and_the_knee(short_files, tmp_path, sampler):
+    # a tight input limit makes some trials infeasible: they must stay off the front
+    r = _tune(short_files, tmp_path, sampler, sampler=sampler, objectives=["rms", "u_tv"],
+              u_limit=3.0)  # fmt: skip
+    assert r.study == "pid-rms+u_tv-mean-short-sine+short-step-u3V"
+    feasible, trials = _feasible_values(tmp_path / f"{sampler}.log", r.study)
+    assert len(trials) == 24 and len(feasible) < 24  # some over the limit
+    values = np.array([t.values for t in feasible])
+    mask = _brute_front(values)
+    on = sorted(t.number for t, m in zip(feasible, mask, strict=True) if m)
+    front = P.read_front(tmp_path / f"{sampler}-pareto.csv")
+    assert sorted(front.table["trial"]) == on and front.objectives == ("rms", "u_tv")
+    by_number = {t.number: t for t in feasible}
+    for _, row in front.table.iterrows():
+        t = by_number[int(row["trial"])]
+        assert (row["rms"], row["u_tv"]) == tuple(t.values)
+        assert row["kp"] == search_space("pid").decode(t.params)["kp"]
+    # the gains file holds the knee of that front, and its provenance says so
+    k = int(front.table["trial"].iloc[P.knee(front.points)])
+    gs = read_gains_file(tmp_path / f"{sampler}.toml", "pid")
+    assert r.best_number == k == gs.provenance["trial"]
+    assert gs.gains == search_space("pid").decode(by_number[k].params)
+    prov = gs.provenance
+    assert prov["objectives"] == ["rms", "u_tv"] and prov["picked"].startswith("knee of the")
+    assert prov["objective_values"] == dict(zip(("rms", "u_tv"), by_number[k].values, strict=True))
+    assert prov["pareto"] == str(tmp_path / f"{sampler}-pareto.csv") and prov["sampler"] in (
+        sampler, "none (the paper's gains)")  # fmt: skip
+    # the file's gains simulate to the recorded objectives
+    obj = Objective("pid", tuple(tb.load_scenario(s) for s in short_files),
+                    objectives=("rms", "u_tv"), u_limit=3.0)  # fmt: skip
+    assert obj.evaluate([gs.gains])[0].values == tuple(by_number[k].values)
+    assert front.meta["study"] == r.study and front.meta["scenario_files"] == short_files
+
+
+def test_pick_is_the_lowest_error_within_the_bound(short_files, tmp_path):
+    r = _tune(short_files, tmp_path, "k", objectives=["rms", "u_tv"])
+    front = P.read_front(tmp_path / "k-pareto.csv")
+    limit = float(np.median(front.table["u_tv"]))
+    p = _tune(short_files, tmp_path, "k", objectives=["rms", "u_tv"], pick=[f"u_tv<={limit}"])
+    assert p.new_trials == 0 and p.study == r.study  # the same study, nothing new to run
+    feasible, _ = _feasible_values(tmp_path / "k.log", r.study)
+    ok = [t for t in feasible if t.values[1] <= limit]
+    want = min(ok, key=lambda t: t.values[0])
+    assert p.best_number == want.number
+    prov = read_gains_file(tmp_path / "k.toml").provenance  # replaced: same study, new pick
+    assert prov["trial"] == want.number and prov["picked"].startswith(
+        f"lowest rms with u_tv<={limit:g}"
+    )
+
+
+def test_three_objectives(short_files, tmp_path):
+    r = _tune(short_files, tmp_path, "three", objectives=["max_abs", "u_tv", "u_rms"], trials=16)
+    front = P.read_front(tmp_path / "three-pareto.csv")
+    assert front.objectives == ("max_abs", "u_tv", "u_rms") and len(r.best_values) == 3
+    assert r.best_number == int(front.table["trial"].iloc[P.knee(front.points)])
+
+
+def test_the_objectives_are_part_of_the_study_identity(short_files, tmp_path):
+    _tune(short_files, tmp_path, "id", objectives=["rms", "u_tv"], trials=8, study="s")
+    with pytest.raises(TuneError, match="optimises"):
+        _tune(short_files, tmp_path, "id", objectives=["rms", "u_rms"], trials=8, study="s")
+    with pytest.raises(TuneError, match="not a single-objective"):
+        _tune(short_files, tmp_path, "id", trials=8, study="s")
+    with pytest.raises(TuneError, match="not a 3-objective"):
+        _tune(short_files, tmp_path, "id", objectives=["rms", "u_tv", "u_rms"], trials=8, study="s")
+
+
+MULTI_BAD = [
+    (["--objective", "rms", "--objective", "u_tv", "--storage", "sqlite:///x.db"],
+     "need a journal:PATH storage"),
+    (["--objective", "u_tv", "--objective", "rms"], "the first objective is the error"),
+    (["--objective", "rms", "--objective", "rms"], "a metric repeats"),
+    (["--objective", "rms", "--objective", "u_tv", "--objective", "u_rms", "--objective", "iae"],
+     "2 or 3 objectives, got 4"),
+    (["--objective", "rms", "--objective", "volts"], "unknown metric 'volts'"),
+    (["--pick", "u_tv<=3"], "--pick and --pareto need two or three --objective"),
+    (["--objective", "rms", "--objective", "u_tv", "--pick", "u_tv>>3"], "'u_tv>>3': not a bound"),
+    (["--objective", "rms", "--objective", "u_tv", "--pick", "kp<=3"], "'kp' is not an objective"),
+    (["--objective", "rms", "--objective", "u_tv", "--pareto", "."], "--pareto . is a folder"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("args", "message"), MULTI_BAD)
+def test_bad_multi_objective_input_is_one_line(args, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(app, ["tune", "pid", "--storage", "journal:j.log", *args])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert not (tmp_path / "results").exists() and not (tmp_path / "j.log").exists()
+
+
+# --- tunebench front ---------------------------------------------------------------------------
+
+
+def _front_file(path, controller, values, meta=None):
+    gains = [{"kp": 1.0, "ki": 2.0, "kd": 3.0}] * len(values)
+    table = P.front_table(controller, ("rms", "u_tv"), range(len(values)), values, gains)
+    P.write_front(path, table, meta)
+    return path
+
+
+def test_front_command_states_dominance_and_draws(tmp_path):
+    efforts = np.logspace(1, 3, 5)
+    a = _front_file(tmp_path / "abca-pareto.csv", "abca", _line(1e-3, 1.0, efforts))
+    b = _front_file(tmp_path / "pid-pareto.csv", "pid", _line(4e-3, 1.0, efforts))
+    png = tmp_path / "fig" / "fronts.png"
+    result = runner.invoke(app, ["front", str(a), str(b), "--png", str(png)])
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    assert "at u_tv 10–1000: abca reaches 4× lower rms than pid" in out
+    assert "pid's front is dominated everywhere by abca's" in out
+    assert "hypervolume (log10 rms, log10 u_tv; reference" in out
+    assert "abca (5 points)" in out and "knee" in out
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    # one front alone: its table, no comparison
+    one = runner.invoke(app, ["front", str(a)])
+    assert one.exit_code == 0 and "dominated" not in one.stdout and "abca (5 points)" in one.stdout
+
+
+def test_front_command_marks_paper_and_gains_points(short_files, tmp_path):
+    r = _tune(short_files, tmp_path, "m", objectives=["rms", "u_tv"], trials=16)
+    result = runner.invoke(app, ["front", r.pareto, "--paper", "--gains", str(tmp_path / "m.toml")])
+    assert result.exit_code == 0, result.output
+    assert "pid paper gains" in result.stdout and "m " in result.stdout
+    # the paper's point is the paper's gains simulated on the front's scenarios
+    obj = Objective("pid", tuple(tb.load_scenario(s) for s in short_files),
+                    objectives=("rms", "u_tv"))  # fmt: skip
+    paper = obj.evaluate([tb.get_controller("pid").defaults(tb.PlantParams())])[0].values
+    assert f"{paper[0]:.4g}" in result.stdout and f"{paper[1]:.4g}" in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda d: [str(d / "none.csv")], "none.csv: no such front file"),
+        (lambda d: [str(_front_file(d / "x.csv", "pid", [[1.0, 2.0]])),
+                    str(d / "bad.csv")], "bad.csv: column 1 must be 'controller'"),
+        (lambda d: [str(_front_file(d / "x.csv", "pid", [[1.0, 2.0]])), "--paper"],
+         "x.csv: line 1 records no scenarios"),
+    ],
+)  # fmt: skip
+def test_front_command_bad_input_is_one_line(tmp_path, make, message):
+    (tmp_path / "bad.csv").write_text("trial,rms\n1,2\n", encoding="utf-8")
+    result = runner.invoke(app, ["front", *make(tmp_path)])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+def test_fronts_of_other_objectives_are_refused(tmp_path):
+    a = _front_file(tmp_path / "a.csv", "pid", [[1.0, 2.0]])
+    table = P.front_table("abca", ("rms", "u_rms"), [0], [[1.0, 2.0]], [{"k1": 1.0}])
+    P.write_front(tmp_path / "b.csv", table)
+    with pytest.raises(P.FrontFileError, match="objectives rms, u_rms differ from"):
+        P.load_fronts([a, tmp_path / "b.csv"])
+    # the same controller twice: labelled by file name
+    c = _front_file(tmp_path / "c.csv", "pid", [[2.0, 1.0]])
+    assert [f.label for f in P.load_fronts([a, c])] == ["a", "c"]

@@ -389,9 +389,9 @@ def tune_controller(
         ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction, tuple(objectives)
     )
     multi = bool(objective.objectives)
-    bounds = fronts.parse_pick(pick, objective.metrics) if pick else ()
     if (pick or pareto is not None) and not multi:
         raise TuneError("--pick and --pareto need two or three --objective")
+    bounds = fronts.parse_pick(pick, objective.metrics) if pick else ()
     if multi and not storage.startswith("journal:"):
         raise TuneError(
             f"--storage {redact(storage)}: several --objective need a journal:PATH storage"
