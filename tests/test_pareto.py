@@ -406,6 +406,19 @@ def test_pick_is_the_lowest_error_within_the_bound(short_files, tmp_path):
     )
 
 
+def test_studies_lists_a_multi_objective_study(short_files, tmp_path):
+    r = _tune(short_files, tmp_path, "ls", objectives=["rms", "u_tv"], trials=8)
+    url = f"journal:{tmp_path / 'ls.log'}"
+    listed = runner.invoke(app, ["studies", "--storage", url])
+    assert listed.exit_code == 0, listed.output
+    assert r.study in listed.stdout and "rms + u_tv (mean)" in listed.stdout
+    shown = runner.invoke(app, ["studies", "show", r.study, "--storage", url, "--csv",
+                                str(tmp_path / "t.csv")])  # fmt: skip
+    assert shown.exit_code == 0, shown.output
+    table = pd.read_csv(tmp_path / "t.csv")
+    assert {"values_0", "values_1"} <= set(table.columns) and len(table) == 8
+
+
 def test_three_objectives(short_files, tmp_path):
     r = _tune(short_files, tmp_path, "three", objectives=["max_abs", "u_tv", "u_rms"], trials=16)
     front = P.read_front(tmp_path / "three-pareto.csv")
@@ -446,6 +459,7 @@ def test_bad_multi_objective_input_is_one_line(args, message, tmp_path, monkeypa
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
     assert not (tmp_path / "results").exists() and not (tmp_path / "j.log").exists()
+    assert not (tmp_path / "x.db").exists()
 
 
 # --- tunebench front ---------------------------------------------------------------------------

@@ -57,8 +57,9 @@ def _objective_text(identity: dict[str, Any]) -> str:
     obj = identity.get("objective", {})
     if not obj:
         return ""
+    metric = " + ".join(obj["objectives"]) if obj.get("objectives") else obj.get("metric")
     return (
-        f"{obj.get('metric')} ({obj.get('aggregate')}) over {', '.join(obj.get('scenarios', []))};"
+        f"{metric} ({obj.get('aggregate')}) over {', '.join(obj.get('scenarios', []))};"
         f" |u| <= {obj.get('u_limit')} V"
     )
 
@@ -73,7 +74,9 @@ def _summary(study: optuna.Study) -> tuple[StudySummary, FrozenTrial | None]:
     attrs = study.user_attrs
     identity = attrs.get("tunebench", {})
     trials = study.get_trials(deepcopy=False)
-    feasible = [t for t in trials if _feasible(t) and t.value is not None]
+    # a multi-objective study has a front (tune --pareto), not a best value
+    single = len(study.directions) == 1
+    feasible = [t for t in trials if single and _feasible(t) and t.value is not None]
     best = min(feasible, key=lambda t: t.value) if feasible else None
     count = lambda state: sum(t.state == state for t in trials)  # noqa: E731
     summary = StudySummary(
