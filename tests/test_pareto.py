@@ -253,7 +253,7 @@ def test_a_front_three_times_lower_dominates_everywhere():
     assert s.runner_up == "bsmca" and s.ratio == pytest.approx(3.0) and s.ratio_min == 3.0
     assert d.dominated_by == {"bsmca": ("abca",), "abca": (), "pid": ("bsmca", "abca")}
     assert d.dominated_everywhere == ("bsmca", "pid")
-    assert "at u_tv 10–2e+04: abca reaches 3× lower rms than bsmca" in d.lines
+    assert "at u_tv 10–2e+04 V/s: abca reaches 3× lower rms than bsmca" in d.lines
     assert "pid's front is dominated everywhere by bsmca, abca's" in d.lines
     hv = d.hypervolume
     assert hv["abca"] > hv["bsmca"] > hv["pid"] > 0
@@ -448,6 +448,7 @@ MULTI_BAD = [
     (["--objective", "rms", "--objective", "u_tv", "--pick", "u_tv>>3"], "'u_tv>>3': not a bound"),
     (["--objective", "rms", "--objective", "u_tv", "--pick", "kp<=3"], "'kp' is not an objective"),
     (["--objective", "rms", "--objective", "u_tv", "--pareto", "."], "--pareto . is a folder"),
+    (["--objective", "rms", "--objective", "u_tv", "--sampler", "cmaes"], "cmaes minimises one"),
 ]  # fmt: skip
 
 
@@ -480,7 +481,7 @@ def test_front_command_states_dominance_and_draws(tmp_path):
     result = runner.invoke(app, ["front", str(a), str(b), "--png", str(png)])
     assert result.exit_code == 0, result.output
     out = result.stdout
-    assert "at u_tv 10–1000: abca reaches 4× lower rms than pid" in out
+    assert "at u_tv 10–1000 V/s: abca reaches 4× lower rms than pid" in out
     assert "pid's front is dominated everywhere by abca's" in out
     assert "hypervolume (log10 rms, log10 u_tv; reference" in out
     assert "abca (5 points)" in out and "knee" in out

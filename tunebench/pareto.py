@@ -71,6 +71,11 @@ __all__ = [
     "write_front",
 ]
 
+# Units of the metrics a front may hold (tunebench.metrics), for the statement's numbers.
+UNITS = {
+    "rms": "m", "max_abs": "m", "std": "m", "peak_to_peak": "m", "iae": "m s",
+    "u_tv": "V/s", "u_rms": "V", "u_max_abs": "V", "u_demand_max_abs": "V", "sat_fraction": "",
+}  # fmt: skip
 GRID_POINTS = 256  # effort grid of the dominance statement
 REF_MARGIN = 0.1  # the reference point lies 10 % of each objective's range beyond its worst
 # The columns of a front file before the objectives; the gains follow the objectives.
@@ -559,6 +564,7 @@ def dominance(
         start = i
     for s in stretches:
         where = f"{eff} {s.low:.4g}" if s.low == s.high else f"{eff} {s.low:.4g}–{s.high:.4g}"
+        where += f" {UNITS[eff]}" if UNITS.get(eff) else ""
         if s.runner_up is None:
             lines.append(f"at {where}: only {s.leader} has a point (the others need more {eff})")
         elif s.ratio_max <= 1.005 * s.ratio_min:  # one ratio over the range

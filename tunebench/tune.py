@@ -392,6 +392,11 @@ def tune_controller(
     if (pick or pareto is not None) and not multi:
         raise TuneError("--pick and --pareto need two or three --objective")
     bounds = fronts.parse_pick(pick, objective.metrics) if pick else ()
+    if multi and sampler == "cmaes":
+        raise TuneError(
+            "--sampler cmaes minimises one objective; with several --objective use tpe,"
+            " nsga2, gp or random"
+        )
     if multi and not storage.startswith("journal:"):
         raise TuneError(
             f"--storage {redact(storage)}: several --objective need a journal:PATH storage"
