@@ -530,3 +530,17 @@ def test_fronts_of_other_objectives_are_refused(tmp_path):
     # the same controller twice: labelled by file name
     c = _front_file(tmp_path / "c.csv", "pid", [[2.0, 1.0]])
     assert [f.label for f in P.load_fronts([a, c])] == ["a", "c"]
+
+
+def test_dominance_of_three_objective_fronts():
+    rng = np.random.default_rng(11)
+    a = np.exp(rng.normal(size=(80, 3)))
+    a = a[P.non_dominated(a)]
+    b = a * [2.0, 1.0, 1.0]  # twice the error at the same efforts
+    d = P.dominance([a, b], ["a", "b"], ["rms", "u_tv", "u_rms"])
+    assert d.dominated_by == {"a": (), "b": ("a",)}
+    assert all(s.leader == "a" and s.ratio == pytest.approx(2.0) for s in d.stretches)
+    ref = np.asarray(d.reference)
+    assert d.hypervolume["a"] == pytest.approx(P.hypervolume(np.log10(a), ref))
+    # b is a shifted by log10(2) in the first objective: its volume is smaller by that slab
+    assert d.hypervolume["b"] < d.hypervolume["a"]
