@@ -35,13 +35,16 @@ PAPER_TABLE2_ABCA_MAX = 1.688e-4
 PAPER_TABLE2_ABCA_MIN = -1.653e-4
 
 
-def arguments(doc: str) -> tuple[argparse.Namespace, Path, str]:
+def arguments(
+    doc: str, trials: int = 640, aggregate: str = "mean"
+) -> tuple[argparse.Namespace, Path, str]:
     """The options both tuning scripts take; (args, results folder, storage URL)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=640)
+    parser.add_argument("--trials", type=int, default=trials)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sampler", default="tpe")
+    parser.add_argument("--aggregate", default=aggregate, help="over the loops (tunebench tune)")
     parser.add_argument("--results", default="results")
     parser.add_argument(
         "--fresh", action="store_true", help="delete the three studies first (else: top up)"
@@ -52,10 +55,12 @@ def arguments(doc: str) -> tuple[argparse.Namespace, Path, str]:
     return args, results, storage
 
 
-def delete_studies(storage: str, scenarios: tuple[tb.Scenario, ...]) -> None:
+def delete_studies(
+    storage: str, scenarios: tuple[tb.Scenario, ...], aggregate: str = "mean"
+) -> None:
     """Drop the three controllers' default studies over ``scenarios`` (for --fresh)."""
     for name in tb.PAPER_CONTROLLERS:
-        study = default_study_name(name, Objective(name, scenarios))
+        study = default_study_name(name, Objective(name, scenarios, aggregate=aggregate))
         with contextlib.suppress(KeyError):
             optuna.delete_study(study_name=study, storage=open_storage(storage))
 

@@ -45,3 +45,43 @@ def short_files(tmp_path: Path) -> list[str]:
         path.write_text(text, encoding="utf-8")
         paths.append(str(path))
     return paths
+
+
+# A 0.5 s rig-like scenario with an [uncertainty] section (Monte Carlo tests).
+SPREAD = """
+name = "spread"
+duration = 0.5
+[[disturbance]]
+kind = "sine"
+amplitude = 20.0
+frequency = 2.0
+[actuator]
+u_max = 10.0
+bandwidth = 100.0
+delay = 1
+[sensor]
+noise_std = 2e-6
+seed = 3
+velocity = "difference"
+velocity_cutoff = 100.0
+[uncertainty]
+samples = 5
+seed = 1
+[uncertainty.plant]
+mass = { uniform = [0.8, 1.2] }
+bulk_modulus = { uniform = [0.6, 1.1] }
+leakage = { loguniform = [0.5, 2.0] }
+[uncertainty.sensor]
+noise_std = { uniform = [1e-6, 1e-5] }
+[uncertainty.actuator]
+bandwidth = { normal = [100.0, 10.0] }
+delay = { uniform = [0.0, 2.0] }
+"""
+
+
+@pytest.fixture
+def spread(tmp_path):
+    """The SPREAD scenario, loaded from a file in tmp_path."""
+    path = tmp_path / "spread.toml"
+    path.write_text(SPREAD)
+    return tb.load_scenario(path)

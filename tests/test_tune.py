@@ -382,10 +382,10 @@ def _study_state(url: str, name: str):
         (
             ["pid", "--metric", "iae"],
             "optimises rms (mean) over short-sine with |u| <= 10.0 V, sat_fraction <= 0.01,"
-            " not iae (mean)",
+            " nominal plant, not iae (mean)",
         ),
         (["pid", "--u-limit", "5"], "not rms (mean) over short-sine with |u| <= 5.0 V,"),
-        (["pid", "--max-sat-fraction", "0.5"], "sat_fraction <= 0.5; use another"),
+        (["pid", "--max-sat-fraction", "0.5"], "sat_fraction <= 0.5, nominal plant; use another"),
     ],
 )
 def test_an_existing_study_for_something_else_is_refused_untouched(

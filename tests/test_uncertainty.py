@@ -13,43 +13,6 @@ from tunebench.gains import read_gains_file
 from tunebench.metrics import aggregate
 from tunebench.uncertainty import Draw, sample_seed, uniform01
 
-SPREAD = """
-name = "spread"
-duration = 0.5
-[[disturbance]]
-kind = "sine"
-amplitude = 20.0
-frequency = 2.0
-[actuator]
-u_max = 10.0
-bandwidth = 100.0
-delay = 1
-[sensor]
-noise_std = 2e-6
-seed = 3
-velocity = "difference"
-velocity_cutoff = 100.0
-[uncertainty]
-samples = 5
-seed = 1
-[uncertainty.plant]
-mass = { uniform = [0.8, 1.2] }
-bulk_modulus = { uniform = [0.6, 1.1] }
-leakage = { loguniform = [0.5, 2.0] }
-[uncertainty.sensor]
-noise_std = { uniform = [1e-6, 1e-5] }
-[uncertainty.actuator]
-bandwidth = { normal = [100.0, 10.0] }
-delay = { uniform = [0.0, 2.0] }
-"""
-
-
-@pytest.fixture
-def spread(tmp_path):
-    path = tmp_path / "spread.toml"
-    path.write_text(SPREAD)
-    return tb.load_scenario(path)
-
 
 def test_the_model_stays_nominal_and_only_the_true_plant_moves(spread):
     for k, sample in enumerate(spread.samples()):
@@ -166,7 +129,7 @@ def test_aggregates_against_numpy_on_known_arrays():
 # --- the held-out Monte Carlo gate -----------------------------------------------------------
 
 REPO = Path(__file__).resolve().parents[1]
-GOOD_ABCA = read_gains_file(REPO / "results" / "gains" / "rig" / "abca.toml").gains
+GOOD_ABCA = read_gains_file(REPO / "results" / "gains" / "rig-nominal" / "abca.toml").gains
 SLOW_ABCA = {"k1": 5.0, "k2": 3.0, "k3": 0.5}
 
 

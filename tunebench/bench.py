@@ -16,6 +16,13 @@ earlier runs are gone; files the bench does not own, like ``simulate``'s, are ke
 - figures like the paper's Figs. 3-5 (see :mod:`tunebench.plots`), one file stem per scenario
   (:func:`tunebench.plots.file_stem`).
 
+With Monte Carlo samples (``--samples``, a scenario's ``[uncertainty]``) every row set runs on
+every sample of every scenario, and a row is one scenario x controller x gains summarised over
+its samples (:mod:`tunebench.robust`: for each metric m the median ``m``, ``m_p95``,
+``m_worst``, then ``samples``, ``diverged_rate``, ``lost_rate``); ``samples.csv`` keeps every
+sample's metrics, ``box-*.png`` shows the rms distribution per scenario and ``worst-*.png`` the
+error of each row set's worst sample (re-simulated with its trace).
+
 Traces cost memory (and, for ``simulate``, disk): their size is estimated before simulating
 (:func:`trace_size`); above ``max_trace_mb`` the run is refused, above :data:`WARN_TRACE_MB` a
 :class:`TraceSizeWarning` says how big.
@@ -60,6 +67,15 @@ from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.gains import GainSet, GainsFileError, read_gains_file
 from tunebench.metrics import METRICS
 from tunebench.outdir import check_replaceable, owned_by, replaced_folder, write_together
+from tunebench.robust import (
+    DEFAULT_LOST_FRACTION,
+    SUMMARY_KEYS,
+    SUMMARY_NOTE,
+    markdown_summary,
+    rich_summary_tables,
+    summarise,
+    worst_samples,
+)
 from tunebench.scenario import (
     PAPER_SCENARIOS,
     Scenario,
@@ -78,6 +94,7 @@ __all__ = [
     "TUNED_GAINS_DIR",
     "Bench",
     "BenchError",
+    "MonteCarloBench",
     "TraceSize",
     "TraceSizeWarning",
     "bench",
@@ -111,7 +128,10 @@ CSV_BYTES_PER_VALUE = 20
 DEFAULT_MAX_TRACE_MB = 1000.0
 WARN_TRACE_MB = 250.0
 # The bench's files in its folder (dropped when a new run replaces it; others are kept).
-BENCH_FILES = ("table.csv", "table.md", "summary.json", "tracking.png", "error-*.png", "zoom-*.png")
+BENCH_FILES = (
+    "table.csv", "table.md", "summary.json", "tracking.png", "error-*.png", "zoom-*.png",
+    "samples.csv", "box-*.png", "worst-*.png",
+)  # fmt: skip
 
 # One bench row: identification, the metrics, the diverged flag (also the JSON keys).
 ROW_KEYS: tuple[str, ...] = (
@@ -182,6 +202,50 @@ class Bench:
             )
             for gs in self.gain_sets
         ]
+
+
+@dataclasses.dataclass
+class MonteCarloBench:
+    """A finished Monte Carlo bench: every row set on every sample of every scenario."""
+
+    scenarios: list[Scenario]
+    gain_sets: list[GainSet]
+    result: Result  # every sample's loop, no trace; row i = member i
+    worst: Result | None  # the worst sample of each scenario x row set, traced (figures)
+    lost_fraction: float
+    sample_seed: int | None  # None: each scenario's own
+    created: str
+
+    @property
+    def samples(self) -> pd.DataFrame:
+        """One row per loop: :data:`ROW_KEYS` and ``sample``."""
+        return self.result.metrics[[*ROW_KEYS[:3], "sample", *ROW_KEYS[3:]]]
+
+    @property
+    def table(self) -> pd.DataFrame:
+        """One row per scenario x controller x gains, columns :data:`SUMMARY_KEYS`."""
+        amplitudes = {sc.name: sc.reference.amplitude for sc in self.scenarios}
+        return summarise(self.result.metrics, amplitudes, self.lost_fraction)
+
+    def worst_rows(self, scenario: str) -> list[tuple[str, pd.DataFrame]]:
+        """(label, trace) of every row set's worst sample on ``scenario``."""
+        assert self.worst is not None
+        rows = []
+        for i, m in enumerate(self.worst.members):
+            if m.scenario.name == scenario:
+                rms = self.worst.metrics.at[i, "rms"]
+                label = f"{m.controller} ({m.label}): worst sample {m.scenario.sample}"
+                rows.append((f"{label}, rms {rms:.3g} m", self.worst.trace_frame(i)))
+        return rows
+
+    def rms_boxes(self, scenario: str) -> list[tuple[str, np.ndarray]]:
+        frame = self.result.metrics
+        on = frame[frame["scenario"] == scenario]
+        return [
+            (f"{gs.controller} ({gs.label})",
+             on[(on["controller"] == gs.controller) & (on["gains"] == gs.label)]["rms"].to_numpy())
+            for gs in self.gain_sets
+        ]  # fmt: skip
 
 
 # --- what to run -------------------------------------------------------------------------
@@ -377,6 +441,41 @@ def run(
     return Bench(list(scenarios), list(gain_sets), result, created)
 
 
+def run_monte_carlo(
+    scenarios: Sequence[Scenario],
+    gain_sets: Sequence[GainSet],
+    samples: int | None = None,
+    sample_seed: int | None = None,
+    *,
+    lost_fraction: float = DEFAULT_LOST_FRACTION,
+    trace: bool = True,
+    step: Callable[[str], None] = lambda description: None,
+) -> MonteCarloBench:
+    """Every scenario x gain set x Monte Carlo sample in one batch, then (``trace``) the worst
+    sample of each scenario x gain set again with its trace, for the figures (a member equals
+    its single run bit for bit, so the re-run is that sample)."""
+    if not lost_fraction > 0.0:
+        raise BenchError(f"--lost-fraction must be > 0, got {lost_fraction!r}")
+    drawn = [sc.samples(samples, sample_seed) for sc in scenarios]
+    members = [
+        Member(sample, gs.controller, gs.gains, label=gs.label)
+        for draws in drawn
+        for gs in gain_sets
+        for sample in draws
+    ]
+    step(f"simulating {len(members)} closed loops (the first run compiles, ~10 s)")
+    result = simulate_batch(members)
+    worst = None
+    if trace:
+        step("tracing the worst sample of each row set")
+        picked = worst_samples(result.metrics).index
+        worst = simulate_batch([members[i] for i in picked], trace=True, trace_every=TRACE_EVERY)
+    created = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    return MonteCarloBench(
+        list(scenarios), list(gain_sets), result, worst, lost_fraction, sample_seed, created
+    )
+
+
 def run_bench(
     scenarios: Sequence[str | Path] | None = None,
     controllers: Sequence[str] | None = None,
@@ -454,8 +553,44 @@ def rich_tables(bench: Bench) -> list[Table]:
     return tables
 
 
-def markdown_tables(bench: Bench) -> str:
+def _median_table(bench: MonteCarloBench) -> pd.DataFrame:
+    """The summary with ``diverged`` = the median loop diverged, for :func:`winners`."""
+    table = bench.table
+    return table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)))
+
+
+def _mc_markdown(bench: MonteCarloBench) -> str:
+    names = [sc.name for sc in bench.scenarios]
+    wins = dict(zip(names, winners(_median_table(bench)), strict=True))
+    lines = [
+        "# tunebench bench (Monte Carlo)",
+        "",
+        f"tunebench {tunebench.__version__}, {bench.created}, integrator RK4. {_UNITS_NOTE}",
+        "",
+    ]
+    for sc in bench.scenarios:
+        n = sum(m.scenario.name == sc.name for m in bench.result.members) // len(bench.gain_sets)
+        nominal = all(m.scenario.sample < 0 for m in bench.result.members
+                      if m.scenario.name == sc.name)  # fmt: skip
+        lines.append(
+            f"- {sc.name}: the nominal scenario (no [uncertainty])"
+            if nominal
+            else f"- {sc.name}: {n} samples of its [uncertainty], seed {_draw_seed(bench, sc)}."
+        )
+    lines.append("")
+    pairs = [(sc.name, sc.description) for sc in bench.scenarios]
+    return "\n".join(lines + markdown_summary(bench.table, pairs, wins, bench.lost_fraction))
+
+
+def _draw_seed(bench: MonteCarloBench, sc: Scenario) -> int:
+    """The seed the samples of ``sc`` were drawn with."""
+    return sc.uncertainty.seed if bench.sample_seed is None else bench.sample_seed
+
+
+def markdown_tables(bench: Bench | MonteCarloBench) -> str:
     """``table.md``: the Table 2 layout per scenario, in Markdown, with who wins."""
+    if isinstance(bench, MonteCarloBench):
+        return _mc_markdown(bench)
     lines = [
         "# tunebench bench",
         "",
@@ -494,12 +629,16 @@ def _finite(value: Any) -> Any:
     return value
 
 
-def records(table: pd.DataFrame) -> list[dict[str, Any]]:
-    """The rows as JSON-ready dicts with keys :data:`ROW_KEYS` (inf -> None)."""
-    return [{key: _finite(row[key]) for key in ROW_KEYS} for row in table.to_dict(orient="records")]
+def records(table: pd.DataFrame, keys: Sequence[str] = ROW_KEYS) -> list[dict[str, Any]]:
+    """The rows as JSON-ready dicts with ``keys`` (default :data:`ROW_KEYS`; inf -> None)."""
+    return [{key: _finite(row[key]) for key in keys} for row in table.to_dict(orient="records")]
 
 
-def summary(bench: Bench, files: Sequence[Path] = ()) -> dict[str, Any]:
+def _keys(bench: Bench | MonteCarloBench) -> tuple[str, ...]:
+    return SUMMARY_KEYS if isinstance(bench, MonteCarloBench) else ROW_KEYS
+
+
+def summary(bench: Bench | MonteCarloBench, files: Sequence[Path] = ()) -> dict[str, Any]:
     """``summary.json``: where every number came from."""
     scenarios = []
     for sc in bench.scenarios:
@@ -522,6 +661,29 @@ def summary(bench: Bench, files: Sequence[Path] = ()) -> dict[str, Any]:
         }
         for gs in bench.gain_sets
     ]
+    if isinstance(bench, MonteCarloBench):
+        return _finite(
+            {
+                "tunebench_version": tunebench.__version__,
+                "created": bench.created,
+                "integrator": "rk4",
+                "monte_carlo": {
+                    sc.name: {
+                        "samples": sum(m.scenario.name == sc.name for m in bench.result.members)
+                        // len(bench.gain_sets),
+                        "sample_seed": _draw_seed(bench, sc),
+                        "uncertainty": sc.uncertainty.describe(),
+                    }
+                    for sc in bench.scenarios
+                },
+                "lost_fraction": bench.lost_fraction,
+                "scenarios": scenarios,
+                "gain_sets": gain_sets,
+                "winners": winners(_median_table(bench)),
+                "rows": records(bench.table, SUMMARY_KEYS),
+                "files": [p.name for p in files],
+            }
+        )
     runs = []
     for member, row in zip(bench.result.members, records(bench.table), strict=True):
         ctrl = get_controller(member.controller)
@@ -548,9 +710,23 @@ def table_csv(table: pd.DataFrame) -> str:
     return buf.getvalue()
 
 
-def bench_figures(bench: Bench) -> list[tuple[str, Callable[[], Any]]]:
+def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[], Any]]]:
     """(file name, drawing function) of every bench figure, drawn lazily one by one."""
     from tunebench import plots  # matplotlib is slow to import; only when needed
+
+    if isinstance(bench, MonteCarloBench):
+        out: list[tuple[str, Callable[[], Any]]] = []
+        for sc in bench.scenarios:
+            stem = plots.file_stem(sc.name)
+            out.append(
+                (f"box-{stem}.png",
+                 lambda sc=sc: plots.box_figure(sc.name, bench.rms_boxes(sc.name), "rms"))
+            )  # fmt: skip
+            out.append(
+                (f"worst-{stem}.png",
+                 lambda sc=sc: plots.error_figure(sc.name, bench.worst_rows(sc.name)))
+            )  # fmt: skip
+        return out
 
     figures: list[tuple[str, Callable[[], Any]]] = [
         (
@@ -582,7 +758,7 @@ def _previous_run(out: Path) -> list[str]:
 
 
 def write_outputs(
-    bench: Bench,
+    bench: Bench | MonteCarloBench,
     out: Path,
     plots: bool = True,
     step: Callable[[str], None] = lambda description: None,
@@ -595,10 +771,11 @@ def write_outputs(
     owned = owned_by(_previous_run(out), BENCH_FILES)
     with replaced_folder(out, owned) as stage:
         step("writing tables")
-        for name, body in (
-            ("table.csv", table_csv(bench.table)),
-            ("table.md", markdown_tables(bench)),
-        ):
+        tables = [("table.csv", table_csv(bench.table))]
+        if isinstance(bench, MonteCarloBench):
+            tables.append(("samples.csv", table_csv(bench.samples)))
+        tables.append(("table.md", markdown_tables(bench)))
+        for name, body in tables:
             (stage / name).write_bytes(body.encode())
             names.append(name)
         if plots:
@@ -623,13 +800,20 @@ def bench(
     plots: bool = True,
     tuned_dir: Path | None = TUNED_GAINS_DIR,
     max_trace_mb: float = DEFAULT_MAX_TRACE_MB,
+    samples: int | None = None,
+    sample_seed: int | None = None,
+    lost_fraction: float = DEFAULT_LOST_FRACTION,
     console: Console | None = None,
-) -> Bench:
+) -> Bench | MonteCarloBench:
     """The ``bench`` command: run, write the files into ``out``, print in ``fmt``.
 
     ``fmt``: table (rich tables and who wins), csv, markdown or json (a JSON array with keys
     :data:`ROW_KEYS`, nothing else on stdout, no progress bar). ``max_trace_mb``: refuse
-    figures whose traces would take more memory (MB) than this.
+    figures whose traces would take more memory (MB) than this. ``samples``, ``sample_seed``:
+    Monte Carlo samples of each scenario's ``[uncertainty]`` (default the file's; 0 = the
+    nominal scenarios, the bench of Table 2); then a row summarises the samples (keys
+    :data:`~tunebench.robust.SUMMARY_KEYS`), tracking counts as lost above ``lost_fraction``
+    of the reference amplitude.
     """
     if fmt not in FORMATS:
         raise BenchError(f"unknown format {fmt!r} (formats: {', '.join(FORMATS)})")
@@ -642,6 +826,16 @@ def bench(
         check_trace_size(size, max_trace_mb, "shorten the scenarios or use --no-plots")
     check_replaceable(out)
     check_out_dir(out)
+    monte_carlo = any(d.sample >= 0 for sc in loaded for d in sc.samples(samples, sample_seed))
+    if monte_carlo:
+        with progress_steps(fmt != "json", total=5 + (2 * len(loaded) if plots else 0)) as step:
+            result: Bench | MonteCarloBench = run_monte_carlo(
+                loaded, gain_sets, samples, sample_seed, lost_fraction=lost_fraction,
+                trace=plots, step=step,
+            )  # fmt: skip
+            written = write_outputs(result, out, plots=plots, step=step)
+        _print(result, fmt, console, out, written)
+        return result
     n_figures = (1 + 2 * len(loaded)) if plots else 0
     with progress_steps(fmt != "json", total=3 + n_figures) as step:
         result = run(loaded, gain_sets, trace=plots, step=step)
@@ -650,13 +844,25 @@ def bench(
     return result
 
 
-def _print(result: Bench, fmt: str, console: Console, out: Path, written: list[Path]) -> None:
+def _print(
+    result: Bench | MonteCarloBench, fmt: str, console: Console, out: Path, written: list[Path]
+) -> None:
     if fmt == "json":
-        console.file.write(json.dumps(records(result.table), indent=2, allow_nan=False) + "\n")
+        rows = records(result.table, _keys(result))
+        console.file.write(json.dumps(rows, indent=2, allow_nan=False) + "\n")
     elif fmt == "csv":
         console.file.write(table_csv(result.table))
     elif fmt == "markdown":
         console.file.write(markdown_tables(result) + "\n")
+    elif isinstance(result, MonteCarloBench):
+        pairs = [(sc.name, sc.description) for sc in result.scenarios]
+        for table in rich_summary_tables(result.table, pairs):
+            console.print(table)
+        note = SUMMARY_NOTE.format(lost=100 * result.lost_fraction)
+        console.print(_UNITS_NOTE, note, markup=False, highlight=False)
+        for line in winners(_median_table(result)):
+            console.print(line + " (medians)", markup=False, highlight=False)
+        console.print(f"wrote {len(written)} files to {text(out)}", markup=False, highlight=False)
     else:
         for table in rich_tables(result):
             console.print(table)
@@ -678,6 +884,8 @@ def simulate_one(
     fmt: str = "table",
     every: int = TRACE_EVERY,
     max_trace_mb: float = DEFAULT_MAX_TRACE_MB,
+    samples: int | None = None,
+    sample_seed: int | None = None,
     console: Console | None = None,
 ) -> tuple[Result, list[Path]]:
     """The ``simulate`` command: one closed loop; print its metrics, write trace and plot.
@@ -687,6 +895,11 @@ def simulate_one(
     written together (both or neither). A trace whose CSV or memory would exceed
     ``max_trace_mb`` (MB) is refused before simulating.
     ``fmt``: table, or json (one object with :data:`ROW_KEYS`, ``trace_csv`` and ``plot``).
+
+    With Monte Carlo samples (``samples``, ``sample_seed``; default the scenario's): every
+    sample runs (one batch); the table has one row per sample, ``...-samples.csv`` holds them,
+    and the trace and plot are the worst sample's (largest rms, a diverged one first). The
+    returned Result is the batch of samples; json adds ``samples`` (a list of rows).
     """
     from tunebench import plots
 
@@ -703,11 +916,25 @@ def simulate_one(
     check_trace_size(size, max_trace_mb, "write fewer rows with a larger --every")
     check_out_dir(out)
     stem = "-".join(plots.file_stem(s) for s in ("simulate", sc.name, name, gs.label))
+    draws = sc.samples(samples, sample_seed)
+    monte_carlo = draws[0].sample >= 0
     paths = [out / f"{stem}.csv", out / f"{stem}.png"]
+    if monte_carlo:
+        seed = sc.uncertainty.seed if sample_seed is None else sample_seed
+        stem += f"-mc{len(draws)}-seed{seed}"
+        paths = [out / f"{stem}-worst.csv", out / f"{stem}-worst.png", out / f"{stem}-samples.csv"]
     title = f"{sc.name}: {name} ({gs.label})"
-    with progress_steps(fmt != "json", total=3) as step:
+    with progress_steps(fmt != "json", total=4 if monte_carlo else 3) as step:
         step(f"simulating {name} on {sc.name}")
-        member = Member(sc, name, gs.gains, label=gs.label)
+        batch = None
+        if monte_carlo:
+            batch = simulate_batch([Member(d, name, gs.gains, label=gs.label) for d in draws])
+            k = int(worst_samples(batch.metrics).index[0])
+            title += f": worst of {len(draws)} samples (sample {k})"
+            step(f"tracing sample {k}")
+            member = batch.members[k]
+        else:
+            member = Member(sc, name, gs.gains, label=gs.label)
         result = simulate_batch([member], trace=True, trace_every=every)
         frame = result.trace_frame(0)
         row = result.metrics.iloc[0]
@@ -716,12 +943,16 @@ def simulate_one(
         step("plotting")
         png = plots.png_bytes(plots.trace_figure(frame, title))
         step("writing the trace")
-        write_together(
-            [
-                (paths[0], lambda fh: frame.to_csv(fh, index=False)),
-                (paths[1], lambda fh: fh.write(png)),
-            ]
-        )
+        files = [
+            (paths[0], lambda fh: frame.to_csv(fh, index=False)),
+            (paths[1], lambda fh: fh.write(png)),
+        ]
+        if batch is not None:
+            per_sample = batch.metrics[[*ROW_KEYS[:3], "sample", *ROW_KEYS[3:]]]
+            files.append((paths[2], lambda fh: per_sample.to_csv(fh, index=False)))
+        write_together(files)
+    if batch is not None:
+        return _print_samples(batch, title, fmt, console, paths), paths
     row = records(result.metrics)[0]
     if fmt == "json":
         row |= {"trace_csv": text(paths[0]), "plot": text(paths[1])}
@@ -737,6 +968,46 @@ def simulate_one(
         for path in paths:
             console.print(f"wrote {text(path)}", markup=False, highlight=False)
     return result, paths
+
+
+SAMPLE_COLUMNS = ("rms", "max_abs", "u_demand_max_abs", "sat_fraction", "u_tv", "diverged")
+
+
+def _print_samples(
+    batch: Result, title: str, fmt: str, console: Console, paths: list[Path]
+) -> Result:
+    """``simulate --samples``: one row per sample, then the summary over them."""
+    sc = batch.members[0].scenario
+    row = summarise(batch.metrics, {sc.name: sc.reference.amplitude}).iloc[0]
+    if fmt == "json":
+        doc = {
+            "summary": {k: _finite(row[k]) for k in SUMMARY_KEYS},
+            "samples": records(batch.metrics, (*ROW_KEYS[:3], "sample", *ROW_KEYS[3:])),
+            "trace_csv": text(paths[0]),
+            "plot": text(paths[1]),
+            "samples_csv": text(paths[2]),
+        }
+        console.file.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        return batch
+    heading = f"{sc.name}: {batch.members[0].controller} ({batch.members[0].label}) per sample"
+    table = Table(title=escape(heading), box=box.SIMPLE_HEAD)
+    table.add_column("sample", justify="right")
+    for key in SAMPLE_COLUMNS:
+        table.add_column(key, justify="right", no_wrap=True)
+    for i, m in enumerate(batch.members):
+        cells = [_cell(batch.metrics.loc[i, key]) for key in SAMPLE_COLUMNS]
+        table.add_row(str(m.scenario.sample), *cells)
+    console.print(table)
+    console.print(
+        f"rms median {row['rms']:.3e} m, p95 {row['rms_p95']:.3e}, worst {row['rms_worst']:.3e};"
+        f" lost {row['lost_rate']:.3g}, diverged {row['diverged_rate']:.3g} of"
+        f" {int(row['samples'])} samples. {title}.",
+        markup=False,
+        highlight=False,
+    )
+    for path in paths:
+        console.print(f"wrote {text(path)}", markup=False, highlight=False)
+    return batch
 
 
 # --- what scenarios there are ------------------------------------------------------------

@@ -157,7 +157,8 @@ def check_gains(
     if any(d.sample >= 0 for ds in draws for d in ds):
         for cand, sc in ((c, sc) for c in candidates for sc in loaded):
             seed = sc.uncertainty.seed if sample_seed is None else sample_seed
-            if cand.provenance.get("sample_seed") == seed:
+            tuned = cand.provenance.get("sample_seed")  # one int, or scenario -> seed
+            if (tuned.get(sc.name) if isinstance(tuned, dict) else tuned) == seed:
                 raise CheckError(
                     f"{cand.path}: tuned on sample seed {seed} (its provenance); the gate needs"
                     " held-out draws: give another --sample-seed"

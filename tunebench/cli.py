@@ -203,6 +203,27 @@ MaxSatOption = Annotated[
 OutOption = Annotated[
     Path, typer.Option("--out", "-o", help="Folder for the output files (created if missing).")
 ]
+# Monte Carlo over a scenario's [uncertainty] (the same for simulate, bench, tune and check).
+SamplesOption = Annotated[
+    int | None,
+    typer.Option(
+        max=SAMPLES_MAX,
+        help="Monte Carlo samples of each scenario's [uncertainty] (0: nominal only;"
+        " default the scenario's).",
+    ),
+]
+SampleSeedOption = Annotated[
+    int | None,
+    typer.Option(
+        min=0, max=SAMPLE_SEED_MAX, help="Seed of the Monte Carlo draws (default the scenario's)."
+    ),
+]
+LostOption = Annotated[
+    float,
+    typer.Option(
+        help="Tracking is lost when rms(e) exceeds this fraction of the reference amplitude."
+    ),
+]
 
 
 @app.command()
@@ -228,11 +249,16 @@ def simulate(
         int, typer.Option(max=EVERY_MAX, help="Write every that many steps to the trace.")
     ] = bench.TRACE_EVERY,
     max_trace_mb: MaxTraceOption = bench.DEFAULT_MAX_TRACE_MB,
+    samples: SamplesOption = None,
+    sample_seed: SampleSeedOption = None,
 ) -> None:
-    """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot."""
+    """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot.
+
+    With Monte Carlo samples: every sample's metrics (and a CSV of them), the worst's trace."""
     bench.simulate_one(
-        controller, scenario, gains, out=out, fmt=fmt, every=every, max_trace_mb=max_trace_mb
-    )
+        controller, scenario, gains, out=out, fmt=fmt, every=every, max_trace_mb=max_trace_mb,
+        samples=samples, sample_seed=sample_seed,
+    )  # fmt: skip
 
 
 @app.command("bench")
@@ -257,10 +283,14 @@ def bench_command(
         bool, typer.Option(help="Add every tuned gains file in results/gains/*.toml.")
     ] = True,
     max_trace_mb: MaxTraceOption = bench.DEFAULT_MAX_TRACE_MB,
+    samples: SamplesOption = None,
+    sample_seed: SampleSeedOption = None,
+    lost_fraction: LostOption = bench.DEFAULT_LOST_FRACTION,
 ) -> None:
     """Scenarios x controllers (paper gains, gains files, tuned files) in Table 2's layout.
 
-    Writes table.csv, table.md, summary.json and PNG figures to --out.
+    Writes table.csv, table.md, summary.json and PNG figures to --out. With Monte Carlo samples
+    a row is median [p95] over the samples; samples.csv, box and worst-sample figures too.
     """
     bench.bench(
         scenario,
@@ -271,6 +301,9 @@ def bench_command(
         plots=plots,
         tuned_dir=bench.TUNED_GAINS_DIR if tuned else None,
         max_trace_mb=max_trace_mb,
+        samples=samples,
+        sample_seed=sample_seed,
+        lost_fraction=lost_fraction,
     )
 
 
@@ -294,9 +327,22 @@ def tune(
     metric: Annotated[
         str, typer.Option(help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.")
     ] = "rms",
-    aggregate: Annotated[str, typer.Option(help="Over scenarios: mean or max.")] = "mean",
+    aggregate: Annotated[
+        str,
+        typer.Option(
+            help="Over the closed loops (scenarios x samples): mean, max, p90, p95, cvar90, worst."
+        ),
+    ] = "mean",
     u_limit: ULimitOption = DEFAULT_U_LIMIT,
     max_sat_fraction: MaxSatOption = DEFAULT_MAX_SAT_FRACTION,
+    samples: SamplesOption = None,
+    sample_seed: SampleSeedOption = None,
+    max_fail_rate: Annotated[
+        float,
+        typer.Option(
+            help="Largest fraction of the Monte Carlo loops that may diverge or lose tracking."
+        ),
+    ] = 0.0,
     sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp or random.")] = "tpe",
     batch: Annotated[
         int, typer.Option(max=BATCH_MAX, help="Trials asked and simulated together.")
@@ -346,6 +392,9 @@ def tune(
             aggregate=aggregate,
             u_limit=u_limit,
             max_sat_fraction=max_sat_fraction,
+            samples=samples,
+            sample_seed=sample_seed,
+            max_fail_rate=max_fail_rate,
             sampler=sampler,
             batch=batch,
             trials=trials,
@@ -379,14 +428,7 @@ def check(
     ] = None,
     u_limit: ULimitOption = DEFAULT_U_LIMIT,
     max_sat_fraction: MaxSatOption = DEFAULT_MAX_SAT_FRACTION,
-    samples: Annotated[
-        int | None,
-        typer.Option(
-            max=SAMPLES_MAX,
-            help="Monte Carlo samples of each scenario's [uncertainty] (0: nominal only;"
-            " default the scenario's).",
-        ),
-    ] = None,
+    samples: SamplesOption = None,
     sample_seed: Annotated[
         int | None,
         typer.Option(

@@ -1,9 +1,17 @@
-"""The tuning objective: one error metric per scenario, aggregated over the scenarios.
+"""The tuning objective: one error metric per closed loop, aggregated over the loops.
 
-A gain set is simulated on every scenario (all gain sets of a batch in one compiled call) and
-judged by :meth:`Objective.judge`: its value, whether it failed (diverged, metric not finite)
-and by how much it exceeds the effort limits (Optuna constraints): the valve demand before the
-command limit, and the fraction of steps at that limit.
+A gain set is simulated on every scenario, or on every scenario x Monte Carlo sample of its
+``[uncertainty]`` (all gain sets of a batch in one compiled call), and judged by
+:meth:`Objective.judge`: its value (the aggregate of the metric over those loops, see
+:func:`tunebench.metrics.aggregate`), whether it failed, and by how much it exceeds the limits
+(Optuna constraints): the valve demand before the command limit, the fraction of steps at that
+limit and, with samples, the fraction of loops that failed.
+
+Failures are counted, not ignored. On the nominal scenarios (no samples) a loop that diverges
+fails the trial, as it always did. With samples, a loop fails when it diverges or loses
+tracking (rms above :data:`~tunebench.robust.DEFAULT_LOST_FRACTION` of the reference
+amplitude); the fraction of failed loops above ``max_fail_rate`` (default 0) makes the trial
+infeasible, and a trial whose aggregate is not finite (e.g. the worst loop diverged) fails.
 """
 
 from __future__ import annotations
@@ -16,8 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from tunebench import metrics
 from tunebench.controllers import get_controller
 from tunebench.errors import TunebenchError, TuneError
+from tunebench.robust import DEFAULT_LOST_FRACTION
 from tunebench.scenario import Scenario
 from tunebench.simulator import Member, simulate_batch
 
@@ -33,7 +43,7 @@ __all__ = [
 
 # Error metrics where smaller is better (see metrics.py); the objective picks one.
 OBJECTIVE_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "std", "peak_to_peak")
-AGGREGATES: tuple[str, ...] = ("mean", "max")
+AGGREGATES: tuple[str, ...] = metrics.AGGREGATES  # mean, max, p90, p95, cvar90, worst
 DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
 # At most 1 % of the control steps with the demand at the command limit: a loop that tracks
 # within its actuator saturates only in short transients (the paper's ABCA on rig-table2:
@@ -44,28 +54,38 @@ DEFAULT_MAX_SAT_FRACTION = 0.01
 
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
-    """One gain set over the objective's scenarios; ``value`` is None for a failed trial.
+    """One gain set over the objective's loops; ``value`` is None for a failed trial.
 
     ``constraints`` (name -> excess over the limit; > 0 makes the trial infeasible):
-    ``u_demand_over_limit`` (V) and ``sat_fraction_over_limit``.
+    ``u_demand_over_limit`` (V), ``sat_fraction_over_limit`` and, with Monte Carlo samples,
+    ``fail_rate_over_limit``.
     """
 
     value: float | None
-    scores: tuple[float, ...]  # the metric per scenario, inf where the loop diverged
-    u_demand_max_abs: float  # V, the largest valve input asked for on any scenario
-    sat_fraction: float  # the largest fraction of steps at the command limit on any scenario
+    scores: tuple[float, ...]  # the metric per scenario (aggregated over its samples)
+    u_demand_max_abs: float  # V, the largest valve input asked for on any loop that ran
+    sat_fraction: float  # the largest fraction of steps at the command limit on any loop
     reason: str = ""  # why it failed
     constraints: dict[str, float] = dataclasses.field(default_factory=dict)
+    fail_rate: float = 0.0  # Monte Carlo: the fraction of loops diverged or lost
+    failed_loops: int = 0
 
     @property
     def feasible(self) -> bool:
         return self.value is not None and not any(v > 0.0 for v in self.constraints.values())
 
     def violations(self, objective: Objective) -> str:
-        """Which effort limits the gains break, for a trial's fail_reason and for check."""
-        return effort_violations(
+        """Which limits the gains break, for a trial's fail_reason and for check."""
+        text = effort_violations(
             self.u_demand_max_abs, self.sat_fraction, objective.u_limit, objective.max_sat_fraction
         )
+        if objective.monte_carlo and self.fail_rate > objective.max_fail_rate:
+            text += "; " if text else ""
+            text += (
+                f"{self.failed_loops} of {objective.n_loops} loops diverged or lost tracking"
+                f" (fail rate {self.fail_rate:.3g} > max_fail_rate {objective.max_fail_rate:g})"
+            )
+        return text
 
 
 def effort_violations(
@@ -85,12 +105,17 @@ def effort_violations(
 
 @dataclasses.dataclass(frozen=True)
 class Objective:
-    """A metric of one controller's closed loop per scenario, aggregated over scenarios.
+    """A metric of one controller's closed loops, aggregated over scenarios x samples.
 
-    ``u_limit`` (V) bounds the valve input the gains may ask for on any scenario: the paper's
+    ``u_limit`` (V) bounds the valve input the gains may ask for on any loop: the paper's
     scenarios do not saturate the valve, so without a bound the search would buy tracking with
     inputs of kilovolts. A gain set over the bound is infeasible (an Optuna constraint
     u_max_abs - u_limit > 0), never the best. ``inf`` switches it off.
+
+    ``samples``: Monte Carlo samples per scenario (None: each scenario's ``[uncertainty]
+    samples``; 0: the nominal scenarios), drawn with ``sample_seed`` (None: each scenario's);
+    ``max_fail_rate``: the largest fraction of those loops that may diverge or lose tracking
+    (rms above ``lost_fraction`` of the reference amplitude).
     """
 
     controller: str
@@ -99,6 +124,12 @@ class Objective:
     aggregate: str = "mean"
     u_limit: float = DEFAULT_U_LIMIT
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION
+    samples: int | None = None
+    sample_seed: int | None = None
+    max_fail_rate: float = 0.0
+    lost_fraction: float = DEFAULT_LOST_FRACTION
+    # the closed loops: every scenario's samples, scenario-major (set in __post_init__)
+    loops: tuple[Scenario, ...] = dataclasses.field(default=(), init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controller", get_controller(self.controller).name)
@@ -114,22 +145,47 @@ class Objective:
             raise TuneError(f"--u-limit must be > 0 V, got {self.u_limit!r}")
         if not 0.0 <= self.max_sat_fraction <= 1.0:
             raise TuneError(f"--max-sat-fraction must be in [0, 1], got {self.max_sat_fraction!r}")
+        if not 0.0 <= self.max_fail_rate <= 1.0:
+            raise TuneError(f"--max-fail-rate must be in [0, 1], got {self.max_fail_rate!r}")
+        if not self.lost_fraction > 0.0:
+            raise TuneError(f"--lost-fraction must be > 0, got {self.lost_fraction!r}")
         if not self.scenarios:
             raise TuneError("no scenarios to tune on")
         names = [sc.name for sc in self.scenarios]
         if len(set(names)) != len(names):
             raise TuneError(f"scenario names repeat: {', '.join(names)}")
+        drawn = [sc.samples(self.samples, self.sample_seed) for sc in self.scenarios]
+        object.__setattr__(self, "loops", tuple(s for draws in drawn for s in draws))
 
     @property
     def scenario_names(self) -> tuple[str, ...]:
         return tuple(sc.name for sc in self.scenarios)
 
+    @property
+    def monte_carlo(self) -> bool:
+        """True when the loops are Monte Carlo samples (not the nominal scenarios)."""
+        return any(s.sample >= 0 for s in self.loops)
+
+    @property
+    def n_loops(self) -> int:
+        return len(self.loops)
+
+    @property
+    def sample_seeds(self) -> dict[str, int]:
+        """Scenario name -> the seed its samples are drawn with (Monte Carlo scenarios only)."""
+        return {
+            sc.name: sc.uncertainty.seed if self.sample_seed is None else self.sample_seed
+            for sc in self.scenarios
+            if any(s.sample >= 0 and s.name == sc.name for s in self.loops)
+        }
+
     def describe(self) -> dict[str, Any]:
-        """JSON-able identity: metric, aggregate, scenario names and a digest of their content."""
+        """JSON-able identity: metric, aggregate, scenario names and a digest of their content
+        (their ``[uncertainty]`` too), the limits, and with samples how many and their seeds."""
         digest = hashlib.sha256()
         for sc in self.scenarios:
             digest.update(repr(dataclasses.replace(sc, source="")).encode())
-        return {
+        identity = {
             "metric": self.metric,
             "aggregate": self.aggregate,
             "scenarios": list(self.scenario_names),
@@ -138,12 +194,21 @@ class Objective:
             "u_limit_on": "demand",  # judged before the command limit (since the rig issue)
             "max_sat_fraction": self.max_sat_fraction,
         }
+        if self.monte_carlo:  # the nominal objective's identity is what it was before
+            identity |= {
+                "samples": {sc.name: sum(s.name == sc.name for s in self.loops)
+                            for sc in self.scenarios},
+                "sample_seed": self.sample_seeds,
+                "max_fail_rate": self.max_fail_rate,
+                "lost_fraction": self.lost_fraction,
+            }  # fmt: skip
+        return identity
 
     def combine(self, scores: Sequence[float]) -> float:
-        return float(np.mean(scores) if self.aggregate == "mean" else np.max(scores))
+        return metrics.aggregate(np.asarray(scores, dtype=float), self.aggregate)
 
     def evaluate(self, gain_sets: Sequence[Mapping[str, Any]]) -> list[Evaluation]:
-        """Every gain set on every scenario in one batch simulation."""
+        """Every gain set on every loop (scenario x sample) in one batch simulation."""
         ctrl = get_controller(self.controller)
         out: list[Evaluation | None] = [None] * len(gain_sets)
         members = []
@@ -157,11 +222,11 @@ class Objective:
                 out[i] = Evaluation(None, (inf,) * len(self.scenarios), inf, inf, str(exc))
                 continue
             valid.append(i)
-            members += [Member(sc, ctrl.name, gains, label=f"set{i}") for sc in self.scenarios]
+            members += [Member(loop, ctrl.name, gains, label=f"set{i}") for loop in self.loops]
         if members:
             table = simulate_batch(members).metrics
-            n = len(self.scenarios)
-            columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged")
+            n = self.n_loops
+            columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged", "rms")
             per_set = [table[c].to_numpy().reshape(len(valid), n) for c in columns]
             for row, i in enumerate(valid):
                 out[i] = self.judge(*(a[row] for a in per_set))
@@ -173,9 +238,51 @@ class Objective:
         u_demand: np.ndarray,
         sat_fraction: np.ndarray,
         diverged: np.ndarray,
+        rms: np.ndarray | None = None,
     ) -> Evaluation:
-        """One gain set's metrics per scenario -> its value, or why it failed, and how far it
-        is over the effort limits (the valve demand before clipping, and the saturation)."""
+        """One gain set's metrics per loop (:attr:`loops` order) -> its value, or why it failed,
+        and how far it is over the limits (the valve demand before clipping, the saturation
+        and, with samples, the fail rate). ``rms`` (default ``scores``) judges lost tracking."""
+        if not self.monte_carlo:
+            return self._judge_nominal(scores, u_demand, sat_fraction, diverged)
+        scores = np.asarray(scores, dtype=float)
+        rms = scores if rms is None else np.asarray(rms, dtype=float)
+        diverged = np.asarray(diverged, dtype=bool)
+        limits = np.array([self.lost_fraction * s.reference.amplitude for s in self.loops])
+        failed = diverged | ~np.isfinite(scores) | ~(rms <= limits)
+        per_scenario = []
+        for sc in self.scenarios:
+            mine = np.array([s.name == sc.name for s in self.loops])
+            per_scenario.append(metrics.aggregate(scores[mine], self.aggregate))
+        value = metrics.aggregate(scores, self.aggregate)
+        reason = ""
+        if not math.isfinite(value):
+            reason = (
+                f"{self.aggregate} of {self.metric} is not finite: {int(diverged.sum())} of"
+                f" {self.n_loops} loops diverged"
+            )
+        ran = ~diverged
+        peak = float(np.max(u_demand[ran])) if ran.any() else math.inf
+        sat = float(np.max(sat_fraction[ran])) if ran.any() else math.inf
+        fail_rate = float(failed.mean())
+        constraints = {
+            "u_demand_over_limit": peak - self.u_limit,
+            "sat_fraction_over_limit": sat - self.max_sat_fraction,
+            "fail_rate_over_limit": fail_rate - self.max_fail_rate,
+        }
+        return Evaluation(
+            None if reason else value, tuple(per_scenario), peak, sat, reason, constraints,
+            fail_rate, int(failed.sum()),
+        )  # fmt: skip
+
+    def _judge_nominal(
+        self,
+        scores: np.ndarray,
+        u_demand: np.ndarray,
+        sat_fraction: np.ndarray,
+        diverged: np.ndarray,
+    ) -> Evaluation:
+        """The nominal scenarios, one loop each: a divergence fails the trial (as before)."""
         names = self.scenario_names
         reason = ""
         if diverged.any():

@@ -5,7 +5,9 @@
   PID's error is ~100 times ABCA's (Fig. 4);
 - :func:`zoom_figure`: x_d and x_p over a short window (Figs. 5b-d): the paper's
   t = 19-19.156 s when the run is long enough, else the end of the run;
-- :func:`trace_figure`: one closed loop (``simulate``).
+- :func:`trace_figure`: one closed loop (``simulate``);
+- :func:`box_figure`: the distribution of a metric over Monte Carlo samples, one box per row
+  set (``bench --samples``; the worst sample's trace goes to :func:`error_figure`).
 
 The figures take plain data: a *row* is ``(label, trace)``, a trace a DataFrame with the
 simulator's trace columns (t, x_d, x_p, e, ...). Which figures a bench draws, and from which
@@ -30,6 +32,7 @@ from tunebench.paper import FIG5_ZOOM_WINDOWS
 
 __all__ = [
     "Row",
+    "box_figure",
     "error_figure",
     "file_stem",
     "png_bytes",
@@ -145,4 +148,32 @@ def trace_figure(frame: pd.DataFrame, title: str) -> Figure:
     bottom.set_ylabel("e = x_p - x_d (m)")
     bottom.set_xlabel("t (s)")
     bottom.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    return fig
+
+
+def box_figure(scenario: str, boxes: Sequence[tuple[str, Sequence[float]]], metric: str) -> Figure:
+    """One box per ``(label, values)`` of ``metric`` over Monte Carlo samples, on a log axis
+    (PID's error is ~100 times ABCA's); every sample is drawn as a dot over its box, and
+    diverged samples (inf) are left out and counted in the label."""
+    import numpy as np
+
+    fig = Figure(figsize=(WIDTH, 0.45 * len(boxes) + 1.6), layout="constrained")
+    ax = fig.subplots()
+    finite, labels = [], []
+    for label, values in boxes:
+        v = np.asarray(values, dtype=float)
+        ok = v[np.isfinite(v) & (v > 0.0)]
+        finite.append(ok if ok.size else np.array([np.nan]))
+        lost = v.size - ok.size
+        labels.append(text(label) + (f" ({lost} of {v.size} diverged)" if lost else ""))
+    positions = np.arange(1, len(boxes) + 1)
+    ax.boxplot(finite, positions=positions, orientation="horizontal", whis=(5, 95),
+               showfliers=False, widths=0.6)  # fmt: skip
+    for y, v in zip(positions, finite, strict=True):
+        ax.plot(v, np.full(v.shape, float(y)), ".", ms=3, alpha=0.6, color="C1")
+    ax.set_yticks(positions, labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xscale("log")
+    ax.set_xlabel(f"{metric} of e over the samples (m); whiskers 5-95 %")
+    ax.set_title(f"{text(scenario)}: {metric} per Monte Carlo sample", fontsize=10, loc="left")
     return fig

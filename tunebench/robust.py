@@ -1,6 +1,7 @@
 """Monte Carlo summaries: many samples of one scenario x controller x gains -> one row.
 
-    summarise(metrics) -> DataFrame, one row per (scenario, controller, gains)
+    summarise(metrics, amplitudes) -> DataFrame, one row per (scenario, controller, gains)
+    markdown_summary(summary, scenarios), rich_summary_tables(...): median [p95] tables
 
 For every metric m of :data:`tunebench.metrics.METRICS`: ``m`` = the median over the samples,
 ``m_p95`` (95th percentile) and ``m_worst`` (largest; for ``min``, the most negative error is
@@ -13,12 +14,24 @@ median alone unless half the samples failed.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 import pandas as pd
 
 from tunebench.metrics import METRICS, aggregate
 
-__all__ = ["DEFAULT_LOST_FRACTION", "SUMMARY_KEYS", "summarise"]
+__all__ = [
+    "DEFAULT_LOST_FRACTION",
+    "SUMMARY_KEYS",
+    "SUMMARY_LAYOUT",
+    "markdown_summary",
+    "rich_summary_tables",
+    "summarise",
+    "worst_samples",
+]
 
 DEFAULT_LOST_FRACTION = 0.05  # tracking is lost when rms(e) > 5 % of the reference amplitude
 GROUP = ("scenario", "controller", "gains")
@@ -58,3 +71,89 @@ def summarise(
         row["lost_rate"] = float(lost.mean())
         rows.append(row)
     return pd.DataFrame(rows, columns=list(SUMMARY_KEYS))
+
+
+# The Monte Carlo table: median [p95] of these, then the rates.
+SUMMARY_LAYOUT: tuple[tuple[str, str], ...] = (
+    ("Rms", "rms"),
+    ("Max abs", "max_abs"),
+    ("Std", "std"),
+    ("Max abs u demand (V)", "u_demand_max_abs"),
+    ("Sat", "sat_fraction"),
+    ("u TV (V/s)", "u_tv"),
+)
+RATE_LAYOUT: tuple[tuple[str, str], ...] = (
+    ("Lost", "lost_rate"),
+    ("Diverged", "diverged_rate"),
+    ("Samples", "samples"),
+)
+SUMMARY_NOTE = (
+    "Each cell: the median over the Monte Carlo samples [their 95th percentile]. Lost: the"
+    " fraction of samples whose rms(e) exceeds {lost:g} % of the reference amplitude, or that"
+    " diverged; Diverged: the fraction that diverged (their metrics are inf)."
+)
+
+
+def worst_samples(metrics: pd.DataFrame, metric: str = "rms") -> pd.DataFrame:
+    """The row of the worst sample (largest ``metric``; a diverged one first) of every
+    (scenario, controller, gains), in the order they first appear."""
+    order = metrics.assign(_bad=~np.isfinite(metrics[metric].to_numpy(dtype=float)))
+    order = order.sort_values(["_bad", metric], ascending=False, kind="stable")
+    worst = order.groupby(list(GROUP), sort=False).head(1).drop(columns="_bad")
+    return worst.loc[sorted(worst.index)]
+
+
+def _number(value: float) -> str:
+    return "inf" if math.isinf(value) else f"{value:.3e}"
+
+
+def _cells(row: pd.Series | dict[str, Any]) -> list[str]:
+    cells = [f"{_number(row[k])} [{_number(row[f'{k}_p95'])}]" for _, k in SUMMARY_LAYOUT]
+    cells += [f"{row['lost_rate']:.3g}", f"{row['diverged_rate']:.3g}", str(int(row["samples"]))]
+    return cells
+
+
+def markdown_summary(
+    summary: pd.DataFrame,
+    scenarios: Sequence[tuple[str, str]],
+    wins: dict[str, str],
+    lost_fraction: float = DEFAULT_LOST_FRACTION,
+) -> list[str]:
+    """Markdown lines: per ``(name, description)`` scenario a table of median [p95] and the
+    rates, one row per controller x gains, and ``wins[name]``."""
+    header = ["Controller", "Gains", *(t for t, _ in SUMMARY_LAYOUT), *(t for t, _ in RATE_LAYOUT)]
+    lines = [SUMMARY_NOTE.format(lost=100 * lost_fraction), ""]
+    for name, description in scenarios:
+        lines += [f"## {name}", ""] + ([description, ""] if description else [])
+        lines.append("| " + " | ".join(header) + " |")
+        lines.append("|" + "---|" * 2 + "---:|" * (len(header) - 2))
+        for _, row in summary[summary["scenario"] == name].iterrows():
+            lines.append("| " + " | ".join([row["controller"], str(row["gains"]), *_cells(row)]))
+            lines[-1] += " |"
+        lines += ["", f"Winner (median max abs error): {wins[name]}", ""]
+    return lines
+
+
+def rich_summary_tables(summary: pd.DataFrame, scenarios: Sequence[tuple[str, str]]) -> list[Any]:
+    """The same tables for the terminal (rich)."""
+    from rich import box
+    from rich.table import Table
+
+    tables = []
+    for name, description in scenarios:
+        table = Table(
+            title=f"{name}: {description}" if description else name,
+            box=box.SIMPLE_HEAD,
+            padding=(0, 1),
+            title_justify="left",
+            caption="median \\[p95] over the samples",
+        )
+        table.add_column("Controller", no_wrap=True)
+        table.add_column("Gains", no_wrap=True)
+        for title, _ in (*SUMMARY_LAYOUT, *RATE_LAYOUT):
+            table.add_column(title, justify="right", no_wrap=True)
+        for _, row in summary[summary["scenario"] == name].iterrows():
+            style = "red" if row["lost_rate"] > 0 else None
+            table.add_row(row["controller"], str(row["gains"]), *_cells(row), style=style)
+        tables.append(table)
+    return tables

@@ -144,10 +144,13 @@ class Scenario:
         )
 
     def samples(self, n: int | None = None, seed: int | None = None) -> list[Scenario]:
-        """``n`` Monte Carlo samples (default the file's ``samples``); 0: the nominal only."""
+        """``n`` Monte Carlo samples (default the file's ``samples``); 0: the nominal only.
+        A scenario that is itself a sample is one machine: its samples are itself."""
         n = self.uncertainty.samples if n is None else n
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise ScenarioError(f"--samples must be an integer >= 0, got {n!r}")
+        if self.sample >= 0:
+            return [self]
         return [self.draw(k, seed) for k in range(n)] if n else [self]
 
     def with_plant(self, **changes: float) -> Scenario:

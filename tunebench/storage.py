@@ -186,7 +186,8 @@ def _first_line(exc: BaseException) -> str:
 
 
 def default_study_name(controller: str, objective: Objective) -> str:
-    """controller-metric-aggregate-scenarios[-uLIMIT], e.g. ``abca-rms-mean-paper``."""
+    """controller-metric-aggregate-scenarios[-uLIMIT][-mcN-seedS], e.g. ``abca-rms-mean-paper``
+    or ``abca-rms-cvar90-rig-table2+rig-step-mc16-seed1``."""
     names = objective.scenario_names
     if names == PAPER_SCENARIOS:
         part = "paper"
@@ -197,6 +198,13 @@ def default_study_name(controller: str, objective: Objective) -> str:
     limit = "" if objective.u_limit == DEFAULT_U_LIMIT else f"-u{objective.u_limit:g}V"
     if objective.max_sat_fraction != DEFAULT_MAX_SAT_FRACTION:
         limit += f"-sat{objective.max_sat_fraction:g}"
+    if objective.monte_carlo:  # e.g. -mc16-seed1: how many draws per scenario, and their seed
+        ident = objective.describe()
+        counts, seeds = set(ident["samples"].values()), set(ident["sample_seed"].values())
+        limit += f"-mc{counts.pop()}" if len(counts) == 1 else f"-mc{objective.n_loops}loops"
+        limit += f"-seed{seeds.pop()}" if len(seeds) == 1 else ""
+        if objective.max_fail_rate:
+            limit += f"-fail{objective.max_fail_rate:g}"
     return f"{controller}-{objective.metric}-{objective.aggregate}-{part}{limit}"
 
 
@@ -287,6 +295,12 @@ def _objective_text(desc: Mapping[str, Any]) -> str:
         f"{desc.get('metric')} ({desc.get('aggregate')}) over {scenarios}"
         f" with |u| <= {desc.get('u_limit')} V"
         + (f", sat_fraction <= {desc['max_sat_fraction']}" if "max_sat_fraction" in desc else "")
+        + (
+            f", Monte Carlo samples {desc['samples']} with seeds {desc.get('sample_seed')},"
+            f" fail rate <= {desc.get('max_fail_rate')}"
+            if "samples" in desc
+            else ", nominal plant"
+        )
     )
 
 

@@ -211,6 +211,8 @@ def _evaluate_and_tell(
         )
         trial.set_user_attr("u_demand_max_abs", _json([ev.u_demand_max_abs])[0])
         trial.set_user_attr("sat_fraction", _json([ev.sat_fraction])[0])
+        if objective.monte_carlo:
+            trial.set_user_attr("fail_rate", ev.fail_rate)
         over = ev.value is not None and not ev.feasible
         if over and not infeasible_fails:
             for name, excess in ev.constraints.items():
@@ -318,6 +320,9 @@ def tune_controller(
     aggregate: str = "mean",
     u_limit: float = DEFAULT_U_LIMIT,
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
+    samples: int | None = None,
+    sample_seed: int | None = None,
+    max_fail_rate: float = 0.0,
     sampler: str = "tpe",
     batch: int = 64,
     trials: int = 200,
@@ -333,7 +338,11 @@ def tune_controller(
 ) -> TuneResult:
     """Tune ``controller`` until its study holds ``trials`` finished trials (or ``timeout`` s).
 
-    ``scenarios``: names or .toml paths, default :data:`PAPER_SCENARIOS`. ``seed``: the
+    ``scenarios``: names or .toml paths, default :data:`PAPER_SCENARIOS`. ``samples``,
+    ``sample_seed``: Monte Carlo samples of each scenario's ``[uncertainty]`` (default the
+    file's; 0 = the nominal scenarios), every trial on all of them, ``aggregate`` over the
+    loops; ``max_fail_rate``: the fraction of those loops that may diverge or lose tracking
+    (see :class:`~tunebench.objective.Objective`). ``seed``: the
     sampler's seed (drawn and recorded when None). ``out``: the gains file, default
     ``results/gains/CONTROLLER.toml``; an existing one with a better objective for the same
     objective is kept unless ``force`` (see :func:`tunebench.outputs.place_gains`).
@@ -360,7 +369,10 @@ def tune_controller(
     if not 0 <= seed < 2**32:
         raise TuneError(f"--seed must be in [0, 2^32), got {seed!r}")
     loaded = tuple(load_scenario(s) for s in (scenarios or PAPER_SCENARIOS))
-    objective = Objective(ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction)
+    objective = Objective(
+        ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction, samples, sample_seed,
+        max_fail_rate,
+    )  # fmt: skip
     model = _common_model(ctrl.name, loaded)
     space = search_space(ctrl.name, model)
     paper_gains = ctrl.defaults(model)
@@ -588,6 +600,7 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "u_limit": result.objective.u_limit,
         "max_sat_fraction": result.objective.max_sat_fraction,
         "scenarios": list(result.objective.scenario_names),
+        **_sampling(result.objective),
         "sampler": who.get("sampler", "unknown (the trial predates run records)"),
         "seed": who.get("seed"),
         "batch": best_run.get("batch", result.batch),
@@ -606,6 +619,21 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
     if result.storage_note:
         prov["storage_note"] = result.storage_note
     return prov
+
+
+def _sampling(objective: Objective) -> dict[str, Any]:
+    """The Monte Carlo part of the provenance: samples per scenario, ``sample_seed`` (one int
+    when every scenario shares it, which ``check`` refuses to reuse), ``max_fail_rate``."""
+    if not objective.monte_carlo:
+        return {}
+    ident = objective.describe()
+    seeds = set(objective.sample_seeds.values())
+    return {
+        "samples": ident["samples"],
+        "sample_seed": seeds.pop() if len(seeds) == 1 else objective.sample_seeds,
+        "max_fail_rate": objective.max_fail_rate,
+        "lost_fraction": objective.lost_fraction,
+    }
 
 
 def format_gain(value: Any) -> str:
