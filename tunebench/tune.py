@@ -227,6 +227,8 @@ def _evaluate_and_tell(
         )
         trial.set_user_attr("u_demand_max_abs", _json([ev.u_demand_max_abs])[0])
         trial.set_user_attr("sat_fraction", _json([ev.sat_fraction])[0])
+        if objective.monte_carlo:
+            trial.set_user_attr("fail_rate", ev.fail_rate)
         over = ev.value is not None and not ev.feasible
         if over and not infeasible_fails:
             for name, excess in ev.constraints.items():
@@ -334,6 +336,9 @@ def tune_controller(
     aggregate: str = "mean",
     u_limit: float = DEFAULT_U_LIMIT,
     max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
+    samples: int | None = None,
+    sample_seed: int | None = None,
+    max_fail_rate: float = 0.0,
     objectives: Sequence[str] = (),
     pick: Sequence[str] = (),
     pareto: str | Path | None = None,
@@ -352,7 +357,11 @@ def tune_controller(
 ) -> TuneResult:
     """Tune ``controller`` until its study holds ``trials`` finished trials (or ``timeout`` s).
 
-    ``scenarios``: names or .toml paths, default :data:`PAPER_SCENARIOS`. ``seed``: the
+    ``scenarios``: names or .toml paths, default :data:`PAPER_SCENARIOS`. ``samples``,
+    ``sample_seed``: Monte Carlo samples of each scenario's ``[uncertainty]`` (default the
+    file's; 0 = the nominal scenarios), every trial on all of them, ``aggregate`` over the
+    loops; ``max_fail_rate``: the fraction of those loops that may diverge or lose tracking
+    (see :class:`~tunebench.objective.Objective`). ``seed``: the
     sampler's seed (drawn and recorded when None). ``out``: the gains file, default
     ``results/gains/CONTROLLER.toml``; an existing one with a better objective for the same
     objective is kept unless ``force`` (see :func:`tunebench.outputs.place_gains`).
@@ -386,8 +395,9 @@ def tune_controller(
         raise TuneError(f"--seed must be in [0, 2^32), got {seed!r}")
     loaded = tuple(load_scenario(s) for s in (scenarios or PAPER_SCENARIOS))
     objective = Objective(
-        ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction, tuple(objectives)
-    )
+        ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction, samples, sample_seed,
+        max_fail_rate, objectives=tuple(objectives),
+    )  # fmt: skip
     multi = bool(objective.objectives)
     if (pick or pareto is not None) and not multi:
         raise TuneError("--pick and --pareto need two or three --objective")
@@ -770,6 +780,7 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "u_limit": result.objective.u_limit,
         "max_sat_fraction": result.objective.max_sat_fraction,
         "scenarios": list(result.objective.scenario_names),
+        **_sampling(result.objective),
         "sampler": who.get("sampler", "unknown (the trial predates run records)"),
         "seed": who.get("seed"),
         "batch": best_run.get("batch", result.batch),
@@ -796,6 +807,21 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         if result.pareto is not None:
             prov["pareto"] = result.pareto
     return prov
+
+
+def _sampling(objective: Objective) -> dict[str, Any]:
+    """The Monte Carlo part of the provenance: samples per scenario, ``sample_seed`` (one int
+    when every scenario shares it, which ``check`` refuses to reuse), ``max_fail_rate``."""
+    if not objective.monte_carlo:
+        return {}
+    ident = objective.describe()
+    seeds = set(objective.sample_seeds.values())
+    return {
+        "samples": ident["samples"],
+        "sample_seed": seeds.pop() if len(seeds) == 1 else objective.sample_seeds,
+        "max_fail_rate": objective.max_fail_rate,
+        "lost_fraction": objective.lost_fraction,
+    }
 
 
 def format_gain(value: Any) -> str:
