@@ -544,3 +544,23 @@ def test_dominance_of_three_objective_fronts():
     assert d.hypervolume["a"] == pytest.approx(P.hypervolume(np.log10(a), ref))
     # b is a shifted by log10(2) in the first objective: its volume is smaller by that slab
     assert d.hypervolume["b"] < d.hypervolume["a"]
+
+
+def test_monte_carlo_objectives_and_marks_on_the_same_loops(spread, tmp_path):
+    """With samples, every objective is aggregated over the same scenario x sample loops, and
+    front --paper simulates the paper's point on those loops too."""
+    r = tune_controller(
+        "pid", scenarios=[spread.source], objectives=["rms", "u_tv"], samples=2, aggregate="p90",
+        trials=8, batch=8, seed=1, storage=f"journal:{tmp_path / 'mc.log'}",
+        out=tmp_path / "mc.toml",
+    )  # fmt: skip
+    assert r.objective.n_loops == 2 and "mc2" in r.study
+    front = P.read_front(r.pareto)
+    obj = Objective("pid", (spread,), aggregate="p90", objectives=("rms", "u_tv"), samples=2)
+    gains = read_gains_file(tmp_path / "mc.toml").gains
+    assert obj.evaluate([gains])[0].values == tuple(
+        front.table.loc[front.table["trial"] == r.best_number, ["rms", "u_tv"]].iloc[0]
+    )
+    (mark,) = P.mark_points([front], paper=True)
+    paper = obj.evaluate([tb.get_controller("pid").defaults(spread.model)])[0]
+    assert mark.values == paper.values and mark.label.startswith("pid paper gains")

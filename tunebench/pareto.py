@@ -797,8 +797,9 @@ def mark_points(
     fronts: Sequence[Front], gains_files: Sequence[str | Path] = (), paper: bool = False
 ) -> list[Mark]:
     """The paper's gains of each front's controller (``paper``) and gains files, simulated
-    on the scenarios, aggregate and effort limits the first front records (its line 1), as
-    points in the fronts' objectives. A point over the effort limits says so in its label."""
+    on the loops the first front records (its line 1: scenarios, aggregate, effort limits,
+    Monte Carlo samples), as points in the fronts' objectives. A point over the limits says
+    so in its label."""
     import warnings
 
     from tunebench.controllers import get_controller
@@ -820,12 +821,15 @@ def mark_points(
         load_scenario(file if file and Path(file).is_file() else name)
         for name, file in zip(meta["scenarios"], files, strict=True)
     )
-    ident = meta.get("objective_id", {})
-    limits = {}
-    if "u_limit" in ident:
-        limits["u_limit"] = float(ident["u_limit"])  # "inf" reads as inf
-    if "max_sat_fraction" in ident:
-        limits["max_sat_fraction"] = float(ident["max_sat_fraction"])
+    # the objective's arguments (aggregate, limits, Monte Carlo samples); older files: the
+    # aggregate and limits of its identity
+    args = dict(meta.get("objective_args") or {})
+    if not args:
+        ident = meta.get("objective_id", {})
+        args = {k: ident[k] for k in ("u_limit", "max_sat_fraction") if k in ident}
+        args["aggregate"] = meta.get("aggregate", "mean")
+    if "u_limit" in args:
+        args["u_limit"] = float(args["u_limit"])  # "inf" reads as inf
     wanted: list[tuple[str, str, dict[str, Any]]] = []
     if paper:
         for name in dict.fromkeys(f.controller for f in fronts):
@@ -838,13 +842,10 @@ def mark_points(
         wanted.append((gs.label, gs.controller, gs.gains))
     marks = []
     for label, controller, gains in wanted:
-        objective = Objective(
-            controller,
-            scenarios,
-            aggregate=str(meta.get("aggregate", "mean")),
-            objectives=ref.objectives,
-            **limits,
-        )
+        try:
+            objective = Objective(controller, scenarios, objectives=ref.objectives, **args)
+        except TypeError as exc:
+            raise FrontFileError(f"{ref.path}: line 1: key 'objective_args': {exc}") from None
         (ev,) = objective.evaluate([gains])
         if ev.value is None:
             warnings.warn(

@@ -744,6 +744,16 @@ def _front_meta(result: TuneResult) -> dict[str, Any]:
         "scenarios": list(obj.scenario_names),
         "scenario_files": [sc.source for sc in obj.scenarios],
         "objective_id": obj.describe(),
+        # what `front --paper/--gains` needs to simulate a point on the same loops
+        "objective_args": {
+            "aggregate": obj.aggregate,
+            "u_limit": obj.u_limit if math.isfinite(obj.u_limit) else "inf",
+            "max_sat_fraction": obj.max_sat_fraction,
+            "samples": obj.samples,
+            "sample_seed": obj.sample_seed,
+            "max_fail_rate": obj.max_fail_rate,
+            "lost_fraction": obj.lost_fraction,
+        },
         "trials": result.trials,
         "chosen_trial": result.best_number,
         "picked": result.picked,
