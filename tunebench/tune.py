@@ -512,8 +512,7 @@ def tune_controller(
                     ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start,
                     added, space, paper_gains, out_path, bounds,
                 )  # fmt: skip
-                written = place_gains(out_path, ctrl.name, result.best_gains,
-                                      _provenance(result), force)  # fmt: skip
+                written = _place(result, out_path, pareto_path, force)
                 message += f"; best so far written to {printable(str(written.path))}"
             raise TuneInterrupted(message) from None
         with storage_errors(name):
@@ -525,13 +524,7 @@ def tune_controller(
         )  # fmt: skip
     result.wall = time.perf_counter() - wall0
     result.timings = timings
-    if pareto_path is not None:
-        result.pareto = printable(str(pareto_path))
-        fronts.write_front(pareto_path, result.front, _front_meta(result))
-        # a multi-objective study's point is re-chosen from its whole front at every run:
-        # the file of the same study is replaced, whatever its first objective
-        force = force or _recorded_objective_id(out_path, ctrl.name) == objective.describe()
-    result.placed = place_gains(out_path, ctrl.name, result.best_gains, _provenance(result), force)
+    result.placed = _place(result, out_path, pareto_path, force)
     result.out = printable(str(result.placed.path))
     if console is not None:
         render_result(result, console)
@@ -723,6 +716,19 @@ def _open_multi(
         return study
 
     return _retry_races(open_)
+
+
+def _place(result: TuneResult, out: Path, pareto: Path | None, force: bool) -> Placed:
+    """Write the gains file (:func:`~tunebench.outputs.place_gains`) and, for several
+    objectives, the front file first (the gains file names it)."""
+    if pareto is not None:
+        result.pareto = printable(str(pareto))
+        fronts.write_front(pareto, result.front, _front_meta(result))
+        # a multi-objective study's point is re-chosen from its whole front at every run:
+        # the file of the same study is replaced, whatever its first objective
+        same = _recorded_objective_id(out, result.controller) == result.objective.describe()
+        force = force or same
+    return place_gains(out, result.controller, result.best_gains, _provenance(result), force)
 
 
 def _recorded_objective_id(out: Path, controller: str) -> Any:
