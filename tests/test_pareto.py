@@ -149,6 +149,8 @@ def test_pick_is_the_lowest_first_objective_within_the_bounds():
         # the point lies on the front: picking from the front alone gives the same point
         front = np.flatnonzero(P.non_dominated(pts))
         assert front[P.pick(pts[front], objs, bounds)] == P.pick(pts, objs, bounds)
+    assert [str(b) for b in P.parse_pick("u_tv<=2000,rms<1e-05,u_tv<=3.4567891", objs)] == [
+        "u_tv<=2000", "rms<1e-05", "u_tv<=3.4567891"]  # fmt: skip
     with pytest.raises(P.PickError, match=r"no point of the front is within it .*u_tv from"):
         P.pick(pts, objs, P.parse_pick("u_tv<=0", objs))
 
@@ -401,9 +403,8 @@ def test_pick_is_the_lowest_error_within_the_bound(short_files, tmp_path):
     want = min(ok, key=lambda t: t.values[0])
     assert p.best_number == want.number
     prov = read_gains_file(tmp_path / "k.toml").provenance  # replaced: same study, new pick
-    assert prov["trial"] == want.number and prov["picked"].startswith(
-        f"lowest rms with u_tv<={limit:g}"
-    )
+    assert prov["trial"] == want.number
+    assert prov["picked"].startswith(f"lowest rms with u_tv<={limit!r} of the")
 
 
 def test_studies_lists_a_multi_objective_study(short_files, tmp_path):

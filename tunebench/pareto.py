@@ -4,9 +4,12 @@
     k = knee(points[front])                  # the default point of a multi-objective tune
     i = pick(points, names, parse_pick("u_tv<=2000"))
 
-All objectives are minimised. The functions here are pure (numpy and pandas); the front file
-is a CSV (:func:`write_front`, :func:`read_front`) and the figure a log-log PNG
-(:func:`plot_fronts`).
+All objectives are minimised. The filter, the knee, ``--pick``, the hypervolume and the
+dominance statement are pure functions of arrays (numpy). The front file is a CSV
+(:func:`write_front`, :func:`read_front`), the figure a log-log PNG (:func:`plot_fronts`,
+matplotlib's Agg backend); ``tunebench front`` is :func:`front_report` and
+:func:`render_fronts`, and only :func:`mark_points` simulates (the paper's gains and gains
+files as marked points, through :class:`tunebench.objective.Objective`).
 
 **Scale.** Errors and efforts span decades, so distances and volumes are taken in log10 of
 each objective. An objective that is 0 somewhere (``sat_fraction`` of a loop that never
@@ -57,17 +60,27 @@ __all__ = [
     "Dominance",
     "Front",
     "FrontFileError",
+    "FrontReport",
+    "Mark",
     "PickError",
+    "Stretch",
+    "attained",
+    "compare_fronts",
     "dominance",
+    "front_report",
+    "front_table",
     "hypervolume",
     "knee",
+    "load_fronts",
     "log_scaled",
+    "mark_points",
     "non_dominated",
     "parse_pick",
     "pick",
     "plot_fronts",
     "read_front",
     "reference_point",
+    "render_fronts",
     "write_front",
 ]
 
@@ -196,7 +209,8 @@ class Bound:
         return x <= self.value if self.op == "<=" else x < self.value
 
     def __str__(self) -> str:
-        return f"{self.metric}{self.op}{self.value:g}"
+        shown = repr(self.value)  # exactly the bound given: 2000, 1e-05, 3.4567891
+        return f"{self.metric}{self.op}{shown.removesuffix('.0')}"
 
 
 def parse_pick(texts: Sequence[str] | str, objectives: Sequence[str]) -> tuple[Bound, ...]:
