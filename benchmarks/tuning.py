@@ -1,6 +1,11 @@
 """Benchmark: 1000 ABCA trials over the five paper scenarios (5000 closed loops of 25 s).
 
     python benchmarks/tuning.py [--trials 1000] [--batch 64] [--sampler tpe] [--storage URL]
+    python benchmarks/tuning.py --robust [--trials 512] [--samples 16]
+
+``--robust``: what a robust tune costs: the rig scenarios (rig-table2, rig-step) over
+``--samples`` Monte Carlo draws each, cvar90 over the loops (scripts/tune_rig.py's objective):
+512 trials x 16 samples x 2 scenarios = 16,384 closed loops.
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
 there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
@@ -31,7 +36,15 @@ def main() -> None:
     parser.add_argument("--sampler", default="tpe")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--storage", default=None, help="default: SQLite in a temporary folder")
+    parser.add_argument("--robust", action="store_true", help="the rig's Monte Carlo objective")
+    parser.add_argument("--samples", type=int, default=16)
     args = parser.parse_args()
+    objective = {}
+    if args.robust:
+        objective = {
+            "scenarios": ["rig-table2", "rig-step"], "samples": args.samples,
+            "aggregate": "cvar90",
+        }  # fmt: skip
 
     # Compile (or load the cache) before the clock starts: it is paid once per install.
     with tempfile.TemporaryDirectory() as tmp:
@@ -50,11 +63,13 @@ def main() -> None:
             seed=args.seed,
             storage=storage,
             out=Path(tmp) / "gains.toml",
+            **objective,
         )
         wall = time.perf_counter() - t0
     t = result.timings
     other = wall - sum(t.values())
-    closed_loops = result.new_trials * len(result.objective.scenarios)
+    loops = result.objective.n_loops  # scenarios x samples
+    closed_loops = result.new_trials * loops
     figures = {
         "controller": args.controller,
         "trials": result.new_trials,
@@ -75,14 +90,15 @@ def main() -> None:
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
     print(
-        f"{result.new_trials} {args.controller} trials x {len(result.objective.scenarios)}"
-        f" scenarios = {closed_loops} closed loops, batch {args.batch}, {args.sampler},"
+        f"{result.new_trials} {args.controller} trials x {loops} loops"
+        f" ({', '.join(result.objective.scenario_names)}) = {closed_loops} closed loops,"
+        f" batch {args.batch}, {args.sampler},"
         f" {figures['storage']}, {os.cpu_count()} cores:"
     )
     for key in ("simulation", "sampler", "storage"):
         print(f"  {key:<11} {t[key]:7.1f} s  {100 * t[key] / wall:5.1f} %")
     print(f"  {'other':<11} {other:7.1f} s  {100 * other / wall:5.1f} %")
-    print(f"  {'wall':<11} {wall:7.1f} s  (target <= 150 s)")
+    print(f"  {'wall':<11} {wall:7.1f} s" + ("" if args.robust else "  (target <= 150 s)"))
     print(json.dumps(figures))
 
 

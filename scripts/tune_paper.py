@@ -194,7 +194,13 @@ def gate_lines(title: str, report) -> list[str]:
     out.append("| --- |" + " ---: |" * len(cols))
     for sc, row in report.table.iterrows():
         out.append(f"| {sc} | " + " | ".join(f"{row[c]:.4g}" for c in cols) + " |")
-    out += [f"- {line}" for line in report.failures]
+    out += [
+        f"- {t['candidate']} vs {t['baseline']} on {t['scenario']}: one-sided Wilcoxon"
+        f" p = {t['p']:.3g}, median ratio {t['median_ratio']:.3g} over {int(t['n'])} paired"
+        " samples"
+        for t in report.paired
+    ]
+    out += [f"- FAIL {line}" for line in report.failures]
     out.append("")
     return out
 
