@@ -15,6 +15,7 @@ import contextlib
 import datetime
 import os
 from pathlib import Path
+from typing import Any
 
 import optuna
 
@@ -23,6 +24,7 @@ from tunebench.check import check_gains
 from tunebench.gains import read_gains_file
 from tunebench.tune import (
     DEFAULT_STORAGE,
+    DEFAULT_U_LIMIT,
     Objective,
     default_study_name,
     format_gain,
@@ -36,7 +38,11 @@ PAPER_TABLE2_ABCA_MIN = -1.653e-4
 
 
 def arguments(
-    doc: str, trials: int = 640, aggregate: str = "mean"
+    doc: str,
+    trials: int = 640,
+    aggregate: str = "mean",
+    u_limit: float = DEFAULT_U_LIMIT,
+    fail_rate: list[str] | None = None,
 ) -> tuple[argparse.Namespace, Path, str]:
     """The options both tuning scripts take; (args, results folder, storage URL)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
@@ -45,22 +51,31 @@ def arguments(
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sampler", default="tpe")
     parser.add_argument("--aggregate", default=aggregate, help="over the loops (tunebench tune)")
+    parser.add_argument("--u-limit", type=float, default=u_limit, help="V, on the demand")
+    parser.add_argument(
+        "--fail-rate", action="append", default=None, metavar="C=R",
+        help="controller C may fail (diverge, lose tracking) on a fraction R of the loops",
+    )  # fmt: skip
     parser.add_argument("--results", default="results")
     parser.add_argument(
         "--fresh", action="store_true", help="delete the three studies first (else: top up)"
     )
     args = parser.parse_args()
+    args.fail_rate = args.fail_rate if args.fail_rate is not None else list(fail_rate or [])
     results = Path(args.results)
     storage = DEFAULT_STORAGE if args.results == "results" else f"sqlite:///{results}/studies.db"
     return args, results, storage
 
 
 def delete_studies(
-    storage: str, scenarios: tuple[tb.Scenario, ...], aggregate: str = "mean"
+    storage: str,
+    scenarios: tuple[tb.Scenario, ...],
+    controllers: tuple[str, ...] = tb.PAPER_CONTROLLERS,
+    **objective: Any,
 ) -> None:
-    """Drop the three controllers' default studies over ``scenarios`` (for --fresh)."""
-    for name in tb.PAPER_CONTROLLERS:
-        study = default_study_name(name, Objective(name, scenarios, aggregate=aggregate))
+    """Drop the controllers' default studies over ``scenarios`` (for --fresh)."""
+    for name in controllers:
+        study = default_study_name(name, Objective(name, scenarios, **objective))
         with contextlib.suppress(KeyError):
             optuna.delete_study(study_name=study, storage=open_storage(storage))
 

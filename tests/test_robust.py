@@ -192,3 +192,16 @@ def test_bad_monte_carlo_options_are_one_line(args, message, spread, tmp_path):
     assert res.exit_code == 2
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert len(lines) == 1 and message in lines[0], res.output
+
+
+def test_the_shipped_rig_spread_is_the_documented_one():
+    """Both rig scenarios: 16 draws of seed 1, the same machines in each (same seed, so sample
+    k has the same true plant in both), and the controllers' model stays nominal."""
+    table2, step = tb.load_scenario("rig-table2"), tb.load_scenario("rig-step")
+    assert table2.uncertainty.describe() == step.uncertainty.describe()
+    spec = table2.uncertainty.describe()
+    assert spec["samples"] == 16 and spec["seed"] == 1
+    assert ("plant", "valve_gain", "uniform", 0.9, 1.1) in spec["draws"]
+    for a, b in zip(table2.samples(), step.samples(), strict=True):
+        assert a.plant == b.plant and a.actuator == b.actuator
+        assert a.model == table2.model == tb.PlantParams()

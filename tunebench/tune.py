@@ -162,6 +162,7 @@ class TuneResult:
     placed: Placed | None = None  # where the gains went, and why
 
     best_is_paper: bool = False  # the paper's gains were not beaten
+    best_fail_rate: float = 0.0  # Monte Carlo: the best trial's share of failed loops
 
 
 def _check_budget(trials: int, batch: int, timeout: float | None) -> None:
@@ -557,6 +558,7 @@ def _result(
         best_value=float(best.value),
         best_gains=space.decode(best.params),
         best_scores=_scores(best, objective.scenario_names),
+        best_fail_rate=float(best.user_attrs.get("fail_rate", 0.0)),
         paper_value=float(paper_value),
         paper_gains=paper_gains,
         paper_scores=paper_scores,
@@ -600,7 +602,7 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "u_limit": result.objective.u_limit,
         "max_sat_fraction": result.objective.max_sat_fraction,
         "scenarios": list(result.objective.scenario_names),
-        **_sampling(result.objective),
+        **_sampling(result),
         "sampler": who.get("sampler", "unknown (the trial predates run records)"),
         "seed": who.get("seed"),
         "batch": best_run.get("batch", result.batch),
@@ -621,9 +623,11 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
     return prov
 
 
-def _sampling(objective: Objective) -> dict[str, Any]:
+def _sampling(result: TuneResult) -> dict[str, Any]:
     """The Monte Carlo part of the provenance: samples per scenario, ``sample_seed`` (one int
-    when every scenario shares it, which ``check`` refuses to reuse), ``max_fail_rate``."""
+    when every scenario shares it, which ``check`` refuses to reuse), ``max_fail_rate`` and the
+    best trial's ``fail_rate``."""
+    objective = result.objective
     if not objective.monte_carlo:
         return {}
     ident = objective.describe()
@@ -632,6 +636,7 @@ def _sampling(objective: Objective) -> dict[str, Any]:
         "samples": ident["samples"],
         "sample_seed": seeds.pop() if len(seeds) == 1 else objective.sample_seeds,
         "max_fail_rate": objective.max_fail_rate,
+        "fail_rate": result.best_fail_rate,
         "lost_fraction": objective.lost_fraction,
     }
 
