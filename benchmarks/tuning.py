@@ -5,7 +5,10 @@
 
 ``--robust``: what a robust tune costs: the rig scenarios (rig-table2, rig-step) over
 ``--samples`` Monte Carlo draws each, cvar90 over the loops (scripts/tune_rig.py's objective):
-512 trials x 16 samples x 2 scenarios = 16,384 closed loops.
+512 trials x 16 samples x 2 scenarios = 16,384 closed loops. Measured by scripts/tune_rig.py
+(the same objective, 2 cores, load ~3 from other jobs): PID 552 s wall, of which 547 s
+simulation (33 ms per loop), 2 s sampler, 3 s storage; ABCA 660 s, BSMCA 914 s. The sampler and
+storage cost per trial, the simulation per loop: a robust tune is the simulator's.
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
 there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
