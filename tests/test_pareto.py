@@ -315,13 +315,29 @@ def _tune(short_files, tmp_path, name, **kw):
     kw.setdefault("trials", 24)
     kw.setdefault("batch", 8)
     kw.setdefault("seed", 3)
+    kw.setdefault("storage", f"journal:{tmp_path / name}.log")
     return tune_controller(
         kw.pop("controller", "pid"),
         scenarios=short_files,
-        storage=f"journal:{tmp_path / name}.log",
         out=tmp_path / f"{name}.toml",
         **kw,
     )
+
+
+def test_a_multi_objective_study_on_sqlite_is_the_one_on_a_journal(short_files, tmp_path):
+    """An RDB storage keeps every objective value of a trial: the same run on SQLite and on a
+    journal file stores the same trials and writes the same front."""
+    kw = {"objectives": ["rms", "u_tv"], "trials": 16, "batch": 8}
+    _tune(short_files, tmp_path, "j", **kw)
+    _tune(short_files, tmp_path, "q", storage=f"sqlite:///{tmp_path / 'q.db'}", **kw)
+    name = "pid-rms+u_tv-mean-short-sine+short-step"
+    tj = optuna.load_study(study_name=name, storage=_journal(tmp_path / "j.log")).trials
+    tq = optuna.load_study(study_name=name, storage=f"sqlite:///{tmp_path / 'q.db'}").trials
+    assert len(tq) == 16 and all(len(t.values) == 2 for t in tq if t.values is not None)
+    assert [_comparable(t) for t in tj] == [_comparable(t) for t in tq]
+    front_j = (tmp_path / "j-pareto.csv").read_text().splitlines()[1:]
+    front_q = (tmp_path / "q-pareto.csv").read_text().splitlines()[1:]
+    assert front_j == front_q and front_j
 
 
 def _comparable(trial: optuna.trial.FrozenTrial):
@@ -438,8 +454,6 @@ def test_the_objectives_are_part_of_the_study_identity(short_files, tmp_path):
 
 
 MULTI_BAD = [
-    (["--objective", "rms", "--objective", "u_tv", "--storage", "sqlite:///x.db"],
-     "need a journal:PATH storage"),
     (["--objective", "u_tv", "--objective", "rms"], "the first objective is the error"),
     (["--objective", "rms", "--objective", "rms"], "a metric repeats"),
     (["--objective", "rms", "--objective", "u_tv", "--objective", "u_rms", "--objective", "iae"],

@@ -219,7 +219,8 @@ def open_study(
     objective: Objective,
     url: str = "",
 ) -> optuna.Study:
-    """Load or create a minimising study; refuse one made for something else, untouched.
+    """Load or create a minimising study, with one direction per objective metric; refuse one
+    made for something else (another number of objectives too), untouched.
 
     Workers starting together race to create the study and record its identity; the losers
     retry and load what the winner made.
@@ -236,6 +237,7 @@ def _open_study(
 ) -> optuna.Study:
     wanted = _identity(space, objective)
     where = f"study {name!r} in {redact(url) or 'the storage'}"
+    n = len(objective.metrics)
     try:
         study = optuna.load_study(study_name=name, storage=storage)
     except KeyError:
@@ -243,8 +245,9 @@ def _open_study(
     except Exception as exc:
         raise TuneError(f"cannot read {where}: {_first_line(exc)}") from None
     if study is not None:
-        if study.directions != [optuna.study.StudyDirection.MINIMIZE]:
-            raise TuneError(f"{where} is not a single-objective minimisation")
+        if study.directions != [optuna.study.StudyDirection.MINIMIZE] * n:
+            kind = "single-objective" if n == 1 else f"{n}-objective"
+            raise TuneError(f"{where} is not a {kind} minimisation")
         found = study.user_attrs.get(_ATTR)
         n_trials = len(study.get_trials(deepcopy=False))
         if found is None and n_trials:
@@ -255,7 +258,7 @@ def _open_study(
     else:
         try:
             study = optuna.create_study(
-                storage=storage, study_name=name, direction="minimize", load_if_exists=True
+                storage=storage, study_name=name, directions=["minimize"] * n, load_if_exists=True
             )
         except Exception as exc:
             raise TuneError(f"cannot create {where}: {_first_line(exc)}") from None
@@ -314,7 +317,7 @@ class Mirror:
     def __init__(self, stored: optuna.Study) -> None:
         self.stored = stored
         self.memory = optuna.create_study(
-            sampler=optuna.samplers.RandomSampler(), direction="minimize"
+            sampler=optuna.samplers.RandomSampler(), directions=stored.directions
         )
         self._mirrored: set[int] = set()  # numbers of stored trials present in memory
         self._numbers: dict[int, int] = {}  # memory trial number -> stored trial number

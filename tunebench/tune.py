@@ -59,13 +59,8 @@ from tunebench.plant import PlantParams
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.spaces import SPACES, SearchSpace, search_space
 from tunebench.storage import (
-    _ATTR,
     DEFAULT_STORAGE,
     Mirror,
-    _compare,
-    _first_line,
-    _identity,
-    _retry_races,
     default_study_name,
     open_storage,
     open_study,
@@ -377,7 +372,6 @@ def tune_controller(
     study; its non-dominated feasible trials go to ``pareto`` (default ``OUT-pareto.csv``
     beside ``out``) and the gains file holds the knee of that front, or with ``pick`` (bounds
     like ``"u_tv<=2000"``) the lowest first objective within the bounds (:mod:`tunebench.pareto`).
-    Such a study needs a ``journal:`` storage: an RDB storage takes one value per trial here.
     """
     wall0 = time.perf_counter()
     ctrl = get_controller(controller)
@@ -408,11 +402,6 @@ def tune_controller(
             "--sampler cmaes minimises one objective; with several --objective use tpe,"
             " nsga2, gp or random"
         )
-    if multi and not storage.startswith("journal:"):
-        raise TuneError(
-            f"--storage {redact(storage)}: several --objective need a journal:PATH storage"
-            " (an RDB storage records one objective value per trial in this version)"
-        )
     model = _common_model(ctrl.name, loaded)
     space = search_space(ctrl.name, model)
     paper_gains = ctrl.defaults(model)
@@ -434,7 +423,7 @@ def tune_controller(
     with _quiet():
         t0 = time.perf_counter()
         backend = open_storage(storage)
-        stored = (_open_multi if multi else open_study)(backend, name, space, objective, storage)
+        stored = open_study(backend, name, space, objective, storage)
         with storage_errors(name):
             worker = Worker(backend, stored._study_id, trials, lease)
             run_key = f"{started:%Y%m%dT%H%M%S.%f}-{worker.token}"
@@ -447,10 +436,6 @@ def tune_controller(
             worker.record_run(run_key, run)
             view = read_view(backend, stored._study_id)
         mirror = Mirror(stored)
-        if multi:  # the mirror is made for one objective
-            mirror.memory = optuna.create_study(
-                sampler=optuna.samplers.RandomSampler(), directions=stored.directions
-            )
         n_start = mirror.pull(view.finished)
         timings["storage"] += time.perf_counter() - t0
         tags = {"run": run_key, "worker": worker.token, "sampler": sampler, "seed": seed}
@@ -679,45 +664,6 @@ def _study_name(controller: str, objective: Objective) -> str:
         head = f"{controller}-{objective.metric}-"
         name = f"{controller}-{'+'.join(objective.objectives)}-" + name.removeprefix(head)
     return name
-
-
-def _open_multi(
-    storage: optuna.storages.BaseStorage,
-    name: str,
-    space: SearchSpace,
-    objective: Objective,
-    url: str = "",
-) -> optuna.Study:
-    """:func:`tunebench.storage.open_study` for a multi-objective study (that one opens
-    single-objective studies): load or create it, refuse one made for something else."""
-    wanted = _identity(space, objective)
-    where = f"study {name!r} in {redact(url) or 'the storage'}"
-    directions = ["minimize"] * len(objective.metrics)
-
-    def open_() -> optuna.Study:
-        try:
-            study = optuna.create_study(
-                storage=storage, study_name=name, directions=directions, load_if_exists=True
-            )
-        except Exception as exc:
-            raise TuneError(f"cannot open {where}: {_first_line(exc)}") from None
-        if len(study.directions) != len(directions) or any(
-            d != optuna.study.StudyDirection.MINIMIZE for d in study.directions
-        ):
-            raise TuneError(f"{where} is not a {len(directions)}-objective minimisation")
-        found = study.user_attrs.get(_ATTR)
-        if found is None and study.get_trials(deepcopy=False):
-            raise TuneError(f"{where} was not made by tunebench tune; use another --study")
-        if found is not None:
-            _compare(where, found, wanted)
-            return study
-        study.set_user_attr(_ATTR, {**wanted, "created_by": f"tunebench {tunebench.__version__}"})
-        _compare(
-            where, optuna.load_study(study_name=name, storage=storage).user_attrs[_ATTR], wanted
-        )
-        return study
-
-    return _retry_races(open_)
 
 
 def _place(result: TuneResult, out: Path, pareto: Path | None, force: bool) -> Placed:

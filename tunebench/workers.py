@@ -417,11 +417,11 @@ def _finish_rdb(
                 for k, v in trial.system_attrs.items()
                 if k not in (CLAIM, PAPER)
             ]
-            if trial.value is not None:
-                stored, kind = models.TrialValueModel.value_to_stored_repr(trial.value)
+            for k, value in enumerate(trial.values or ()):  # one per objective of the study
+                stored, kind = models.TrialValueModel.value_to_stored_repr(value)
                 rows.append(
                     models.TrialValueModel(
-                        trial_id=trial_id, objective=0, value=stored, value_type=kind
+                        trial_id=trial_id, objective=k, value=stored, value_type=kind
                     )
                 )
             session.add_all(rows)
