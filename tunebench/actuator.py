@@ -109,22 +109,21 @@ def largest_stable_bandwidth(damping: float, dt: float, a: np.ndarray, b: np.nda
     return lo / (2.0 * math.pi)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def spool_rhs(xv, vv, u, omega, zeta):
     """(x_v', x_v'') of the second-order spool driven by the applied input u (V)."""
     return vv, omega * omega * (u - xv) - 2.0 * zeta * omega * vv
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def loop_rhs(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta):
     """Time derivative of the rig state (x_p, x_p', p1, p2, x_v, x_v').
 
     ``u`` is the applied valve input (V), ``f`` the disturbance (N), ``p`` the true plant;
     ``omega = 0`` is the instant valve (Eq. 2-4 read u, the spool states do not move).
+    Written with selects, not branches, so that a lane loop over members vectorises.
     """
-    if omega == 0.0:
-        d1, d2, d3, d4 = plant_rhs(x1, x2, p1, p2, u, f, p)
-        return d1, d2, d3, d4, 0.0, 0.0
-    d1, d2, d3, d4 = plant_rhs(x1, x2, p1, p2, xv, f, p)
+    instant = omega == 0.0
+    d1, d2, d3, d4 = plant_rhs(x1, x2, p1, p2, u if instant else xv, f, p)
     d5, d6 = spool_rhs(xv, vv, u, omega, zeta)
-    return d1, d2, d3, d4, d5, d6
+    return d1, d2, d3, d4, 0.0 if instant else d5, 0.0 if instant else d6

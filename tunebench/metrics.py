@@ -41,6 +41,7 @@ __all__ = [
     "METRICS",
     "TABLE2_COLUMNS",
     "accumulate",
+    "accumulate_lane",
     "aggregate",
     "finalize",
     "new_accumulator",
@@ -78,9 +79,10 @@ TABLE2_COLUMNS = {
     "Peak to peak": "peak_to_peak",
 }
 
-# Accumulator slots.
+# Accumulator slots (N_ACC of them).
 _N, _MAX, _MIN, _MEAN, _M2, _SUM_E2, _SUM_ABS, _U_MAX, _SUM_U2 = range(9)
 _DEMAND_MAX, _N_SAT, _TV, _U_PREV = range(9, 13)
+N_ACC = 13
 
 
 @nb.njit(cache=True)
@@ -94,21 +96,31 @@ def new_accumulator():
 @nb.njit(cache=True)
 def accumulate(acc, e, u, u_demand, u_max, u_applied):
     """Add one sample; Welford's update keeps std accurate when |mean| >> std."""
-    acc[_N] += 1.0
-    acc[_MAX] = max(acc[_MAX], e)
-    acc[_MIN] = min(acc[_MIN], e)
-    delta = e - acc[_MEAN]
-    acc[_MEAN] += delta / acc[_N]
-    acc[_M2] += delta * (e - acc[_MEAN])
-    acc[_SUM_E2] += e * e
-    acc[_SUM_ABS] += abs(e)
-    acc[_U_MAX] = max(acc[_U_MAX], abs(u))
-    acc[_SUM_U2] += u * u
-    acc[_DEMAND_MAX] = max(acc[_DEMAND_MAX], abs(u_demand))
-    if abs(u_demand) >= u_max:
-        acc[_N_SAT] += 1.0
-    acc[_TV] += abs(u_applied - acc[_U_PREV])
-    acc[_U_PREV] = u_applied
+    accumulate_lane(acc, 0, 1, e, u, u_demand, u_max, u_applied)
+
+
+@nb.njit(cache=True, inline="always")
+def accumulate_lane(acc, col, stride, e, u, u_demand, u_max, u_applied):
+    """:func:`accumulate` into member ``col`` of accumulators laid out structure-of-arrays
+    (slot j at ``j * stride + col``)."""
+    n = acc[_N * stride + col] + 1.0
+    acc[_N * stride + col] = n
+    acc[_MAX * stride + col] = max(acc[_MAX * stride + col], e)
+    acc[_MIN * stride + col] = min(acc[_MIN * stride + col], e)
+    mean = acc[_MEAN * stride + col]
+    delta = e - mean
+    mean += delta / n
+    acc[_MEAN * stride + col] = mean
+    acc[_M2 * stride + col] += delta * (e - mean)
+    acc[_SUM_E2 * stride + col] += e * e
+    acc[_SUM_ABS * stride + col] += abs(e)
+    acc[_U_MAX * stride + col] = max(acc[_U_MAX * stride + col], abs(u))
+    acc[_SUM_U2 * stride + col] += u * u
+    acc[_DEMAND_MAX * stride + col] = max(acc[_DEMAND_MAX * stride + col], abs(u_demand))
+    # a select, not a branch: adds exactly 1.0 or 0.0 to a whole number
+    acc[_N_SAT * stride + col] += 1.0 if abs(u_demand) >= u_max else 0.0
+    acc[_TV * stride + col] += abs(u_applied - acc[_U_PREV * stride + col])
+    acc[_U_PREV * stride + col] = u_applied
 
 
 @nb.njit(cache=True)

@@ -44,6 +44,7 @@ Departures from the printed paper (each argued in the README):
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 
@@ -55,6 +56,7 @@ __all__ = [
     "PlantParams",
     "friction_shape",
     "friction_shape_slope",
+    "lane_plant",
     "orifice_roots",
     "plant_rhs",
     "reduced_model_drift",
@@ -125,7 +127,37 @@ PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantPa
 # The compiled code reads parameters by name from a record; flow_gain is derived once here.
 PLANT_DTYPE = np.dtype([(name, np.float64) for name in (*PLANT_FIELDS, "flow_gain")], align=True)
 
-_jit = nb.njit(cache=True)
+# Inlined into every caller (numba IR): the lane kernel calls these per lane, and only inlined
+# code takes the caller's error model and vectorises with it (see tunebench/lanes.py).
+_jit = nb.njit(cache=True, inline="always")
+# One member's plant in the lane kernel: the same fields as a PLANT_DTYPE record, read from
+# the block's structure-of-arrays; the functions below take either (they read attributes).
+PlantLane = collections.namedtuple("PlantLane", PLANT_DTYPE.names)
+N_PLANT = len(PLANT_DTYPE.names)
+assert N_PLANT == 16, "lane_plant lists the fields one by one"
+
+
+@_jit
+def lane_plant(soa, col, stride):
+    """Member ``col``'s plant from a flat (N_PLANT x stride) array of PLANT_DTYPE fields."""
+    return PlantLane(
+        soa[0 * stride + col],
+        soa[1 * stride + col],
+        soa[2 * stride + col],
+        soa[3 * stride + col],
+        soa[4 * stride + col],
+        soa[5 * stride + col],
+        soa[6 * stride + col],
+        soa[7 * stride + col],
+        soa[8 * stride + col],
+        soa[9 * stride + col],
+        soa[10 * stride + col],
+        soa[11 * stride + col],
+        soa[12 * stride + col],
+        soa[13 * stride + col],
+        soa[14 * stride + col],
+        soa[15 * stride + col],
+    )
 
 
 @_jit
@@ -153,12 +185,10 @@ def orifice_roots(u_positive, p1, p2, p):
 
     ``u_positive`` is s(u): True connects chamber 1 to supply and chamber 2 to return.
     """
-    if u_positive:
-        return (
-            _signed_sqrt(p.supply_pressure - p1),
-            _signed_sqrt(p2 - p.return_pressure),
-        )
-    return _signed_sqrt(p1 - p.return_pressure), _signed_sqrt(p.supply_pressure - p2)
+    # pick the pressure drops, then take two roots: a select, not a branch, in the lane kernel
+    d1 = p.supply_pressure - p1 if u_positive else p1 - p.return_pressure
+    d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
+    return _signed_sqrt(d1), _signed_sqrt(d2)
 
 
 @_jit
@@ -206,12 +236,10 @@ def valve_input_gain(u_positive, x1, p1, p2, p):
     a = p.piston_area
     v1 = p.volume_1 + a * x1
     v2 = p.volume_2 - a * x1
-    if u_positive:
-        r11 = math.sqrt(max(p.supply_pressure - p1, 0.0))
-        r22 = math.sqrt(max(p2 - p.return_pressure, 0.0))
-    else:
-        r11 = math.sqrt(max(p1 - p.return_pressure, 0.0))
-        r22 = math.sqrt(max(p.supply_pressure - p2, 0.0))
+    d1 = p.supply_pressure - p1 if u_positive else p1 - p.return_pressure
+    d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
+    r11 = math.sqrt(max(d1, 0.0))
+    r22 = math.sqrt(max(d2, 0.0))
     g3 = (a * r11 / v1 + a * r22 / v2) * p.flow_gain * p.bulk_modulus
     floor = (
         1e-3

@@ -28,7 +28,14 @@ import numpy as np
 
 from tunebench.signals import gaussian, stream_seed
 
-__all__ = ["VELOCITY_MODES", "Sensor", "quantise", "velocity_filter_alpha"]
+__all__ = [
+    "VELOCITY_MODES",
+    "Sensor",
+    "measure",
+    "measure_lane",
+    "quantise",
+    "velocity_filter_alpha",
+]
 
 VELOCITY_MODES = ("ideal", "difference")
 IDEAL, DIFFERENCE = range(len(VELOCITY_MODES))
@@ -97,7 +104,7 @@ def velocity_filter_alpha(cutoff: float, dt: float) -> float:
     return 1.0 if math.isinf(cutoff) else -math.expm1(-2.0 * math.pi * cutoff * dt)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def quantise(y, step):
     """Round y to the nearest multiple of ``step``; 0 = no quantisation."""
     if step > 0.0:
@@ -112,24 +119,34 @@ def measure(n, x, row, seeds, dt, vel):
     ``vel`` = [previous y1, filtered velocity] is the velocity estimator's state, updated in
     place (unused for the ideal velocity).
     """
-    y1 = x[0]
-    if row[NOISE_STD] > 0.0:
-        y1 += row[NOISE_STD] * gaussian(seeds[POSITION], n)
-    y1 = quantise(y1, row[RESOLUTION])
-    if row[VELOCITY] == DIFFERENCE:
+    return measure_lane(n, x, row, seeds, vel, 0, 1, dt)
+
+
+@nb.njit(cache=True, inline="always")
+def measure_lane(n, x, row, seeds, vel, col, stride, dt):
+    """:func:`measure` for member ``col`` of arrays laid out structure-of-arrays: entry j of
+    the member's ``x``, ``row``, ``seeds`` and ``vel`` is at ``j * stride + col`` (a single
+    member is col = 0, stride = 1)."""
+    y1 = x[col]
+    std = row[NOISE_STD * stride + col]
+    if std > 0.0:
+        y1 += std * gaussian(seeds[POSITION * stride + col], n)
+    y1 = quantise(y1, row[RESOLUTION * stride + col])
+    if row[VELOCITY * stride + col] == DIFFERENCE:
         if n == 0:
-            vel[0] = y1
-        raw = (y1 - vel[0]) / dt
-        vel[1] += row[ALPHA] * (raw - vel[1])
-        vel[0] = y1
-        y2 = vel[1]
+            vel[col] = y1
+        raw = (y1 - vel[col]) / dt
+        vel[stride + col] += row[ALPHA * stride + col] * (raw - vel[stride + col])
+        vel[col] = y1
+        y2 = vel[stride + col]
     else:
-        y2 = x[1]
-    y3 = x[2]
-    y4 = x[3]
-    if row[P_NOISE_STD] > 0.0:
-        y3 += row[P_NOISE_STD] * gaussian(seeds[PRESSURE_1], n)
-        y4 += row[P_NOISE_STD] * gaussian(seeds[PRESSURE_2], n)
-    y3 = quantise(y3, row[P_RESOLUTION])
-    y4 = quantise(y4, row[P_RESOLUTION])
+        y2 = x[stride + col]
+    y3 = x[2 * stride + col]
+    y4 = x[3 * stride + col]
+    p_std = row[P_NOISE_STD * stride + col]
+    if p_std > 0.0:
+        y3 += p_std * gaussian(seeds[PRESSURE_1 * stride + col], n)
+        y4 += p_std * gaussian(seeds[PRESSURE_2 * stride + col], n)
+    y3 = quantise(y3, row[P_RESOLUTION * stride + col])
+    y4 = quantise(y4, row[P_RESOLUTION * stride + col])
     return y1, y2, y3, y4

@@ -90,7 +90,7 @@ def disturbance_table(terms: tuple[Disturbance, ...], rows: int) -> np.ndarray:
     return table
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def reference(t, amplitude, omega, ramp):
     """x_d and its first three time derivatives at t (m, m/s, m/s^2, m/s^3)."""
     # x_d = g h with g = a sin(w t) and h = 1 - E, E = exp(-r t^3); Leibniz rule for products.
@@ -115,7 +115,7 @@ def reference(t, amplitude, omega, ramp):
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def disturbance(t, table):
     """f(t) in N: the sum of the rows of a disturbance table (see :func:`disturbance_table`)."""
     f = 0.0
@@ -139,7 +139,7 @@ def disturbance(t, table):
     return f
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _splitmix64(x):
     # uint64 arithmetic wraps modulo 2^64, which is what the mixer needs.
     x = x + np.uint64(0x9E3779B97F4A7C15)
@@ -148,7 +148,7 @@ def _splitmix64(x):
     return x ^ (x >> np.uint64(31))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def gaussian(seed, k):
     """Standard normal sample number k of stream ``seed`` (counter-based, Box-Muller).
 

@@ -26,7 +26,7 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
-from tunebench import metrics
+from tunebench import lanes, metrics
 from tunebench.actuator import largest_stable_bandwidth
 from tunebench.controllers import GainError, control, get_controller
 from tunebench.integrators import RK4, TABLEAUS, Tableau, rk_step
@@ -37,6 +37,7 @@ from tunebench.signals import disturbance, disturbance_table, reference
 
 __all__ = [
     "DIVERGENCE_REASONS",
+    "MODES",
     "TRACE_COLUMNS",
     "Member",
     "Result",
@@ -72,6 +73,10 @@ DIVERGENCE_REASONS = (
     "piston left the cylinder",
 )
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
+# How a batch is stepped (simulate_batch's ``mode``). "exact": blocks of members in SIMD lanes
+# (tunebench/lanes.py), bit for bit the numbers of "scalar", the member-per-thread kernel below,
+# which stays as the independent reference the lane kernel is tested against.
+MODES = ("exact", "scalar")
 
 
 @nb.njit(cache=True)
@@ -244,11 +249,15 @@ def simulate_batch(
     trace: bool = False,
     trace_every: int = 10,
     tableau: Tableau = RK4,
+    mode: str = "exact",
 ) -> Result:
     """Simulate every member in one compiled, parallel call.
 
     ``trace_every``: record the trace every that many steps (10 = every 2 ms at dt = 0.2 ms).
+    ``mode``: one of :data:`MODES` (the numbers are the same in all of them).
     """
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r} (modes: {', '.join(MODES)})")
     if not members:
         raise ValueError("empty batch")
     batch = len(members)
@@ -303,23 +312,14 @@ def simulate_batch(
     else:
         trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
     metrics_out = np.zeros((batch, len(metrics.METRICS)))
-    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
-    acc = _new_accumulators(batch)
-    line = np.zeros((batch, max(1, int(act[:, 3].max()))))
-    vel = np.zeros((batch, 2))
-    reason = np.zeros(batch, dtype=np.int64)
-    step = np.full(batch, -1, dtype=np.int64)
-    rows = np.zeros(batch, dtype=np.int64)
-    longest = int(n_steps.max())
+    n_delay = max(1, int(act[:, 3].max()))
     chunk = max(1, CHUNK_MEMBER_STEPS // batch)
-    for n0 in range(0, longest, chunk):
-        _run_batch(
-            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
-            tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
-            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
-        )  # fmt: skip
+    args = (cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds)
+    run = _scalar if mode == "scalar" else _lanes
+    acc, final_out, reason, step, rows = run(
+        *args, traced, tableau, trace_every if trace else 0, trace_out, n_delay, chunk
+    )
     _finish(acc, dt, reason, metrics_out)
-    final_out = state
 
     table = pd.DataFrame(
         {
@@ -343,6 +343,89 @@ def simulate_batch(
     )
 
 
+def _scalar(
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+    traced, tableau, trace_every, trace_out, n_delay, chunk,
+):  # fmt: skip
+    """The member-per-thread kernel: (accumulators, final state, reason, step, trace rows)."""
+    batch = cid.shape[0]
+    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
+    acc = _new_accumulators(batch)
+    line = np.zeros((batch, n_delay))
+    vel = np.zeros((batch, 2))
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
+    rows = np.zeros(batch, dtype=np.int64)
+    for n0 in range(0, int(n_steps.max()), chunk):
+        _run_batch(
+            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
+            tableau.a, tableau.b, tableau.c, traced, trace_every,
+            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
+        )  # fmt: skip
+    return acc, state, reason, step, rows
+
+
+def _soa(rows: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """(batch, k) member rows -> one flat structure-of-arrays: entry j of column c at j * N + c."""
+    return np.ascontiguousarray(rows[order].T).reshape(-1)
+
+
+def _lanes(
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+    traced, tableau, trace_every, trace_out, n_delay, chunk,
+):  # fmt: skip
+    """The lane kernel (tunebench/lanes.py): the same five arrays as :func:`_scalar`."""
+    batch = cid.shape[0]
+    # what a block shares: the controller, the signals, dt, the steps, the believed model,
+    # the delay, and the branches of the loop (instant valve, velocity estimate, noise on)
+    keys = [
+        (
+            cid[i],
+            ref[i].tobytes(),
+            dist[i].tobytes(),
+            dt[i],
+            n_steps[i],
+            model[i].tobytes(),
+            act[i, 3],
+            act[i, 1] == 0.0,
+            sensor[i, 2],
+            sensor[i, 0] > 0.0,
+            sensor[i, 4] > 0.0,
+        )
+        for i in range(batch)
+    ]
+    order, starts, widths = lanes.block_layout(keys, lanes.W_EXACT)
+    first = order[starts]  # a member of each block, for what the block shares
+    plant_rows = np.stack([plant[name] for name in plant.dtype.names], axis=1)
+    X = _soa(x0, order)
+    S = _soa(cstate, order)
+    VEL = np.zeros(2 * batch)
+    ACC = _soa(_new_accumulators(batch), order)
+    LINE = np.zeros(n_delay * batch)
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
+    rows = np.zeros(batch, dtype=np.int64)
+    trace_cols = trace_out[order] if trace_every else trace_out
+    blocks = (
+        starts, widths, cid[first], ref[first], dist[first], dt[first], n_steps[first],
+        model[first], act[first, 3].astype(np.int64), traced[first],
+        tableau.a, tableau.b, tableau.c,
+    )  # fmt: skip
+    members = (
+        X, _soa(gains, order), S, _soa(plant_rows, order), _soa(act, order),
+        _soa(sensor, order), _soa(seeds, order), VEL, ACC, LINE, reason, step, rows,
+    )  # fmt: skip
+    for n0 in range(0, int(n_steps.max()), chunk):
+        lanes.run_blocks(*blocks, *members, trace_every, trace_cols, n0, n0 + chunk)
+    back = np.empty_like(order)
+    back[order] = np.arange(batch)
+    if trace_every:
+        trace_out[:] = trace_cols[back]
+    acc = ACC.reshape(-1, batch).T[back]
+    state = X.reshape(STATE_SIZE, batch).T[back]
+    return np.ascontiguousarray(acc), state.copy(), reason[back], step[back], rows[back]
+
+
 def simulate(
     scenario: str | Scenario | Sequence[str | Scenario],
     controller: str,
@@ -354,6 +437,7 @@ def simulate(
     trace: bool = False,
     trace_every: int = 10,
     tableau: Tableau = RK4,
+    mode: str = "exact",
 ) -> Result:
     """Closed loops of one controller over gain sets x scenarios x plant samples, in one batch.
 
@@ -381,4 +465,4 @@ def simulate(
         for sample in draws
         for p in plant_sets
     ]
-    return simulate_batch(members, trace=trace, trace_every=trace_every, tableau=tableau)
+    return simulate_batch(members, trace=trace, trace_every=trace_every, tableau=tableau, mode=mode)

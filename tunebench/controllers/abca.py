@@ -146,15 +146,29 @@ def model_bounds(nominal: tuple[float, ...], paper: tuple[float, ...]) -> tuple[
     return tuple(out)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (``s``) in place."""
-    k1 = g[K1]
-    k2 = g[K2]
-    k3 = g[K3]
-    cross = g[CROSS]
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+
+
+@nb.njit(cache=True, inline="always")
+def _project(s, j, w, col, rate, g, dt):
+    """theta_hat_j += dt rate, clipped to [theta_min_j, theta_max_j] (projection)."""
+    s[j * w + col] = min(
+        max(s[j * w + col] + dt * rate, g[(THETA_MIN + j) * w + col]), g[(THETA_MAX + j) * w + col]
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
+    """:func:`control` for member ``col``: gain j and state j at ``j * w + col``."""
+    k1 = g[K1 * w + col]
+    k2 = g[K2 * w + col]
+    k3 = g[K3 * w + col]
+    cross = g[CROSS * w + col]
     m = mp.mass
-    th1, th2, th3, th4 = s[0], s[1], s[2], s[3]
+    th1, th2, th3, th4 = s[col], s[w + col], s[2 * w + col], s[3 * w + col]
 
     sf = friction_shape(y2, mp.friction_slope)
     x3 = mp.piston_area * (y3 - y4)
@@ -166,16 +180,14 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
 
     # Eq. (24): theta_hat' = Gamma (phi2 e2 + phi3 e3), phi2 = -[x2, S_f, 1, 0], phi3 = -[0,0,0,f_u]
     fc, fu = reduced_model_drift(y1, y2, y3, y4, mp)
-    rate0 = -g[GAMMA + 0] * y2 * e2
-    rate1 = -g[GAMMA + 1] * sf * e2
-    rate2 = -g[GAMMA + 2] * e2
-    rate3 = -g[GAMMA + 3] * fu * e3
-    for j, rate in enumerate((rate0, rate1, rate2, rate3)):
-        s[j] = min(max(s[j] + dt * rate, g[THETA_MIN + j]), g[THETA_MAX + j])
+    _project(s, 0, w, col, -g[(GAMMA + 0) * w + col] * y2 * e2, g, dt)
+    _project(s, 1, w, col, -g[(GAMMA + 1) * w + col] * sf * e2, g, dt)
+    _project(s, 2, w, col, -g[(GAMMA + 2) * w + col] * e2, g, dt)
+    _project(s, 3, w, col, -g[(GAMMA + 3) * w + col] * fu * e3, g, dt)
     # the rate the projection let through, for x3d'
-    r1 = (s[0] - th1) / dt
-    r2 = (s[1] - th2) / dt
-    r3 = (s[2] - th3) / dt
+    r1 = (s[col] - th1) / dt
+    r2 = (s[w + col] - th2) / dt
+    r3 = (s[2 * w + col] - th3) / dt
 
     de2 = dx2 - dx2d
     dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
@@ -189,8 +201,9 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
         - k2 * de2
         - cross * k1 * k1 * de1
     )
-    if g[DIFF] == 1.0:
-        if not math.isnan(s[PREV_X3D]):
-            dx3d = (x3d - s[PREV_X3D]) / dt
-        s[PREV_X3D] = x3d
+    if g[DIFF * w + col] == 1.0:
+        prev = s[PREV_X3D * w + col]
+        if not math.isnan(prev):
+            dx3d = (x3d - prev) / dt
+        s[PREV_X3D * w + col] = x3d
     return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp)  # Eq. (20)

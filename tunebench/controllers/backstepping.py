@@ -11,7 +11,7 @@ import numba as nb
 from tunebench.plant import valve_input_gain
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2):
     """(e1, e1', e2, x2d', x2d'') given the measured x1, x2 and an estimate ``dx2`` of x2'."""
     e1 = y1 - xd0
@@ -23,7 +23,7 @@ def step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2):
     return e1, de1, e2, dx2d, ddx2d
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def invert_valve(num, y1, y3, y4, mp):
     """u = num / g3 as in Eq. (20): g3 > 0, so the sign of u is the sign of ``num``, and that
     picks s(u) of Eq. (3) inside g3."""

@@ -57,10 +57,17 @@ class BSMCA(Controller):
             raise GainError(f"gain 'eta' of bsmca must be >= 0, got {values['eta']!r}")
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    k1 = g[K1]
-    k2 = g[K2]
+    """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
+    """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays); no state."""
+    k1 = g[K1 * w + col]
+    k2 = g[K2 * w + col]
     m = mp.mass
     b = mp.viscous_damping
     af = mp.coulomb_friction
@@ -75,6 +82,6 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     dx3d = m * ddx2d + b * dx2 + af * dsf - k2 * (dx2 - dx2d) - de1
 
     fc, fu = reduced_model_drift(y1, y2, y3, y4, mp)
-    switch = min(max(sigma / g[PHI], -1.0), 1.0)
-    num = fc + mp.leakage * fu + dx3d - e2 - g[K3] * sigma - g[ETA] * switch
+    switch = min(max(sigma / g[PHI * w + col], -1.0), 1.0)
+    num = fc + mp.leakage * fu + dx3d - e2 - g[K3 * w + col] * sigma - g[ETA * w + col] * switch
     return invert_valve(num, y1, y3, y4, mp)

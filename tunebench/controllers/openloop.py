@@ -26,6 +26,15 @@ class OpenLoop(Controller):
     )
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    return g[OFFSET] + g[AMPLITUDE] * math.sin(2.0 * math.pi * g[FREQUENCY] * t)
+    """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
+    """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays)."""
+    offset = g[OFFSET * w + col]
+    amplitude = g[AMPLITUDE * w + col]
+    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + col] * t)

@@ -48,10 +48,18 @@ class PID(Controller):
             raise GainError("gain 'anti_windup' of pid must be 0 or 1")
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
+    """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
+    """Gain j and state j of member ``col`` are at ``j * w + col`` (structure of arrays)."""
     e = xd0 - y1
-    u = g[KP] * e + g[KI] * s[0] + g[KD] * (xd1 - y2)
-    if not (g[ANTI_WINDUP] == 1.0 and abs(u) >= u_max and u * e > 0.0):
-        s[0] += dt * e
+    integral = s[col]
+    u = g[KP * w + col] * e + g[KI * w + col] * integral + g[KD * w + col] * (xd1 - y2)
+    hold = g[ANTI_WINDUP * w + col] == 1.0 and abs(u) >= u_max and u * e > 0.0
+    s[col] = integral if hold else integral + dt * e
     return u
