@@ -1,0 +1,145 @@
+"""The lane kernel against the member-per-thread scalar kernel (mode="scalar"), bit for bit."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tunebench as tb
+from tunebench import lanes
+from tunebench.scenario import Sensor
+
+SCENARIOS = sorted(p.stem for p in (Path(tb.__file__).parents[1] / "scenarios").glob("*.toml"))
+# a perturbed gain set per controller, so that a block holds members with different gains
+OTHER = {"abca": {"k1": 350.0, "k3": 70.0}, "bsmca": {"k1": 45.0}, "pid": {"kp": 35.0, "ki": 9.0}}
+SPREAD = """
+name = "spread"
+duration = 0.6
+[[disturbance]]
+kind = "sine"
+amplitude = 20.0
+frequency = 2.0
+[actuator]
+u_max = 1.5
+bandwidth = 100.0
+delay = 1
+[sensor]
+noise_std = 2e-6
+seed = 3
+velocity = "difference"
+velocity_cutoff = 100.0
+pressure_noise_std = 5e3
+pressure_resolution = 1e3
+[uncertainty]
+samples = 11
+seed = 1
+[uncertainty.plant]
+mass = { uniform = [0.8, 1.2] }
+bulk_modulus = { uniform = [0.6, 1.1] }
+[uncertainty.sensor]
+noise_std = { uniform = [1e-6, 1e-5] }
+[uncertainty.actuator]
+bandwidth = { normal = [100.0, 10.0] }
+damping = { uniform = [0.5, 0.9] }
+delay = { uniform = [0.0, 2.0] }
+"""
+
+
+def assert_same(lane: tb.Result, scalar: tb.Result) -> None:
+    """Every metric, the final state, the divergence columns and the trace, bit for bit."""
+    cols = [*tb.METRICS, "diverged", "diverged_t", "diverged_reason"]
+    for key in cols:
+        a, b = lane.metrics[key].to_numpy(), scalar.metrics[key].to_numpy()
+        if a.dtype.kind == "f":
+            assert a.tobytes() == b.tobytes(), key
+        else:
+            assert (a == b).all(), key
+    assert lane.final_state.tobytes() == scalar.final_state.tobytes()
+    assert (lane.trace_rows == scalar.trace_rows).all()
+    if scalar.trace is not None:
+        assert np.nan_to_num(lane.trace, nan=7.0).tobytes() == (
+            np.nan_to_num(scalar.trace, nan=7.0).tobytes()
+        )
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_exact_mode_is_the_scalar_kernel_bit_for_bit_on_every_shipped_scenario(name):
+    """Full-length shipped scenarios, every controller, paper and perturbed gains, one batch
+    (so one block per controller and scenario holds both gain sets)."""
+    sc = tb.load_scenario(name)
+    members = [
+        tb.Member(sc, ctrl, gains) for ctrl in tb.PAPER_CONTROLLERS for gains in ({}, OTHER[ctrl])
+    ] + [tb.Member(sc, "openloop", {"amplitude": 0.05, "frequency": 2.0})]
+    assert_same(tb.simulate_batch(members), tb.simulate_batch(members, mode="scalar"))
+
+
+@pytest.mark.parametrize("controller", [*tb.PAPER_CONTROLLERS, "openloop"])
+def test_monte_carlo_blocks_of_mixed_sizes_with_traces(tmp_path, controller):
+    """11 samples (plants, spool bandwidths and dampings, noise levels differ per lane; the
+    delay, drawn from 0..2, splits them into blocks) x 2 gain sets, traced, limited to 1.5 V
+    (saturating); batch member i is the single run i."""
+    path = tmp_path / "spread.toml"
+    path.write_text(SPREAD)
+    path = str(path)
+    gains = [{}, OTHER.get(controller, {"offset": 0.1})]
+    lane = tb.simulate(path, controller, gains, trace=True, trace_every=9)
+    scalar = tb.simulate(path, controller, gains, trace=True, trace_every=9, mode="scalar")
+    assert_same(lane, scalar)
+    for i in (0, 5, 17):
+        single = tb.simulate_batch([lane.members[i]], trace=True, trace_every=9)
+        assert lane.metrics.loc[i, "rms"].tobytes() == single.metrics.loc[0, "rms"].tobytes()
+        assert lane.final_state[i].tobytes() == single.final_state[0].tobytes()
+        rows = single.trace_rows[0]
+        assert np.array_equal(lane.trace[i, :rows], single.trace[0, :rows], equal_nan=True)
+
+
+def test_a_diverging_member_leaves_its_block_untouched(short):
+    """k3 dt = 20 makes ABCA's discrete loop unstable; it shares a block with 6 others."""
+    sc = short(duration=1.5)
+    gains = [{}, {"k1": 300.0}, {"k3": 1e5}, {"k2": 200.0}, {}, {"k3": 2e5}, {"k1": 600.0}]
+    lane = tb.simulate(sc, "abca", gains, trace=True, trace_every=50)
+    assert lane.metrics["diverged"].tolist() == [False, False, True, False, False, True, False]
+    assert_same(lane, tb.simulate(sc, "abca", gains, trace=True, trace_every=50, mode="scalar"))
+    alone = tb.simulate(sc, "abca", [g for g in gains if "k3" not in g])
+    kept = lane.metrics[~lane.metrics.diverged].reset_index(drop=True)
+    for key in tb.METRICS:
+        assert kept[key].to_numpy().tobytes() == alone.metrics[key].to_numpy().tobytes(), key
+
+
+def test_members_of_different_scenarios_and_controllers_in_one_batch(short):
+    """Blocks are formed per (controller, scenario, ...) wherever the members sit."""
+    noisy = short("paper-fig3-pulse", duration=0.8, sensor=Sensor(2e-5, 1e-6, 7))
+    plain = short(duration=0.8)
+    members = [
+        tb.Member(plain, "abca"),
+        tb.Member(noisy, "pid", {"kp": 30.0}),
+        tb.Member(short("rig-step", duration=0.5), "bsmca", {"k1": 60.0}),
+        tb.Member(noisy, "abca", {"k1": 300.0}, plant={"mass": 90.0}),
+        tb.Member(plain, "abca", {"k2": 250.0}),
+        tb.Member(noisy, "pid", {}, plant={"mass": 70.0}),
+    ]
+    assert_same(
+        tb.simulate_batch(members, trace=True, trace_every=11),
+        tb.simulate_batch(members, trace=True, trace_every=11, mode="scalar"),
+    )
+
+
+@pytest.mark.parametrize(("size", "widths"), [(1, [1]), (8, [8]), (10, [5, 5]), (17, [6, 6, 5])])
+def test_block_layout_splits_a_group_into_near_equal_blocks(size, widths):
+    order, starts, got = lanes.block_layout(["a"] * size + ["b"], lanes.W_EXACT)
+    assert got.tolist() == [*widths, 1]
+    assert sorted(order.tolist()) == list(range(size + 1))
+    assert starts.tolist() == np.cumsum([0, *widths]).tolist()
+    assert order[-1] == size  # the other group's member sits in its own block
+
+
+def test_an_unknown_mode_is_a_one_line_error(short):
+    with pytest.raises(ValueError, match=r"^unknown mode 'quick' \(modes: exact, scalar"):
+        tb.simulate(short(duration=0.1), "pid", mode="quick")
+
+
+def test_a_batch_of_one_is_a_block_of_one():
+    sc = dataclasses.replace(tb.load_scenario("rig-table2"), duration=0.4)
+    one = tb.simulate(sc, "abca")
+    assert_same(one, tb.simulate(sc, "abca", mode="scalar"))
