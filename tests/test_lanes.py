@@ -125,13 +125,16 @@ def test_members_of_different_scenarios_and_controllers_in_one_batch(short):
     )
 
 
-@pytest.mark.parametrize(("size", "widths"), [(1, [1]), (8, [8]), (10, [5, 5]), (17, [6, 6, 5])])
-def test_block_layout_splits_a_group_into_near_equal_blocks(size, widths):
-    order, starts, got = lanes.block_layout(["a"] * size + ["b"], lanes.W_EXACT)
-    assert got.tolist() == [*widths, 1]
-    assert sorted(order.tolist()) == list(range(size + 1))
-    assert starts.tolist() == np.cumsum([0, *widths]).tolist()
-    assert order[-1] == size  # the other group's member sits in its own block
+@pytest.mark.parametrize(
+    ("size", "wide", "narrow"), [(1, 0, 1), (4, 0, 4), (5, 1, 0), (8, 1, 0), (21, 3, 0), (19, 2, 3)]
+)
+def test_block_layout_fills_blocks_and_runs_a_small_rest_lane_by_lane(size, wide, narrow):
+    layout = dict(lanes.block_layout(["a"] * size + ["b"], 8))
+    blocks = layout.get(8, [])
+    assert len(blocks) == wide and all(len(b) == 8 for b in blocks)
+    assert len(layout[1]) == narrow + 1  # the other group's member runs alone
+    members = [m for b in blocks for m in b if m >= 0] + [b[0] for b in layout[1]]
+    assert sorted(members) == list(range(size + 1))
 
 
 def test_an_unknown_mode_is_a_one_line_error(short):

@@ -31,43 +31,42 @@ import numpy as np
 
 from tunebench import metrics
 from tunebench.actuator import loop_rhs
-from tunebench.controllers import abca, bsmca, openloop, pid
+from tunebench.controllers import REGISTRY, abca, bsmca, openloop, pid
 from tunebench.integrators import _shift
-from tunebench.plant import lane_plant
-from tunebench.sensors import measure_lane
+from tunebench.plant import N_PLANT, lane_plant
+from tunebench.sensors import N_SLOTS, NOISE_STD, P_NOISE_STD, VELOCITY, measure_lane
 from tunebench.signals import disturbance, reference
 
-__all__ = ["W_EXACT", "block_layout", "run_blocks"]
+__all__ = ["W_EXACT", "block_layout", "run", "run_blocks"]
 
 W_EXACT = 8  # lanes per block: 8 doubles are one 512-bit vector
 _N_BASE_TRACE = 12  # trace columns before the controller's state (simulator.TRACE_COLUMNS)
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3  # simulator.DIVERGENCE_REASONS
+STATE_SIZE = 6  # simulator.STATE_SIZE
 
 
-def block_layout(keys: list, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Group members by ``keys`` (equal keys may share a block) into blocks of <= ``width``.
+def block_layout(keys: list, width: int) -> list[tuple[int, list[list[int]]]]:
+    """Group members by ``keys`` (equal keys may share a block) into blocks of lanes.
 
-    Returns (order, starts, widths): member ``order[c]`` sits in column c of the
-    structure-of-arrays; block k is columns starts[k] .. starts[k] + widths[k] - 1. A group of
-    g members is split into ceil(g / width) blocks of nearly equal size, so a small batch gets
-    narrow blocks.
+    Returns [(block width, [[member index per lane] per block])] for widths ``width`` and 1:
+    each group fills blocks of ``width`` lanes; what is left, r members, runs in one more
+    block of ``width`` lanes (the spare lanes -1, padding) if r > width / 2, else in r blocks
+    of one lane, so that a small batch costs what a single run costs.
     """
     groups: dict = {}
     for i, key in enumerate(keys):
         groups.setdefault(key, []).append(i)
-    order: list[int] = []
-    starts, widths = [], []
+    wide: list[list[int]] = []
+    narrow: list[list[int]] = []
     for members in groups.values():
-        n_blocks = -(-len(members) // width)
-        base, extra = divmod(len(members), n_blocks)
-        taken = 0
-        for k in range(n_blocks):
-            w = base + (1 if k < extra else 0)
-            starts.append(len(order))
-            widths.append(w)
-            order.extend(members[taken : taken + w])
-            taken += w
-    return np.array(order, np.int64), np.array(starts, np.int64), np.array(widths, np.int64)
+        full = len(members) // width * width
+        wide.extend(members[j : j + width] for j in range(0, full, width))
+        rest = members[full:]
+        if 2 * len(rest) > width:
+            wide.append(rest + [-1] * (width - len(rest)))
+        else:
+            narrow.extend([m] for m in rest)
+    return [(w, blocks) for w, blocks in ((width, wide), (1, narrow)) if blocks]
 
 
 @nb.njit(cache=True, inline="always")
@@ -91,253 +90,336 @@ def _divergence(x0, x1, x2, x3, x4, x5, u, lo, hi, x_lo, x_hi):
     )
 
 
+# Rows of a block's one flat array (row j of lane l at j * W + l): the state and everything
+# the lane loops read or write, so that the compiler sees one array with constant distances
+# between rows (W is a compile-time constant) and needs no alias checks to vectorise.
+G_ROWS = max(c.width() for c in REGISTRY.values())
+S_ROWS = max(1, *(c.state_size for c in REGISTRY.values()))
+R_X = 0  # x_p, x_p', p1, p2, x_v, x_v'
+R_S = R_X + STATE_SIZE  # the controller's state
+R_G = R_S + S_ROWS  # the gains
+R_P = R_G + G_ROWS  # the true plant, PLANT_DTYPE fields
+R_ACT = R_P + N_PLANT  # u_max, omega, zeta, delay
+R_SEN = R_ACT + 4  # the sensor row
+R_VEL = R_SEN + N_SLOTS  # the velocity estimator's state
+R_ACC = R_VEL + 2  # the metrics' accumulators
+R_K = R_ACC + metrics.N_ACC  # the Runge-Kutta stages' derivatives, 6 rows per stage
+R_OUT = R_K + 6 * 4  # the state after the step
+R_Y = R_OUT + STATE_SIZE  # y1 .. y4 measured
+R_DEM = R_Y + 4  # the demand, the command (clipped), the applied input
+R_LIM = R_DEM + 3  # lo, hi (chamber pressures), x_lo, x_hi (stroke)
+R_REASON = R_LIM + 4  # why the member stopped (0: running), and at which step
+R_LINE = R_REASON + 2  # the delay line, as many rows as the longest delay (at least one)
+
+
 @nb.njit(cache=True, inline="always")
-def _apply(n, col, N, lane, X, ACT, ACC, LINE, slot, delay, xd0, demand, dem, cmd, app):
+def _apply(n, lane, W, B, slot, delay, xd0, demand):
     """Clip the demand, pass it through the delay line, accumulate the metrics."""
-    u_max = ACT[col]
+    u_max = B[R_ACT * W + lane]
     u = min(max(demand, -u_max), u_max)
-    old = LINE[slot * N + col]  # the command of step n - delay (0 before the first)
-    LINE[slot * N + col] = u
+    at = (R_LINE + slot) * W + lane
+    old = B[at]  # the command of step n - delay (0 before the first)
+    B[at] = u
     applied = u if delay == 0 else old
-    e = X[col] - xd0
-    metrics.accumulate_lane(ACC, col, N, e, u, demand, u_max, applied)
-    dem[lane] = demand
-    cmd[lane] = u
-    app[lane] = applied
+    e = B[R_X * W + lane] - xd0
+    metrics.accumulate_lane(B, R_ACC * W + lane, W, e, u, demand, u_max, applied)
+    B[R_DEM * W + lane] = demand
+    B[(R_DEM + 1) * W + lane] = u
+    B[(R_DEM + 2) * W + lane] = applied
 
 
 @nb.njit(cache=True, inline="always")
-def _load(X, col, N):
+def _get6(B, row, lane, W):
+    at = row * W + lane
     return (
-        X[col],
-        X[N + col],
-        X[2 * N + col],
-        X[3 * N + col],
-        X[4 * N + col],
-        X[5 * N + col],
+        B[at],
+        B[at + W],
+        B[at + 2 * W],
+        B[at + 3 * W],
+        B[at + 4 * W],
+        B[at + 5 * W],
     )
 
 
 @nb.njit(cache=True, inline="always")
-def _store(K, i, lane, w, k):
-    base = 6 * i * w + lane
-    K[base] = k[0]
-    K[base + w] = k[1]
-    K[base + 2 * w] = k[2]
-    K[base + 3 * w] = k[3]
-    K[base + 4 * w] = k[4]
-    K[base + 5 * w] = k[5]
+def _put6(B, row, lane, W, v):
+    at = row * W + lane
+    B[at] = v[0]
+    B[at + W] = v[1]
+    B[at + 2 * W] = v[2]
+    B[at + 3 * W] = v[3]
+    B[at + 4 * W] = v[4]
+    B[at + 5 * W] = v[5]
 
 
 @nb.njit(cache=True, inline="always")
-def _stage_k(K, i, lane, w):
-    base = 6 * i * w + lane
-    return (
-        K[base],
-        K[base + w],
-        K[base + 2 * w],
-        K[base + 3 * w],
-        K[base + 4 * w],
-        K[base + 5 * w],
-    )
-
-
-@nb.njit(cache=True, inline="always")
-def _rhs(xi, col, N, lane, app, f, P, ACT):
+def _rhs(xi, lane, W, B, f):
     return loop_rhs(
-        xi[0], xi[1], xi[2], xi[3], xi[4], xi[5],
-        app[lane], f, lane_plant(P, col, N), ACT[N + col], ACT[2 * N + col],
+        xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
+        lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane],
     )  # fmt: skip
 
 
+@nb.njit(cache=True, inline="always")
+def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
+    """The controller's demand for one lane; ``g``, ``s``: the block's gain and state rows."""
+    y = R_Y * W + lane
+    y1, y2, y3, y4 = B[y], B[y + W], B[y + 2 * W], B[y + 3 * W]
+    u_max = B[R_ACT * W + lane]
+    if cid == abca.ID:
+        return abca.control_lane(
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max
+        )
+    if cid == bsmca.ID:
+        return bsmca.control_lane(
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max
+        )
+    if cid == pid.ID:
+        return pid.control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max)
+    return openloop.control_lane(
+        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max
+    )
+
+
 @nb.njit(cache=True, error_model="numpy")
-def _run_block(
-    c0, w, N, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c,
-    X, G, S, P, ACT, SEN, SEEDS, VEL, ACC, LINE, REASON, STEP, ROWS, trace_every, TRACE, n0, n1,
-):  # fmt: skip
-    """Steps n0 .. n1 - 1 of block columns c0 .. c0 + w - 1 (resumable, like the scalar
-    kernel's ``_run_member``; a stopped member's state stays as it was when it stopped)."""
+def _run_block(W, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B, seeds, trace_every,
+               trace, rows, n0, n1):  # fmt: skip
+    """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
+    ``_run_member``; a stopped member's state stays as it was when it stopped)."""
+    nb.literally(W)
     ns = b.shape[0]
-    K = np.empty(6 * ns * w)  # the stages' derivatives, lane-minor
-    out = np.empty(6 * w)
-    dem = np.empty(w)
-    cmd = np.empty(w)
-    app = np.empty(w)
-    y2s = np.empty(w)
-    lo = np.empty(w)
-    hi = np.empty(w)
-    x_lo = np.empty(w)
-    x_hi = np.empty(w)
-    for lane in range(w):
-        p = lane_plant(P, c0 + lane, N)
-        lo[lane] = p.return_pressure - (p.supply_pressure - p.return_pressure)
-        hi[lane] = p.supply_pressure + (p.supply_pressure - p.return_pressure)
-        x_lo[lane] = -p.volume_1 / p.piston_area
-        x_hi[lane] = p.volume_2 / p.piston_area
     h_a = dt * a
     h_b = dt * b
     running = 0
-    for lane in range(w):
-        running += 1 if REASON[c0 + lane] == 0 else 0
+    for lane in range(W):
+        running += 1 if B[R_REASON * W + lane] == 0.0 else 0
     if running == 0:
         return
+    # the rows the shared functions address as their own arrays (lane j of row r at r W + j)
+    x_rows, sen_rows, vel_rows = B[R_X * W :], B[R_SEN * W :], B[R_VEL * W :]
+    g_rows, s_rows = B[R_G * W :], B[R_S * W :]
     for n in range(n0, min(n1, n_steps)):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
         slot = n % delay if delay > 0 else 0
 
-        # 1. measure, control, clip, delay, accumulate
+        # 1. measure; control, clip, delay, accumulate
+        for lane in range(W):
+            y1, y2, y3, y4 = measure_lane(n, x_rows, sen_rows, seeds, vel_rows, lane, W, dt)
+            y = R_Y * W + lane
+            B[y] = y1
+            B[y + W] = y2
+            B[y + 2 * W] = y3
+            B[y + 3 * W] = y4
         if cid == abca.ID:
-            for lane in range(w):
-                col = c0 + lane
-                y1, y2, y3, y4 = measure_lane(n, X, SEN, SEEDS, VEL, col, N, dt)
-                demand = abca.control_lane(
-                    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, G, S, col, N, mp, dt, ACT[col]
+            for lane in range(W):
+                demand = _control(
+                    abca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
                 )
-                _apply(n, col, N, lane, X, ACT, ACC, LINE, slot, delay, xd0, demand, dem, cmd, app)
-                y2s[lane] = y2
+                _apply(n, lane, W, B, slot, delay, xd0, demand)
         elif cid == bsmca.ID:
-            for lane in range(w):
-                col = c0 + lane
-                y1, y2, y3, y4 = measure_lane(n, X, SEN, SEEDS, VEL, col, N, dt)
-                demand = bsmca.control_lane(
-                    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, G, S, col, N, mp, dt, ACT[col]
+            for lane in range(W):
+                demand = _control(
+                    bsmca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
                 )
-                _apply(n, col, N, lane, X, ACT, ACC, LINE, slot, delay, xd0, demand, dem, cmd, app)
-                y2s[lane] = y2
+                _apply(n, lane, W, B, slot, delay, xd0, demand)
         elif cid == pid.ID:
-            for lane in range(w):
-                col = c0 + lane
-                y1, y2, y3, y4 = measure_lane(n, X, SEN, SEEDS, VEL, col, N, dt)
-                demand = pid.control_lane(
-                    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, G, S, col, N, mp, dt, ACT[col]
-                )
-                _apply(n, col, N, lane, X, ACT, ACC, LINE, slot, delay, xd0, demand, dem, cmd, app)
-                y2s[lane] = y2
+            for lane in range(W):
+                demand = _control(pid.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt)
+                _apply(n, lane, W, B, slot, delay, xd0, demand)
         else:
-            for lane in range(w):
-                col = c0 + lane
-                y1, y2, y3, y4 = measure_lane(n, X, SEN, SEEDS, VEL, col, N, dt)
-                demand = openloop.control_lane(
-                    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, G, S, col, N, mp, dt, ACT[col]
+            for lane in range(W):
+                demand = _control(
+                    openloop.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
                 )
-                _apply(n, col, N, lane, X, ACT, ACC, LINE, slot, delay, xd0, demand, dem, cmd, app)
-                y2s[lane] = y2
+                _apply(n, lane, W, B, slot, delay, xd0, demand)
 
         if trace_every > 0 and n % trace_every == 0:
             f_t = disturbance(t, dist)
-            for lane in range(w):
-                col = c0 + lane
-                if REASON[col] == 0 and ROWS[col] < TRACE.shape[1]:
-                    row = TRACE[col, ROWS[col]]
+            for lane in range(W):
+                if B[R_REASON * W + lane] == 0.0 and rows[lane] < trace.shape[1]:
+                    row = trace[lane, rows[lane]]
+                    x = _get6(B, R_X, lane, W)
                     row[0] = t
                     row[1] = xd0
-                    row[2] = X[col]
-                    row[3] = X[col] - xd0
-                    row[4] = cmd[lane]
+                    row[2] = x[0]
+                    row[3] = x[0] - xd0
+                    row[4] = B[(R_DEM + 1) * W + lane]
                     row[5] = f_t
-                    row[6] = X[2 * N + col]
-                    row[7] = X[3 * N + col]
-                    row[8] = dem[lane]
-                    row[9] = app[lane]
-                    row[10] = app[lane] if ACT[N + col] == 0.0 else X[4 * N + col]
-                    row[11] = y2s[lane]
+                    row[6] = x[2]
+                    row[7] = x[3]
+                    row[8] = B[R_DEM * W + lane]
+                    row[9] = B[(R_DEM + 2) * W + lane]
+                    row[10] = row[9] if B[(R_ACT + 1) * W + lane] == 0.0 else x[4]
+                    row[11] = B[(R_Y + 1) * W + lane]
                     for j in range(traced):
-                        row[_N_BASE_TRACE + j] = S[j * N + col]
-                    ROWS[col] += 1
+                        row[_N_BASE_TRACE + j] = B[(R_S + j) * W + lane]
+                    rows[lane] += 1
 
-        # 2. one lane loop per Runge-Kutta stage, as integrators.rk_step forms them
+        # 2. one lane loop per Runge-Kutta stage, combined as integrators.rk_step does
         f = disturbance(t + c[0] * dt, dist)
-        for lane in range(w):
-            x = _load(X, c0 + lane, N)
-            k = _rhs(x, c0 + lane, N, lane, app, f, P, ACT)
-            _store(K, 0, lane, w, k)
-            _store(out, 0, lane, w, _shift(x, k, h_b[0]))
+        for lane in range(W):
+            x = _get6(B, R_X, lane, W)
+            k = _rhs(x, lane, W, B, f)
+            _put6(B, R_K, lane, W, k)
+            _put6(B, R_OUT, lane, W, _shift(x, k, h_b[0]))
         if ns > 1:
             f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
-            for lane in range(w):
-                x = _load(X, c0 + lane, N)
-                k = _rhs(
-                    _shift(x, _stage_k(K, 0, lane, w), h_a[1, 0]),
-                    c0 + lane,
-                    N,
-                    lane,
-                    app,
-                    f,
-                    P,
-                    ACT,
-                )
-                _store(K, 1, lane, w, k)
-                _store(out, 0, lane, w, _shift(_stage_k(out, 0, lane, w), k, h_b[1]))
+            for lane in range(W):
+                x = _get6(B, R_X, lane, W)
+                k = _rhs(_shift(x, _get6(B, R_K, lane, W), h_a[1, 0]), lane, W, B, f)
+                _put6(B, R_K + 6, lane, W, k)
+                _put6(B, R_OUT, lane, W, _shift(_get6(B, R_OUT, lane, W), k, h_b[1]))
         if ns > 2:
             f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
-            for lane in range(w):
-                x = _load(X, c0 + lane, N)
-                xi = _shift(
-                    _shift(x, _stage_k(K, 0, lane, w), h_a[2, 0]),
-                    _stage_k(K, 1, lane, w),
-                    h_a[2, 1],
-                )
-                k = _rhs(xi, c0 + lane, N, lane, app, f, P, ACT)
-                _store(K, 2, lane, w, k)
-                _store(out, 0, lane, w, _shift(_stage_k(out, 0, lane, w), k, h_b[2]))
+            for lane in range(W):
+                x = _get6(B, R_X, lane, W)
+                xi = _shift(x, _get6(B, R_K, lane, W), h_a[2, 0])
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h_a[2, 1])
+                k = _rhs(xi, lane, W, B, f)
+                _put6(B, R_K + 12, lane, W, k)
+                _put6(B, R_OUT, lane, W, _shift(_get6(B, R_OUT, lane, W), k, h_b[2]))
         if ns > 3:
             f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
-            for lane in range(w):
-                x = _load(X, c0 + lane, N)
-                xi = _shift(
-                    _shift(x, _stage_k(K, 0, lane, w), h_a[3, 0]),
-                    _stage_k(K, 1, lane, w),
-                    h_a[3, 1],
-                )
-                xi = _shift(xi, _stage_k(K, 2, lane, w), h_a[3, 2])
-                k = _rhs(xi, c0 + lane, N, lane, app, f, P, ACT)
-                _store(out, 0, lane, w, _shift(_stage_k(out, 0, lane, w), k, h_b[3]))
+            for lane in range(W):
+                x = _get6(B, R_X, lane, W)
+                xi = _shift(x, _get6(B, R_K, lane, W), h_a[3, 0])
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h_a[3, 1])
+                xi = _shift(xi, _get6(B, R_K + 12, lane, W), h_a[3, 2])
+                k = _rhs(xi, lane, W, B, f)
+                _put6(B, R_OUT, lane, W, _shift(_get6(B, R_OUT, lane, W), k, h_b[3]))
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
-        for lane in range(w):
-            col = c0 + lane
-            active = REASON[col] == 0
-            xn = _stage_k(out, 0, lane, w)
+        for lane in range(W):
+            active = B[R_REASON * W + lane] == 0.0
+            xn = _get6(B, R_OUT, lane, W)
+            lim = R_LIM * W + lane
             reason = _divergence(
-                xn[0],
-                xn[1],
-                xn[2],
-                xn[3],
-                xn[4],
-                xn[5],
-                cmd[lane],
-                lo[lane],
-                hi[lane],
-                x_lo[lane],
-                x_hi[lane],
-            )
-            x = _load(X, col, N)
-            X[col] = xn[0] if active else x[0]
-            X[N + col] = xn[1] if active else x[1]
-            X[2 * N + col] = xn[2] if active else x[2]
-            X[3 * N + col] = xn[3] if active else x[3]
-            X[4 * N + col] = xn[4] if active else x[4]
-            X[5 * N + col] = xn[5] if active else x[5]
-            REASON[col] = reason if active else REASON[col]
-            STEP[col] = n if active and reason != 0 else STEP[col]
+                xn[0], xn[1], xn[2], xn[3], xn[4], xn[5], B[(R_DEM + 1) * W + lane],
+                B[lim], B[lim + W], B[lim + 2 * W], B[lim + 3 * W],
+            )  # fmt: skip
+            x = _get6(B, R_X, lane, W)
+            _put6(
+                B, R_X, lane, W,
+                (
+                    xn[0] if active else x[0],
+                    xn[1] if active else x[1],
+                    xn[2] if active else x[2],
+                    xn[3] if active else x[3],
+                    xn[4] if active else x[4],
+                    xn[5] if active else x[5],
+                ),
+            )  # fmt: skip
+            stops = active and reason != 0
+            B[R_REASON * W + lane] = float(reason) if active else B[R_REASON * W + lane]
+            B[(R_REASON + 1) * W + lane] = n if stops else B[(R_REASON + 1) * W + lane]
             running += 1 if active and reason == 0 else 0
         if running == 0:
             break
 
 
 @nb.njit(cache=True, parallel=True)
-def run_blocks(
-    starts, widths, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c,
-    X, G, S, P, ACT, SEN, SEEDS, VEL, ACC, LINE, REASON, STEP, ROWS, trace_every, TRACE, n0, n1,
-):  # fmt: skip
-    """Steps n0 .. n1 - 1 of every block, the blocks in parallel over the cores."""
-    N = REASON.shape[0]
-    for k in nb.prange(starts.shape[0]):
+def run_blocks(W, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+               trace_every, trace, rows, n0, n1):  # fmt: skip
+    """Steps n0 .. n1 - 1 of every block of width W (one row of ``B``, ``seeds``, ``trace``,
+    ``rows`` each), the blocks in parallel over the cores."""
+    nb.literally(W)
+    for k in nb.prange(B.shape[0]):
         if n0 < n_steps[k]:
             _run_block(
-                starts[k], widths[k], N, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k],
-                delay[k], traced[k], a, b, c, X, G, S, P, ACT, SEN, SEEDS, VEL, ACC, LINE,
-                REASON, STEP, ROWS, trace_every, TRACE, n0, n1,
+                W, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
+                a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
             )  # fmt: skip
+
+
+def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
+    """What a block's members must share: the controller, the signals, dt, the number of
+    steps, the believed model, the delay and the loop's branches (instant valve or spool,
+    velocity estimate, position and pressure noise on)."""
+    return [
+        (
+            cid[i],
+            ref[i].tobytes(),
+            dist[i].tobytes(),
+            dt[i],
+            n_steps[i],
+            model[i].tobytes(),
+            act[i, 3],
+            act[i, 1] == 0.0,
+            sensor[i, VELOCITY],
+            sensor[i, NOISE_STD] > 0.0,
+            sensor[i, P_NOISE_STD] > 0.0,
+        )
+        for i in range(cid.shape[0])
+    ]
+
+
+def run(
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+    traced, tableau, trace_every, trace_out, n_delay, chunk, accumulators,
+):  # fmt: skip
+    """Simulate the batch (the simulator's per-member arrays) in blocks of lanes.
+
+    Returns (accumulators, final state, divergence reason, its step or -1, trace rows) per
+    member, and fills ``trace_out``: what simulator._scalar returns.
+    """
+    batch = cid.shape[0]
+    keys = _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor)
+    plant_rows = np.stack([plant[name] for name in plant.dtype.names], axis=1)
+    s_p, r_p = plant["supply_pressure"], plant["return_pressure"]
+    limits = np.stack(
+        [
+            r_p - (s_p - r_p),
+            s_p + (s_p - r_p),
+            -plant["volume_1"] / plant["piston_area"],
+            plant["volume_2"] / plant["piston_area"],
+        ],
+        axis=1,
+    )
+    rows_in = {
+        R_X: x0,
+        R_S: cstate,
+        R_G: gains,
+        R_P: plant_rows,
+        R_ACT: act,
+        R_SEN: sensor,
+        R_ACC: accumulators,
+        R_LIM: limits,
+    }
+    acc_out = np.empty_like(accumulators)
+    state = np.empty_like(x0)
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
+    rows_out = np.zeros(batch, dtype=np.int64)
+    for width, lanes in block_layout(keys, W_EXACT):
+        members = np.array(lanes, dtype=np.int64)  # (blocks, width), -1 = a padding lane
+        real = members >= 0
+        take = np.where(real, members, members.max(axis=1, keepdims=True))
+        n_rows = R_LINE + n_delay
+        B = np.zeros((members.shape[0], n_rows, width))
+        for r, values in rows_in.items():
+            B[:, r : r + values.shape[1], :] = values[take].transpose(0, 2, 1)
+        B[:, R_REASON + 1, :] = -1.0
+        block_seeds = np.ascontiguousarray(seeds[take].transpose(0, 2, 1)).reshape(len(B), -1)
+        trace = trace_out[take] if trace_every else np.zeros((*take.shape, 0, trace_out.shape[2]))
+        rows = np.zeros(take.shape, dtype=np.int64)
+        first = take[:, 0]
+        B = B.reshape(len(B), -1)
+        for n0 in range(0, int(n_steps.max()), chunk):
+            run_blocks(
+                width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
+                model[first], act[first, 3].astype(np.int64), traced[first],
+                tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,
+                n0, n0 + chunk,
+            )  # fmt: skip
+        B = B.reshape(len(B), n_rows, width).transpose(0, 2, 1)  # (blocks, width, rows)
+        i = members[real]
+        state[i] = B[real][:, R_X : R_X + STATE_SIZE]
+        acc_out[i] = B[real][:, R_ACC : R_ACC + metrics.N_ACC]
+        reason[i] = B[real][:, R_REASON].astype(np.int64)
+        step[i] = B[real][:, R_REASON + 1].astype(np.int64)
+        rows_out[i] = rows[real]
+        if trace_every:
+            trace_out[i] = trace[real]
+    return acc_out, state, reason, step, rows_out

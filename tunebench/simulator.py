@@ -315,10 +315,15 @@ def simulate_batch(
     n_delay = max(1, int(act[:, 3].max()))
     chunk = max(1, CHUNK_MEMBER_STEPS // batch)
     args = (cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds)
-    run = _scalar if mode == "scalar" else _lanes
-    acc, final_out, reason, step, rows = run(
-        *args, traced, tableau, trace_every if trace else 0, trace_out, n_delay, chunk
-    )
+    every = trace_every if trace else 0
+    if mode == "scalar":
+        acc, final_out, reason, step, rows = _scalar(
+            *args, traced, tableau, every, trace_out, n_delay, chunk
+        )
+    else:
+        acc, final_out, reason, step, rows = lanes.run(
+            *args, traced, tableau, every, trace_out, n_delay, chunk, _new_accumulators(batch)
+        )
     _finish(acc, dt, reason, metrics_out)
 
     table = pd.DataFrame(
@@ -363,67 +368,6 @@ def _scalar(
             acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
         )  # fmt: skip
     return acc, state, reason, step, rows
-
-
-def _soa(rows: np.ndarray, order: np.ndarray) -> np.ndarray:
-    """(batch, k) member rows -> one flat structure-of-arrays: entry j of column c at j * N + c."""
-    return np.ascontiguousarray(rows[order].T).reshape(-1)
-
-
-def _lanes(
-    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-    traced, tableau, trace_every, trace_out, n_delay, chunk,
-):  # fmt: skip
-    """The lane kernel (tunebench/lanes.py): the same five arrays as :func:`_scalar`."""
-    batch = cid.shape[0]
-    # what a block shares: the controller, the signals, dt, the steps, the believed model,
-    # the delay, and the branches of the loop (instant valve, velocity estimate, noise on)
-    keys = [
-        (
-            cid[i],
-            ref[i].tobytes(),
-            dist[i].tobytes(),
-            dt[i],
-            n_steps[i],
-            model[i].tobytes(),
-            act[i, 3],
-            act[i, 1] == 0.0,
-            sensor[i, 2],
-            sensor[i, 0] > 0.0,
-            sensor[i, 4] > 0.0,
-        )
-        for i in range(batch)
-    ]
-    order, starts, widths = lanes.block_layout(keys, lanes.W_EXACT)
-    first = order[starts]  # a member of each block, for what the block shares
-    plant_rows = np.stack([plant[name] for name in plant.dtype.names], axis=1)
-    X = _soa(x0, order)
-    S = _soa(cstate, order)
-    VEL = np.zeros(2 * batch)
-    ACC = _soa(_new_accumulators(batch), order)
-    LINE = np.zeros(n_delay * batch)
-    reason = np.zeros(batch, dtype=np.int64)
-    step = np.full(batch, -1, dtype=np.int64)
-    rows = np.zeros(batch, dtype=np.int64)
-    trace_cols = trace_out[order] if trace_every else trace_out
-    blocks = (
-        starts, widths, cid[first], ref[first], dist[first], dt[first], n_steps[first],
-        model[first], act[first, 3].astype(np.int64), traced[first],
-        tableau.a, tableau.b, tableau.c,
-    )  # fmt: skip
-    members = (
-        X, _soa(gains, order), S, _soa(plant_rows, order), _soa(act, order),
-        _soa(sensor, order), _soa(seeds, order), VEL, ACC, LINE, reason, step, rows,
-    )  # fmt: skip
-    for n0 in range(0, int(n_steps.max()), chunk):
-        lanes.run_blocks(*blocks, *members, trace_every, trace_cols, n0, n0 + chunk)
-    back = np.empty_like(order)
-    back[order] = np.arange(batch)
-    if trace_every:
-        trace_out[:] = trace_cols[back]
-    acc = ACC.reshape(-1, batch).T[back]
-    state = X.reshape(STATE_SIZE, batch).T[back]
-    return np.ascontiguousarray(acc), state.copy(), reason[back], step[back], rows[back]
 
 
 def simulate(
