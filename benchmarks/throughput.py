@@ -2,6 +2,7 @@
 
     python benchmarks/throughput.py            # full run, about a minute on 2 cores
     python benchmarks/throughput.py --quick    # smaller batches, for a smoke test
+    python benchmarks/throughput.py --lanes    # only the kernels table: scalar vs lanes
 
 Prints one table: time per 25 s closed loop (125,000 steps at dt = 0.2 ms) at batch 1 and at
 large batches, on paper-table2 and on rig-table2 (the valve spool, delay and sensor chain on),
@@ -9,11 +10,19 @@ with the rig's cost relative to the paper's; the same PID loop under scipy's sol
 (LSODA, rtol 1e-8), the compile cost (cold cache vs. warm cache, each in a fresh process)
 and the peak resident memory of a batch of 4096 closed loops. Nothing here is asserted; the
 figures go to the README.
+
+The kernels table (``--lanes``, also printed by the full run) times the same closed loops under
+each ``mode`` of ``simulate`` -- "scalar" (one member per thread, the kernel before issue 12)
+and "exact" (blocks of 8 members in SIMD lanes, bit for bit the same numbers) -- alternately in
+one process, best of ``--repeats`` rounds, on a 5 s cut of the scenario (the cost per step does
+not depend on t) scaled to the 25 s loop, with the load average before and after: on a shared
+machine only figures measured side by side compare.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import subprocess
@@ -41,6 +50,34 @@ def per_loop(controller: str, batch: int, repeats: int, scenario: str = SCENARIO
         tb.simulate(sc, controller, gains)
         best = min(best, time.perf_counter() - t0)
     return best / batch
+
+
+MODES = ("scalar", "exact")
+
+
+def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) -> None:
+    """ms per 25 s closed loop under every mode, measured alternately (see the docstring)."""
+    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"{'case':34s} " + " ".join(f"{m:>9s}" for m in MODES) + "   exact/scalar")
+    for scenario in (SCENARIO, RIG):
+        sc = dataclasses.replace(tb.load_scenario(scenario), duration=seconds)
+        scale = tb.load_scenario(scenario).duration / seconds
+        for name in tb.PAPER_CONTROLLERS:
+            for batch in batches:
+                gains = [{}] * batch
+                for mode in MODES:  # warm-up: compile or load the cache
+                    tb.simulate(sc, name, gains[:1], mode=mode)
+                best = dict.fromkeys(MODES, math.inf)
+                for _ in range(repeats):
+                    for mode in MODES:
+                        t0 = time.perf_counter()
+                        tb.simulate(sc, name, gains, mode=mode)
+                        best[mode] = min(best[mode], time.perf_counter() - t0)
+                ms = {m: 1e3 * scale * best[m] / batch for m in MODES}
+                cells = " ".join(f"{ms[m]:9.2f}" for m in MODES)
+                label = f"{name}, batch {batch}, {scenario}"
+                print(f"{label:34s} {cells}   {ms['scalar'] / ms['exact']:9.2f} x", flush=True)
+    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 def lsoda_pid() -> float:
@@ -112,6 +149,8 @@ def fresh_process(batch: int, cache_dir: str | None) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small batches (smoke test)")
+    parser.add_argument("--lanes", action="store_true", help="only the kernels table")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds of the kernels table")
     args = parser.parse_args()
     big = 64 if args.quick else 1024
     huge = 128 if args.quick else 4096
@@ -119,8 +158,12 @@ def main() -> None:
 
     import numba
 
-    rows = []
     print(f"cores: {os.cpu_count()}, numba threads: {numba.config.NUMBA_NUM_THREADS}")
+    kernels_table((1, big), 1 if args.quick else args.repeats, 1.0 if args.quick else 5.0)
+    if args.lanes:
+        return
+
+    rows = []
     for name in tb.PAPER_CONTROLLERS:
         rows.append((f"{name}, batch 1", per_loop(name, 1, 5)))
     for name in ("pid", "abca", "bsmca"):

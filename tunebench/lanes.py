@@ -182,11 +182,12 @@ def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _run_block(W, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B, seeds, trace_every,
+def _run_block(lanes, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B, seeds, trace_every,
                trace, rows, n0, n1):  # fmt: skip
     """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
-    ``_run_member``; a stopped member's state stays as it was when it stopped)."""
-    nb.literally(W)
+    ``_run_member``; a stopped member's state stays as it was when it stopped). ``lanes`` is a
+    tuple of W zeros: its length, part of its type, makes W a compile-time constant."""
+    W = len(lanes)
     ns = b.shape[0]
     h_a = dt * a
     h_b = dt * b
@@ -320,15 +321,14 @@ def _run_block(W, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B, se
 
 
 @nb.njit(cache=True, parallel=True)
-def run_blocks(W, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+def run_blocks(lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
                trace_every, trace, rows, n0, n1):  # fmt: skip
     """Steps n0 .. n1 - 1 of every block of width W (one row of ``B``, ``seeds``, ``trace``,
-    ``rows`` each), the blocks in parallel over the cores."""
-    nb.literally(W)
+    ``rows`` each), the blocks in parallel over the cores; W = len(lanes)."""
     for k in nb.prange(B.shape[0]):
         if n0 < n_steps[k]:
             _run_block(
-                W, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
+                lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
                 a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
             )  # fmt: skip
 
@@ -408,7 +408,7 @@ def run(
         B = B.reshape(len(B), -1)
         for n0 in range(0, int(n_steps.max()), chunk):
             run_blocks(
-                width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
+                (0,) * width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
                 model[first], act[first, 3].astype(np.int64), traced[first],
                 tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,
                 n0, n0 + chunk,
