@@ -34,9 +34,15 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench.plant import plant_rhs
+from tunebench.plant import friction_shape, plant_rhs_given_friction
 
-__all__ = ["Actuator", "largest_stable_bandwidth", "loop_rhs", "spool_rhs"]
+__all__ = [
+    "Actuator",
+    "largest_stable_bandwidth",
+    "loop_rhs",
+    "loop_rhs_given_friction",
+    "spool_rhs",
+]
 
 MAX_DELAY = 10_000  # control periods; the delay line is a per-member buffer of this length
 
@@ -121,9 +127,16 @@ def loop_rhs(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta):
 
     ``u`` is the applied valve input (V), ``f`` the disturbance (N), ``p`` the true plant;
     ``omega = 0`` is the instant valve (Eq. 2-4 read u, the spool states do not move).
-    Written with selects, not branches, so that a lane loop over members vectorises.
     """
+    sf = friction_shape(x2, p.friction_slope)
+    return loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf)
+
+
+@nb.njit(cache=True, inline="always")
+def loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf):
+    """:func:`loop_rhs` with the friction shape S_f(x2) given (see plant_rhs_given_friction).
+    Written with selects, not branches, so that a lane loop over members vectorises."""
     instant = omega == 0.0
-    d1, d2, d3, d4 = plant_rhs(x1, x2, p1, p2, u if instant else xv, f, p)
+    d1, d2, d3, d4 = plant_rhs_given_friction(x1, x2, p1, p2, u if instant else xv, f, p, sf)
     d5, d6 = spool_rhs(xv, vv, u, omega, zeta)
     return d1, d2, d3, d4, 0.0 if instant else d5, 0.0 if instant else d6

@@ -30,10 +30,10 @@ import numba as nb
 import numpy as np
 
 from tunebench import metrics
-from tunebench.actuator import loop_rhs
+from tunebench.actuator import loop_rhs_given_friction
 from tunebench.controllers import REGISTRY, abca, bsmca, openloop, pid
 from tunebench.integrators import _shift
-from tunebench.plant import N_PLANT, lane_plant
+from tunebench.plant import N_PLANT, friction_shape, lane_plant
 from tunebench.sensors import N_SLOTS, NOISE_STD, P_NOISE_STD, VELOCITY, measure_lane
 from tunebench.signals import disturbance, reference
 
@@ -108,7 +108,10 @@ R_OUT = R_K + 6 * 4  # the state after the step
 R_Y = R_OUT + STATE_SIZE  # y1 .. y4 measured
 R_DEM = R_Y + 4  # the demand, the command (clipped), the applied input
 R_LIM = R_DEM + 3  # lo, hi (chamber pressures), x_lo, x_hi (stroke)
-R_REASON = R_LIM + 4  # why the member stopped (0: running), and at which step
+R_XI = R_LIM + 4  # a stage's state
+R_SF = R_XI + STATE_SIZE  # the friction shape S_f at the stage's velocity
+R_SFY = R_SF + 1  # the model's S_f at the measured velocity (ABCA, BSMCA)
+R_REASON = R_SFY + 1  # why the member stopped (0: running), and at which step
 R_LINE = R_REASON + 2  # the delay line, as many rows as the longest delay (at least one)
 
 
@@ -153,11 +156,24 @@ def _put6(B, row, lane, W, v):
 
 
 @nb.njit(cache=True, inline="always")
-def _rhs(xi, lane, W, B, f):
-    return loop_rhs(
-        xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
-        lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane],
-    )  # fmt: skip
+def _stage(B, W, i, f, h_b):
+    """Stage i of the step from the stage state (row R_XI): the friction shape in a loop of
+    its own (the arctangent is a libm call), then the derivatives, added into the step's sum
+    (row R_OUT) with weight h_b[i] as integrators.rk_step does."""
+    for lane in range(W):
+        p = lane_plant(B, R_P * W + lane, W)
+        B[R_SF * W + lane] = friction_shape(B[(R_XI + 1) * W + lane], p.friction_slope)
+    base = R_X if i == 0 else R_OUT
+    h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
+    for lane in range(W):
+        xi = _get6(B, R_XI, lane, W)
+        k = loop_rhs_given_friction(
+            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
+            lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane],
+            B[(R_ACT + 2) * W + lane], B[R_SF * W + lane],
+        )  # fmt: skip
+        _put6(B, R_K + 6 * i, lane, W, k)
+        _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
 
 
 @nb.njit(cache=True, inline="always")
@@ -166,28 +182,34 @@ def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
     y = R_Y * W + lane
     y1, y2, y3, y4 = B[y], B[y + W], B[y + 2 * W], B[y + 3 * W]
     u_max = B[R_ACT * W + lane]
+    sf = B[R_SFY * W + lane]
     if cid == abca.ID:
         return abca.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
         )
     if cid == bsmca.ID:
         return bsmca.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
         )
     if cid == pid.ID:
-        return pid.control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max)
+        return pid.control_lane(
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+        )
     return openloop.control_lane(
-        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max
+        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
     )
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _run_block(lanes, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B, seeds, trace_every,
-               trace, rows, n0, n1):  # fmt: skip
+def _run_block(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
+    trace, rows, n0, n1,
+):  # fmt: skip
     """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
     ``_run_member``; a stopped member's state stays as it was when it stopped). ``lanes`` is a
     tuple of W zeros: its length, part of its type, makes W a compile-time constant."""
     W = len(lanes)
+    mp = lane_plant(model, 0, 1)  # the believed plant as a value (no loads in the loops)
     ns = b.shape[0]
     h_a = dt * a
     h_b = dt * b
@@ -212,6 +234,11 @@ def _run_block(lanes, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B
             B[y + W] = y2
             B[y + 2 * W] = y3
             B[y + 3 * W] = y4
+        if cid == abca.ID or cid == bsmca.ID:  # the model's S_f(y2), in a loop of its own
+            slope = mp.friction_slope
+            for lane in range(W):
+                y2 = B[(R_Y + 1) * W + lane]
+                B[R_SFY * W + lane] = friction_shape(y2, slope)
         if cid == abca.ID:
             for lane in range(W):
                 demand = _control(
@@ -257,38 +284,35 @@ def _run_block(lanes, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B
                         row[_N_BASE_TRACE + j] = B[(R_S + j) * W + lane]
                     rows[lane] += 1
 
-        # 2. one lane loop per Runge-Kutta stage, combined as integrators.rk_step does
-        f = disturbance(t + c[0] * dt, dist)
+        # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
         for lane in range(W):
-            x = _get6(B, R_X, lane, W)
-            k = _rhs(x, lane, W, B, f)
-            _put6(B, R_K, lane, W, k)
-            _put6(B, R_OUT, lane, W, _shift(x, k, h_b[0]))
+            _put6(B, R_XI, lane, W, _get6(B, R_X, lane, W))
+        f = disturbance(t + c[0] * dt, dist)
+        _stage(B, W, 0, f, h_b)
         if ns > 1:
+            h10 = h_a[1, 0]
+            for lane in range(W):
+                x = _get6(B, R_X, lane, W)
+                _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
             f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
-            for lane in range(W):
-                x = _get6(B, R_X, lane, W)
-                k = _rhs(_shift(x, _get6(B, R_K, lane, W), h_a[1, 0]), lane, W, B, f)
-                _put6(B, R_K + 6, lane, W, k)
-                _put6(B, R_OUT, lane, W, _shift(_get6(B, R_OUT, lane, W), k, h_b[1]))
+            _stage(B, W, 1, f, h_b)
         if ns > 2:
+            h20, h21 = h_a[2, 0], h_a[2, 1]
+            for lane in range(W):
+                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
+                _put6(B, R_XI, lane, W, xi)
             f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
-            for lane in range(W):
-                x = _get6(B, R_X, lane, W)
-                xi = _shift(x, _get6(B, R_K, lane, W), h_a[2, 0])
-                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h_a[2, 1])
-                k = _rhs(xi, lane, W, B, f)
-                _put6(B, R_K + 12, lane, W, k)
-                _put6(B, R_OUT, lane, W, _shift(_get6(B, R_OUT, lane, W), k, h_b[2]))
+            _stage(B, W, 2, f, h_b)
         if ns > 3:
-            f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
+            h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
             for lane in range(W):
-                x = _get6(B, R_X, lane, W)
-                xi = _shift(x, _get6(B, R_K, lane, W), h_a[3, 0])
-                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h_a[3, 1])
-                xi = _shift(xi, _get6(B, R_K + 12, lane, W), h_a[3, 2])
-                k = _rhs(xi, lane, W, B, f)
-                _put6(B, R_OUT, lane, W, _shift(_get6(B, R_OUT, lane, W), k, h_b[3]))
+                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h30)
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
+                xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
+                _put6(B, R_XI, lane, W, xi)
+            f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
+            _stage(B, W, 3, f, h_b)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
@@ -321,8 +345,10 @@ def _run_block(lanes, cid, ref, dist, dt, n_steps, mp, delay, traced, a, b, c, B
 
 
 @nb.njit(cache=True, parallel=True)
-def run_blocks(lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
-               trace_every, trace, rows, n0, n1):  # fmt: skip
+def run_blocks(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    trace_every, trace, rows, n0, n1,
+):  # fmt: skip
     """Steps n0 .. n1 - 1 of every block of width W (one row of ``B``, ``seeds``, ``trace``,
     ``rows`` each), the blocks in parallel over the cores; W = len(lanes)."""
     for k in nb.prange(B.shape[0]):
@@ -405,11 +431,12 @@ def run(
         trace = trace_out[take] if trace_every else np.zeros((*take.shape, 0, trace_out.shape[2]))
         rows = np.zeros(take.shape, dtype=np.int64)
         first = take[:, 0]
+        models = np.stack([model[first][name] for name in model.dtype.names], axis=1)
         B = B.reshape(len(B), -1)
         for n0 in range(0, int(n_steps.max()), chunk):
             run_blocks(
                 (0,) * width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
-                model[first], act[first, 3].astype(np.int64), traced[first],
+                models, act[first, 3].astype(np.int64), traced[first],
                 tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,
                 n0, n0 + chunk,
             )  # fmt: skip

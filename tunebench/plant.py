@@ -59,6 +59,7 @@ __all__ = [
     "lane_plant",
     "orifice_roots",
     "plant_rhs",
+    "plant_rhs_given_friction",
     "reduced_model_drift",
     "valve_input_gain",
 ]
@@ -197,6 +198,13 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
 
     ``u`` is the valve input in V, ``f`` the external disturbance in N at this instant.
     """
+    return plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, friction_shape(x2, p.friction_slope))
+
+
+@_jit
+def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf):
+    """:func:`plant_rhs` with the friction shape S_f(x2) given: the lane kernel evaluates
+    the arctangent in a loop of its own, so that the rest vectorises."""
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
     q1 = p.flow_gain * r11 * u  # Eq. (4)
     q2 = p.flow_gain * r22 * u
@@ -204,7 +212,6 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
     v2 = p.volume_2 - p.piston_area * x1
     dp = p1 - p2
     leak = p.leakage * dp
-    sf = friction_shape(x2, p.friction_slope)
     dx2 = (p.piston_area * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f) / p.mass
     dp1 = p.bulk_modulus / v1 * (-p.piston_area * x2 - leak + q1)
     dp2 = p.bulk_modulus / v2 * (p.piston_area * x2 + leak - q2)

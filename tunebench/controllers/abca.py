@@ -149,7 +149,8 @@ def model_bounds(nominal: tuple[float, ...], paper: tuple[float, ...]) -> tuple[
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (``s``) in place."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+    sf = friction_shape(y2, mp.friction_slope)
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, sf)
 
 
 @nb.njit(cache=True, inline="always")
@@ -161,8 +162,9 @@ def _project(s, j, w, col, rate, g, dt):
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
-    """:func:`control` for member ``col``: gain j and state j at ``j * w + col``."""
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
+    """:func:`control` for member ``col``: gain j and state j at ``j * w + col``; ``sf`` is
+    the friction shape S_f(y2) of the model (the lane kernel evaluates it in its own loop)."""
     k1 = g[K1 * w + col]
     k2 = g[K2 * w + col]
     k3 = g[K3 * w + col]
@@ -170,7 +172,6 @@ def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_
     m = mp.mass
     th1, th2, th3, th4 = s[col], s[w + col], s[2 * w + col], s[3 * w + col]
 
-    sf = friction_shape(y2, mp.friction_slope)
     x3 = mp.piston_area * (y3 - y4)
     # Step 2 needs x2', here from the model with the current estimates, Eq. (9)
     dx2 = (x3 - th1 * y2 - th2 * sf - th3) / m
@@ -201,9 +202,9 @@ def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_
         - k2 * de2
         - cross * k1 * k1 * de1
     )
-    if g[DIFF * w + col] == 1.0:
-        prev = s[PREV_X3D * w + col]
-        if not math.isnan(prev):
-            dx3d = (x3d - prev) / dt
-        s[PREV_X3D * w + col] = x3d
+    # x3d_derivative = 1: the backward difference, once there is a previous x3d (selects)
+    difference = g[DIFF * w + col] == 1.0
+    prev = s[PREV_X3D * w + col]
+    dx3d = (x3d - prev) / dt if difference and not math.isnan(prev) else dx3d
+    s[PREV_X3D * w + col] = x3d if difference else prev
     return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp)  # Eq. (20)

@@ -60,19 +60,20 @@ class BSMCA(Controller):
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+    sf = friction_shape(y2, mp.friction_slope)
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, sf)
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
-    """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays); no state."""
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
+    """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays); no state. ``sf``
+    is the friction shape S_f(y2) of the model."""
     k1 = g[K1 * w + col]
     k2 = g[K2 * w + col]
     m = mp.mass
     b = mp.viscous_damping
     af = mp.coulomb_friction
 
-    sf = friction_shape(y2, mp.friction_slope)
     x3 = mp.piston_area * (y3 - y4)
     dx2 = (x3 - b * y2 - af * sf) / m  # nominal model, disturbance unknown
     e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)

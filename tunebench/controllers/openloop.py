@@ -29,11 +29,11 @@ class OpenLoop(Controller):
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, 0.0)
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
     """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays)."""
     offset = g[OFFSET * w + col]
     amplitude = g[AMPLITUDE * w + col]

@@ -51,11 +51,11 @@ class PID(Controller):
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
     """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max)
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, 0.0)
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max):
+def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
     """Gain j and state j of member ``col`` are at ``j * w + col`` (structure of arrays)."""
     e = xd0 - y1
     integral = s[col]
