@@ -1,13 +1,15 @@
 """The lane kernel against the member-per-thread scalar kernel (mode="scalar"), bit for bit."""
 
 import dataclasses
+import math
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 import pytest
 
 import tunebench as tb
-from tunebench import lanes
+from tunebench import arctan, lanes
 from tunebench.scenario import Sensor
 
 SCENARIOS = sorted(p.stem for p in (Path(tb.__file__).parents[1] / "scenarios").glob("*.toml"))
@@ -138,7 +140,7 @@ def test_block_layout_fills_blocks_and_runs_a_small_rest_lane_by_lane(size, wide
 
 
 def test_an_unknown_mode_is_a_one_line_error(short):
-    with pytest.raises(ValueError, match=r"^unknown mode 'quick' \(modes: exact, scalar"):
+    with pytest.raises(ValueError, match=r"^unknown mode 'quick' \(modes: exact, fast, scalar\)$"):
         tb.simulate(short(duration=0.1), "pid", mode="quick")
 
 
@@ -146,3 +148,56 @@ def test_a_batch_of_one_is_a_block_of_one():
     sc = dataclasses.replace(tb.load_scenario("rig-table2"), duration=0.4)
     one = tb.simulate(sc, "abca")
     assert_same(one, tb.simulate(sc, "abca", mode="scalar"))
+
+
+# --- fast mode: the own arctangent and FMA ---------------------------------------------------
+
+
+@nb.njit
+def _atan_all(x, out):
+    for i in range(x.shape[0]):
+        out[i] = arctan.atan(x[i])
+
+
+def test_the_own_arctangent_is_within_one_ulp_of_libm_over_the_whole_range():
+    """Random magnitudes over all finite exponents (subnormal to 1e308, both signs), dense
+    samples around the reduction thresholds 0.66 and tan(3 pi/8), and the special values."""
+    rng = np.random.default_rng(12)
+    wide = np.sign(rng.standard_normal(400_000)) * 10.0 ** rng.uniform(-320.0, 308.0, 400_000)
+    near = np.concatenate([np.linspace(t - 1e-3, t + 1e-3, 20_001) for t in (0.66, 1 + 2**0.5)])
+    special = np.array([0.0, -0.0, np.inf, -np.inf, 5e-324, 1.0, -1.0, 1e300, 0.66])
+    x = np.concatenate([wide, near, -near, rng.uniform(-4.0, 4.0, 200_000), special])
+    got = np.empty_like(x)
+    _atan_all(x, got)
+    ref = np.array([math.atan(v) for v in x])
+    ulp = np.abs(got - ref) / np.spacing(np.abs(ref))
+    assert ulp.max() <= 1.0
+    assert np.signbit(got[x == 0.0]).tolist() == np.signbit(x[x == 0.0]).tolist()
+    nan = np.empty(1)
+    _atan_all(np.array([np.nan]), nan)
+    assert np.isnan(nan[0])
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_fast_mode_is_within_1e9_relative_of_exact_on_every_metric(name):
+    sc = tb.load_scenario(name)
+    members = [tb.Member(sc, ctrl) for ctrl in tb.PAPER_CONTROLLERS]
+    exact = tb.simulate_batch(members, mode="scalar").metrics
+    fast = tb.simulate_batch(members, mode="fast").metrics
+    assert not fast.diverged.any()
+    for key in tb.METRICS:
+        np.testing.assert_allclose(fast[key], exact[key], rtol=1e-9, atol=0, err_msg=key)
+    assert (fast[list(tb.METRICS)] != exact[list(tb.METRICS)]).any(axis=None)  # not exact
+
+
+@pytest.mark.parametrize("controller", tb.PAPER_CONTROLLERS)
+def test_fast_mode_member_i_is_the_single_run_i_bit_for_bit(tmp_path, controller):
+    """A Monte Carlo batch in blocks of 8 lanes against each member run alone (1 lane)."""
+    path = tmp_path / "spread.toml"
+    path.write_text(SPREAD)
+    batch = tb.simulate(str(path), controller, [{}, OTHER[controller]], mode="fast")
+    for i in range(len(batch.members)):
+        single = tb.simulate_batch([batch.members[i]], mode="fast")
+        for key in tb.METRICS:
+            assert batch.metrics.loc[i, key].tobytes() == single.metrics.loc[0, key].tobytes()
+        assert batch.final_state[i].tobytes() == single.final_state[0].tobytes()

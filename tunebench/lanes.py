@@ -37,7 +37,7 @@ from tunebench.plant import N_PLANT, friction_shape, lane_plant
 from tunebench.sensors import N_SLOTS, NOISE_STD, P_NOISE_STD, VELOCITY, measure_lane
 from tunebench.signals import disturbance, reference
 
-__all__ = ["W_EXACT", "block_layout", "run", "run_blocks"]
+__all__ = ["W_EXACT", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
 
 W_EXACT = 8  # lanes per block: 8 doubles are one 512-bit vector
 _N_BASE_TRACE = 12  # trace columns before the controller's state (simulator.TRACE_COLUMNS)
@@ -156,13 +156,13 @@ def _put6(B, row, lane, W, v):
 
 
 @nb.njit(cache=True, inline="always")
-def _stage(B, W, i, f, h_b):
+def _stage(B, W, i, f, h_b, fast):
     """Stage i of the step from the stage state (row R_XI): the friction shape in a loop of
     its own (the arctangent is a libm call), then the derivatives, added into the step's sum
     (row R_OUT) with weight h_b[i] as integrators.rk_step does."""
     for lane in range(W):
         p = lane_plant(B, R_P * W + lane, W)
-        B[R_SF * W + lane] = friction_shape(B[(R_XI + 1) * W + lane], p.friction_slope)
+        B[R_SF * W + lane] = friction_shape(B[(R_XI + 1) * W + lane], p.friction_slope, fast)
     base = R_X if i == 0 else R_OUT
     h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
     for lane in range(W):
@@ -200,10 +200,10 @@ def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
     )
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _run_block(
-    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
-    trace, rows, n0, n1,
+@nb.njit(cache=True, inline="always")
+def _block(
+    lanes, fast, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
     ``_run_member``; a stopped member's state stays as it was when it stopped). ``lanes`` is a
@@ -238,7 +238,7 @@ def _run_block(
             slope = mp.friction_slope
             for lane in range(W):
                 y2 = B[(R_Y + 1) * W + lane]
-                B[R_SFY * W + lane] = friction_shape(y2, slope)
+                B[R_SFY * W + lane] = friction_shape(y2, slope, fast)
         if cid == abca.ID:
             for lane in range(W):
                 demand = _control(
@@ -288,14 +288,14 @@ def _run_block(
         for lane in range(W):
             _put6(B, R_XI, lane, W, _get6(B, R_X, lane, W))
         f = disturbance(t + c[0] * dt, dist)
-        _stage(B, W, 0, f, h_b)
+        _stage(B, W, 0, f, h_b, fast)
         if ns > 1:
             h10 = h_a[1, 0]
             for lane in range(W):
                 x = _get6(B, R_X, lane, W)
                 _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
             f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
-            _stage(B, W, 1, f, h_b)
+            _stage(B, W, 1, f, h_b, fast)
         if ns > 2:
             h20, h21 = h_a[2, 0], h_a[2, 1]
             for lane in range(W):
@@ -303,7 +303,7 @@ def _run_block(
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
                 _put6(B, R_XI, lane, W, xi)
             f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
-            _stage(B, W, 2, f, h_b)
+            _stage(B, W, 2, f, h_b, fast)
         if ns > 3:
             h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
             for lane in range(W):
@@ -312,7 +312,7 @@ def _run_block(
                 xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
                 _put6(B, R_XI, lane, W, xi)
             f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
-            _stage(B, W, 3, f, h_b)
+            _stage(B, W, 3, f, h_b, fast)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
@@ -344,16 +344,55 @@ def _run_block(
             break
 
 
+# The two modes are two compiled kernels from the one body above: ``fast`` is a constant in
+# each, so the compiler drops the other arithmetic; fast mode also lets it fuse a * b + c into
+# one FMA (fastmath "contract", nothing else of fastmath).
+@nb.njit(cache=True, error_model="numpy")
+def _run_block_exact(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
+    trace, rows, n0, n1,
+):  # fmt: skip
+    _block(
+        lanes, False, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+        trace_every, trace, rows, n0, n1,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _run_block_fast(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
+    trace, rows, n0, n1,
+):  # fmt: skip
+    _block(
+        lanes, True, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+        trace_every, trace, rows, n0, n1,
+    )  # fmt: skip
+
+
 @nb.njit(cache=True, parallel=True)
-def run_blocks(
+def run_blocks_exact(
     lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
     trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
-    """Steps n0 .. n1 - 1 of every block of width W (one row of ``B``, ``seeds``, ``trace``,
-    ``rows`` each), the blocks in parallel over the cores; W = len(lanes)."""
+    """Steps n0 .. n1 - 1 of every block of width W = len(lanes) (one row of ``B``,
+    ``seeds``, ``trace``, ``rows`` each), the blocks in parallel over the cores."""
     for k in nb.prange(B.shape[0]):
         if n0 < n_steps[k]:
-            _run_block(
+            _run_block_exact(
+                lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
+                a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
+            )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def run_blocks_fast(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    trace_every, trace, rows, n0, n1,
+):  # fmt: skip
+    """:func:`run_blocks_exact` in fast mode."""
+    for k in nb.prange(B.shape[0]):
+        if n0 < n_steps[k]:
+            _run_block_fast(
                 lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
                 a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
             )  # fmt: skip
@@ -383,9 +422,10 @@ def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
 
 def run(
     cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-    traced, tableau, trace_every, trace_out, n_delay, chunk, accumulators,
+    traced, tableau, trace_every, trace_out, n_delay, chunk, accumulators, fast=False,
 ):  # fmt: skip
-    """Simulate the batch (the simulator's per-member arrays) in blocks of lanes.
+    """Simulate the batch (the simulator's per-member arrays) in blocks of lanes; ``fast``:
+    fast mode (the own arctangent, FMA), else exact.
 
     Returns (accumulators, final state, divergence reason, its step or -1, trace rows) per
     member, and fills ``trace_out``: what simulator._scalar returns.
@@ -434,7 +474,8 @@ def run(
         models = np.stack([model[first][name] for name in model.dtype.names], axis=1)
         B = B.reshape(len(B), -1)
         for n0 in range(0, int(n_steps.max()), chunk):
-            run_blocks(
+            kernel = run_blocks_fast if fast else run_blocks_exact
+            kernel(
                 (0,) * width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
                 models, act[first, 3].astype(np.int64), traced[first],
                 tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,

@@ -51,6 +51,8 @@ import math
 import numba as nb
 import numpy as np
 
+from tunebench import arctan
+
 __all__ = [
     "PLANT_DTYPE",
     "PlantParams",
@@ -162,9 +164,14 @@ def lane_plant(soa, col, stride):
 
 
 @_jit
-def friction_shape(x2, slope):
-    """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5)."""
-    return (2.0 / math.pi) * math.atan(slope * x2)
+def friction_shape(x2, slope, fast=False):
+    """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5).
+
+    ``fast``: with :func:`tunebench.arctan.atan` (<= 1 ulp, no libm call: it vectorises)
+    instead of libm's; the lane kernel's fast mode.
+    """
+    cx = slope * x2
+    return (2.0 / math.pi) * (arctan.atan(cx) if fast else math.atan(cx))
 
 
 @_jit

@@ -73,10 +73,12 @@ DIVERGENCE_REASONS = (
     "piston left the cylinder",
 )
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
-# How a batch is stepped (simulate_batch's ``mode``). "exact": blocks of members in SIMD lanes
-# (tunebench/lanes.py), bit for bit the numbers of "scalar", the member-per-thread kernel below,
-# which stays as the independent reference the lane kernel is tested against.
-MODES = ("exact", "scalar")
+# How a batch is stepped (simulate_batch's ``mode``). "exact" (the default): blocks of members
+# in SIMD lanes (tunebench/lanes.py), bit for bit the numbers of "scalar", the member-per-thread
+# kernel below, which stays as the independent reference the lane kernel is tested against.
+# "fast": the lane kernel with its own arctangent and FMA, within 1e-9 relative of "exact" on
+# every metric (not bit for bit: committed results and studies are in exact numbers).
+MODES = ("exact", "fast", "scalar")
 
 
 @nb.njit(cache=True)
@@ -254,7 +256,8 @@ def simulate_batch(
     """Simulate every member in one compiled, parallel call.
 
     ``trace_every``: record the trace every that many steps (10 = every 2 ms at dt = 0.2 ms).
-    ``mode``: one of :data:`MODES` (the numbers are the same in all of them).
+    ``mode``: one of :data:`MODES`: "exact" and "scalar" give the same numbers bit for bit,
+    "fast" agrees with them to 1e-9 relative.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (modes: {', '.join(MODES)})")
@@ -322,7 +325,15 @@ def simulate_batch(
         )
     else:
         acc, final_out, reason, step, rows = lanes.run(
-            *args, traced, tableau, every, trace_out, n_delay, chunk, _new_accumulators(batch)
+            *args,
+            traced,
+            tableau,
+            every,
+            trace_out,
+            n_delay,
+            chunk,
+            _new_accumulators(batch),
+            fast=mode == "fast",
         )
     _finish(acc, dt, reason, metrics_out)
 
