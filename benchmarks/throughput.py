@@ -12,8 +12,9 @@ and the peak resident memory of a batch of 4096 closed loops. Nothing here is as
 figures go to the README.
 
 The kernels table (``--lanes``, also printed by the full run) times the same closed loops under
-each ``mode`` of ``simulate`` -- "scalar" (one member per thread, the kernel before issue 12)
-and "exact" (blocks of 8 members in SIMD lanes, bit for bit the same numbers) -- alternately in
+each ``mode`` of ``simulate`` -- "scalar" (one member per thread, the kernel before issue 12),
+"exact" (blocks of 8 members in SIMD lanes, bit for bit the same numbers) and "fast" (the lanes
+with the own arctangent and FMA, within 1e-9) -- alternately in
 one process, best of ``--repeats`` rounds, on a 5 s cut of the scenario (the cost per step does
 not depend on t) scaled to the 25 s loop, with the load average before and after: on a shared
 machine only figures measured side by side compare.
@@ -52,13 +53,13 @@ def per_loop(controller: str, batch: int, repeats: int, scenario: str = SCENARIO
     return best / batch
 
 
-MODES = ("scalar", "exact")
+MODES = ("scalar", "exact", "fast")
 
 
 def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) -> None:
     """ms per 25 s closed loop under every mode, measured alternately (see the docstring)."""
     print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    print(f"{'case':34s} " + " ".join(f"{m:>9s}" for m in MODES) + "   exact/scalar")
+    print(f"{'case':34s} " + " ".join(f"{m:>9s}" for m in MODES) + "   scalar/exact scalar/fast")
     for scenario in (SCENARIO, RIG):
         sc = dataclasses.replace(tb.load_scenario(scenario), duration=seconds)
         scale = tb.load_scenario(scenario).duration / seconds
@@ -76,7 +77,8 @@ def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) 
                 ms = {m: 1e3 * scale * best[m] / batch for m in MODES}
                 cells = " ".join(f"{ms[m]:9.2f}" for m in MODES)
                 label = f"{name}, batch {batch}, {scenario}"
-                print(f"{label:34s} {cells}   {ms['scalar'] / ms['exact']:9.2f} x", flush=True)
+                ratios = f"{ms['scalar'] / ms['exact']:9.2f} x {ms['scalar'] / ms['fast']:9.2f} x"
+                print(f"{label:34s} {cells}   {ratios}", flush=True)
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
