@@ -5,21 +5,31 @@ levels and noise streams, and share the controller, the reference, the disturban
 number of steps, the controllers' believed model, the delay and the branches of the loop
 (instant valve or spool, velocity estimate, which noise is on). Per step the block computes
 the shared signals once (x_d and its derivatives, f at the Runge-Kutta nodes), then runs short
-loops over its lanes: one that measures, computes the control, clips, delays and accumulates
-the metrics; one per Runge-Kutta stage; one that takes the step or stops a diverged member.
+loops over its W lanes: measure; the model's friction shape; control, clip, delay and
+accumulate the metrics; per Runge-Kutta stage, form the stage's state, the friction shape,
+the derivatives; then take the step or stop a diverged member.
 
-Member data lives structure-of-arrays: entry j of member ``col`` of a quantity is at
-``j * stride + col`` of one flat array (``stride`` = the batch), so a lane loop reads
-consecutive members, which the compiler turns into vector loads. The physics is not copied
-here: each lane calls the same compiled functions as the scalar kernel (plant.py, actuator.py,
-sensors.py, the controllers' ``control_lane``, metrics.py), inlined (``inline="always"``) so
-that they vectorise and take this module's ``error_model="numpy"`` (the default "python"
-model's zero-division checks keep a loop scalar). The loops are written with selects, not
-branches, wherever a member's data decides.
+A block is one flat array (:data:`R_X` ... :data:`R_LINE`: row r of lane j at r W + j, W a
+compile-time constant, the length of the ``lanes`` tuple), so a lane loop reads consecutive
+members (vector loads) and the compiler sees constant distances between the rows, no alias
+checks. The physics is not copied here: each lane calls the same compiled functions as the
+scalar kernel (plant.py, actuator.py, sensors.py, the controllers' ``control_lane``,
+metrics.py), inlined (``inline="always"``) so that they vectorise and take this module's
+``error_model="numpy"`` (the default "python" model's zero-division checks keep a loop
+scalar). Where a member's data decides, the shared functions use selects, not branches.
+libm's arctangent is a call no loop around it vectorises past, so the friction shape S_f gets
+loops of its own (``plant_rhs_given_friction``, ``control_lane(..., sf)``).
 
-Exact mode (the only one so far) does the arithmetic as written, in the order the scalar kernel
-does it, with libm's functions: every member's numbers are bit for bit those of
-``simulate_batch(..., mode="scalar")``, the member-per-thread kernel (tests/test_lanes.py).
+Two kernels come from the one body (:func:`_block`):
+
+- exact: the arithmetic as written, in the scalar kernel's order, libm's functions: every
+  member's numbers are bit for bit those of ``simulate_batch(..., mode="scalar")``, the
+  member-per-thread kernel (tests/test_lanes.py);
+- fast: :func:`tunebench.arctan.atan` for the friction shape (<= 1 ulp, vectorises) and
+  fused multiply-adds (fastmath "contract" only), within 1e-9 relative of exact.
+
+In both, member i of a batch is the single run i bit for bit: a block of 8 lanes and a run of
+one lane do the same operations on each member.
 """
 
 from __future__ import annotations

@@ -3,9 +3,10 @@
 Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
 the measured signals, :mod:`tunebench.sensors`) whose demand is clipped, delayed and held over
 the step (:mod:`tunebench.actuator`), driving the valve spool and the plant of Eq. (1),
-integrated together with an explicit Runge-Kutta step. Members are independent and run in
-parallel over the cores; a single run is a batch of one through the same compiled code, so
-member i of a batch reproduces the single run of member i bit for bit. Metrics are
+integrated together with an explicit Runge-Kutta step. Members are independent; those that
+share a scenario are stepped together in blocks of SIMD lanes (:mod:`tunebench.lanes`), the
+blocks in parallel over the cores; a single run is a batch of one through the same compiled
+code, so member i of a batch reproduces the single run of member i bit for bit. Metrics are
 accumulated on the fly (memory O(batch)); a decimated trace can be asked for.
 
 A member diverges when its state is not finite, a chamber pressure leaves

@@ -11,6 +11,15 @@ sample later); ``mp`` the controller's *believed* plant (a :data:`~tunebench.pla
 record); ``dt`` the control period; ``u_max`` the command limit (V, inf for none), which a
 controller may use against windup. It returns the demand u in V; the simulator clips it to
 +-u_max, delays it and holds it over the period (see :mod:`tunebench.actuator`).
+
+Each module writes its law once, as
+
+    control_lane(t, y1, ..., xd3, g, s, col, w, mp, dt, u_max, sf) -> u_demand
+
+for member ``col`` of gains and states laid out structure-of-arrays (gain j at
+``g[j * w + col]``, state j at ``s[j * w + col]``) with the model's friction shape
+``sf`` = S_f(y2) given; ``control`` is that law for one member (col = 0, w = 1), and the lane
+kernel (:mod:`tunebench.lanes`) calls ``control_lane`` for every lane of a block.
 """
 
 from __future__ import annotations
