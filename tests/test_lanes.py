@@ -65,14 +65,22 @@ def assert_same(lane: tb.Result, scalar: tb.Result) -> None:
         )
 
 
+# four more gain sets per controller: with the two above, 6 members fill a block of 8 lanes
+SPREAD_GAINS = {"abca": ("k1", 500.0), "bsmca": ("k1", 30.0), "pid": ("kp", 20.0)}
+
+
+def gain_sets(ctrl: str) -> list[dict]:
+    name, value = SPREAD_GAINS[ctrl]
+    return [{}, OTHER[ctrl], *({name: value * f} for f in (0.8, 0.9, 1.1, 1.2))]
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_exact_mode_is_the_scalar_kernel_bit_for_bit_on_every_shipped_scenario(name):
-    """Full-length shipped scenarios, every controller, paper and perturbed gains, one batch
-    (so one block per controller and scenario holds both gain sets)."""
+    """Full-length shipped scenarios, every controller, six gain sets each (one block of 8
+    lanes, 2 spare), and an open loop (a block of one lane), in one batch."""
     sc = tb.load_scenario(name)
-    members = [
-        tb.Member(sc, ctrl, gains) for ctrl in tb.PAPER_CONTROLLERS for gains in ({}, OTHER[ctrl])
-    ] + [tb.Member(sc, "openloop", {"amplitude": 0.05, "frequency": 2.0})]
+    members = [tb.Member(sc, ctrl, g) for ctrl in tb.PAPER_CONTROLLERS for g in gain_sets(ctrl)]
+    members.append(tb.Member(sc, "openloop", {"amplitude": 0.05, "frequency": 2.0}))
     assert_same(tb.simulate_batch(members), tb.simulate_batch(members, mode="scalar"))
 
 
