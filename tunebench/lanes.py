@@ -126,19 +126,30 @@ R_LINE = R_REASON + 2  # the delay line, as many rows as the longest delay (at l
 
 
 @nb.njit(cache=True, inline="always")
-def _apply(n, lane, W, B, slot, delay, xd0, demand):
-    """Clip the demand, pass it through the delay line, accumulate the metrics."""
+def _clip(lane, W, B, demand):
+    """Clip the demand to the command limit."""
     u_max = B[R_ACT * W + lane]
-    u = min(max(demand, -u_max), u_max)
-    at = (R_LINE + slot) * W + lane
-    old = B[at]  # the command of step n - delay (0 before the first)
-    B[at] = u
-    applied = u if delay == 0 else old
-    e = B[R_X * W + lane] - xd0
-    metrics.accumulate_lane(B, R_ACC * W + lane, W, e, u, demand, u_max, applied)
     B[R_DEM * W + lane] = demand
-    B[(R_DEM + 1) * W + lane] = u
-    B[(R_DEM + 2) * W + lane] = applied
+    B[(R_DEM + 1) * W + lane] = min(max(demand, -u_max), u_max)
+
+
+@nb.njit(cache=True, inline="always")
+def _delay_and_accumulate(B, W, slot, delay, xd0):
+    """Pass the commands through the delay line (in a loop of its own: its row, picked by
+    the step, is no compile-time distance from the others), then accumulate the metrics."""
+    for lane in range(W):
+        u = B[(R_DEM + 1) * W + lane]
+        at = (R_LINE + slot) * W + lane
+        old = B[at]  # the command of step n - delay (0 before the first)
+        B[at] = u
+        B[(R_DEM + 2) * W + lane] = u if delay == 0 else old
+    for lane in range(W):
+        e = B[R_X * W + lane] - xd0
+        demand = B[R_DEM * W + lane]
+        u = B[(R_DEM + 1) * W + lane]
+        applied = B[(R_DEM + 2) * W + lane]
+        u_max = B[R_ACT * W + lane]
+        metrics.accumulate_lane(B, R_ACC * W + lane, W, e, u, demand, u_max, applied)
 
 
 @nb.njit(cache=True, inline="always")
@@ -254,23 +265,25 @@ def _block(
                 demand = _control(
                     abca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
                 )
-                _apply(n, lane, W, B, slot, delay, xd0, demand)
+                _clip(lane, W, B, demand)
         elif cid == bsmca.ID:
             for lane in range(W):
                 demand = _control(
                     bsmca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
                 )
-                _apply(n, lane, W, B, slot, delay, xd0, demand)
+                _clip(lane, W, B, demand)
         elif cid == pid.ID:
             for lane in range(W):
                 demand = _control(pid.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt)
-                _apply(n, lane, W, B, slot, delay, xd0, demand)
+                _clip(lane, W, B, demand)
         else:
             for lane in range(W):
                 demand = _control(
                     openloop.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
                 )
-                _apply(n, lane, W, B, slot, delay, xd0, demand)
+                _clip(lane, W, B, demand)
+
+        _delay_and_accumulate(B, W, slot, delay, xd0)
 
         if trace_every > 0 and n % trace_every == 0:
             f_t = disturbance(t, dist)
