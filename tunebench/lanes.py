@@ -446,9 +446,13 @@ def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
 def run(
     cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
     traced, tableau, trace_every, trace_out, n_delay, chunk, accumulators, fast=False,
+    narrow=None,
 ):  # fmt: skip
     """Simulate the batch (the simulator's per-member arrays) in blocks of lanes; ``fast``:
-    fast mode (the own arctangent, FMA), else exact.
+    fast mode (the own arctangent, FMA), else exact. ``narrow(members)``: how to run the
+    members that would get a block of one lane each (it returns what this function returns,
+    for those members); exact mode passes the scalar kernel, which gives the same numbers bit
+    for bit, so that small batches never compile the one-lane kernel (a minute cold).
 
     Returns (accumulators, final state, divergence reason, its step or -1, trace rows) per
     member, and fills ``trace_out``: what simulator._scalar returns.
@@ -482,6 +486,10 @@ def run(
     step = np.full(batch, -1, dtype=np.int64)
     rows_out = np.zeros(batch, dtype=np.int64)
     for width, lanes in block_layout(keys, W_EXACT):
+        if width == 1 and narrow is not None:
+            i = np.array([lane[0] for lane in lanes], dtype=np.int64)
+            acc_out[i], state[i], reason[i], step[i], rows_out[i] = narrow(i)
+            continue
         members = np.array(lanes, dtype=np.int64)  # (blocks, width), -1 = a padding lane
         real = members >= 0
         take = np.where(real, members, members.max(axis=1, keepdims=True))

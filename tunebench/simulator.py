@@ -325,6 +325,15 @@ def simulate_batch(
             *args, traced, tableau, every, trace_out, n_delay, chunk
         )
     else:
+
+        def narrow(i: np.ndarray) -> tuple:
+            """Members on their own: the scalar kernel (exact mode's numbers, bit for bit)."""
+            rows_of = trace_out[i]
+            out = _scalar(*(a[i] for a in args), traced[i], tableau, every, rows_of, n_delay,
+                          chunk)  # fmt: skip
+            trace_out[i] = rows_of
+            return out
+
         acc, final_out, reason, step, rows = lanes.run(
             *args,
             traced,
@@ -335,6 +344,7 @@ def simulate_batch(
             chunk,
             _new_accumulators(batch),
             fast=mode == "fast",
+            narrow=None if mode == "fast" else narrow,
         )
     _finish(acc, dt, reason, metrics_out)
 
