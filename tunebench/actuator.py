@@ -34,9 +34,15 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench.plant import plant_rhs
+from tunebench.plant import friction_shape, plant_rhs_given_friction
 
-__all__ = ["Actuator", "largest_stable_bandwidth", "loop_rhs", "spool_rhs"]
+__all__ = [
+    "Actuator",
+    "largest_stable_bandwidth",
+    "loop_rhs",
+    "loop_rhs_given_friction",
+    "spool_rhs",
+]
 
 MAX_DELAY = 10_000  # control periods; the delay line is a per-member buffer of this length
 
@@ -109,22 +115,28 @@ def largest_stable_bandwidth(damping: float, dt: float, a: np.ndarray, b: np.nda
     return lo / (2.0 * math.pi)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def spool_rhs(xv, vv, u, omega, zeta):
     """(x_v', x_v'') of the second-order spool driven by the applied input u (V)."""
     return vv, omega * omega * (u - xv) - 2.0 * zeta * omega * vv
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def loop_rhs(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta):
     """Time derivative of the rig state (x_p, x_p', p1, p2, x_v, x_v').
 
     ``u`` is the applied valve input (V), ``f`` the disturbance (N), ``p`` the true plant;
     ``omega = 0`` is the instant valve (Eq. 2-4 read u, the spool states do not move).
     """
-    if omega == 0.0:
-        d1, d2, d3, d4 = plant_rhs(x1, x2, p1, p2, u, f, p)
-        return d1, d2, d3, d4, 0.0, 0.0
-    d1, d2, d3, d4 = plant_rhs(x1, x2, p1, p2, xv, f, p)
+    sf = friction_shape(x2, p.friction_slope)
+    return loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf)
+
+
+@nb.njit(cache=True, inline="always")
+def loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf):
+    """:func:`loop_rhs` with the friction shape S_f(x2) given (see plant_rhs_given_friction).
+    Written with selects, not branches, so that a lane loop over members vectorises."""
+    instant = omega == 0.0
+    d1, d2, d3, d4 = plant_rhs_given_friction(x1, x2, p1, p2, u if instant else xv, f, p, sf)
     d5, d6 = spool_rhs(xv, vv, u, omega, zeta)
-    return d1, d2, d3, d4, d5, d6
+    return d1, d2, d3, d4, 0.0 if instant else d5, 0.0 if instant else d6

@@ -44,19 +44,24 @@ Departures from the printed paper (each argued in the README):
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 
 import numba as nb
 import numpy as np
 
+from tunebench import arctan
+
 __all__ = [
     "PLANT_DTYPE",
     "PlantParams",
     "friction_shape",
     "friction_shape_slope",
+    "lane_plant",
     "orifice_roots",
     "plant_rhs",
+    "plant_rhs_given_friction",
     "reduced_model_drift",
     "valve_input_gain",
 ]
@@ -125,13 +130,48 @@ PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantPa
 # The compiled code reads parameters by name from a record; flow_gain is derived once here.
 PLANT_DTYPE = np.dtype([(name, np.float64) for name in (*PLANT_FIELDS, "flow_gain")], align=True)
 
-_jit = nb.njit(cache=True)
+# Inlined into every caller (numba IR): the lane kernel calls these per lane, and only inlined
+# code takes the caller's error model and vectorises with it (see tunebench/lanes.py).
+_jit = nb.njit(cache=True, inline="always")
+# One member's plant in the lane kernel: the same fields as a PLANT_DTYPE record, read from
+# the block's structure-of-arrays; the functions below take either (they read attributes).
+PlantLane = collections.namedtuple("PlantLane", PLANT_DTYPE.names)
+N_PLANT = len(PLANT_DTYPE.names)
+assert N_PLANT == 16, "lane_plant lists the fields one by one"
 
 
 @_jit
-def friction_shape(x2, slope):
-    """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5)."""
-    return (2.0 / math.pi) * math.atan(slope * x2)
+def lane_plant(soa, col, stride):
+    """Member ``col``'s plant from a flat (N_PLANT x stride) array of PLANT_DTYPE fields."""
+    return PlantLane(
+        soa[0 * stride + col],
+        soa[1 * stride + col],
+        soa[2 * stride + col],
+        soa[3 * stride + col],
+        soa[4 * stride + col],
+        soa[5 * stride + col],
+        soa[6 * stride + col],
+        soa[7 * stride + col],
+        soa[8 * stride + col],
+        soa[9 * stride + col],
+        soa[10 * stride + col],
+        soa[11 * stride + col],
+        soa[12 * stride + col],
+        soa[13 * stride + col],
+        soa[14 * stride + col],
+        soa[15 * stride + col],
+    )
+
+
+@_jit
+def friction_shape(x2, slope, fast=False):
+    """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5).
+
+    ``fast``: with :func:`tunebench.arctan.atan` (<= 1 ulp, no libm call: it vectorises)
+    instead of libm's; the lane kernel's fast mode.
+    """
+    cx = slope * x2
+    return (2.0 / math.pi) * (arctan.atan(cx) if fast else math.atan(cx))
 
 
 @_jit
@@ -153,12 +193,10 @@ def orifice_roots(u_positive, p1, p2, p):
 
     ``u_positive`` is s(u): True connects chamber 1 to supply and chamber 2 to return.
     """
-    if u_positive:
-        return (
-            _signed_sqrt(p.supply_pressure - p1),
-            _signed_sqrt(p2 - p.return_pressure),
-        )
-    return _signed_sqrt(p1 - p.return_pressure), _signed_sqrt(p.supply_pressure - p2)
+    # pick the pressure drops, then take two roots: a select, not a branch, in the lane kernel
+    d1 = p.supply_pressure - p1 if u_positive else p1 - p.return_pressure
+    d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
+    return _signed_sqrt(d1), _signed_sqrt(d2)
 
 
 @_jit
@@ -167,6 +205,13 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
 
     ``u`` is the valve input in V, ``f`` the external disturbance in N at this instant.
     """
+    return plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, friction_shape(x2, p.friction_slope))
+
+
+@_jit
+def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf):
+    """:func:`plant_rhs` with the friction shape S_f(x2) given: the lane kernel evaluates
+    the arctangent in a loop of its own, so that the rest vectorises."""
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
     q1 = p.flow_gain * r11 * u  # Eq. (4)
     q2 = p.flow_gain * r22 * u
@@ -174,7 +219,6 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
     v2 = p.volume_2 - p.piston_area * x1
     dp = p1 - p2
     leak = p.leakage * dp
-    sf = friction_shape(x2, p.friction_slope)
     dx2 = (p.piston_area * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f) / p.mass
     dp1 = p.bulk_modulus / v1 * (-p.piston_area * x2 - leak + q1)
     dp2 = p.bulk_modulus / v2 * (p.piston_area * x2 + leak - q2)
@@ -206,12 +250,10 @@ def valve_input_gain(u_positive, x1, p1, p2, p):
     a = p.piston_area
     v1 = p.volume_1 + a * x1
     v2 = p.volume_2 - a * x1
-    if u_positive:
-        r11 = math.sqrt(max(p.supply_pressure - p1, 0.0))
-        r22 = math.sqrt(max(p2 - p.return_pressure, 0.0))
-    else:
-        r11 = math.sqrt(max(p1 - p.return_pressure, 0.0))
-        r22 = math.sqrt(max(p.supply_pressure - p2, 0.0))
+    d1 = p.supply_pressure - p1 if u_positive else p1 - p.return_pressure
+    d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
+    r11 = math.sqrt(max(d1, 0.0))
+    r22 = math.sqrt(max(d2, 0.0))
     g3 = (a * r11 / v1 + a * r22 / v2) * p.flow_gain * p.bulk_modulus
     floor = (
         1e-3

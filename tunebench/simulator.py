@@ -3,9 +3,10 @@
 Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
 the measured signals, :mod:`tunebench.sensors`) whose demand is clipped, delayed and held over
 the step (:mod:`tunebench.actuator`), driving the valve spool and the plant of Eq. (1),
-integrated together with an explicit Runge-Kutta step. Members are independent and run in
-parallel over the cores; a single run is a batch of one through the same compiled code, so
-member i of a batch reproduces the single run of member i bit for bit. Metrics are
+integrated together with an explicit Runge-Kutta step. Members are independent; those that
+share a scenario are stepped together in blocks of SIMD lanes (:mod:`tunebench.lanes`), the
+blocks in parallel over the cores; a single run is a batch of one through the same compiled
+code, so member i of a batch reproduces the single run of member i bit for bit. Metrics are
 accumulated on the fly (memory O(batch)); a decimated trace can be asked for.
 
 A member diverges when its state is not finite, a chamber pressure leaves
@@ -26,7 +27,7 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
-from tunebench import metrics
+from tunebench import lanes, metrics
 from tunebench.actuator import largest_stable_bandwidth
 from tunebench.controllers import GainError, control, get_controller
 from tunebench.integrators import RK4, TABLEAUS, Tableau, rk_step
@@ -37,6 +38,7 @@ from tunebench.signals import disturbance, disturbance_table, reference
 
 __all__ = [
     "DIVERGENCE_REASONS",
+    "MODES",
     "TRACE_COLUMNS",
     "Member",
     "Result",
@@ -72,6 +74,12 @@ DIVERGENCE_REASONS = (
     "piston left the cylinder",
 )
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
+# How a batch is stepped (simulate_batch's ``mode``). "exact" (the default): blocks of members
+# in SIMD lanes (tunebench/lanes.py), bit for bit the numbers of "scalar", the member-per-thread
+# kernel below, which stays as the independent reference the lane kernel is tested against.
+# "fast": the lane kernel with its own arctangent and FMA, within 1e-9 relative of "exact" on
+# every metric (not bit for bit: committed results and studies are in exact numbers).
+MODES = ("exact", "fast", "scalar")
 
 
 @nb.njit(cache=True)
@@ -244,11 +252,16 @@ def simulate_batch(
     trace: bool = False,
     trace_every: int = 10,
     tableau: Tableau = RK4,
+    mode: str = "exact",
 ) -> Result:
     """Simulate every member in one compiled, parallel call.
 
     ``trace_every``: record the trace every that many steps (10 = every 2 ms at dt = 0.2 ms).
+    ``mode``: one of :data:`MODES`: "exact" and "scalar" give the same numbers bit for bit,
+    "fast" agrees with them to 1e-9 relative.
     """
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r} (modes: {', '.join(MODES)})")
     if not members:
         raise ValueError("empty batch")
     batch = len(members)
@@ -303,23 +316,37 @@ def simulate_batch(
     else:
         trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
     metrics_out = np.zeros((batch, len(metrics.METRICS)))
-    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
-    acc = _new_accumulators(batch)
-    line = np.zeros((batch, max(1, int(act[:, 3].max()))))
-    vel = np.zeros((batch, 2))
-    reason = np.zeros(batch, dtype=np.int64)
-    step = np.full(batch, -1, dtype=np.int64)
-    rows = np.zeros(batch, dtype=np.int64)
-    longest = int(n_steps.max())
+    n_delay = max(1, int(act[:, 3].max()))
     chunk = max(1, CHUNK_MEMBER_STEPS // batch)
-    for n0 in range(0, longest, chunk):
-        _run_batch(
-            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
-            tableau.a, tableau.b, tableau.c, traced, trace_every if trace else 0,
-            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
-        )  # fmt: skip
+    args = (cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds)
+    every = trace_every if trace else 0
+    if mode == "scalar":
+        acc, final_out, reason, step, rows = _scalar(
+            *args, traced, tableau, every, trace_out, n_delay, chunk
+        )
+    else:
+
+        def narrow(i: np.ndarray) -> tuple:
+            """Members on their own: the scalar kernel (exact mode's numbers, bit for bit)."""
+            rows_of = trace_out[i]
+            out = _scalar(*(a[i] for a in args), traced[i], tableau, every, rows_of, n_delay,
+                          chunk)  # fmt: skip
+            trace_out[i] = rows_of
+            return out
+
+        acc, final_out, reason, step, rows = lanes.run(
+            *args,
+            traced,
+            tableau,
+            every,
+            trace_out,
+            n_delay,
+            chunk,
+            _new_accumulators(batch),
+            fast=mode == "fast",
+            narrow=None if mode == "fast" else narrow,
+        )
     _finish(acc, dt, reason, metrics_out)
-    final_out = state
 
     table = pd.DataFrame(
         {
@@ -343,6 +370,28 @@ def simulate_batch(
     )
 
 
+def _scalar(
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+    traced, tableau, trace_every, trace_out, n_delay, chunk,
+):  # fmt: skip
+    """The member-per-thread kernel: (accumulators, final state, reason, step, trace rows)."""
+    batch = cid.shape[0]
+    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
+    acc = _new_accumulators(batch)
+    line = np.zeros((batch, n_delay))
+    vel = np.zeros((batch, 2))
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
+    rows = np.zeros(batch, dtype=np.int64)
+    for n0 in range(0, int(n_steps.max()), chunk):
+        _run_batch(
+            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
+            tableau.a, tableau.b, tableau.c, traced, trace_every,
+            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
+        )  # fmt: skip
+    return acc, state, reason, step, rows
+
+
 def simulate(
     scenario: str | Scenario | Sequence[str | Scenario],
     controller: str,
@@ -354,6 +403,7 @@ def simulate(
     trace: bool = False,
     trace_every: int = 10,
     tableau: Tableau = RK4,
+    mode: str = "exact",
 ) -> Result:
     """Closed loops of one controller over gain sets x scenarios x plant samples, in one batch.
 
@@ -381,4 +431,4 @@ def simulate(
         for sample in draws
         for p in plant_sets
     ]
-    return simulate_batch(members, trace=trace, trace_every=trace_every, tableau=tableau)
+    return simulate_batch(members, trace=trace, trace_every=trace_every, tableau=tableau, mode=mode)

@@ -1,0 +1,524 @@
+"""The lane kernel: a block of W closed loops that share a scenario, stepped together.
+
+A block's members differ in their gains, controller state, true plant, actuator and sensor
+levels and noise streams, and share the controller, the reference, the disturbance, dt, the
+number of steps, the controllers' believed model, the delay and the branches of the loop
+(instant valve or spool, velocity estimate, which noise is on). Per step the block computes
+the shared signals once (x_d and its derivatives, f at the Runge-Kutta nodes), then runs short
+loops over its W lanes: measure; the model's friction shape; control, clip, delay and
+accumulate the metrics; per Runge-Kutta stage, form the stage's state, the friction shape,
+the derivatives; then take the step or stop a diverged member.
+
+A block is one flat array (:data:`R_X` ... :data:`R_LINE`: row r of lane j at r W + j, W a
+compile-time constant, the length of the ``lanes`` tuple), so a lane loop reads consecutive
+members (vector loads) and the compiler sees constant distances between the rows, no alias
+checks. The physics is not copied here: each lane calls the same compiled functions as the
+scalar kernel (plant.py, actuator.py, sensors.py, the controllers' ``control_lane``,
+metrics.py), inlined (``inline="always"``) so that they vectorise and take this module's
+``error_model="numpy"`` (the default "python" model's zero-division checks keep a loop
+scalar). Where a member's data decides, the shared functions use selects, not branches.
+libm's arctangent is a call no loop around it vectorises past, so the friction shape S_f gets
+loops of its own (``plant_rhs_given_friction``, ``control_lane(..., sf)``).
+
+Two kernels come from the one body (:func:`_block`):
+
+- exact: the arithmetic as written, in the scalar kernel's order, libm's functions: every
+  member's numbers are bit for bit those of ``simulate_batch(..., mode="scalar")``, the
+  member-per-thread kernel (tests/test_lanes.py);
+- fast: :func:`tunebench.arctan.atan` for the friction shape (<= 1 ulp, vectorises) and
+  fused multiply-adds (fastmath "contract" only), within 1e-9 relative of exact.
+
+In both, member i of a batch is the single run i bit for bit: a block of 8 lanes and a run of
+one lane do the same operations on each member.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from tunebench import metrics
+from tunebench.actuator import loop_rhs_given_friction
+from tunebench.controllers import REGISTRY, abca, bsmca, openloop, pid
+from tunebench.integrators import _shift
+from tunebench.plant import N_PLANT, friction_shape, lane_plant
+from tunebench.sensors import N_SLOTS, NOISE_STD, P_NOISE_STD, VELOCITY, measure_lane
+from tunebench.signals import disturbance, reference
+
+__all__ = ["W_EXACT", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
+
+W_EXACT = 8  # lanes per block: 8 doubles are one 512-bit vector
+_N_BASE_TRACE = 12  # trace columns before the controller's state (simulator.TRACE_COLUMNS)
+_NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3  # simulator.DIVERGENCE_REASONS
+STATE_SIZE = 6  # simulator.STATE_SIZE
+
+
+def block_layout(keys: list, width: int) -> list[tuple[int, list[list[int]]]]:
+    """Group members by ``keys`` (equal keys may share a block) into blocks of lanes.
+
+    Returns [(block width, [[member index per lane] per block])] for widths ``width`` and 1:
+    each group fills blocks of ``width`` lanes; what is left, r members, runs in one more
+    block of ``width`` lanes (the spare lanes -1, padding) if r > width / 2, else in r blocks
+    of one lane, so that a small batch costs what a single run costs.
+    """
+    groups: dict = {}
+    for i, key in enumerate(keys):
+        groups.setdefault(key, []).append(i)
+    wide: list[list[int]] = []
+    narrow: list[list[int]] = []
+    for members in groups.values():
+        full = len(members) // width * width
+        wide.extend(members[j : j + width] for j in range(0, full, width))
+        rest = members[full:]
+        if 2 * len(rest) > width:
+            wide.append(rest + [-1] * (width - len(rest)))
+        else:
+            narrow.extend([m] for m in rest)
+    return [(w, blocks) for w, blocks in ((width, wide), (1, narrow)) if blocks]
+
+
+@nb.njit(cache=True, inline="always")
+def _divergence(x0, x1, x2, x3, x4, x5, u, lo, hi, x_lo, x_hi):
+    """simulator's divergence test as selects: 0, or the first reason that holds."""
+    finite = (
+        math.isfinite(x0)
+        & math.isfinite(x1)
+        & math.isfinite(x2)
+        & math.isfinite(x3)
+        & math.isfinite(x4)
+        & math.isfinite(x5)
+        & math.isfinite(u)
+    )
+    pressure = (lo <= x2) & (x2 <= hi) & (lo <= x3) & (x3 <= hi)
+    stroke = (x_lo < x0) & (x0 < x_hi)
+    return (
+        0
+        if finite & pressure & stroke
+        else (_NOT_FINITE if not finite else (_PRESSURE if not pressure else _STROKE))
+    )
+
+
+# Rows of a block's one flat array (row j of lane l at j * W + l): the state and everything
+# the lane loops read or write, so that the compiler sees one array with constant distances
+# between rows (W is a compile-time constant) and needs no alias checks to vectorise.
+G_ROWS = max(c.width() for c in REGISTRY.values())
+S_ROWS = max(1, *(c.state_size for c in REGISTRY.values()))
+R_X = 0  # x_p, x_p', p1, p2, x_v, x_v'
+R_S = R_X + STATE_SIZE  # the controller's state
+R_G = R_S + S_ROWS  # the gains
+R_P = R_G + G_ROWS  # the true plant, PLANT_DTYPE fields
+R_ACT = R_P + N_PLANT  # u_max, omega, zeta, delay
+R_SEN = R_ACT + 4  # the sensor row
+R_VEL = R_SEN + N_SLOTS  # the velocity estimator's state
+R_ACC = R_VEL + 2  # the metrics' accumulators
+R_K = R_ACC + metrics.N_ACC  # the Runge-Kutta stages' derivatives, 6 rows per stage
+R_OUT = R_K + 6 * 4  # the state after the step
+R_Y = R_OUT + STATE_SIZE  # y1 .. y4 measured
+R_DEM = R_Y + 4  # the demand, the command (clipped), the applied input
+R_LIM = R_DEM + 3  # lo, hi (chamber pressures), x_lo, x_hi (stroke)
+R_XI = R_LIM + 4  # a stage's state
+R_SF = R_XI + STATE_SIZE  # the friction shape S_f at the stage's velocity
+R_SFY = R_SF + 1  # the model's S_f at the measured velocity (ABCA, BSMCA)
+R_REASON = R_SFY + 1  # why the member stopped (0: running), and at which step
+R_LINE = R_REASON + 2  # the delay line, as many rows as the longest delay (at least one)
+
+
+@nb.njit(cache=True, inline="always")
+def _clip(lane, W, B, demand):
+    """Clip the demand to the command limit."""
+    u_max = B[R_ACT * W + lane]
+    B[R_DEM * W + lane] = demand
+    B[(R_DEM + 1) * W + lane] = min(max(demand, -u_max), u_max)
+
+
+@nb.njit(cache=True, inline="always")
+def _delay_and_accumulate(B, W, slot, delay, xd0):
+    """Pass the commands through the delay line (in a loop of its own: its row, picked by
+    the step, is no compile-time distance from the others), then accumulate the metrics."""
+    for lane in range(W):
+        u = B[(R_DEM + 1) * W + lane]
+        at = (R_LINE + slot) * W + lane
+        old = B[at]  # the command of step n - delay (0 before the first)
+        B[at] = u
+        B[(R_DEM + 2) * W + lane] = u if delay == 0 else old
+    for lane in range(W):
+        e = B[R_X * W + lane] - xd0
+        demand = B[R_DEM * W + lane]
+        u = B[(R_DEM + 1) * W + lane]
+        applied = B[(R_DEM + 2) * W + lane]
+        u_max = B[R_ACT * W + lane]
+        metrics.accumulate_lane(B, R_ACC * W + lane, W, e, u, demand, u_max, applied)
+
+
+@nb.njit(cache=True, inline="always")
+def _get6(B, row, lane, W):
+    at = row * W + lane
+    return (
+        B[at],
+        B[at + W],
+        B[at + 2 * W],
+        B[at + 3 * W],
+        B[at + 4 * W],
+        B[at + 5 * W],
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def _put6(B, row, lane, W, v):
+    at = row * W + lane
+    B[at] = v[0]
+    B[at + W] = v[1]
+    B[at + 2 * W] = v[2]
+    B[at + 3 * W] = v[3]
+    B[at + 4 * W] = v[4]
+    B[at + 5 * W] = v[5]
+
+
+@nb.njit(cache=True, inline="always")
+def _stage(B, W, i, f, h_b, fast):
+    """Stage i of the step from the stage state (row R_XI): the friction shape in a loop of
+    its own (the arctangent is a libm call), then the derivatives, added into the step's sum
+    (row R_OUT) with weight h_b[i] as integrators.rk_step does."""
+    for lane in range(W):
+        p = lane_plant(B, R_P * W + lane, W)
+        B[R_SF * W + lane] = friction_shape(B[(R_XI + 1) * W + lane], p.friction_slope, fast)
+    base = R_X if i == 0 else R_OUT
+    h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
+    for lane in range(W):
+        xi = _get6(B, R_XI, lane, W)
+        k = loop_rhs_given_friction(
+            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
+            lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane],
+            B[(R_ACT + 2) * W + lane], B[R_SF * W + lane],
+        )  # fmt: skip
+        _put6(B, R_K + 6 * i, lane, W, k)
+        _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
+
+
+@nb.njit(cache=True, inline="always")
+def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
+    """The controller's demand for one lane; ``g``, ``s``: the block's gain and state rows."""
+    y = R_Y * W + lane
+    y1, y2, y3, y4 = B[y], B[y + W], B[y + 2 * W], B[y + 3 * W]
+    u_max = B[R_ACT * W + lane]
+    sf = B[R_SFY * W + lane]
+    if cid == abca.ID:
+        return abca.control_lane(
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+        )
+    if cid == bsmca.ID:
+        return bsmca.control_lane(
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+        )
+    if cid == pid.ID:
+        return pid.control_lane(
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+        )
+    return openloop.control_lane(
+        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def _block(
+    lanes, fast, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    trace_every, trace, rows, n0, n1,
+):  # fmt: skip
+    """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
+    ``_run_member``; a stopped member's state stays as it was when it stopped). ``lanes`` is a
+    tuple of W zeros: its length, part of its type, makes W a compile-time constant."""
+    W = len(lanes)
+    mp = lane_plant(model, 0, 1)  # the believed plant as a value (no loads in the loops)
+    ns = b.shape[0]
+    h_a = dt * a
+    h_b = dt * b
+    running = 0
+    for lane in range(W):
+        running += 1 if B[R_REASON * W + lane] == 0.0 else 0
+    if running == 0:
+        return
+    # the rows the shared functions address as their own arrays (lane j of row r at r W + j)
+    x_rows, sen_rows, vel_rows = B[R_X * W :], B[R_SEN * W :], B[R_VEL * W :]
+    g_rows, s_rows = B[R_G * W :], B[R_S * W :]
+    for n in range(n0, min(n1, n_steps)):
+        t = n * dt
+        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
+        slot = n % delay if delay > 0 else 0
+
+        # 1. measure; control, clip, delay, accumulate
+        for lane in range(W):
+            y1, y2, y3, y4 = measure_lane(n, x_rows, sen_rows, seeds, vel_rows, lane, W, dt)
+            y = R_Y * W + lane
+            B[y] = y1
+            B[y + W] = y2
+            B[y + 2 * W] = y3
+            B[y + 3 * W] = y4
+        if cid == abca.ID or cid == bsmca.ID:  # the model's S_f(y2), in a loop of its own
+            slope = mp.friction_slope
+            for lane in range(W):
+                y2 = B[(R_Y + 1) * W + lane]
+                B[R_SFY * W + lane] = friction_shape(y2, slope, fast)
+        if cid == abca.ID:
+            for lane in range(W):
+                demand = _control(
+                    abca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
+                )
+                _clip(lane, W, B, demand)
+        elif cid == bsmca.ID:
+            for lane in range(W):
+                demand = _control(
+                    bsmca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
+                )
+                _clip(lane, W, B, demand)
+        elif cid == pid.ID:
+            for lane in range(W):
+                demand = _control(pid.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt)
+                _clip(lane, W, B, demand)
+        else:
+            for lane in range(W):
+                demand = _control(
+                    openloop.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
+                )
+                _clip(lane, W, B, demand)
+
+        _delay_and_accumulate(B, W, slot, delay, xd0)
+
+        if trace_every > 0 and n % trace_every == 0:
+            f_t = disturbance(t, dist)
+            for lane in range(W):
+                if B[R_REASON * W + lane] == 0.0 and rows[lane] < trace.shape[1]:
+                    row = trace[lane, rows[lane]]
+                    x = _get6(B, R_X, lane, W)
+                    row[0] = t
+                    row[1] = xd0
+                    row[2] = x[0]
+                    row[3] = x[0] - xd0
+                    row[4] = B[(R_DEM + 1) * W + lane]
+                    row[5] = f_t
+                    row[6] = x[2]
+                    row[7] = x[3]
+                    row[8] = B[R_DEM * W + lane]
+                    row[9] = B[(R_DEM + 2) * W + lane]
+                    row[10] = row[9] if B[(R_ACT + 1) * W + lane] == 0.0 else x[4]
+                    row[11] = B[(R_Y + 1) * W + lane]
+                    for j in range(traced):
+                        row[_N_BASE_TRACE + j] = B[(R_S + j) * W + lane]
+                    rows[lane] += 1
+
+        # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
+        for lane in range(W):
+            _put6(B, R_XI, lane, W, _get6(B, R_X, lane, W))
+        f = disturbance(t + c[0] * dt, dist)
+        _stage(B, W, 0, f, h_b, fast)
+        if ns > 1:
+            h10 = h_a[1, 0]
+            for lane in range(W):
+                x = _get6(B, R_X, lane, W)
+                _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
+            f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
+            _stage(B, W, 1, f, h_b, fast)
+        if ns > 2:
+            h20, h21 = h_a[2, 0], h_a[2, 1]
+            for lane in range(W):
+                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
+                _put6(B, R_XI, lane, W, xi)
+            f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
+            _stage(B, W, 2, f, h_b, fast)
+        if ns > 3:
+            h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
+            for lane in range(W):
+                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h30)
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
+                xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
+                _put6(B, R_XI, lane, W, xi)
+            f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
+            _stage(B, W, 3, f, h_b, fast)
+
+        # 3. take the step; a member that leaves the valid region stops where it is
+        running = 0
+        for lane in range(W):
+            active = B[R_REASON * W + lane] == 0.0
+            xn = _get6(B, R_OUT, lane, W)
+            lim = R_LIM * W + lane
+            reason = _divergence(
+                xn[0], xn[1], xn[2], xn[3], xn[4], xn[5], B[(R_DEM + 1) * W + lane],
+                B[lim], B[lim + W], B[lim + 2 * W], B[lim + 3 * W],
+            )  # fmt: skip
+            x = _get6(B, R_X, lane, W)
+            _put6(
+                B, R_X, lane, W,
+                (
+                    xn[0] if active else x[0],
+                    xn[1] if active else x[1],
+                    xn[2] if active else x[2],
+                    xn[3] if active else x[3],
+                    xn[4] if active else x[4],
+                    xn[5] if active else x[5],
+                ),
+            )  # fmt: skip
+            stops = active and reason != 0
+            B[R_REASON * W + lane] = float(reason) if active else B[R_REASON * W + lane]
+            B[(R_REASON + 1) * W + lane] = n if stops else B[(R_REASON + 1) * W + lane]
+            running += 1 if active and reason == 0 else 0
+        if running == 0:
+            break
+
+
+# The two modes are two compiled kernels from the one body above: ``fast`` is a constant in
+# each, so the compiler drops the other arithmetic; fast mode also lets it fuse a * b + c into
+# one FMA (fastmath "contract", nothing else of fastmath).
+@nb.njit(cache=True, error_model="numpy")
+def _run_block_exact(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
+    trace, rows, n0, n1,
+):  # fmt: skip
+    _block(
+        lanes, False, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+        trace_every, trace, rows, n0, n1,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _run_block_fast(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
+    trace, rows, n0, n1,
+):  # fmt: skip
+    _block(
+        lanes, True, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+        trace_every, trace, rows, n0, n1,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def run_blocks_exact(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    trace_every, trace, rows, n0, n1,
+):  # fmt: skip
+    """Steps n0 .. n1 - 1 of every block of width W = len(lanes) (one row of ``B``,
+    ``seeds``, ``trace``, ``rows`` each), the blocks in parallel over the cores."""
+    for k in nb.prange(B.shape[0]):
+        if n0 < n_steps[k]:
+            _run_block_exact(
+                lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
+                a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
+            )  # fmt: skip
+
+
+@nb.njit(cache=True, parallel=True)
+def run_blocks_fast(
+    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    trace_every, trace, rows, n0, n1,
+):  # fmt: skip
+    """:func:`run_blocks_exact` in fast mode."""
+    for k in nb.prange(B.shape[0]):
+        if n0 < n_steps[k]:
+            _run_block_fast(
+                lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
+                a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
+            )  # fmt: skip
+
+
+def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
+    """What a block's members must share: the controller, the signals, dt, the number of
+    steps, the believed model, the delay and the loop's branches (instant valve or spool,
+    velocity estimate, position and pressure noise on)."""
+    return [
+        (
+            cid[i],
+            ref[i].tobytes(),
+            dist[i].tobytes(),
+            dt[i],
+            n_steps[i],
+            model[i].tobytes(),
+            act[i, 3],
+            act[i, 1] == 0.0,
+            sensor[i, VELOCITY],
+            sensor[i, NOISE_STD] > 0.0,
+            sensor[i, P_NOISE_STD] > 0.0,
+        )
+        for i in range(cid.shape[0])
+    ]
+
+
+def run(
+    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+    traced, tableau, trace_every, trace_out, n_delay, chunk, accumulators, fast=False,
+    narrow=None,
+):  # fmt: skip
+    """Simulate the batch (the simulator's per-member arrays) in blocks of lanes; ``fast``:
+    fast mode (the own arctangent, FMA), else exact. ``narrow(members)``: how to run the
+    members that would get a block of one lane each (it returns what this function returns,
+    for those members); exact mode passes the scalar kernel, which gives the same numbers bit
+    for bit, so that small batches never compile the one-lane kernel (a minute cold).
+
+    Returns (accumulators, final state, divergence reason, its step or -1, trace rows) per
+    member, and fills ``trace_out``: what simulator._scalar returns.
+    """
+    batch = cid.shape[0]
+    keys = _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor)
+    plant_rows = np.stack([plant[name] for name in plant.dtype.names], axis=1)
+    s_p, r_p = plant["supply_pressure"], plant["return_pressure"]
+    limits = np.stack(
+        [
+            r_p - (s_p - r_p),
+            s_p + (s_p - r_p),
+            -plant["volume_1"] / plant["piston_area"],
+            plant["volume_2"] / plant["piston_area"],
+        ],
+        axis=1,
+    )
+    rows_in = {
+        R_X: x0,
+        R_S: cstate,
+        R_G: gains,
+        R_P: plant_rows,
+        R_ACT: act,
+        R_SEN: sensor,
+        R_ACC: accumulators,
+        R_LIM: limits,
+    }
+    acc_out = np.empty_like(accumulators)
+    state = np.empty_like(x0)
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
+    rows_out = np.zeros(batch, dtype=np.int64)
+    for width, lanes in block_layout(keys, W_EXACT):
+        if width == 1 and narrow is not None:
+            i = np.array([lane[0] for lane in lanes], dtype=np.int64)
+            acc_out[i], state[i], reason[i], step[i], rows_out[i] = narrow(i)
+            continue
+        members = np.array(lanes, dtype=np.int64)  # (blocks, width), -1 = a padding lane
+        real = members >= 0
+        take = np.where(real, members, members.max(axis=1, keepdims=True))
+        n_rows = R_LINE + n_delay
+        B = np.zeros((members.shape[0], n_rows, width))
+        for r, values in rows_in.items():
+            B[:, r : r + values.shape[1], :] = values[take].transpose(0, 2, 1)
+        B[:, R_REASON + 1, :] = -1.0
+        block_seeds = np.ascontiguousarray(seeds[take].transpose(0, 2, 1)).reshape(len(B), -1)
+        trace = trace_out[take] if trace_every else np.zeros((*take.shape, 0, trace_out.shape[2]))
+        rows = np.zeros(take.shape, dtype=np.int64)
+        first = take[:, 0]
+        models = np.stack([model[first][name] for name in model.dtype.names], axis=1)
+        B = B.reshape(len(B), -1)
+        for n0 in range(0, int(n_steps.max()), chunk):
+            kernel = run_blocks_fast if fast else run_blocks_exact
+            kernel(
+                (0,) * width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
+                models, act[first, 3].astype(np.int64), traced[first],
+                tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,
+                n0, n0 + chunk,
+            )  # fmt: skip
+        B = B.reshape(len(B), n_rows, width).transpose(0, 2, 1)  # (blocks, width, rows)
+        i = members[real]
+        state[i] = B[real][:, R_X : R_X + STATE_SIZE]
+        acc_out[i] = B[real][:, R_ACC : R_ACC + metrics.N_ACC]
+        reason[i] = B[real][:, R_REASON].astype(np.int64)
+        step[i] = B[real][:, R_REASON + 1].astype(np.int64)
+        rows_out[i] = rows[real]
+        if trace_every:
+            trace_out[i] = trace[real]
+    return acc_out, state, reason, step, rows_out
