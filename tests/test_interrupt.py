@@ -13,12 +13,25 @@ def test_ctrl_c_during_a_long_bench_is_answered_at_once(tmp_path):
         'name = "long"\nduration = 20000.0\n[[disturbance]]\nkind = "sine"\namplitude = 20.0\n'
     )
     env = dict(os.environ, COLUMNS="200")
+    # the same run, 1 s long, first: whatever it compiles is cached before the clock starts
+    # (Ctrl-C is answered between simulator chunks, not inside a numba compilation)
+    (tmp_path / "warm.toml").write_text(
+        'name = "long"\nduration = 1.0\n[[disturbance]]\nkind = "sine"\namplitude = 20.0\n'
+    )
+    subprocess.run(
+        [sys.executable, "-m", "tunebench", "bench", "-s", "warm.toml", "--no-tuned",
+         "--no-plots", "-o", "out"],
+        cwd=tmp_path, env=env, capture_output=True, check=True, timeout=600,
+    )  # fmt: skip
+    for stale in (tmp_path / "out").iterdir():  # the warm-up's files; the test checks "out"
+        stale.unlink()
+    (tmp_path / "warm.toml").unlink()
     proc = subprocess.Popen(
         [sys.executable, "-m", "tunebench", "bench", "-s", "long.toml", "--no-tuned",
          "--no-plots", "-o", "out"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    time.sleep(6.0)  # start-up (the compiled code is cached by the other tests) and running
+    time.sleep(6.0)  # start-up (the compiled code is cached) and running
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     try:
