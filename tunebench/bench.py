@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as dt
+import functools
 import hashlib
 import io
 import json
@@ -221,7 +222,7 @@ class MonteCarloBench:
         """One row per loop: :data:`ROW_KEYS` and ``sample``."""
         return self.result.metrics[[*ROW_KEYS[:3], "sample", *ROW_KEYS[3:]]]
 
-    @property
+    @functools.cached_property
     def table(self) -> pd.DataFrame:
         """One row per scenario x controller x gains, columns :data:`SUMMARY_KEYS`."""
         amplitudes = {sc.name: sc.reference.amplitude for sc in self.scenarios}
