@@ -26,10 +26,14 @@ def test_ctrl_c_during_a_long_bench_is_answered_at_once(tmp_path):
     for stale in (tmp_path / "out").iterdir():  # the warm-up's files; the test checks "out"
         stale.unlink()
     (tmp_path / "warm.toml").unlink()
+    # A job started in the background of a non-interactive shell (nohup ... &) inherits SIGINT
+    # ignored, and Python then never raises KeyboardInterrupt: give the CLI the default
+    # disposition a terminal's Ctrl-C meets.
     proc = subprocess.Popen(
         [sys.executable, "-m", "tunebench", "bench", "-s", "long.toml", "--no-tuned",
          "--no-plots", "-o", "out"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     time.sleep(6.0)  # start-up (the compiled code is cached) and running
     assert proc.poll() is None, proc.communicate()
