@@ -585,7 +585,7 @@ def _mc_markdown(bench: MonteCarloBench) -> str:
 
 def _draw_seed(bench: MonteCarloBench, sc: Scenario) -> int:
     """The seed the samples of ``sc`` were drawn with."""
-    return sc.uncertainty.seed if bench.sample_seed is None else bench.sample_seed
+    return sc.draw_seed(bench.sample_seed)
 
 
 def markdown_tables(bench: Bench | MonteCarloBench) -> str:
@@ -921,7 +921,7 @@ def simulate_one(
     monte_carlo = draws[0].sample >= 0
     paths = [out / f"{stem}.csv", out / f"{stem}.png"]
     if monte_carlo:
-        seed = sc.uncertainty.seed if sample_seed is None else sample_seed
+        seed = sc.draw_seed(sample_seed)
         stem += f"-mc{len(draws)}-seed{seed}"
         paths = [out / f"{stem}-worst.csv", out / f"{stem}-worst.png", out / f"{stem}-samples.csv"]
     title = f"{sc.name}: {name} ({gs.label})"

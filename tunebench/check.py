@@ -156,7 +156,7 @@ def check_gains(
     draws = [sc.samples(samples, sample_seed) for sc in loaded]
     if any(d.sample >= 0 for ds in draws for d in ds):
         for cand, sc in ((c, sc) for c in candidates for sc in loaded):
-            seed = sc.uncertainty.seed if sample_seed is None else sample_seed
+            seed = sc.draw_seed(sample_seed)
             tuned = cand.provenance.get("sample_seed")  # one int, or scenario -> seed
             if (tuned.get(sc.name) if isinstance(tuned, dict) else tuned) == seed:
                 raise CheckError(

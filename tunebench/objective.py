@@ -211,7 +211,7 @@ class Objective:
     def sample_seeds(self) -> dict[str, int]:
         """Scenario name -> the seed its samples are drawn with (Monte Carlo scenarios only)."""
         return {
-            sc.name: sc.uncertainty.seed if self.sample_seed is None else self.sample_seed
+            sc.name: sc.draw_seed(self.sample_seed)
             for sc in self.scenarios
             if any(s.sample >= 0 and s.name == sc.name for s in self.loops)
         }

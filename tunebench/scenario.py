@@ -143,6 +143,10 @@ class Scenario:
             self, plant=plant, actuator=actuator, sensor=sensor, sample=index
         )
 
+    def draw_seed(self, seed: int | None = None) -> int:
+        """The seed Monte Carlo samples are drawn with: ``seed``, else the file's."""
+        return self.uncertainty.seed if seed is None else seed
+
     def samples(self, n: int | None = None, seed: int | None = None) -> list[Scenario]:
         """``n`` Monte Carlo samples (default the file's ``samples``); 0: the nominal only.
         A scenario that is itself a sample is one machine: its samples are itself."""
