@@ -446,19 +446,84 @@ def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
 def run(
     cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
     traced, tableau, trace_every, trace_out, n_delay, chunk, accumulators, fast=False,
-    narrow=None,
+    narrow=None, abort=None,
 ):  # fmt: skip
     """Simulate the batch (the simulator's per-member arrays) in blocks of lanes; ``fast``:
     fast mode (the own arctangent, FMA), else exact. ``narrow(members)``: how to run the
-    members that would get a block of one lane each (it returns what this function returns,
-    for those members); exact mode passes the scalar kernel, which gives the same numbers bit
-    for bit, so that small batches never compile the one-lane kernel (a minute cold).
+    members that would get a block of one lane each: a runner like :class:`_Blocks`
+    (``members``, ``advance``, ``status``, ``stop``, ``results``) for those members; exact mode
+    passes the scalar kernel, which gives the same numbers bit for bit, so that small batches
+    never compile the one-lane kernel (a minute cold).
+
+    ``abort(acc, done, reason)``, consulted after every chunk of steps with every member's
+    accumulators, steps done and divergence code (see ``simulator.Abort``), returns which
+    members to stop; those still running stop (reason :data:`ABORTED`, their step the steps
+    done) and the survivors are regrouped into full blocks (:meth:`_Blocks.stop`).
 
     Returns (accumulators, final state, divergence reason, its step or -1, trace rows) per
     member, and fills ``trace_out``: what simulator._scalar returns.
     """
-    batch = cid.shape[0]
     keys = _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor)
+    per_member = dict(
+        cid=cid, ref=ref, dist=dist, dt=dt, n_steps=n_steps, model=model, act=act, traced=traced
+    )
+    rows_in = _rows_in(gains, cstate, plant, x0, act, sensor, accumulators)
+    runners = []
+    for width, lanes in block_layout(keys, W_EXACT):
+        if width == 1 and narrow is not None:
+            runners.append(narrow(np.array([lane[0] for lane in lanes], dtype=np.int64)))
+        else:
+            runners.append(
+                _Blocks(
+                    width, lanes, keys, rows_in, R_LINE + n_delay, seeds, trace_out, trace_every,
+                    per_member, tableau, fast,
+                )  # fmt: skip
+            )
+    drive(runners, n_steps, chunk, abort)
+    return collect(runners, accumulators, x0, trace_out, trace_every)
+
+
+def drive(runners, n_steps, chunk, abort=None) -> None:
+    """Step every runner chunk by chunk to the longest member's end; after each chunk
+    ``abort`` (if any) sees the whole batch and names the members to stop."""
+    batch = n_steps.shape[0]
+    for n0 in range(0, int(n_steps.max()), chunk):
+        n1 = n0 + chunk
+        for runner in runners:
+            runner.advance(n0, n1)
+        if abort is None or n1 >= int(n_steps.max()):
+            continue
+        acc = np.empty((batch, metrics.N_ACC))
+        done = np.empty(batch, dtype=np.int64)
+        reason = np.empty(batch, dtype=np.int64)
+        for runner in runners:
+            i = runner.members
+            acc[i], done[i], reason[i] = runner.status(n1)
+        stop = np.asarray(abort(acc, done, reason), dtype=bool)
+        stop &= (reason == 0) & (done < n_steps)
+        if stop.any():
+            for runner in runners:
+                runner.stop(stop[runner.members], n1)
+
+
+def collect(runners, accumulators, x0, trace_out, trace_every) -> tuple:
+    """The runners' results per member: (accumulators, state, reason, step, trace rows)."""
+    batch = x0.shape[0]
+    acc_out = np.empty_like(accumulators)
+    state = np.empty_like(x0)
+    reason = np.zeros(batch, dtype=np.int64)
+    step = np.full(batch, -1, dtype=np.int64)
+    rows_out = np.zeros(batch, dtype=np.int64)
+    for runner in runners:
+        i = runner.members
+        acc_out[i], state[i], reason[i], step[i], rows_out[i], trace = runner.results()
+        if trace_every:
+            trace_out[i] = trace
+    return acc_out, state, reason, step, rows_out
+
+
+def _rows_in(gains, cstate, plant, x0, act, sensor, accumulators) -> dict[int, np.ndarray]:
+    """Row -> per-member values: what a lane starts with (the other rows start at 0)."""
     plant_rows = np.stack([plant[name] for name in plant.dtype.names], axis=1)
     s_p, r_p = plant["supply_pressure"], plant["return_pressure"]
     limits = np.stack(
@@ -470,7 +535,7 @@ def run(
         ],
         axis=1,
     )
-    rows_in = {
+    return {
         R_X: x0,
         R_S: cstate,
         R_G: gains,
@@ -480,45 +545,157 @@ def run(
         R_ACC: accumulators,
         R_LIM: limits,
     }
-    acc_out = np.empty_like(accumulators)
-    state = np.empty_like(x0)
-    reason = np.zeros(batch, dtype=np.int64)
-    step = np.full(batch, -1, dtype=np.int64)
-    rows_out = np.zeros(batch, dtype=np.int64)
-    for width, lanes in block_layout(keys, W_EXACT):
-        if width == 1 and narrow is not None:
-            i = np.array([lane[0] for lane in lanes], dtype=np.int64)
-            acc_out[i], state[i], reason[i], step[i], rows_out[i] = narrow(i)
-            continue
-        members = np.array(lanes, dtype=np.int64)  # (blocks, width), -1 = a padding lane
-        real = members >= 0
-        take = np.where(real, members, members.max(axis=1, keepdims=True))
-        n_rows = R_LINE + n_delay
-        B = np.zeros((members.shape[0], n_rows, width))
+
+
+ABORTED = 4  # simulator.ABORTED: stopped early by an abort rule, not diverged
+
+
+class _Blocks:
+    """The blocks of one width in flight, resumable chunk by chunk.
+
+    Every lane's state is its column of its block's array (``B``, (blocks, rows x width)), its
+    noise seeds, trace and trace-row count; a lane's arithmetic never reads another lane's, so
+    moving a lane to another block (:meth:`stop`, which regroups the survivors into full
+    blocks) leaves its numbers bit for bit as they were. ``members``: the batch members of
+    these blocks, the order of :meth:`status` and :meth:`results`.
+    """
+
+    def __init__(
+        self, width, layout, keys, rows_in, n_rows, seeds, trace_out, trace_every, per_member,
+        tableau, fast,
+    ):  # fmt: skip
+        self.width, self.keys, self.n_rows = width, keys, n_rows
+        self.trace_every, self.tableau, self.fast = trace_every, tableau, fast
+        self.per_member = per_member
+        lane_member = np.array(layout, dtype=np.int64).ravel()  # -1: a padding lane
+        self.members = lane_member[lane_member >= 0]
+        pos = np.full(len(keys), -1, dtype=np.int64)
+        pos[self.members] = np.arange(self.members.size)
+        # a padding lane runs a copy of the last real member of its block (the same key)
+        take = np.array(layout, dtype=np.int64)
+        take = np.where(take >= 0, take, take.max(axis=1, keepdims=True)).ravel()
+        lanes = np.zeros((take.size, n_rows))
         for r, values in rows_in.items():
-            B[:, r : r + values.shape[1], :] = values[take].transpose(0, 2, 1)
-        B[:, R_REASON + 1, :] = -1.0
-        block_seeds = np.ascontiguousarray(seeds[take].transpose(0, 2, 1)).reshape(len(B), -1)
-        trace = trace_out[take] if trace_every else np.zeros((*take.shape, 0, trace_out.shape[2]))
-        rows = np.zeros(take.shape, dtype=np.int64)
-        first = take[:, 0]
-        models = np.stack([model[first][name] for name in model.dtype.names], axis=1)
-        B = B.reshape(len(B), -1)
-        for n0 in range(0, int(n_steps.max()), chunk):
-            kernel = run_blocks_fast if fast else run_blocks_exact
-            kernel(
-                (0,) * width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
-                models, act[first, 3].astype(np.int64), traced[first],
-                tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,
-                n0, n0 + chunk,
-            )  # fmt: skip
-        B = B.reshape(len(B), n_rows, width).transpose(0, 2, 1)  # (blocks, width, rows)
-        i = members[real]
-        state[i] = B[real][:, R_X : R_X + STATE_SIZE]
-        acc_out[i] = B[real][:, R_ACC : R_ACC + metrics.N_ACC]
-        reason[i] = B[real][:, R_REASON].astype(np.int64)
-        step[i] = B[real][:, R_REASON + 1].astype(np.int64)
-        rows_out[i] = rows[real]
-        if trace_every:
-            trace_out[i] = trace[real]
-    return acc_out, state, reason, step, rows_out
+            lanes[:, r : r + values.shape[1]] = values[take]
+        lanes[:, R_REASON + 1] = -1.0
+        trace = trace_out[take] if trace_every else np.zeros((take.size, 0, trace_out.shape[2]))
+        self._pack(
+            np.where(lane_member >= 0, pos[np.maximum(lane_member, 0)], -1), take, lanes,
+            seeds[take], trace, np.zeros(take.size, dtype=np.int64),
+        )  # fmt: skip
+        m = self.members.size
+        self.acc = np.empty((m, metrics.N_ACC))
+        self.state = np.empty((m, STATE_SIZE))
+        self.reason = np.zeros(m, dtype=np.int64)
+        self.step = np.full(m, -1, dtype=np.int64)
+        self.rows = np.zeros(m, dtype=np.int64)
+        self.trace = np.zeros((m, *trace.shape[1:]))
+
+    def _pack(self, lane_pos, lane_member, lanes, seeds, trace, rows) -> None:
+        """Lane-major arrays (lane, ...) -> the kernel's block arrays, width lanes a block."""
+        w, nb_ = self.width, lane_pos.size // self.width
+        self.lane_pos = lane_pos  # position in ``members`` of each lane, -1: padding
+        self.lane_member = lane_member  # the batch member each lane runs (padding: a copy)
+        blocks = lanes.reshape(nb_, w, self.n_rows).transpose(0, 2, 1)
+        self.B = np.ascontiguousarray(blocks).reshape(nb_, self.n_rows * w)
+        by_slot = seeds.reshape(nb_, w, seeds.shape[1]).transpose(0, 2, 1)
+        self.seeds = np.ascontiguousarray(by_slot).reshape(nb_, seeds.shape[1] * w)
+        self.trace_b = trace.reshape(nb_, w, *trace.shape[1:])
+        self.rows_b = rows.reshape(nb_, w)
+        first = lane_member.reshape(nb_, w)[:, 0]
+        pm = self.per_member
+        self.block_args = (
+            pm["cid"][first], pm["ref"][first], pm["dist"][first], pm["dt"][first],
+            pm["n_steps"][first],
+            np.stack([pm["model"][first][name] for name in pm["model"].dtype.names], axis=1),
+            pm["act"][first, 3].astype(np.int64), pm["traced"][first],
+        )  # fmt: skip
+
+    def _lanes(self) -> np.ndarray:
+        """The block arrays as lane-major rows: (lanes, rows)."""
+        nb_ = self.B.shape[0]
+        return self.B.reshape(nb_, self.n_rows, self.width).transpose(0, 2, 1).reshape(
+            nb_ * self.width, self.n_rows
+        )
+
+    def advance(self, n0, n1) -> None:
+        if self.B.shape[0] == 0:
+            return
+        kernel = run_blocks_fast if self.fast else run_blocks_exact
+        t = self.tableau
+        kernel(
+            (0,) * self.width, *self.block_args[:6], self.block_args[6], self.block_args[7],
+            t.a, t.b, t.c, self.B, self.seeds, self.trace_every, self.trace_b, self.rows_b, n0, n1,
+        )  # fmt: skip
+
+    def _harvest(self, which: np.ndarray) -> None:
+        """Copy the lanes ``which`` (real lanes, a mask over lanes) into the outputs."""
+        lanes = self._lanes()[which]
+        pos = self.lane_pos[which]
+        self.acc[pos] = lanes[:, R_ACC : R_ACC + metrics.N_ACC]
+        self.state[pos] = lanes[:, R_X : R_X + STATE_SIZE]
+        keep = self.reason[pos] != ABORTED  # an aborted member keeps its reason and step
+        self.reason[pos[keep]] = lanes[keep, R_REASON].astype(np.int64)
+        self.step[pos[keep]] = lanes[keep, R_REASON + 1].astype(np.int64)
+        self.rows[pos] = self.rows_b.ravel()[which]
+        if self.trace_every:
+            self.trace[pos] = self.trace_b.reshape(-1, *self.trace.shape[1:])[which]
+
+    def status(self, n1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(accumulators, steps done, divergence code) of ``members`` after step n1 - 1."""
+        real = self.lane_pos >= 0
+        lanes = self._lanes()[real]
+        pos = self.lane_pos[real]
+        self.acc[pos] = lanes[:, R_ACC : R_ACC + metrics.N_ACC]
+        self.reason[pos] = lanes[:, R_REASON].astype(np.int64)
+        self.step[pos] = lanes[:, R_REASON + 1].astype(np.int64)
+        return self.acc, _done(self.reason, self.step, n1, self.per_member["n_steps"][self.members]), self.reason
+
+    def stop(self, stop: np.ndarray, n1) -> None:
+        """Stop the members ``stop`` (a mask over ``members``) after step n1 - 1; the lanes
+        still running are regrouped: by key, ``width`` a block, the last block of a key padded
+        with copies of its last lane (any member the kernel no longer runs is harvested)."""
+        real = self.lane_pos >= 0
+        if not stop.any() or not real.any():
+            return
+        n_steps = self.per_member["n_steps"][self.members]
+        done = _done(self.reason, self.step, n1, n_steps)
+        self.reason[stop] = ABORTED
+        self.step[stop] = done[stop]
+        lanes = self._lanes()
+        pos = np.maximum(self.lane_pos, 0)
+        running = real & (lanes[:, R_REASON] == 0.0) & (self.reason[pos] == 0)
+        running &= done[pos] < n_steps[pos]  # a member at its end stays as it is
+        self._harvest(real & ~running)
+        groups: dict = {}
+        for lane in np.flatnonzero(running):
+            groups.setdefault(self.keys[self.lane_member[lane]], []).append(lane)
+        order, lane_pos = [], []
+        for group in groups.values():
+            pad = -len(group) % self.width
+            order += group + [group[-1]] * pad
+            lane_pos += [int(self.lane_pos[g]) for g in group] + [-1] * pad
+        order = np.array(order, dtype=np.int64)
+        self._pack(
+            np.array(lane_pos, dtype=np.int64), self.lane_member[order], lanes[order],
+            self._lane_seeds()[order], self.trace_b.reshape(-1, *self.trace.shape[1:])[order],
+            self.rows_b.ravel()[order],
+        )  # fmt: skip
+
+    def _lane_seeds(self) -> np.ndarray:
+        nb_, w = self.seeds.shape[0], self.width
+        slots = self.seeds.shape[1] // w
+        return self.seeds.reshape(nb_, slots, w).transpose(0, 2, 1).reshape(nb_ * w, slots)
+
+    def results(self) -> tuple:
+        """(accumulators, final state, reason, step, trace rows, trace) of ``members``."""
+        self._harvest(self.lane_pos >= 0)
+        return self.acc, self.state, self.reason, self.step, self.rows, self.trace
+
+
+def _done(reason, step, n1, n_steps) -> np.ndarray:
+    """Steps a member has run after the chunk ending at n1: to n1 (or its end) while running,
+    to its divergence (step + 1), or to where it was stopped (its step)."""
+    return np.where(
+        reason == 0, np.minimum(n1, n_steps), np.where(reason == ABORTED, step, step + 1)
+    )

@@ -37,6 +37,7 @@ import numpy as np
 
 __all__ = [
     "AGGREGATES",
+    "BOUNDED_METRICS",
     "EFFORT_METRICS",
     "METRICS",
     "TABLE2_COLUMNS",
@@ -44,6 +45,7 @@ __all__ = [
     "accumulate_lane",
     "aggregate",
     "finalize",
+    "lower_bounds",
     "new_accumulator",
 ]
 
@@ -175,3 +177,32 @@ def aggregate(values: np.ndarray, how: str) -> float:
         k = math.ceil(0.1 * v.size)
         return float(np.mean(np.sort(v)[-k:]))
     raise ValueError(f"unknown aggregate {how!r} (aggregates: {', '.join(AGGREGATES)})")
+
+
+# Metrics with a lower bound while the loop runs (an early abort can use them); std and mean
+# have none (a later sample can lower them).
+BOUNDED_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "peak_to_peak")
+
+
+def lower_bounds(acc: np.ndarray, n_total: np.ndarray, dt: np.ndarray, metric: str) -> np.ndarray:
+    """Per loop, a lower bound on ``metric``'s final value from its accumulators after k of its
+    ``n_total`` steps (acc: (loops, N_ACC)); at k = n_total it is the final value.
+
+    With S_k = sum of e^2, M_k = max e, m_k = min e, A_k = sum |e| over the first k samples:
+    rms_final = sqrt(S_N / N) >= sqrt(S_k / N); max_abs_final >= max(M_k, -m_k, 0);
+    iae_final = A_N dt >= A_k dt; peak_to_peak_final = M_N - m_N >= max(M_k - m_k, 0). Each
+    holds in floating point too: the sums add terms >= 0 (a rounded sum never falls) and
+    sqrt, the division, the product and the difference are correctly rounded, so monotone.
+    """
+    acc = np.asarray(acc, dtype=float)
+    if metric == "rms":
+        return np.sqrt(acc[:, _SUM_E2] / np.asarray(n_total, dtype=float))
+    if metric == "max_abs":
+        return np.maximum(np.maximum(acc[:, _MAX], -acc[:, _MIN]), 0.0)
+    if metric == "iae":
+        return acc[:, _SUM_ABS] * np.asarray(dt, dtype=float)
+    if metric == "peak_to_peak":
+        return np.maximum(acc[:, _MAX] - acc[:, _MIN], 0.0)  # no sample yet: -inf - inf
+    raise ValueError(
+        f"metric {metric!r} has no lower bound while it runs (bounded: {', '.join(BOUNDED_METRICS)})"
+    )

@@ -35,13 +35,14 @@ from tunebench.errors import TunebenchError, TuneError
 from tunebench.metrics import EFFORT_METRICS
 from tunebench.robust import DEFAULT_LOST_FRACTION
 from tunebench.scenario import Scenario
-from tunebench.simulator import Member, simulate_batch
+from tunebench.simulator import ABORTED, Abort, Member, simulate_batch
 
 __all__ = [
     "AGGREGATES",
     "DEFAULT_MAX_SAT_FRACTION",
     "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
+    "EarlyAbort",
     "PARETO_METRICS",
     "Evaluation",
     "Objective",
@@ -79,6 +80,12 @@ class Evaluation:
     fail_rate: float = 0.0  # Monte Carlo: the fraction of loops diverged or lost
     failed_loops: int = 0
     values: tuple[float, ...] = ()  # every objective, value first (set by Objective.evaluate)
+    # early abort (Objective.evaluate's abort_above): stopped, its lower bound then, the step
+    aborted: bool = False
+    bound: float = math.nan
+    aborted_step: int = -1
+    member_steps: int = 0  # the steps of its loops run in full (0: not simulated)
+    member_steps_saved: int = 0  # of which an early abort did not run
 
     @property
     def feasible(self) -> bool:
@@ -245,8 +252,31 @@ class Objective:
     def combine(self, scores: Sequence[float]) -> float:
         return metrics.aggregate(np.asarray(scores, dtype=float), self.aggregate)
 
-    def evaluate(self, gain_sets: Sequence[Mapping[str, Any]]) -> list[Evaluation]:
-        """Every gain set on every loop (scenario x sample) in one batch simulation."""
+    def check_early_abort(self) -> None:
+        """Refuse an early abort where it could not be exact (one-line TuneError)."""
+        if self.objectives:
+            raise TuneError(
+                "--early-abort: a multi-objective study needs every trial's true values (its"
+                " front); give one objective"
+            )
+        if self.metric not in metrics.BOUNDED_METRICS:
+            raise TuneError(
+                f"--early-abort: metric {self.metric!r} has no lower bound while a loop runs"
+                f" (bounded: {', '.join(metrics.BOUNDED_METRICS)})"
+            )
+
+    def evaluate(
+        self,
+        gain_sets: Sequence[Mapping[str, Any]],
+        abort_above: float | None = None,
+        check_every: int | None = None,
+    ) -> list[Evaluation]:
+        """Every gain set on every loop (scenario x sample) in one batch simulation.
+
+        ``abort_above``: stop a gain set's loops as soon as its lower bound exceeds this value
+        (checked every ``check_every`` steps, default the simulator's chunk), see
+        :class:`EarlyAbort`; such a gain set's Evaluation is ``aborted``, with no value.
+        """
         ctrl = get_controller(self.controller)
         out: list[Evaluation | None] = [None] * len(gain_sets)
         members = []
@@ -262,13 +292,36 @@ class Objective:
             valid.append(i)
             members += [Member(loop, ctrl.name, gains, label=f"set{i}") for loop in self.loops]
         if members:
-            table = simulate_batch(members).metrics
             n = self.n_loops
+            n_total = np.array([m.scenario.n_steps for m in members], dtype=np.int64)
+            rule = None
+            if abort_above is not None:
+                self.check_early_abort()
+                dt = np.array([m.scenario.dt for m in members])
+                rule = EarlyAbort(self.metric, self.aggregate, abort_above, n, n_total, dt)
+            abort = None if rule is None else Abort(rule, every=check_every)
+            table = simulate_batch(members, abort=abort).metrics
             columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged", "rms")
             columns += self.metrics[1:]
             per_set = [table[c].to_numpy().reshape(len(valid), n) for c in columns]
+            full = n_total.reshape(len(valid), n).sum(axis=1)
+            saved = np.zeros(len(valid), dtype=np.int64)
+            if rule is not None:
+                ran = table["aborted_step"].to_numpy()
+                saved = np.where(ran >= 0, n_total - ran, 0).reshape(len(valid), n).sum(axis=1)
             for row, i in enumerate(valid):
+                steps = {"member_steps": int(full[row]), "member_steps_saved": int(saved[row])}
+                if rule is not None and row in rule.stopped:
+                    bound, step = rule.stopped[row]
+                    nan = math.nan
+                    out[i] = Evaluation(
+                        None, (nan,) * len(self.scenarios), nan, nan,
+                        f"aborted after {step} steps: lower bound {bound:.6g} > {abort_above:.6g}",
+                        aborted=True, bound=bound, aborted_step=step, **steps,
+                    )  # fmt: skip
+                    continue
                 ev = self.judge(*(a[row] for a in per_set[:5]))
+                ev = dataclasses.replace(ev, **steps)
                 out[i] = self._objective_values(ev, [a[row] for a in per_set[5:]])
         return [ev for ev in out if ev is not None]
 
@@ -353,3 +406,66 @@ class Objective:
             "sat_fraction_over_limit": sat - self.max_sat_fraction,
         }
         return Evaluation(value, tuple(float(s) for s in scores), peak, sat, reason, constraints)
+
+
+# The bound must exceed the threshold by this much (relative): numpy's p90/p95 interpolation
+# lo + (hi - lo) frac may round a few ulps (~1e-16) against its monotonicity.
+ABORT_MARGIN = 1e-12
+
+
+class EarlyAbort:
+    """The abort rule of one batch: stop a gain set once the aggregate of its loops' lower
+    bounds exceeds ``threshold`` (x (1 + ABORT_MARGIN)); called by the simulator between
+    chunks (``simulator.Abort.stop``). Members are gain set-major, ``n_loops`` a gain set.
+
+    Why it is exact. A loop's bound b_j (:func:`tunebench.metrics.lower_bounds`; +inf once the
+    loop diverged, whose value is +inf) never exceeds its final value v_j. Every aggregate is
+    non-decreasing in each of its arguments: the mean (a sum of them over n), the max, the
+    order statistics and so the p90/p95 interpolation between two of them with weights
+    1 - frac, frac >= 0, and cvar90 (the mean of the k largest: the sum of the k largest is
+    non-decreasing in each value). Raising b_j to v_j one loop at a time therefore never lowers
+    the aggregate: aggregate(b) <= aggregate(v), the gain set's value. A gain set stopped at
+    aggregate(b) > threshold would have ended above the threshold; with the threshold
+    FACTOR x the best value found before (FACTOR >= 1) it could never have been the best.
+    The sums and the mean are monotone in floating point as well (each rounded addition is);
+    the interpolation's rounding is what ABORT_MARGIN covers.
+
+    ``stopped``: gain-set row -> (its bound when stopped, the steps its loops had run).
+    """
+
+    def __init__(
+        self,
+        metric: str,
+        aggregate: str,
+        threshold: float,
+        n_loops: int,
+        n_total: np.ndarray,
+        dt: np.ndarray,
+    ) -> None:
+        if metric not in metrics.BOUNDED_METRICS:
+            raise TuneError(
+                f"--early-abort: metric {metric!r} has no lower bound while a loop runs"
+                f" (bounded: {', '.join(metrics.BOUNDED_METRICS)})"
+            )
+        self.metric, self.aggregate, self.threshold = metric, aggregate, float(threshold)
+        self.n_loops, self.n_total, self.dt = n_loops, n_total, dt
+        self.stopped: dict[int, tuple[float, int]] = {}
+
+    def bounds(self, acc: np.ndarray, reason: np.ndarray) -> np.ndarray:
+        """Every member's lower bound; +inf for a diverged one."""
+        b = metrics.lower_bounds(acc, self.n_total, self.dt, self.metric)
+        return np.where((reason > 0) & (reason != ABORTED), math.inf, b)
+
+    def __call__(self, acc: np.ndarray, done: np.ndarray, reason: np.ndarray) -> np.ndarray:
+        n = self.n_loops
+        per_set = self.bounds(acc, reason).reshape(-1, n)
+        running = ((reason == 0) & (done < self.n_total)).reshape(-1, n)
+        stop = np.zeros(per_set.shape[0], dtype=bool)
+        for row in np.flatnonzero(running.any(axis=1)):
+            if row in self.stopped:
+                continue
+            bound = metrics.aggregate(per_set[row], self.aggregate)
+            if bound > self.threshold * (1.0 + ABORT_MARGIN):
+                stop[row] = True
+                self.stopped[int(row)] = (bound, int(done.reshape(-1, n)[row].max()))
+        return np.repeat(stop, n)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numba as nb
@@ -37,9 +37,11 @@ from tunebench.sensors import N_SLOTS, measure
 from tunebench.signals import disturbance, disturbance_table, reference
 
 __all__ = [
+    "ABORTED",
     "DIVERGENCE_REASONS",
     "MODES",
     "TRACE_COLUMNS",
+    "Abort",
     "Member",
     "Result",
     "simulate",
@@ -74,6 +76,7 @@ DIVERGENCE_REASONS = (
     "piston left the cylinder",
 )
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
+ABORTED = lanes.ABORTED  # stopped early by an Abort (reason code 4; not a divergence)
 # How a batch is stepped (simulate_batch's ``mode``). "exact" (the default): blocks of members
 # in SIMD lanes (tunebench/lanes.py), bit for bit the numbers of "scalar", the member-per-thread
 # kernel below, which stays as the independent reference the lane kernel is tested against.
@@ -170,9 +173,11 @@ def _run_batch(
 
 @nb.njit(cache=True)
 def _finish(acc, dt, reason, metrics_out):
-    """The metrics of every member; +inf for a diverged one."""
+    """The metrics of every member; +inf for a diverged one, NaN for one stopped early."""
     for i in range(acc.shape[0]):
-        if reason[i]:
+        if reason[i] == ABORTED:
+            metrics_out[i, :] = np.nan
+        elif reason[i]:
             metrics_out[i, :] = np.inf
         else:
             metrics.finalize(acc[i], dt[i], metrics_out[i])
@@ -189,6 +194,24 @@ def _new_accumulators(batch):
 # Member-steps per compiled call: a long batch runs in chunks of steps so that Ctrl-C is
 # answered between two chunks (~0.1-0.5 s apart on 2 cores) instead of after the whole run.
 CHUNK_MEMBER_STEPS = 2_000_000
+
+
+@dataclasses.dataclass(frozen=True)
+class Abort:
+    """Stop members early: ``stop(acc, done, reason)`` is called between chunks of steps with
+    every member's metric accumulators (batch, metrics.N_ACC), the steps it has run (batch,)
+    and its divergence code (batch,; 0 while running, ``ABORTED`` once stopped) and returns a
+    boolean mask (batch,) of the members to stop; a member that is no longer running (at its
+    end, diverged, stopped) is left as it is. ``every``: at most that many steps between two
+    calls (default: the chunk, ``CHUNK_MEMBER_STEPS // batch`` steps).
+
+    A stopped member is flagged in the metrics table (``aborted``, ``aborted_step``: the steps
+    it ran, ``aborted_t`` = aborted_step dt) and its metrics are NaN (a diverged one's are
+    +inf); the others are bit for bit what they are without an Abort.
+    """
+
+    stop: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+    every: int | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,12 +276,15 @@ def simulate_batch(
     trace_every: int = 10,
     tableau: Tableau = RK4,
     mode: str = "exact",
+    abort: Abort | None = None,
 ) -> Result:
     """Simulate every member in one compiled, parallel call.
 
     ``trace_every``: record the trace every that many steps (10 = every 2 ms at dt = 0.2 ms).
     ``mode``: one of :data:`MODES`: "exact" and "scalar" give the same numbers bit for bit,
-    "fast" agrees with them to 1e-9 relative.
+    "fast" agrees with them to 1e-9 relative. ``abort``: stop members early (:class:`Abort`);
+    in every mode the survivors are regrouped (full blocks of lanes, or the scalar kernel's
+    threads over the survivors only) and their numbers stay bit for bit.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} (modes: {', '.join(MODES)})")
@@ -318,21 +344,23 @@ def simulate_batch(
     metrics_out = np.zeros((batch, len(metrics.METRICS)))
     n_delay = max(1, int(act[:, 3].max()))
     chunk = max(1, CHUNK_MEMBER_STEPS // batch)
+    if abort is not None and abort.every is not None:
+        if isinstance(abort.every, bool) or not int(abort.every) >= 1:
+            raise ValueError(f"abort.every must be >= 1 step, got {abort.every!r}")
+        chunk = min(chunk, int(abort.every))
+    stop = None if abort is None else abort.stop
     args = (cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds)
     every = trace_every if trace else 0
     if mode == "scalar":
         acc, final_out, reason, step, rows = _scalar(
-            *args, traced, tableau, every, trace_out, n_delay, chunk
+            *args, traced, tableau, every, trace_out, n_delay, chunk, stop
         )
     else:
 
-        def narrow(i: np.ndarray) -> tuple:
+        def narrow(i: np.ndarray) -> _ScalarRun:
             """Members on their own: the scalar kernel (exact mode's numbers, bit for bit)."""
-            rows_of = trace_out[i]
-            out = _scalar(*(a[i] for a in args), traced[i], tableau, every, rows_of, n_delay,
-                          chunk)  # fmt: skip
-            trace_out[i] = rows_of
-            return out
+            return _ScalarRun(*(a[i] for a in args), traced[i], tableau, every, trace_out[i],
+                              n_delay, members=i)  # fmt: skip
 
         acc, final_out, reason, step, rows = lanes.run(
             *args,
@@ -345,6 +373,7 @@ def simulate_batch(
             _new_accumulators(batch),
             fast=mode == "fast",
             narrow=None if mode == "fast" else narrow,
+            abort=stop,
         )
     _finish(acc, dt, reason, metrics_out)
 
@@ -356,10 +385,17 @@ def simulate_batch(
         }
     )
     table = pd.concat([table, pd.DataFrame(metrics_out, columns=list(metrics.METRICS))], axis=1)
-    table["diverged"] = reason > 0
+    aborted = reason == ABORTED
+    diverged = (reason > 0) & ~aborted
+    table["diverged"] = diverged
     # when (s, the control instant after which the state left the valid region) and why
-    table["diverged_t"] = np.where(reason > 0, (step + 1) * dt, np.nan)
-    table["diverged_reason"] = [DIVERGENCE_REASONS[r] for r in reason]
+    table["diverged_t"] = np.where(diverged, (step + 1) * dt, np.nan)
+    table["diverged_reason"] = [DIVERGENCE_REASONS[r] if d else "-" for r, d in zip(
+        reason, diverged, strict=True)]  # fmt: skip
+    if abort is not None:  # the columns exist only when asked for: other tables stay as they were
+        table["aborted"] = aborted
+        table["aborted_step"] = np.where(aborted, step, -1)
+        table["aborted_t"] = np.where(aborted, step * dt, np.nan)
     table["sample"] = [m.scenario.sample for m in members]
     return Result(
         members=list(members),
@@ -372,24 +408,82 @@ def simulate_batch(
 
 def _scalar(
     cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-    traced, tableau, trace_every, trace_out, n_delay, chunk,
+    traced, tableau, trace_every, trace_out, n_delay, chunk, abort=None,
 ):  # fmt: skip
     """The member-per-thread kernel: (accumulators, final state, reason, step, trace rows)."""
-    batch = cid.shape[0]
-    state = x0.copy()  # the rig state of every member, carried from chunk to chunk
-    acc = _new_accumulators(batch)
-    line = np.zeros((batch, n_delay))
-    vel = np.zeros((batch, 2))
-    reason = np.zeros(batch, dtype=np.int64)
-    step = np.full(batch, -1, dtype=np.int64)
-    rows = np.zeros(batch, dtype=np.int64)
-    for n0 in range(0, int(n_steps.max()), chunk):
+    runner = _ScalarRun(
+        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+        traced, tableau, trace_every, trace_out, n_delay,
+    )  # fmt: skip
+    lanes.drive([runner], n_steps, chunk, abort)
+    return runner.results()[:5]
+
+
+class _ScalarRun:
+    """The member-per-thread kernel over ``members`` (default 0..batch-1), resumable chunk by
+    chunk (:func:`tunebench.lanes.drive`); members stopped early drop out of the kernel's
+    batch, so that the threads share the survivors (the same numbers bit for bit: every
+    member is its own loop)."""
+
+    def __init__(
+        self, cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
+        traced, tableau, trace_every, trace_out, n_delay, members=None,
+    ):  # fmt: skip
+        batch = cid.shape[0]
+        self.members = np.arange(batch) if members is None else members
+        self.inputs = [cid, gains, cstate, plant, model]
+        self.signals = [ref, dist, dt, n_steps, act, sensor, seeds]
+        self.n_steps = n_steps
+        self.tableau, self.traced, self.trace_every = tableau, traced, trace_every
+        self.state = x0.copy()  # the rig state of every member, carried from chunk to chunk
+        self.acc = _new_accumulators(batch)
+        self.line = np.zeros((batch, n_delay))
+        self.vel = np.zeros((batch, 2))
+        self.trace = trace_out  # filled in place
+        self.reason = np.zeros(batch, dtype=np.int64)
+        self.step = np.full(batch, -1, dtype=np.int64)
+        self.rows = np.zeros(batch, dtype=np.int64)
+        self.live: np.ndarray | None = None  # the members still in the kernel; None: all
+
+    def _mutable(self) -> list[np.ndarray]:
+        # cstate (the controllers' state) is carried too: the kernel updates it in place
+        return [self.inputs[2], self.state, self.acc, self.line, self.vel, self.trace,
+                self.reason, self.step, self.rows]  # fmt: skip
+
+    def advance(self, n0, n1) -> None:
+        if self.live is not None and self.live.size == 0:
+            return
+        pick = (lambda a: a) if self.live is None else (lambda a: a[self.live])
+        cid, gains, cstate, plant, model = (pick(a) for a in self.inputs)
+        ref, dist, dt, n_steps, act, sensor, seeds = (pick(a) for a in self.signals)
+        _, state, acc, line, vel, trace, reason, step, rows = (pick(a) for a in self._mutable())
+        tab = self.tableau
         _run_batch(
             cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
-            tableau.a, tableau.b, tableau.c, traced, trace_every,
-            acc, line, vel, trace_out, reason, step, rows, n0, n0 + chunk,
+            tab.a, tab.b, tab.c, pick(self.traced), self.trace_every,
+            acc, line, vel, trace, reason, step, rows, n0, n1,
         )  # fmt: skip
-    return acc, state, reason, step, rows
+        if self.live is not None:  # copies in, copies out
+            for whole, part in zip(
+                self._mutable(), (cstate, state, acc, line, vel, trace, reason, step, rows),
+                strict=True,
+            ):
+                whole[self.live] = part
+
+    def status(self, n1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(accumulators, steps done, divergence code) after step n1 - 1."""
+        return self.acc, lanes._done(self.reason, self.step, n1, self.n_steps), self.reason
+
+    def stop(self, stop: np.ndarray, n1) -> None:
+        """Stop the members ``stop`` (a mask) after step n1 - 1."""
+        done = lanes._done(self.reason, self.step, n1, self.n_steps)
+        self.reason[stop] = ABORTED
+        self.step[stop] = done[stop]
+        self.live = np.flatnonzero((self.reason == 0) & (done < self.n_steps))
+
+    def results(self) -> tuple:
+        """(accumulators, final state, reason, step, trace rows, trace)."""
+        return self.acc, self.state, self.reason, self.step, self.rows, self.trace
 
 
 def simulate(
