@@ -398,6 +398,14 @@ def tune(
             " back its claimed trials."
         ),
     ] = DEFAULT_LEASE,
+    early_abort: Annotated[
+        float | None,
+        typer.Option(
+            metavar="FACTOR",
+            help="Stop a trial once its lower bound exceeds FACTOR (>= 1) x the best value so"
+            " far: it can never be the best. Off by default; rms, max_abs, iae, peak_to_peak.",
+        ),
+    ] = None,
 ) -> None:
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
 
@@ -427,6 +435,7 @@ def tune(
             force=force,
             lease=lease,
             console=output_console(),
+            early_abort=early_abort,
         )
     except TuneInterrupted as exc:
         typer.echo(f"interrupted: {exc}", err=True)

@@ -473,12 +473,11 @@ def run(
         if width == 1 and narrow is not None:
             runners.append(narrow(np.array([lane[0] for lane in lanes], dtype=np.int64)))
         else:
-            runners.append(
-                _Blocks(
-                    width, lanes, keys, rows_in, R_LINE + n_delay, seeds, trace_out, trace_every,
-                    per_member, tableau, fast,
-                )  # fmt: skip
-            )
+            blocks = _Blocks(
+                width, lanes, keys, rows_in, R_LINE + n_delay, seeds, trace_out, trace_every,
+                per_member, tableau, fast,
+            )  # fmt: skip
+            runners.append(blocks)
     drive(runners, n_steps, chunk, abort)
     return collect(runners, accumulators, x0, trace_out, trace_every)
 
@@ -613,10 +612,9 @@ class _Blocks:
 
     def _lanes(self) -> np.ndarray:
         """The block arrays as lane-major rows: (lanes, rows)."""
-        nb_ = self.B.shape[0]
-        return self.B.reshape(nb_, self.n_rows, self.width).transpose(0, 2, 1).reshape(
-            nb_ * self.width, self.n_rows
-        )
+        nb_, w = self.B.shape[0], self.width
+        by_lane = self.B.reshape(nb_, self.n_rows, w).transpose(0, 2, 1)
+        return by_lane.reshape(nb_ * w, self.n_rows)
 
     def advance(self, n0, n1) -> None:
         if self.B.shape[0] == 0:
@@ -649,7 +647,8 @@ class _Blocks:
         self.acc[pos] = lanes[:, R_ACC : R_ACC + metrics.N_ACC]
         self.reason[pos] = lanes[:, R_REASON].astype(np.int64)
         self.step[pos] = lanes[:, R_REASON + 1].astype(np.int64)
-        return self.acc, _done(self.reason, self.step, n1, self.per_member["n_steps"][self.members]), self.reason
+        n_steps = self.per_member["n_steps"][self.members]
+        return self.acc, _done(self.reason, self.step, n1, n_steps), self.reason
 
     def stop(self, stop: np.ndarray, n1) -> None:
         """Stop the members ``stop`` (a mask over ``members``) after step n1 - 1; the lanes

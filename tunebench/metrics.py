@@ -203,6 +203,5 @@ def lower_bounds(acc: np.ndarray, n_total: np.ndarray, dt: np.ndarray, metric: s
         return acc[:, _SUM_ABS] * np.asarray(dt, dtype=float)
     if metric == "peak_to_peak":
         return np.maximum(acc[:, _MAX] - acc[:, _MIN], 0.0)  # no sample yet: -inf - inf
-    raise ValueError(
-        f"metric {metric!r} has no lower bound while it runs (bounded: {', '.join(BOUNDED_METRICS)})"
-    )
+    bounded = ", ".join(BOUNDED_METRICS)
+    raise ValueError(f"metric {metric!r} has no lower bound while it runs (bounded: {bounded})")

@@ -42,8 +42,8 @@ __all__ = [
     "DEFAULT_MAX_SAT_FRACTION",
     "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
-    "EarlyAbort",
     "PARETO_METRICS",
+    "EarlyAbort",
     "Evaluation",
     "Objective",
     "effort_violations",
@@ -299,6 +299,8 @@ class Objective:
                 self.check_early_abort()
                 dt = np.array([m.scenario.dt for m in members])
                 rule = EarlyAbort(self.metric, self.aggregate, abort_above, n, n_total, dt)
+            if rule is not None and check_every is None:
+                check_every = max(1, -(-int(n_total.max()) // ABORT_LOOKS))
             abort = None if rule is None else Abort(rule, every=check_every)
             table = simulate_batch(members, abort=abort).metrics
             columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged", "rms")
@@ -411,6 +413,9 @@ class Objective:
 # The bound must exceed the threshold by this much (relative): numpy's p90/p95 interpolation
 # lo + (hi - lo) frac may round a few ulps (~1e-16) against its monotonicity.
 ABORT_MARGIN = 1e-12
+# How often the rule looks, by default: this many times over the longest loop (a look costs a
+# copy of the batch's accumulators, ~1 ms; a 25 s loop is looked at every 0.8 s).
+ABORT_LOOKS = 32
 
 
 class EarlyAbort:

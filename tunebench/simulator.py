@@ -464,10 +464,8 @@ class _ScalarRun:
             acc, line, vel, trace, reason, step, rows, n0, n1,
         )  # fmt: skip
         if self.live is not None:  # copies in, copies out
-            for whole, part in zip(
-                self._mutable(), (cstate, state, acc, line, vel, trace, reason, step, rows),
-                strict=True,
-            ):
+            parts = (cstate, state, acc, line, vel, trace, reason, step, rows)
+            for whole, part in zip(self._mutable(), parts, strict=True):
                 whole[self.live] = part
 
     def status(self, n1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -208,8 +208,14 @@ def default_study_name(controller: str, objective: Objective) -> str:
     return f"{controller}-{objective.metric}-{objective.aggregate}-{part}{limit}"
 
 
-def _identity(space: SearchSpace, objective: Objective) -> dict[str, Any]:
-    return {"search_space": space.describe(), "objective": objective.describe()}
+def _identity(
+    space: SearchSpace, objective: Objective, early_abort: float | None = None
+) -> dict[str, Any]:
+    """What a study is made for; ``early_abort`` only when set (older studies stay valid)."""
+    ident = {"search_space": space.describe(), "objective": objective.describe()}
+    if early_abort is not None:
+        ident["early_abort"] = early_abort
+    return ident
 
 
 def open_study(
@@ -218,14 +224,16 @@ def open_study(
     space: SearchSpace,
     objective: Objective,
     url: str = "",
+    early_abort: float | None = None,
 ) -> optuna.Study:
     """Load or create a minimising study, with one direction per objective metric; refuse one
-    made for something else (another number of objectives too), untouched.
+    made for something else (another number of objectives, another ``early_abort`` factor or
+    none), untouched.
 
     Workers starting together race to create the study and record its identity; the losers
     retry and load what the winner made.
     """
-    return _retry_races(lambda: _open_study(storage, name, space, objective, url))
+    return _retry_races(lambda: _open_study(storage, name, space, objective, url, early_abort))
 
 
 def _open_study(
@@ -234,8 +242,9 @@ def _open_study(
     space: SearchSpace,
     objective: Objective,
     url: str = "",
+    early_abort: float | None = None,
 ) -> optuna.Study:
-    wanted = _identity(space, objective)
+    wanted = _identity(space, objective, early_abort)
     where = f"study {name!r} in {redact(url) or 'the storage'}"
     n = len(objective.metrics)
     try:
@@ -280,6 +289,12 @@ def _compare(where: str, found: Mapping[str, Any], wanted: Mapping[str, Any]) ->
         raise TuneError(
             f"{where} has another search space for {want_space['controller']}"
             f" (made by {found.get('created_by', 'another version')}); use another --study"
+        )
+    if found.get("early_abort") != wanted.get("early_abort"):
+        text = lambda f: "without --early-abort" if f is None else f"with --early-abort {f:g}"  # noqa: E731
+        raise TuneError(
+            f"{where} was tuned {text(found.get('early_abort'))}, not"
+            f" {text(wanted.get('early_abort'))}; use another --study"
         )
     have, want = found.get("objective", {}), wanted["objective"]
     if have != want:

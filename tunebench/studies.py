@@ -18,7 +18,7 @@ from optuna.trial import FrozenTrial, TrialState
 from tunebench.errors import TuneError
 from tunebench.gains import write_atomic
 from tunebench.storage import open_storage, printable, redact, storage_file
-from tunebench.workers import CLAIM, RUN_PREFIX
+from tunebench.workers import ABORTED, CLAIM, RUN_PREFIX
 
 __all__ = [
     "StudyDetail",
@@ -42,6 +42,7 @@ class StudySummary:
     running: int  # claims of workers at work (or dead and not yet retired)
     best: float | None  # the best feasible value
     runs: int
+    aborted: int = 0  # stopped by tune --early-abort (PRUNED, counted in the budget)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +89,9 @@ def _summary(study: optuna.Study) -> tuple[StudySummary, FrozenTrial | None]:
         running=sum(t.state == TrialState.RUNNING and CLAIM in t.system_attrs for t in trials),
         best=None if best is None else float(best.value),
         runs=sum(k.startswith(RUN_PREFIX) for k in attrs),
-    )
+        aborted=sum(t.state == TrialState.PRUNED and t.user_attrs.get(ABORTED) is True
+                    for t in trials),
+    )  # fmt: skip
     return summary, best
 
 
@@ -167,7 +170,9 @@ def render_study(detail: StudyDetail, console: Any) -> None:
     s = detail.summary
     console.print(f"study {s.name!r}: {s.controller or '(not made by tunebench)'}; {s.objective}")
     console.print(
-        f"{s.complete} complete, {s.failed} failed, {s.running} claimed now; best {_value(s.best)}"
+        f"{s.complete} complete, {s.failed} failed,"
+        + (f" {s.aborted} aborted early," if s.aborted else "")
+        + f" {s.running} claimed now; best {_value(s.best)}"
         + ("" if detail.best_trial is None else f" (trial {detail.best_trial.number})")
     )
     if detail.best_trial is not None:

@@ -69,7 +69,7 @@ from tunebench.storage import (
     storage_errors,
     storage_note,
 )
-from tunebench.workers import DEFAULT_LEASE, RUN_PREFIX, Worker, read_view
+from tunebench.workers import ABORTED, DEFAULT_LEASE, RUN_PREFIX, Worker, read_view
 
 __all__ = [
     "AGGREGATES",
@@ -174,6 +174,12 @@ class TuneResult:
     front: Any = None  # pandas DataFrame, the rows of the --pareto file
     picked: str = ""
     pareto: str | None = None  # the front file written
+    # --early-abort: the factor, trials stopped in the study, member-steps of this run's loops
+    # in full and how many of them the aborts saved
+    early_abort: float | None = None
+    aborted: int = 0
+    member_steps: int = 0
+    member_steps_saved: int = 0
 
 
 def _check_budget(trials: int, batch: int, timeout: float | None) -> None:
@@ -207,17 +213,32 @@ def _evaluate_and_tell(
     objective: Objective,
     timings: dict[str, float],
     infeasible_fails: bool = False,
+    abort_above: float | None = None,
 ) -> list[Evaluation]:
     """Simulate a batch of asked trials and tell each its value (or FAIL with the reason).
 
     A trial over the effort limits is told its value with the constraints set, which TPE and GP
     learn from; ``infeasible_fails`` makes it FAIL instead, for CMA-ES, which would otherwise
     rank it by its value alone.
+
+    ``abort_above`` (``--early-abort`` x the best feasible value before the batch): a trial
+    whose lower bound exceeds it is stopped and told PRUNED, its bound reported as the
+    intermediate value at the step it stopped (TPE ranks pruned trials by it, among the worse
+    ones; CMA-ES and GP skip them as they skip failed ones), with user attributes ``aborted``,
+    ``aborted_step``, ``aborted_bound`` and ``aborted_threshold``.
     """
     t0 = time.perf_counter()
-    evals = objective.evaluate([space.decode(tr.params) for tr in asked])
+    evals = objective.evaluate([space.decode(tr.params) for tr in asked], abort_above)
     t1 = time.perf_counter()
     for trial, ev in zip(asked, evals, strict=True):
+        if ev.aborted:
+            trial.set_user_attr(ABORTED, True)
+            trial.set_user_attr("aborted_step", ev.aborted_step)
+            trial.set_user_attr("aborted_bound", ev.bound)
+            trial.set_user_attr("aborted_threshold", abort_above)
+            trial.report(ev.bound, ev.aborted_step)
+            memory.tell(trial, state=TrialState.PRUNED)
+            continue
         trial.set_user_attr(
             "scores", dict(zip(objective.scenario_names, _json(ev.scores), strict=True))
         )
@@ -350,6 +371,7 @@ def tune_controller(
     lease: float = DEFAULT_LEASE,
     poll: float = 1.0,
     console: Any = None,
+    early_abort: float | None = None,
 ) -> TuneResult:
     """Tune ``controller`` until its study holds ``trials`` finished trials (or ``timeout`` s).
 
@@ -372,6 +394,12 @@ def tune_controller(
     study; its non-dominated feasible trials go to ``pareto`` (default ``OUT-pareto.csv``
     beside ``out``) and the gains file holds the knee of that front, or with ``pick`` (bounds
     like ``"u_tv<=2000"``) the lowest first objective within the bounds (:mod:`tunebench.pareto`).
+
+    ``early_abort`` (FACTOR >= 1, off by default): stop a trial's loops once its lower bound
+    (:class:`~tunebench.objective.EarlyAbort`) exceeds FACTOR x the best feasible value stored
+    before its batch; such a trial could never have been the best. Only for one objective
+    with a bounded metric (rms, max_abs, iae, peak_to_peak); the factor is part of the study's
+    identity and default name (``-abortF``) and of the gains file's provenance.
     """
     wall0 = time.perf_counter()
     ctrl = get_controller(controller)
@@ -394,6 +422,15 @@ def tune_controller(
         max_fail_rate, objectives=tuple(objectives),
     )  # fmt: skip
     multi = bool(objective.objectives)
+    if early_abort is not None:
+        number = isinstance(early_abort, (int, float)) and not isinstance(early_abort, bool)
+        if not (number and math.isfinite(early_abort) and early_abort >= 1):
+            raise TuneError(
+                f"--early-abort must be a factor >= 1 (a stopped trial then ends above the best),"
+                f" got {early_abort!r}"
+            )
+        early_abort = float(early_abort)
+        objective.check_early_abort()
     if (pick or pareto is not None) and not multi:
         raise TuneError("--pick and --pareto need two or three --objective")
     bounds = fronts.parse_pick(pick, objective.metrics) if pick else ()
@@ -409,7 +446,7 @@ def tune_controller(
     if not space.contains(paper_params):
         raise TuneError(f"the paper's {ctrl.name} gains lie outside its search space here")
     make_sampler(sampler, seed, batch)  # a missing optional dependency fails before storage
-    name = study or _study_name(ctrl.name, objective)
+    name = study or _study_name(ctrl.name, objective, early_abort)
     out_path = Path(out) if out is not None else Path("results") / "gains" / f"{ctrl.name}.toml"
     check_writable(out_path)  # before the first trial, not after the last
     pareto_path = None
@@ -423,7 +460,7 @@ def tune_controller(
     with _quiet():
         t0 = time.perf_counter()
         backend = open_storage(storage)
-        stored = open_study(backend, name, space, objective, storage)
+        stored = open_study(backend, name, space, objective, storage, early_abort)
         with storage_errors(name):
             worker = Worker(backend, stored._study_id, trials, lease)
             run_key = f"{started:%Y%m%dT%H%M%S.%f}-{worker.token}"
@@ -433,6 +470,9 @@ def tune_controller(
                 "started": started.isoformat(timespec="seconds"), "trials": 0,
                 "tunebench": tunebench.__version__,
             }  # fmt: skip
+            if early_abort is not None:
+                run |= {"early_abort": early_abort, "aborted": 0, "member_steps": 0,
+                        "member_steps_saved": 0}  # fmt: skip
             worker.record_run(run_key, run)
             view = read_view(backend, stored._study_id)
         mirror = Mirror(stored)
@@ -471,15 +511,21 @@ def tune_controller(
                         worker.record_run(run_key, run)
                     if paper:
                         mirror.memory.enqueue_trial(paper_params, user_attrs={"paper": True})
+                    best = _best_feasible(mirror) if early_abort is not None else None
                     asked = [mirror.memory.ask(space.distributions) for _ in claims]
                     for trial in asked:  # who proposed it, for the gains file's provenance
                         for key, value in tags.items():
                             if key in ("run", "worker") or not trial.user_attrs.get("paper"):
                                 trial.set_user_attr(key, value)
                     timings["sampler"] += time.perf_counter() - t0
-                    _evaluate_and_tell(
-                        mirror.memory, asked, space, objective, timings, sampler == "cmaes"
-                    )
+                    evals = _evaluate_and_tell(
+                        mirror.memory, asked, space, objective, timings, sampler == "cmaes",
+                        None if best is None else early_abort * best,
+                    )  # fmt: skip
+                    if early_abort is not None:
+                        run["aborted"] += sum(ev.aborted for ev in evals)
+                        run["member_steps"] += sum(ev.member_steps for ev in evals)
+                        run["member_steps_saved"] += sum(ev.member_steps_saved for ev in evals)
                     t0 = time.perf_counter()
                     told = mirror.memory.get_trials(deepcopy=False)
                     with _interrupt_after():
@@ -498,6 +544,7 @@ def tune_controller(
                     ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start,
                     added, space, paper_gains, out_path, bounds,
                 )  # fmt: skip
+                _abort_figures(result, early_abort, run)
                 written = _place(result, out_path, pareto_path, force)
                 message += f"; best so far written to {printable(str(written.path))}"
             raise TuneInterrupted(message) from None
@@ -508,6 +555,7 @@ def tune_controller(
             ctrl.name, name, storage, objective, sampler, seed, batch, mirror, n_start, added,
             space, paper_gains, out_path, bounds,
         )  # fmt: skip
+        _abort_figures(result, early_abort, run)
     result.wall = time.perf_counter() - wall0
     result.timings = timings
     result.placed = _place(result, out_path, pareto_path, force)
@@ -515,6 +563,24 @@ def tune_controller(
     if console is not None:
         render_result(result, console)
     return result
+
+
+def _abort_figures(result: TuneResult, early_abort: float | None, run: dict[str, Any]) -> None:
+    result.early_abort = early_abort
+    if early_abort is not None:
+        result.member_steps = run["member_steps"]
+        result.member_steps_saved = run["member_steps_saved"]
+
+
+def _best_feasible(mirror: Mirror) -> float | None:
+    """The best feasible value stored in the study (an early abort's reference): complete,
+    within the limits, in the storage (not a result dropped because its claim was retired)."""
+    values = [
+        t.value
+        for t in mirror.memory.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        if mirror.is_stored(t) and not any(v > 0.0 for v in t.constraints.values())
+    ]
+    return min(values) if values else None
 
 
 def _end_run(worker: Worker, key: str, run: dict[str, Any], added: int) -> None:
@@ -591,7 +657,8 @@ def _result(
         batch=batch,
         trials=len(everything),
         new_trials=added,
-        failed=len(everything) - len(complete),
+        failed=sum(t.state == TrialState.FAIL for t in everything),
+        aborted=sum(t.state == TrialState.PRUNED for t in everything),
         infeasible=len(complete) - len(feasible),
         best_number=mirror.stored_number(best),
         best_value=float(best.values[0]),
@@ -657,12 +724,15 @@ def pareto_file(out: Path) -> Path:
     return out.with_name(f"{out.stem}-pareto.csv")
 
 
-def _study_name(controller: str, objective: Objective) -> str:
-    """The default study name; a multi-objective study names all its objectives."""
+def _study_name(controller: str, objective: Objective, early_abort: float | None = None) -> str:
+    """The default study name; a multi-objective study names all its objectives, an early
+    abort its factor (``-abort2``)."""
     name = default_study_name(controller, objective)
     if objective.objectives:
         head = f"{controller}-{objective.metric}-"
         name = f"{controller}-{'+'.join(objective.objectives)}-" + name.removeprefix(head)
+    if early_abort is not None:
+        name += f"-abort{early_abort:g}"
     return name
 
 
@@ -753,6 +823,8 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
         "objective_id": result.objective.describe(),
         "runs": len(result.runs),
     }
+    if result.early_abort is not None:  # the search stopped trials that could not be the best
+        prov["early_abort"] = result.early_abort
     if prov["seed"] is None:  # the paper's gains, or a trial from before run records
         del prov["seed"]
     if result.best_is_paper:
@@ -835,6 +907,14 @@ def render_result(result: TuneResult, console: Any) -> None:
         f" {result.wall:.1f} s: simulation {t['simulation']:.1f} s, sampler {t['sampler']:.1f} s,"
         f" storage {t['storage']:.1f} s"
     )
+    if result.early_abort is not None:
+        share = result.member_steps_saved / result.member_steps if result.member_steps else 0.0
+        console.print(
+            f"early abort at {result.early_abort:g}x the best: {result.aborted} trials of the"
+            f" study stopped; this run simulated"
+            f" {result.member_steps - result.member_steps_saved:,} of {result.member_steps:,}"
+            f" member-steps ({100 * share:.1f} % saved)"
+        )
     placed = result.placed
     if placed is not None and placed.kept is not None:
         console.print(

@@ -14,7 +14,9 @@ and keeps claim ``c`` only if
 
     finished trials + RUNNING claims numbered below c (its own kept ones included) < budget
 
-and releases the rest (state PRUNED, no parameters). A finished trial was a kept claim; each
+and releases the rest (state PRUNED, no parameters). Finished trials are COMPLETE, FAIL, and
+PRUNED with parameters and the user attribute ``aborted`` (``tune --early-abort``). A finished
+trial was a kept claim; each
 kept claim counted every kept claim below it (running or finished by then), so no more than
 ``budget`` claims are ever kept. Racing workers can only under-claim, never over-claim; they
 claim again while the study holds fewer finished trials than the budget.
@@ -52,6 +54,7 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
 __all__ = [
+    "ABORTED",
     "CLAIM",
     "DEFAULT_LEASE",
     "PAPER",
@@ -59,6 +62,7 @@ __all__ = [
     "WORKER_PREFIX",
     "StudyView",
     "Worker",
+    "is_finished",
     "read_view",
 ]
 
@@ -68,6 +72,15 @@ WORKER_PREFIX = "tunebench:worker:"  # study system attribute per worker: record
 RUN_PREFIX = "run:"  # study user attribute per run: sampler, seed, trials (the history)
 DEFAULT_LEASE = 60.0  # s without a heartbeat after which another host's worker counts as dead
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL)
+ABORTED = "aborted"  # trial user attribute: stopped by tune --early-abort (state PRUNED)
+
+
+def is_finished(trial: FrozenTrial) -> bool:
+    """COMPLETE, FAIL, or PRUNED by an early abort (it has parameters and counts in the budget;
+    a claim given back or retired is PRUNED with neither)."""
+    return trial.state in FINISHED or (
+        trial.state == TrialState.PRUNED and trial.user_attrs.get(ABORTED) is True
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,7 +92,7 @@ class StudyView:
 
     @property
     def finished(self) -> list[FrozenTrial]:
-        return [t for t in self.trials if t.state in FINISHED]
+        return [t for t in self.trials if is_finished(t)]
 
     @property
     def claims(self) -> list[FrozenTrial]:
@@ -312,6 +325,8 @@ def _finish_generic(storage: optuna.storages.BaseStorage, trial_id: int, told: F
     for key, value in told.system_attrs.items():
         if key not in (CLAIM, PAPER):
             storage.set_trial_system_attr(trial_id, key, value)
+    for step, value in told.intermediate_values.items():  # an early-aborted trial's bound
+        storage.set_trial_intermediate_value(trial_id, step, value)
     storage.set_trial_state_values(trial_id, told.state, told.values)
 
 
@@ -342,6 +357,9 @@ def _finish_journal(
                 if key not in (CLAIM, PAPER):
                     logs.append({"op_code": Op.SET_TRIAL_SYSTEM_ATTR, "trial_id": trial_id,
                                  "system_attr": {key: value}})  # fmt: skip
+            for step, value in trial.intermediate_values.items():
+                logs.append({"op_code": Op.SET_TRIAL_INTERMEDIATE_VALUE, "trial_id": trial_id,
+                             "step": step, "intermediate_value": value})  # fmt: skip
             logs.append({"op_code": Op.SET_TRIAL_STATE_VALUES, "trial_id": trial_id,
                          "state": trial.state, "values": trial.values,
                          "datetime_complete": complete})  # fmt: skip
@@ -417,6 +435,15 @@ def _finish_rdb(
                 for k, v in trial.system_attrs.items()
                 if k not in (CLAIM, PAPER)
             ]
+            for step, value in trial.intermediate_values.items():  # an early abort's bound
+                stored, kind = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(
+                    value
+                )
+                row_iv = models.TrialIntermediateValueModel(
+                    trial_id=trial_id, step=step, intermediate_value=stored,
+                    intermediate_value_type=kind,
+                )  # fmt: skip
+                rows.append(row_iv)
             for k, value in enumerate(trial.values or ()):  # one per objective of the study
                 stored, kind = models.TrialValueModel.value_to_stored_repr(value)
                 rows.append(
