@@ -2,6 +2,7 @@
 
     python benchmarks/tuning.py [--trials 1000] [--batch 64] [--sampler tpe] [--storage URL]
     python benchmarks/tuning.py --robust [--trials 512] [--samples 16]
+    python benchmarks/tuning.py --early-abort 2 [--controller pid] [--trials 256]
 
 ``--robust``: what a robust tune costs: the rig scenarios (rig-table2, rig-step) over
 ``--samples`` Monte Carlo draws each, cvar90 over the loops (scripts/tune_rig.py's objective):
@@ -9,6 +10,10 @@
 (the same objective, 2 cores, load ~3 from other jobs): PID 552 s wall, of which 547 s
 simulation (33 ms per loop), 2 s sampler, 3 s storage; ABCA 660 s, BSMCA 914 s. The sampler and
 storage cost per trial, the simulation per loop: a robust tune is the simulator's.
+
+``--early-abort F``: ``tune --early-abort F`` (a trial stops once its lower bound exceeds F x
+the best so far); the figures add the trials stopped and the fraction of member-steps (one
+closed loop's step) saved, over the run and over its first and last quarter of trials.
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
 there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
@@ -41,6 +46,7 @@ def main() -> None:
     parser.add_argument("--storage", default=None, help="default: SQLite in a temporary folder")
     parser.add_argument("--robust", action="store_true", help="the rig's Monte Carlo objective")
     parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--early-abort", type=float, default=None, metavar="F")
     args = parser.parse_args()
     objective = {}
     if args.robust:
@@ -49,11 +55,12 @@ def main() -> None:
             "aggregate": "cvar90",
         }  # fmt: skip
 
-    # Compile (or load the cache) before the clock starts: it is paid once per install.
+    # Compile (or load the cache) before the clock starts: it is paid once per install. A
+    # batch of 8 fills a block of lanes, so the lane kernel is compiled here too.
     with tempfile.TemporaryDirectory() as tmp:
         tune_controller(
-            args.controller, trials=1, batch=1, seed=0, storage="sqlite:///" + tmp + "/w.db",
-            out=Path(tmp) / "w.toml",
+            args.controller, trials=8, batch=8, seed=0, storage="sqlite:///" + tmp + "/w.db",
+            out=Path(tmp) / "w.toml", early_abort=args.early_abort,
         )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         storage = args.storage or f"sqlite:///{tmp}/bench.db"
@@ -66,9 +73,11 @@ def main() -> None:
             seed=args.seed,
             storage=storage,
             out=Path(tmp) / "gains.toml",
+            early_abort=args.early_abort,
             **objective,
         )
         wall = time.perf_counter() - t0
+        quarters = _saved_by_quarter(result, storage) if args.early_abort else {}
     t = result.timings
     other = wall - sum(t.values())
     loops = result.objective.n_loops  # scenarios x samples
@@ -92,6 +101,15 @@ def main() -> None:
         "paper_value": result.paper_value,
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
+    if args.early_abort is not None:
+        figures |= {
+            "early_abort": args.early_abort,
+            "aborted": result.aborted,
+            "member_steps": result.member_steps,
+            "member_steps_saved": result.member_steps_saved,
+            "saved_fraction": round(result.member_steps_saved / max(result.member_steps, 1), 4),
+            **quarters,
+        }
     print(
         f"{result.new_trials} {args.controller} trials x {loops} loops"
         f" ({', '.join(result.objective.scenario_names)}) = {closed_loops} closed loops,"
@@ -102,7 +120,32 @@ def main() -> None:
         print(f"  {key:<11} {t[key]:7.1f} s  {100 * t[key] / wall:5.1f} %")
     print(f"  {'other':<11} {other:7.1f} s  {100 * other / wall:5.1f} %")
     print(f"  {'wall':<11} {wall:7.1f} s" + ("" if args.robust else "  (target <= 150 s)"))
+    if args.early_abort is not None:
+        print(
+            f"  early abort {args.early_abort:g}: {result.aborted} trials stopped,"
+            f" {100 * figures['saved_fraction']:.1f} % of the member-steps saved (first quarter"
+            f" of the trials {100 * quarters['saved_first_quarter']:.1f} %, last"
+            f" {100 * quarters['saved_last_quarter']:.1f} %)"
+        )
     print(json.dumps(figures))
+
+
+def _saved_by_quarter(result, storage: str) -> dict[str, float]:
+    """The fraction of member-steps saved over the first and the last quarter of the trials
+    (each aborted trial records its saving; a trial's full cost is its loops' steps)."""
+    import optuna
+
+    from tunebench.storage import open_storage
+
+    study = optuna.load_study(study_name=result.study, storage=open_storage(storage))
+    trials = sorted((t for t in study.get_trials() if t.params), key=lambda t: t.number)
+    full = sum(sc.n_steps for sc in result.objective.loops)
+    saved = [t.user_attrs.get("member_steps_saved", 0) for t in trials]
+    q = max(1, len(trials) // 4)
+    return {
+        "saved_first_quarter": round(sum(saved[:q]) / (q * full), 4),
+        "saved_last_quarter": round(sum(saved[-q:]) / (q * full), 4),
+    }
 
 
 if __name__ == "__main__":

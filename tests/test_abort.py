@@ -203,7 +203,9 @@ def test_early_abort_never_stops_the_best(brute_force, metric, aggregate, monte_
             else:
                 assert ev.value == full[i].value or (ev.value is None and full[i].value is None)
                 assert ev.reason == full[i].reason and ev.member_steps_saved == 0
-                assert ev.constraints == full[i].constraints
+                assert list(ev.constraints) == list(full[i].constraints)
+                assert same_bits(np.array([*ev.constraints.values()]),
+                                 np.array([*full[i].constraints.values()]))  # fmt: skip
                 assert same_bits(np.array(ev.scores), np.array(full[i].scores))
         assert 7 in stopped  # a loop that diverged bounds its gain set by +inf
 

@@ -637,7 +637,7 @@ class _Blocks:
         self.step[pos[keep]] = lanes[keep, R_REASON + 1].astype(np.int64)
         self.rows[pos] = self.rows_b.ravel()[which]
         if self.trace_every:
-            self.trace[pos] = self.trace_b.reshape(-1, *self.trace.shape[1:])[which]
+            self.trace[pos] = self._lane_trace()[which]
 
     def status(self, n1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(accumulators, steps done, divergence code) of ``members`` after step n1 - 1."""
@@ -677,9 +677,12 @@ class _Blocks:
         order = np.array(order, dtype=np.int64)
         self._pack(
             np.array(lane_pos, dtype=np.int64), self.lane_member[order], lanes[order],
-            self._lane_seeds()[order], self.trace_b.reshape(-1, *self.trace.shape[1:])[order],
+            self._lane_seeds()[order], self._lane_trace()[order],
             self.rows_b.ravel()[order],
         )  # fmt: skip
+
+    def _lane_trace(self) -> np.ndarray:
+        return self.trace_b.reshape(self.lane_pos.size, *self.trace_b.shape[2:])
 
     def _lane_seeds(self) -> np.ndarray:
         nb_, w = self.seeds.shape[0], self.width

@@ -236,6 +236,7 @@ def _evaluate_and_tell(
             trial.set_user_attr("aborted_step", ev.aborted_step)
             trial.set_user_attr("aborted_bound", ev.bound)
             trial.set_user_attr("aborted_threshold", abort_above)
+            trial.set_user_attr("member_steps_saved", ev.member_steps_saved)
             trial.report(ev.bound, ev.aborted_step)
             memory.tell(trial, state=TrialState.PRUNED)
             continue
