@@ -188,7 +188,8 @@ def test_early_abort_never_stops_the_best(brute_force, metric, aggregate, monte_
     full = obj.evaluate(gains)
     values = np.array([math.inf if ev.value is None else ev.value for ev in full])
     best = int(np.argmin(values))
-    assert full[7].value is None or not full[7].feasible
+    if not monte_carlo:  # the rigs' 10 V command limit keeps it bounded
+        assert full[7].reason.startswith("diverged")
     for factor in (1.0, 1.5):
         threshold = factor * float(np.median(values))
         cut = obj.evaluate(gains, abort_above=threshold, check_every=250)
@@ -207,17 +208,21 @@ def test_early_abort_never_stops_the_best(brute_force, metric, aggregate, monte_
                 assert same_bits(np.array([*ev.constraints.values()]),
                                  np.array([*full[i].constraints.values()]))  # fmt: skip
                 assert same_bits(np.array(ev.scores), np.array(full[i].scores))
-        assert 7 in stopped  # a loop that diverged bounds its gain set by +inf
 
 
-def test_the_rule_stops_nothing_when_the_threshold_is_not_reached():
-    rule = EarlyAbort("rms", "mean", 1.0, 2, np.full(4, 100), np.full(4, 1e-3))
-    acc = np.zeros((4, metrics.N_ACC))
-    acc[:, 5] = [1e4, 1e4, 50.0, 0.0]  # sum e^2: bounds 10, 10, sqrt(0.5), 0
-    stop = rule(acc, np.full(4, 10), np.zeros(4, dtype=np.int64))
-    assert stop.tolist() == [True, True, False, False]
-    assert rule.stopped == {0: (10.0, 10)}
-    assert rule(acc, np.full(4, 100), np.zeros(4, dtype=np.int64)).tolist() == [False] * 4
+def test_the_rule_on_hand_made_accumulators():
+    """Three gain sets of two loops, rms with N = 100: bounds (10, 10), (0.71, 0) and (0, a
+    diverged loop); the threshold is 1."""
+    rule = EarlyAbort("rms", "mean", 1.0, 2, np.full(6, 100), np.full(6, 1e-3))
+    acc = np.zeros((6, metrics.N_ACC))
+    acc[:, 5] = [1e4, 1e4, 50.0, 0.0, 0.0, 0.0]  # sum e^2
+    reason = np.array([0, 0, 0, 0, 0, 1])
+    stop = rule(acc, np.array([10, 10, 10, 10, 10, 4]), reason)
+    assert stop.tolist() == [True, True, False, False, True, True]
+    assert rule.stopped == {0: (10.0, 10), 2: (math.inf, 10)}
+    # at their end the loops are not running: nothing to stop
+    rule = EarlyAbort("rms", "mean", 1.0, 2, np.full(6, 100), np.full(6, 1e-3))
+    assert rule(acc, np.full(6, 100), reason).tolist() == [False] * 6
 
 
 runner = CliRunner()
@@ -277,5 +282,9 @@ def test_a_tune_with_early_abort_records_its_aborted_trials(tmp_path, short_file
     assert prov["early_abort"] == 1.0 and prov["trial"] == result.best_number
     assert study.user_attrs["tunebench"]["early_abort"] == 1.0
     # the same study without the factor is refused: trials tuned with and without never mix
-    with pytest.raises(TuneError, match="early-abort"):
+    with pytest.raises(TuneError, match="without --early-abort"):
         tb.tune_controller("pid", trials=32, study=result.study, out=out, force=True, **kw)
+    # resumed with it: the aborted trials are read back (they count in the budget)
+    again = tb.tune_controller("pid", trials=32, early_abort=1.0, out=out, force=True, **kw)
+    assert again.trials == 32 and again.new_trials == 8
+    assert again.aborted >= len(pruned)
