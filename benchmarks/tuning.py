@@ -13,7 +13,8 @@ storage cost per trial, the simulation per loop: a robust tune is the simulator'
 
 ``--early-abort F``: ``tune --early-abort F`` (a trial stops once its lower bound exceeds F x
 the best so far); the figures add the trials stopped and the fraction of member-steps (one
-closed loop's step) saved, over the run and over its first and last quarter of trials.
+closed loop's step) saved, over the run and per batch of trials (the first batch has no best
+to compare with: nothing is stopped there).
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
 there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
@@ -77,7 +78,7 @@ def main() -> None:
             **objective,
         )
         wall = time.perf_counter() - t0
-        quarters = _saved_by_quarter(result, storage) if args.early_abort else {}
+        by_batch = _saved_by_batch(result, storage, args.batch) if args.early_abort else []
     t = result.timings
     other = wall - sum(t.values())
     loops = result.objective.n_loops  # scenarios x samples
@@ -108,7 +109,7 @@ def main() -> None:
             "member_steps": result.member_steps,
             "member_steps_saved": result.member_steps_saved,
             "saved_fraction": round(result.member_steps_saved / max(result.member_steps, 1), 4),
-            **quarters,
+            "saved_by_batch": by_batch,
         }
     print(
         f"{result.new_trials} {args.controller} trials x {loops} loops"
@@ -123,16 +124,15 @@ def main() -> None:
     if args.early_abort is not None:
         print(
             f"  early abort {args.early_abort:g}: {result.aborted} trials stopped,"
-            f" {100 * figures['saved_fraction']:.1f} % of the member-steps saved (first quarter"
-            f" of the trials {100 * quarters['saved_first_quarter']:.1f} %, last"
-            f" {100 * quarters['saved_last_quarter']:.1f} %)"
+            f" {100 * figures['saved_fraction']:.1f} % of the member-steps saved (per batch:"
+            f" {', '.join(f'{100 * x:.0f}' for x in by_batch)} %)"
         )
     print(json.dumps(figures))
 
 
-def _saved_by_quarter(result, storage: str) -> dict[str, float]:
-    """The fraction of member-steps saved over the first and the last quarter of the trials
-    (each aborted trial records its saving; a trial's full cost is its loops' steps)."""
+def _saved_by_batch(result, storage: str, batch: int) -> list[float]:
+    """The fraction of member-steps saved per ``batch`` trials in trial order (each aborted
+    trial records its saving; a trial's full cost is its loops' steps)."""
     import optuna
 
     from tunebench.storage import open_storage
@@ -141,11 +141,10 @@ def _saved_by_quarter(result, storage: str) -> dict[str, float]:
     trials = sorted((t for t in study.get_trials() if t.params), key=lambda t: t.number)
     full = sum(sc.n_steps for sc in result.objective.loops)
     saved = [t.user_attrs.get("member_steps_saved", 0) for t in trials]
-    q = max(1, len(trials) // 4)
-    return {
-        "saved_first_quarter": round(sum(saved[:q]) / (q * full), 4),
-        "saved_last_quarter": round(sum(saved[-q:]) / (q * full), 4),
-    }
+    return [
+        round(sum(saved[i : i + batch]) / (len(saved[i : i + batch]) * full), 3)
+        for i in range(0, len(saved), batch)
+    ]
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from tunebench.scenario import (
     load_scenario,
 )
 from tunebench.signals import Disturbance, Reference
-from tunebench.simulator import TRACE_COLUMNS, Member, Result, simulate, simulate_batch
+from tunebench.simulator import TRACE_COLUMNS, Abort, Member, Result, simulate, simulate_batch
 from tunebench.tune import SPACES, Objective, SearchSpace, TuneResult, search_space, tune_controller
 
 __version__ = "0.1.0"
@@ -31,6 +31,7 @@ __all__ = [
     "REGISTRY",
     "SPACES",
     "TRACE_COLUMNS",
+    "Abort",
     "CheckReport",
     "Controller",
     "Disturbance",

@@ -13,6 +13,11 @@ A member diverges when its state is not finite, a chamber pressure leaves
 [p_r - (p_s - p_r), p_s + (p_s - p_r)], or the piston leaves the cylinder (a chamber volume
 <= 0). It is then stopped, flagged with when and why (``diverged_t``, ``diverged_reason``),
 and its metrics are +inf; the others are untouched.
+
+An :class:`Abort` rule, consulted between chunks of steps with every member's accumulators,
+may stop members early (the tuner's ``--early-abort``): they are flagged (``aborted``,
+``aborted_step``) with NaN metrics, and the survivors are regrouped (full blocks of lanes, or
+the scalar kernel's threads over the survivors) with their numbers bit for bit unchanged.
 """
 
 from __future__ import annotations
