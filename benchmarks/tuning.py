@@ -3,6 +3,7 @@
     python benchmarks/tuning.py [--trials 1000] [--batch 64] [--sampler tpe] [--storage URL]
     python benchmarks/tuning.py --robust [--trials 512] [--samples 16]
     python benchmarks/tuning.py --early-abort 2 [--controller pid] [--trials 256]
+    python benchmarks/tuning.py --abort-direct [--controller pid] [--batch 64]
 
 ``--robust``: what a robust tune costs: the rig scenarios (rig-table2, rig-step) over
 ``--samples`` Monte Carlo draws each, cvar90 over the loops (scripts/tune_rig.py's objective):
@@ -14,7 +15,10 @@ storage cost per trial, the simulation per loop: a robust tune is the simulator'
 ``--early-abort F``: ``tune --early-abort F`` (a trial stops once its lower bound exceeds F x
 the best so far); the figures add the trials stopped and the fraction of member-steps (one
 closed loop's step) saved, over the run and per batch of trials (the first batch has no best
-to compare with: nothing is stopped there).
+to compare with: nothing is stopped there). ``--abort-direct``: one fixed batch of random
+gain sets evaluated with and without an abort at thresholds that are the 10th percentile and
+the median of their values, alternately (best of 2): simulation time against member-steps
+saved on the same members (a tuning run with aborts follows another search path).
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
 there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
@@ -27,12 +31,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 import time
 from pathlib import Path
 
 import numba
+import numpy as np
 
 from tunebench.tune import tune_controller
 
@@ -48,7 +54,11 @@ def main() -> None:
     parser.add_argument("--robust", action="store_true", help="the rig's Monte Carlo objective")
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--early-abort", type=float, default=None, metavar="F")
+    parser.add_argument("--abort-direct", action="store_true")
     args = parser.parse_args()
+    if args.abort_direct:
+        _abort_direct(args.controller, args.batch, args.seed)
+        return
     objective = {}
     if args.robust:
         objective = {
@@ -128,6 +138,51 @@ def main() -> None:
             f" {', '.join(f'{100 * x:.0f}' for x in by_batch)} %)"
         )
     print(json.dumps(figures))
+
+
+def _abort_direct(controller: str, batch: int, seed: int) -> None:
+    import optuna
+
+    from tunebench.objective import Objective
+    from tunebench.scenario import PAPER_SCENARIOS, load_scenario
+    from tunebench.spaces import search_space
+
+    scenarios = tuple(load_scenario(s) for s in PAPER_SCENARIOS)
+    objective = Objective(controller, scenarios)
+    space = search_space(controller, scenarios[0].model)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=seed))
+    gains = []
+    for _ in range(batch):
+        trial = study.ask(space.distributions)
+        gains.append(space.decode(trial.params))
+        study.tell(trial, 0.0)
+    values = [ev.value for ev in objective.evaluate(gains) if ev.value is not None]
+    rows = []
+    for q in (0.1, 0.5):
+        threshold = float(np.quantile(values, q))
+        best = [math.inf, math.inf]
+        for _ in range(2):
+            t0 = time.perf_counter()
+            objective.evaluate(gains)
+            t1 = time.perf_counter()
+            cut = objective.evaluate(gains, abort_above=threshold)
+            t2 = time.perf_counter()
+            best = [min(best[0], t1 - t0), min(best[1], t2 - t1)]
+        saved = sum(ev.member_steps_saved for ev in cut) / sum(ev.member_steps for ev in cut)
+        rows.append({
+            "threshold_quantile": q, "threshold": threshold,
+            "stopped": sum(ev.aborted for ev in cut), "members": batch * len(scenarios),
+            "full_s": round(best[0], 2), "abort_s": round(best[1], 2),
+            "member_steps_saved": round(saved, 4), "time_saved": round(1 - best[1] / best[0], 4),
+        })  # fmt: skip
+        print(
+            f"{controller}, {batch} random gain sets x {len(scenarios)} paper scenarios, threshold"
+            f" = the {q:g} quantile: {rows[-1]['stopped']} stopped, {100 * saved:.1f} % of the"
+            f" member-steps and {100 * rows[-1]['time_saved']:.1f} % of the simulation time"
+            f" saved ({best[0]:.2f} s -> {best[1]:.2f} s)"
+        )
+    print(json.dumps({"rows": rows, "load_average": [round(x, 2) for x in os.getloadavg()]}))
 
 
 def _saved_by_batch(result, storage: str, batch: int) -> list[float]:
