@@ -14,7 +14,8 @@ figures go to the README.
 The kernels table (``--lanes``, also printed by the full run) times the same closed loops under
 each ``mode`` of ``simulate`` -- "scalar" (one member per thread, the kernel before issue 12),
 "exact" (blocks of 8 members in SIMD lanes, bit for bit the same numbers) and "fast" (the lanes
-with the own arctangent and FMA, within 1e-9) -- alternately in
+with vecmath's functions, one division per plant stage and FMA, within 1e-9) -- on batches of
+perturbed gain sets (and, on the rig, Monte Carlo samples: a robust tuning batch), alternately in
 one process, best of ``--repeats`` rounds, on a 5 s cut of the scenario (the cost per step does
 not depend on t) scaled to the 25 s loop, with the load average before and after: on a shared
 machine only figures measured side by side compare.
@@ -44,41 +45,66 @@ def per_loop(controller: str, batch: int, repeats: int, scenario: str = SCENARIO
     """Best-of-``repeats`` wall time per closed loop, s."""
     sc = tb.load_scenario(scenario)
     gains = [{}] * batch
-    tb.simulate(sc, controller, gains[:1])  # warm-up (compile or load the cache)
+    tb.simulate(sc, controller, gains[:1], samples=0)  # warm-up (compile or load the cache)
     best = math.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        tb.simulate(sc, controller, gains)
+        tb.simulate(sc, controller, gains, samples=0)
         best = min(best, time.perf_counter() - t0)
     return best / batch
 
 
 MODES = ("scalar", "exact", "fast")
+GAINS = {"abca": ("k1", "k2", "k3"), "bsmca": ("k1", "k2", "k3"), "pid": ("kp", "ki", "kd")}
+
+
+def perturbed(controller: str, model: tb.PlantParams, n: int, seed: int = 0) -> list[dict]:
+    """n gain sets: the paper's, each main gain times a log-uniform factor in [0.5, 1.5] (the
+    issue's prototype batch: what a tuning batch looks like to the kernel)."""
+    rng = np.random.default_rng(seed)
+    paper = tb.get_controller(controller).defaults(model)
+    keys = GAINS[controller]
+    factors = np.exp(rng.uniform(np.log(0.5), np.log(1.5), (n, len(keys))))
+    return [{k: paper[k] * f for k, f in zip(keys, row, strict=True)} for row in factors]
 
 
 def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) -> None:
-    """ms per 25 s closed loop under every mode, measured alternately (see the docstring)."""
+    """ms per 25 s closed loop under every mode, measured alternately (see the docstring).
+
+    Cases: paper-table2 and rig-table2 (nominal plant) with ``batch`` gain sets; rig-table2 as
+    a robust tuning batch, batch / 16 gain sets x 16 Monte Carlo samples (its own plants and
+    noise streams). Each cell is wall ms per loop, and the process CPU time per loop in
+    brackets (on a shared machine the CPU time is the steadier figure).
+    """
     print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    print(f"{'case':34s} " + " ".join(f"{m:>9s}" for m in MODES) + "   scalar/exact scalar/fast")
-    for scenario in (SCENARIO, RIG):
+    print(f"{'case':46s} " + " ".join(f"{m:>15s}" for m in MODES) + "  scalar/exact scalar/fast")
+    for scenario, samples in ((SCENARIO, 0), (RIG, 0), (RIG, 16)):
         sc = dataclasses.replace(tb.load_scenario(scenario), duration=seconds)
         scale = tb.load_scenario(scenario).duration / seconds
         for name in tb.PAPER_CONTROLLERS:
             for batch in batches:
-                gains = [{}] * batch
-                for mode in MODES:  # warm-up: compile or load the cache
-                    tb.simulate(sc, name, gains[:1], mode=mode)
+                if samples and batch < samples:
+                    continue
+                gains = perturbed(name, sc.model, batch // max(samples, 1)) if batch > 1 else [{}]
+                for mode in MODES:  # warm-up: compile or load the cache, 8 lanes and 1 lane
+                    tb.simulate(sc, name, [{}] * 16, samples=0, mode=mode)
+                    tb.simulate(sc, name, [{}], samples=0, mode=mode)
                 best = dict.fromkeys(MODES, math.inf)
+                cpu = dict.fromkeys(MODES, math.inf)
                 for _ in range(repeats):
                     for mode in MODES:
-                        t0 = time.perf_counter()
-                        tb.simulate(sc, name, gains, mode=mode)
+                        t0, c0 = time.perf_counter(), time.process_time()
+                        tb.simulate(sc, name, gains, samples=samples, mode=mode)
                         best[mode] = min(best[mode], time.perf_counter() - t0)
+                        cpu[mode] = min(cpu[mode], time.process_time() - c0)
                 ms = {m: 1e3 * scale * best[m] / batch for m in MODES}
-                cells = " ".join(f"{ms[m]:9.2f}" for m in MODES)
-                label = f"{name}, batch {batch}, {scenario}"
+                cells = " ".join(
+                    f"{ms[m]:6.2f} [{1e3 * scale * cpu[m] / batch:6.2f}]" for m in MODES
+                )
+                what = f"{len(gains)} x {samples} samples" if samples else f"{batch}"
+                label = f"{name}, batch {what}, {scenario}"
                 ratios = f"{ms['scalar'] / ms['exact']:9.2f} x {ms['scalar'] / ms['fast']:9.2f} x"
-                print(f"{label:34s} {cells}   {ratios}", flush=True)
+                print(f"{label:46s} {cells}   {ratios}", flush=True)
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

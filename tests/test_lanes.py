@@ -1,15 +1,13 @@
 """The lane kernel against the member-per-thread scalar kernel (mode="scalar"), bit for bit."""
 
 import dataclasses
-import math
 from pathlib import Path
 
-import numba as nb
 import numpy as np
 import pytest
 
 import tunebench as tb
-from tunebench import arctan, lanes
+from tunebench import lanes
 from tunebench.scenario import Sensor
 
 SCENARIOS = sorted(p.stem for p in (Path(tb.__file__).parents[1] / "scenarios").glob("*.toml"))
@@ -158,34 +156,7 @@ def test_a_batch_of_one_is_a_block_of_one():
     assert_same(one, tb.simulate(sc, "abca", mode="scalar"))
 
 
-# --- fast mode: the own arctangent and FMA ---------------------------------------------------
-
-
-@nb.njit
-def _atan_all(x, out):
-    for i in range(x.shape[0]):
-        out[i] = arctan.atan(x[i])
-
-
-def test_the_own_arctangent_is_within_one_ulp_of_libm_over_the_whole_range():
-    """Random magnitudes over all finite exponents (subnormal to 1e308, both signs), dense
-    samples around the reduction thresholds 0.66 and tan(3 pi/8), and the special values."""
-    rng = np.random.default_rng(12)
-    wide = np.sign(rng.standard_normal(400_000)) * 10.0 ** rng.uniform(-320.0, 308.0, 400_000)
-    near = np.concatenate([np.linspace(t - 1e-3, t + 1e-3, 20_001) for t in (0.66, 1 + 2**0.5)])
-    special = np.array([0.0, -0.0, np.inf, -np.inf, 5e-324, 1.0, -1.0, 1e300, 0.66])
-    x = np.concatenate([wide, near, -near, rng.uniform(-4.0, 4.0, 200_000), special])
-    got = np.empty_like(x)
-    _atan_all(x, got)
-    ref = np.array([math.atan(v) for v in x])
-    ulp = np.abs(got - ref) / np.spacing(np.abs(ref))
-    assert ulp.max() <= 1.0
-    assert np.signbit(got[x == 0.0]).tolist() == np.signbit(x[x == 0.0]).tolist()
-    nan = np.empty(1)
-    _atan_all(np.array([np.nan]), nan)
-    assert np.isnan(nan[0])
-
-
+# --- fast mode: vecmath's functions and FMA (their accuracy: tests/test_vecmath.py) ----------
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_fast_mode_is_within_1e9_relative_of_exact_on_every_metric(name):
     sc = tb.load_scenario(name)

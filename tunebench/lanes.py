@@ -25,7 +25,7 @@ Two kernels come from the one body (:func:`_block`):
 - exact: the arithmetic as written, in the scalar kernel's order, libm's functions: every
   member's numbers are bit for bit those of ``simulate_batch(..., mode="scalar")``, the
   member-per-thread kernel (tests/test_lanes.py);
-- fast: :func:`tunebench.arctan.atan` for the friction shape (<= 1 ulp, vectorises) and
+- fast: :func:`tunebench.vecmath.atan` for the friction shape (<= 1 ulp, vectorises) and
   fused multiply-adds (fastmath "contract" only), within 1e-9 relative of exact.
 
 In both, member i of a batch is the single run i bit for bit: a block of 8 lanes and a run of
@@ -44,8 +44,17 @@ from tunebench.actuator import loop_rhs_given_friction
 from tunebench.controllers import REGISTRY, abca, bsmca, openloop, pid
 from tunebench.integrators import _shift
 from tunebench.plant import N_PLANT, friction_shape, lane_plant
-from tunebench.sensors import N_SLOTS, NOISE_STD, P_NOISE_STD, VELOCITY, measure_lane
-from tunebench.signals import disturbance, reference
+from tunebench.sensors import (
+    N_SLOTS,
+    NOISE_STD,
+    P_NOISE_STD,
+    POSITION,
+    PRESSURE_1,
+    PRESSURE_2,
+    VELOCITY,
+    measure_given_noise,
+)
+from tunebench.signals import disturbance, gaussian, gaussian_fast, reference
 
 __all__ = ["W_EXACT", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
 
@@ -77,6 +86,65 @@ def block_layout(keys: list, width: int) -> list[tuple[int, list[list[int]]]]:
         else:
             narrow.extend([m] for m in rest)
     return [(w, blocks) for w, blocks in ((width, wide), (1, narrow)) if blocks]
+
+
+# Columns of the signal table: what every block of one scenario shares at a step, computed once
+# per scenario and window of steps (not once per block): x_d and its three derivatives, f at the
+# control instant (for the trace) and f at the Runge-Kutta nodes t + c_i dt.
+SIG_XD = 0
+SIG_F = 4
+SIG_F_STAGE = 5
+N_SIG = SIG_F_STAGE + 4
+SIGNAL_WINDOW = 4096  # steps per table (the tables of a call: scenarios x window x N_SIG)
+
+
+@nb.njit(cache=True)
+def signal_table(ref, dist, dt, c, n0, out):
+    """Fill ``out`` (steps, N_SIG) with the shared signals of steps n0, n0 + 1, ...: the same
+    calls, in the same order, as the scalar kernel makes (reference, and the disturbance once
+    per distinct node, as integrators.rk_step), so the numbers are the same bit for bit."""
+    ns = c.shape[0]
+    for j in range(out.shape[0]):
+        t = (n0 + j) * dt
+        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
+        out[j, SIG_XD] = xd0
+        out[j, SIG_XD + 1] = xd1
+        out[j, SIG_XD + 2] = xd2
+        out[j, SIG_XD + 3] = xd3
+        out[j, SIG_F] = disturbance(t, dist)
+        f = disturbance(t + c[0] * dt, dist)
+        out[j, SIG_F_STAGE] = f
+        for i in range(1, ns):
+            f = f if c[i] == c[i - 1] else disturbance(t + c[i] * dt, dist)
+            out[j, SIG_F_STAGE + i] = f
+
+
+@nb.njit(cache=True, parallel=True)
+def noise_table(seeds, on, n0, fast, out):
+    """Fill ``out`` (streams, 3, steps) with the standard normal samples of steps n0, n0 + 1, ...
+    of each member's three noise streams (``seeds`` (streams, 3): position, p1, p2; ``on``
+    (streams, 2): position noise, pressure noise; a stream that is off stays 0).
+
+    The noise of a stream is a pure function of its seed and the step (signals.gaussian), and
+    the members of a tuning batch share their scenarios' streams (every gain set meets the same
+    sensor): drawn once per stream, not once per member, with the same calls as the scalar
+    kernel makes (libm's log and cos), or in fast mode with :func:`signals.gaussian_fast`,
+    whose loop over the steps vectorises.
+    """
+    steps = out.shape[2]
+    for i in nb.prange(seeds.shape[0]):
+        for ch in range(3):
+            if on[i, 0 if ch == POSITION else 1]:
+                seed = seeds[i, ch]
+                row = out[i, ch]
+                if fast:
+                    for j in range(steps):
+                        row[j] = gaussian_fast(seed, n0 + j)
+                else:
+                    for j in range(steps):
+                        row[j] = gaussian(seed, n0 + j)
+            else:
+                out[i, ch, :] = 0.0
 
 
 @nb.njit(cache=True, inline="always")
@@ -121,7 +189,8 @@ R_LIM = R_DEM + 3  # lo, hi (chamber pressures), x_lo, x_hi (stroke)
 R_XI = R_LIM + 4  # a stage's state
 R_SF = R_XI + STATE_SIZE  # the friction shape S_f at the stage's velocity
 R_SFY = R_SF + 1  # the model's S_f at the measured velocity (ABCA, BSMCA)
-R_REASON = R_SFY + 1  # why the member stopped (0: running), and at which step
+R_NOISE = R_SFY + 1  # the step's standard normal samples: position, p1, p2
+R_REASON = R_NOISE + 3  # why the member stopped (0: running), and at which step
 R_LINE = R_REASON + 2  # the delay line, as many rows as the longest delay (at least one)
 
 
@@ -191,14 +260,14 @@ def _stage(B, W, i, f, h_b, fast):
         k = loop_rhs_given_friction(
             xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
             lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane],
-            B[(R_ACT + 2) * W + lane], B[R_SF * W + lane],
+            B[(R_ACT + 2) * W + lane], B[R_SF * W + lane], fast,
         )  # fmt: skip
         _put6(B, R_K + 6 * i, lane, W, k)
         _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
 
 
 @nb.njit(cache=True, inline="always")
-def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
+def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt, fast):
     """The controller's demand for one lane; ``g``, ``s``: the block's gain and state rows."""
     y = R_Y * W + lane
     y1, y2, y3, y4 = B[y], B[y + W], B[y + 2 * W], B[y + 3 * W]
@@ -206,29 +275,31 @@ def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt):
     sf = B[R_SFY * W + lane]
     if cid == abca.ID:
         return abca.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
         )
     if cid == bsmca.ID:
         return bsmca.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
         )
     if cid == pid.ID:
         return pid.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
         )
     return openloop.control_lane(
-        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf
+        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
     )
 
 
 @nb.njit(cache=True, inline="always")
 def _block(
-    lanes, fast, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+    lanes, fast, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
     trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
     ``_run_member``; a stopped member's state stays as it was when it stopped). ``lanes`` is a
-    tuple of W zeros: its length, part of its type, makes W a compile-time constant."""
+    tuple of W zeros: its length, part of its type, makes W a compile-time constant.
+    ``sig``: the block's :func:`signal_table` rows for steps n0 .. n1 - 1; lane j's noise
+    samples are ``noise[noise_of[j]]`` (:func:`noise_table`, steps n0 .. n1 - 1)."""
     W = len(lanes)
     mp = lane_plant(model, 0, 1)  # the believed plant as a value (no loads in the loops)
     ns = b.shape[0]
@@ -242,14 +313,27 @@ def _block(
     # the rows the shared functions address as their own arrays (lane j of row r at r W + j)
     x_rows, sen_rows, vel_rows = B[R_X * W :], B[R_SEN * W :], B[R_VEL * W :]
     g_rows, s_rows = B[R_G * W :], B[R_S * W :]
+    # the block's members share which noise is on (lanes._block_keys); lane 0 is a real member
+    position_noise = B[(R_SEN + NOISE_STD) * W] > 0.0
+    pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
     for n in range(n0, min(n1, n_steps)):
         t = n * dt
-        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
+        here = sig[n - n0]
+        xd0, xd1, xd2, xd3 = here[SIG_XD], here[SIG_XD + 1], here[SIG_XD + 2], here[SIG_XD + 3]
         slot = n % delay if delay > 0 else 0
 
         # 1. measure; control, clip, delay, accumulate
+        if position_noise or pressure_noise:  # this step's samples of each lane's streams
+            for lane in range(W):
+                drawn = noise[noise_of[lane]]
+                B[R_NOISE * W + lane] = drawn[POSITION, n - n0]
+                B[(R_NOISE + 1) * W + lane] = drawn[PRESSURE_1, n - n0]
+                B[(R_NOISE + 2) * W + lane] = drawn[PRESSURE_2, n - n0]
         for lane in range(W):
-            y1, y2, y3, y4 = measure_lane(n, x_rows, sen_rows, seeds, vel_rows, lane, W, dt)
+            at = R_NOISE * W + lane
+            y1, y2, y3, y4 = measure_given_noise(
+                n, x_rows, sen_rows, vel_rows, lane, W, dt, B[at], B[at + W], B[at + 2 * W]
+            )
             y = R_Y * W + lane
             B[y] = y1
             B[y + W] = y2
@@ -263,30 +347,32 @@ def _block(
         if cid == abca.ID:
             for lane in range(W):
                 demand = _control(
-                    abca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
+                    abca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
                 )
                 _clip(lane, W, B, demand)
         elif cid == bsmca.ID:
             for lane in range(W):
                 demand = _control(
-                    bsmca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
+                    bsmca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
                 )
                 _clip(lane, W, B, demand)
         elif cid == pid.ID:
             for lane in range(W):
-                demand = _control(pid.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt)
+                demand = _control(
+                    pid.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
+                )
                 _clip(lane, W, B, demand)
         else:
             for lane in range(W):
                 demand = _control(
-                    openloop.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt
+                    openloop.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
                 )
                 _clip(lane, W, B, demand)
 
         _delay_and_accumulate(B, W, slot, delay, xd0)
 
         if trace_every > 0 and n % trace_every == 0:
-            f_t = disturbance(t, dist)
+            f_t = here[SIG_F]
             for lane in range(W):
                 if B[R_REASON * W + lane] == 0.0 and rows[lane] < trace.shape[1]:
                     row = trace[lane, rows[lane]]
@@ -310,23 +396,20 @@ def _block(
         # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
         for lane in range(W):
             _put6(B, R_XI, lane, W, _get6(B, R_X, lane, W))
-        f = disturbance(t + c[0] * dt, dist)
-        _stage(B, W, 0, f, h_b, fast)
+        _stage(B, W, 0, here[SIG_F_STAGE], h_b, fast)
         if ns > 1:
             h10 = h_a[1, 0]
             for lane in range(W):
                 x = _get6(B, R_X, lane, W)
                 _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
-            f = f if c[1] == c[0] else disturbance(t + c[1] * dt, dist)
-            _stage(B, W, 1, f, h_b, fast)
+            _stage(B, W, 1, here[SIG_F_STAGE + 1], h_b, fast)
         if ns > 2:
             h20, h21 = h_a[2, 0], h_a[2, 1]
             for lane in range(W):
                 xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
                 _put6(B, R_XI, lane, W, xi)
-            f = f if c[2] == c[1] else disturbance(t + c[2] * dt, dist)
-            _stage(B, W, 2, f, h_b, fast)
+            _stage(B, W, 2, here[SIG_F_STAGE + 2], h_b, fast)
         if ns > 3:
             h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
             for lane in range(W):
@@ -334,8 +417,7 @@ def _block(
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
                 xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
                 _put6(B, R_XI, lane, W, xi)
-            f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
-            _stage(B, W, 3, f, h_b, fast)
+            _stage(B, W, 3, here[SIG_F_STAGE + 3], h_b, fast)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
@@ -372,52 +454,56 @@ def _block(
 # one FMA (fastmath "contract", nothing else of fastmath).
 @nb.njit(cache=True, error_model="numpy")
 def _run_block_exact(
-    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
-    trace, rows, n0, n1,
+    lanes, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
+    trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     _block(
-        lanes, False, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+        lanes, False, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
         trace_every, trace, rows, n0, n1,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _run_block_fast(
-    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds, trace_every,
-    trace, rows, n0, n1,
+    lanes, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
+    trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     _block(
-        lanes, True, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
+        lanes, True, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
         trace_every, trace, rows, n0, n1,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def run_blocks_exact(
-    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
-    trace_every, trace, rows, n0, n1,
+    lanes, cid, tables, table_of, dt, n_steps, model, delay, traced, a, b, c, B, noise,
+    noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """Steps n0 .. n1 - 1 of every block of width W = len(lanes) (one row of ``B``,
-    ``seeds``, ``trace``, ``rows`` each), the blocks in parallel over the cores."""
+    ``seeds``, ``trace``, ``rows`` each), the blocks in parallel over the cores; block k reads
+    the signal table ``tables[table_of[k]]`` (steps n0 .. n1 - 1), lane j of block k the noise
+    ``noise[noise_of[k, j]]`` (:func:`noise_table`)."""
     for k in nb.prange(B.shape[0]):
         if n0 < n_steps[k]:
             _run_block_exact(
-                lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
-                a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
+                lanes, cid[k], tables[table_of[k]], dt[k], n_steps[k], model[k], delay[k],
+                traced[k], a, b, c, B[k], noise, noise_of[k], trace_every, trace[k], rows[k],
+                n0, n1,
             )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def run_blocks_fast(
-    lanes, cid, ref, dist, dt, n_steps, model, delay, traced, a, b, c, B, seeds,
-    trace_every, trace, rows, n0, n1,
+    lanes, cid, tables, table_of, dt, n_steps, model, delay, traced, a, b, c, B, noise,
+    noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """:func:`run_blocks_exact` in fast mode."""
     for k in nb.prange(B.shape[0]):
         if n0 < n_steps[k]:
             _run_block_fast(
-                lanes, cid[k], ref[k], dist[k], dt[k], n_steps[k], model[k], delay[k], traced[k],
-                a, b, c, B[k], seeds[k], trace_every, trace[k], rows[k], n0, n1,
+                lanes, cid[k], tables[table_of[k]], dt[k], n_steps[k], model[k], delay[k],
+                traced[k], a, b, c, B[k], noise, noise_of[k], trace_every, trace[k], rows[k],
+                n0, n1,
             )  # fmt: skip
 
 
@@ -441,6 +527,34 @@ def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
         )
         for i in range(cid.shape[0])
     ]
+
+
+def _signal_sources(ref, dist, dt) -> tuple[list[tuple], np.ndarray]:
+    """The distinct (reference, disturbance, dt) of the blocks, and which one each block has."""
+    index: dict = {}
+    table_of = np.array(
+        [
+            index.setdefault((r.tobytes(), d.tobytes(), h), len(index))
+            for r, d, h in zip(ref, dist, dt, strict=True)
+        ],
+        dtype=np.int64,
+    )
+    _, first = np.unique(table_of, return_index=True)
+    return [(ref[k], dist[k], dt[k]) for k in first], table_of
+
+
+def _noise_sources(seeds, sensor) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The distinct noise streams of the blocks' lanes (``seeds``, ``sensor``: (blocks, width,
+    ...)): ((seeds, on) per stream, for :func:`noise_table`), and each lane's stream (blocks,
+    width). Lanes without noise get stream 0 and never read it."""
+    on = np.stack([sensor[..., NOISE_STD] > 0.0, sensor[..., P_NOISE_STD] > 0.0], axis=-1)
+    noisy = on.any(axis=-1)
+    keys = np.concatenate([seeds.view(np.int64), on.astype(np.int64)], axis=-1)[noisy]
+    unique, index = np.unique(keys, axis=0, return_inverse=True)
+    noise_of = np.zeros(seeds.shape[:2], dtype=np.int64)
+    noise_of[noisy] = index.ravel()
+    stream_seeds = np.ascontiguousarray(unique[:, :3]).view(np.uint64)
+    return (stream_seeds, unique[:, 3:].astype(np.bool_)), noise_of
 
 
 def run(
@@ -498,19 +612,27 @@ def run(
         for r, values in rows_in.items():
             B[:, r : r + values.shape[1], :] = values[take].transpose(0, 2, 1)
         B[:, R_REASON + 1, :] = -1.0
-        block_seeds = np.ascontiguousarray(seeds[take].transpose(0, 2, 1)).reshape(len(B), -1)
+        streams, noise_of = _noise_sources(seeds[take], sensor[take])
         trace = trace_out[take] if trace_every else np.zeros((*take.shape, 0, trace_out.shape[2]))
         rows = np.zeros(take.shape, dtype=np.int64)
         first = take[:, 0]
         models = np.stack([model[first][name] for name in model.dtype.names], axis=1)
         B = B.reshape(len(B), -1)
-        for n0 in range(0, int(n_steps.max()), chunk):
-            kernel = run_blocks_fast if fast else run_blocks_exact
+        signals, table_of = _signal_sources(ref[first], dist[first], dt[first])
+        window = min(chunk, SIGNAL_WINDOW)
+        tables = np.empty((len(signals), window, N_SIG))
+        noise = np.zeros((len(streams[0]), 3, window))
+        kernel = run_blocks_fast if fast else run_blocks_exact
+        for n0 in range(0, int(n_steps.max()), window):
+            for table, (r, d, h) in zip(tables, signals, strict=True):
+                signal_table(r, d, h, tableau.c, n0, table)
+            if len(noise):
+                noise_table(*streams, n0, fast, noise)
             kernel(
-                (0,) * width, cid[first], ref[first], dist[first], dt[first], n_steps[first],
+                (0,) * width, cid[first], tables, table_of, dt[first], n_steps[first],
                 models, act[first, 3].astype(np.int64), traced[first],
-                tableau.a, tableau.b, tableau.c, B, block_seeds, trace_every, trace, rows,
-                n0, n0 + chunk,
+                tableau.a, tableau.b, tableau.c, B, noise, noise_of, trace_every, trace, rows,
+                n0, n0 + window,
             )  # fmt: skip
         B = B.reshape(len(B), n_rows, width).transpose(0, 2, 1)  # (blocks, width, rows)
         i = members[real]

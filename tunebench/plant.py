@@ -51,7 +51,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench import arctan
+from tunebench import vecmath
 
 __all__ = [
     "PLANT_DTYPE",
@@ -167,11 +167,11 @@ def lane_plant(soa, col, stride):
 def friction_shape(x2, slope, fast=False):
     """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5).
 
-    ``fast``: with :func:`tunebench.arctan.atan` (<= 1 ulp, no libm call: it vectorises)
+    ``fast``: with :func:`tunebench.vecmath.atan` (<= 1 ulp, no libm call: it vectorises)
     instead of libm's; the lane kernel's fast mode.
     """
     cx = slope * x2
-    return (2.0 / math.pi) * (arctan.atan(cx) if fast else math.atan(cx))
+    return (2.0 / math.pi) * (vecmath.atan(cx) if fast else math.atan(cx))
 
 
 @_jit
@@ -209,9 +209,13 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
 
 
 @_jit
-def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf):
+def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False):
     """:func:`plant_rhs` with the friction shape S_f(x2) given: the lane kernel evaluates
-    the arctangent in a loop of its own, so that the rest vectorises."""
+    the arctangent in a loop of its own, so that the rest vectorises.
+
+    ``fast``: the three divisions (by m, V1, V2) as one, 1 / (m V1 V2), and products (the
+    lane kernel's fast mode: a division costs a vector lane ten multiplications).
+    """
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
     q1 = p.flow_gain * r11 * u  # Eq. (4)
     q2 = p.flow_gain * r22 * u
@@ -219,33 +223,48 @@ def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf):
     v2 = p.volume_2 - p.piston_area * x1
     dp = p1 - p2
     leak = p.leakage * dp
-    dx2 = (p.piston_area * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f) / p.mass
-    dp1 = p.bulk_modulus / v1 * (-p.piston_area * x2 - leak + q1)
-    dp2 = p.bulk_modulus / v2 * (p.piston_area * x2 + leak - q2)
-    return x2, dx2, dp1, dp2
+    force = p.piston_area * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f
+    flow1 = -p.piston_area * x2 - leak + q1
+    flow2 = p.piston_area * x2 + leak - q2
+    if fast:
+        inv = 1.0 / (p.mass * v1 * v2)
+        return (
+            x2,
+            force * (v1 * v2 * inv),
+            p.bulk_modulus * (p.mass * v2 * inv) * flow1,
+            p.bulk_modulus * (p.mass * v1 * inv) * flow2,
+        )
+    return x2, force / p.mass, p.bulk_modulus / v1 * flow1, p.bulk_modulus / v2 * flow2
 
 
 @_jit
-def reduced_model_drift(x1, x2, p1, p2, p):
+def reduced_model_drift(x1, x2, p1, p2, p, fast=False):
     """f_c and f_u of the reduced model Eq. (5), with x3 = A (p1 - p2) the load force.
 
-    x3' = g3 u - f_c - C_t f_u. Returns (f_c in N/s, f_u in N/(s m^5/(N s))).
+    x3' = g3 u - f_c - C_t f_u. Returns (f_c in N/s, f_u in N/(s m^5/(N s))). ``fast``:
+    1/V1 and 1/V2 from the one division 1 / (V1 V2) (the lane kernel's fast mode; the same
+    expression in :func:`valve_input_gain`, so the compiler divides once for both).
     """
     a = p.piston_area
     v1 = p.volume_1 + a * x1
     v2 = p.volume_2 - a * x1
+    if fast:
+        inv = 1.0 / (v1 * v2)
+        s = (v1 + v2) * inv  # 1/V1 + 1/V2
+        return a * a * s * p.bulk_modulus * x2, a * s * (p1 - p2) * p.bulk_modulus
     fc = (a * a / v1 + a * a / v2) * p.bulk_modulus * x2
     fu = (a / v1 + a / v2) * (p1 - p2) * p.bulk_modulus
     return fc, fu
 
 
 @_jit
-def valve_input_gain(u_positive, x1, p1, p2, p):
+def valve_input_gain(u_positive, x1, p1, p2, p, fast=False):
     """g3 of Eq. (5), N/(s V): how fast the valve input moves the load force.
 
     A controller inverts g3, so it uses the orifice roots clipped at zero: a valve cannot push
     flow against a reversed pressure drop. The floor keeps the inversion finite when a
-    chamber pressure leaves [p_r, p_s]; inside that range it is never active.
+    chamber pressure leaves [p_r, p_s]; inside that range it is never active. ``fast``: as in
+    :func:`reduced_model_drift`.
     """
     a = p.piston_area
     v1 = p.volume_1 + a * x1
@@ -254,7 +273,11 @@ def valve_input_gain(u_positive, x1, p1, p2, p):
     d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
     r11 = math.sqrt(max(d1, 0.0))
     r22 = math.sqrt(max(d2, 0.0))
-    g3 = (a * r11 / v1 + a * r22 / v2) * p.flow_gain * p.bulk_modulus
+    if fast:
+        inv = 1.0 / (v1 * v2)
+        g3 = a * (r11 * v2 + r22 * v1) * inv * p.flow_gain * p.bulk_modulus
+    else:
+        g3 = (a * r11 / v1 + a * r22 / v2) * p.flow_gain * p.bulk_modulus
     floor = (
         1e-3
         * (a / p.volume_1)

@@ -127,26 +127,33 @@ def measure_lane(n, x, row, seeds, vel, col, stride, dt):
     """:func:`measure` for member ``col`` of arrays laid out structure-of-arrays: entry j of
     the member's ``x``, ``row``, ``seeds`` and ``vel`` is at ``j * stride + col`` (a single
     member is col = 0, stride = 1)."""
-    y1 = x[col]
+    g1 = gaussian(seeds[POSITION * stride + col], n) if row[NOISE_STD * stride + col] > 0.0 else 0.0
+    noisy_p = row[P_NOISE_STD * stride + col] > 0.0
+    g3 = gaussian(seeds[PRESSURE_1 * stride + col], n) if noisy_p else 0.0
+    g4 = gaussian(seeds[PRESSURE_2 * stride + col], n) if noisy_p else 0.0
+    return measure_given_noise(n, x, row, vel, col, stride, dt, g1, g3, g4)
+
+
+@nb.njit(cache=True, inline="always")
+def measure_given_noise(n, x, row, vel, col, stride, dt, g1, g3, g4):
+    """:func:`measure_lane` with the standard normal samples of the position and the two
+    pressure channels given (the lane kernel draws them in loops of their own); a channel
+    whose noise std is 0 ignores its sample. Selects, not branches, where a member's data
+    decides, so that a lane loop over members vectorises."""
     std = row[NOISE_STD * stride + col]
-    if std > 0.0:
-        y1 += std * gaussian(seeds[POSITION * stride + col], n)
+    y1 = x[col] + std * g1 if std > 0.0 else x[col]
     y1 = quantise(y1, row[RESOLUTION * stride + col])
-    if row[VELOCITY * stride + col] == DIFFERENCE:
-        if n == 0:
-            vel[col] = y1
-        raw = (y1 - vel[col]) / dt
-        vel[stride + col] += row[ALPHA * stride + col] * (raw - vel[stride + col])
-        vel[col] = y1
-        y2 = vel[stride + col]
-    else:
-        y2 = x[stride + col]
-    y3 = x[2 * stride + col]
-    y4 = x[3 * stride + col]
+    difference = row[VELOCITY * stride + col] == DIFFERENCE
+    prev = y1 if n == 0 else vel[col]  # y1_{-1} = y1_0: a rig starts at rest
+    filtered = vel[stride + col]
+    filtered += row[ALPHA * stride + col] * ((y1 - prev) / dt - filtered)
+    vel[col] = y1 if difference else vel[col]
+    vel[stride + col] = filtered if difference else vel[stride + col]
+    y2 = filtered if difference else x[stride + col]
     p_std = row[P_NOISE_STD * stride + col]
-    if p_std > 0.0:
-        y3 += p_std * gaussian(seeds[PRESSURE_1 * stride + col], n)
-        y4 += p_std * gaussian(seeds[PRESSURE_2 * stride + col], n)
+    noisy_p = p_std > 0.0
+    y3 = x[2 * stride + col] + p_std * g3 if noisy_p else x[2 * stride + col]
+    y4 = x[3 * stride + col] + p_std * g4 if noisy_p else x[3 * stride + col]
     y3 = quantise(y3, row[P_RESOLUTION * stride + col])
     y4 = quantise(y4, row[P_RESOLUTION * stride + col])
     return y1, y2, y3, y4

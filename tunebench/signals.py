@@ -21,12 +21,15 @@ import math
 import numba as nb
 import numpy as np
 
+from tunebench import vecmath
+
 __all__ = [
     "DISTURBANCE_KINDS",
     "Disturbance",
     "Reference",
     "disturbance",
     "gaussian",
+    "gaussian_fast",
     "reference",
     "stream_seed",
 ]
@@ -149,17 +152,32 @@ def _splitmix64(x):
 
 
 @nb.njit(cache=True, inline="always")
+def _uniforms(seed, k):
+    """The two uniforms of sample k of stream ``seed``: u1 in (0, 1], u2 in [0, 1)."""
+    h1 = _splitmix64(np.uint64(seed) * np.uint64(0x100000001B3) ^ np.uint64(2 * k))
+    h2 = _splitmix64(h1 ^ np.uint64(2 * k + 1))
+    u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740993.0)  # (0, 1]
+    u2 = (h2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)  # [0, 1)
+    return u1, u2
+
+
+@nb.njit(cache=True, inline="always")
 def gaussian(seed, k):
     """Standard normal sample number k of stream ``seed`` (counter-based, Box-Muller).
 
     A pure function of (seed, k): a batch member draws the same noise wherever it sits in
     the batch and on whichever thread it runs.
     """
-    h1 = _splitmix64(np.uint64(seed) * np.uint64(0x100000001B3) ^ np.uint64(2 * k))
-    h2 = _splitmix64(h1 ^ np.uint64(2 * k + 1))
-    u1 = ((h1 >> np.uint64(11)) + np.uint64(1)) * (1.0 / 9007199254740993.0)  # (0, 1]
-    u2 = (h2 >> np.uint64(11)) * (1.0 / 9007199254740992.0)  # [0, 1)
+    u1, u2 = _uniforms(seed, k)
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@nb.njit(cache=True, inline="always")
+def gaussian_fast(seed, k):
+    """:func:`gaussian` with :mod:`tunebench.vecmath`'s log and cos (no libm call: it
+    vectorises), for the lane kernel's fast mode; within a few 1e-16 of :func:`gaussian`."""
+    u1, u2 = _uniforms(seed, k)
+    return math.sqrt(-2.0 * vecmath.log(u1)) * vecmath.cos_2pi(u2)
 
 
 def stream_seed(seed: int, channel: int) -> int:

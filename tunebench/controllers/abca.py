@@ -162,33 +162,39 @@ def _project(s, j, w, col, rate, g, dt):
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+):
     """:func:`control` for member ``col``: gain j and state j at ``j * w + col``; ``sf`` is
-    the friction shape S_f(y2) of the model (the lane kernel evaluates it in its own loop)."""
+    the friction shape S_f(y2) of the model (the lane kernel evaluates it in its own loop);
+    ``fast``: the lane kernel's fast mode (the divisions by the shared m and dt as products
+    with their reciprocals, computed once per block; 1/V1, 1/V2 from one division)."""
     k1 = g[K1 * w + col]
     k2 = g[K2 * w + col]
     k3 = g[K3 * w + col]
     cross = g[CROSS * w + col]
     m = mp.mass
+    inv_m = 1.0 / m  # loop-invariant: the lane kernel computes it once (fast mode)
+    inv_dt = 1.0 / dt
     th1, th2, th3, th4 = s[col], s[w + col], s[2 * w + col], s[3 * w + col]
 
     x3 = mp.piston_area * (y3 - y4)
     # Step 2 needs x2', here from the model with the current estimates, Eq. (9)
-    dx2 = (x3 - th1 * y2 - th2 * sf - th3) / m
+    dx2 = (x3 - th1 * y2 - th2 * sf - th3) * inv_m if fast else (x3 - th1 * y2 - th2 * sf - th3) / m
     e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)
     x3d = m * dx2d + th1 * y2 + th2 * sf + th3 - k2 * e2 - cross * k1 * k1 * e1
     e3 = x3 - x3d
 
     # Eq. (24): theta_hat' = Gamma (phi2 e2 + phi3 e3), phi2 = -[x2, S_f, 1, 0], phi3 = -[0,0,0,f_u]
-    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp)
+    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp, fast)
     _project(s, 0, w, col, -g[(GAMMA + 0) * w + col] * y2 * e2, g, dt)
     _project(s, 1, w, col, -g[(GAMMA + 1) * w + col] * sf * e2, g, dt)
     _project(s, 2, w, col, -g[(GAMMA + 2) * w + col] * e2, g, dt)
     _project(s, 3, w, col, -g[(GAMMA + 3) * w + col] * fu * e3, g, dt)
     # the rate the projection let through, for x3d'
-    r1 = (s[col] - th1) / dt
-    r2 = (s[w + col] - th2) / dt
-    r3 = (s[2 * w + col] - th3) / dt
+    r1 = (s[col] - th1) * inv_dt if fast else (s[col] - th1) / dt
+    r2 = (s[w + col] - th2) * inv_dt if fast else (s[w + col] - th2) / dt
+    r3 = (s[2 * w + col] - th3) * inv_dt if fast else (s[2 * w + col] - th3) / dt
 
     de2 = dx2 - dx2d
     dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
@@ -205,6 +211,7 @@ def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_
     # x3d_derivative = 1: the backward difference, once there is a previous x3d (selects)
     difference = g[DIFF * w + col] == 1.0
     prev = s[PREV_X3D * w + col]
-    dx3d = (x3d - prev) / dt if difference and not math.isnan(prev) else dx3d
+    step = (x3d - prev) * inv_dt if fast else (x3d - prev) / dt
+    dx3d = step if difference and not math.isnan(prev) else dx3d
     s[PREV_X3D * w + col] = x3d if difference else prev
-    return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp)  # Eq. (20)
+    return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp, fast)  # Eq. (20)

@@ -24,7 +24,7 @@ def step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2):
 
 
 @nb.njit(cache=True, inline="always")
-def invert_valve(num, y1, y3, y4, mp):
+def invert_valve(num, y1, y3, y4, mp, fast=False):
     """u = num / g3 as in Eq. (20): g3 > 0, so the sign of u is the sign of ``num``, and that
-    picks s(u) of Eq. (3) inside g3."""
-    return num / valve_input_gain(num >= 0.0, y1, y3, y4, mp)
+    picks s(u) of Eq. (3) inside g3. ``fast``: see plant.valve_input_gain."""
+    return num / valve_input_gain(num >= 0.0, y1, y3, y4, mp, fast)

@@ -65,9 +65,11 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+):
     """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays); no state. ``sf``
-    is the friction shape S_f(y2) of the model."""
+    is the friction shape S_f(y2) of the model; ``fast``: see abca.control_lane."""
     k1 = g[K1 * w + col]
     k2 = g[K2 * w + col]
     m = mp.mass
@@ -75,14 +77,15 @@ def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_
     af = mp.coulomb_friction
 
     x3 = mp.piston_area * (y3 - y4)
-    dx2 = (x3 - b * y2 - af * sf) / m  # nominal model, disturbance unknown
+    force = x3 - b * y2 - af * sf
+    dx2 = force * (1.0 / m) if fast else force / m  # nominal model, disturbance unknown
     e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)
     x3d = m * dx2d + b * y2 + af * sf - k2 * e2 - e1
     sigma = x3 - x3d
     dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
     dx3d = m * ddx2d + b * dx2 + af * dsf - k2 * (dx2 - dx2d) - de1
 
-    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp)
+    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp, fast)
     switch = min(max(sigma / g[PHI * w + col], -1.0), 1.0)
     num = fc + mp.leakage * fu + dx3d - e2 - g[K3 * w + col] * sigma - g[ETA * w + col] * switch
-    return invert_valve(num, y1, y3, y4, mp)
+    return invert_valve(num, y1, y3, y4, mp, fast)

@@ -33,7 +33,9 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+):
     """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays)."""
     offset = g[OFFSET * w + col]
     amplitude = g[AMPLITUDE * w + col]

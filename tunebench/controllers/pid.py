@@ -55,7 +55,9 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
 
 
 @nb.njit(cache=True, inline="always")
-def control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf):
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+):
     """Gain j and state j of member ``col`` are at ``j * w + col`` (structure of arrays)."""
     e = xd0 - y1
     integral = s[col]
