@@ -9,6 +9,13 @@
 - :func:`box_figure`: the distribution of a metric over Monte Carlo samples, one box per row
   set (``bench --samples``; the worst sample's trace goes to :func:`error_figure`).
 
+A figure holds its lines whole; :func:`png_bytes` lays it out once, then draws a line denser
+than :data:`DECIMATE_ABOVE` points per pixel column through :func:`decimate` at its axes'
+pixel columns (first, lowest, highest and last point of each column and the extremes'
+neighbours: every column's extent is the whole line's), so a dense line (``simulate --every
+1``, a long run) costs no more to draw than the pixels need. The bench's 2 ms traces (about 20
+points per column) stay below it and are drawn whole. Traces written to CSV are always whole.
+
 The figures take plain data: a *row* is ``(label, trace)``, a trace a DataFrame with the
 simulator's trace columns (t, x_d, x_p, e, ...). Which figures a bench draws, and from which
 traces, is :mod:`tunebench.bench`'s business; this module does not import it.
@@ -22,7 +29,9 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -33,6 +42,7 @@ from tunebench.paper import FIG5_ZOOM_WINDOWS
 __all__ = [
     "Row",
     "box_figure",
+    "decimate",
     "error_figure",
     "file_stem",
     "png_bytes",
@@ -47,6 +57,11 @@ Row = tuple[str, pd.DataFrame]  # (legend label, trace)
 
 DPI = 90
 WIDTH = 8.0  # inches
+# A line is decimated for drawing above this many points per pixel column (see png_bytes).
+# Below it Agg's own path simplification copes (the bench's figures, ~20 points per column,
+# took as long from traces 10x sparser) and the image stays savefig's bit for bit; decimating
+# a line only a few times denser than the pixels would lighten its antialiasing.
+DECIMATE_ABOVE = 32
 
 
 def file_stem(name: str) -> str:
@@ -60,9 +75,86 @@ def file_stem(name: str) -> str:
     return f"{stem}-{digest}"
 
 
+def decimate(
+    t: np.ndarray, y: np.ndarray, columns: int, span: tuple[float, float] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The points of the line (t, y) that draw the same pixels at ``columns`` columns per
+    ``span`` (default: t's first to last value): in every column, the first, the lowest, the
+    highest and the last point with a finite y, the neighbours of the lowest and the highest
+    (a peak keeps its own slopes, which a line wider than a pixel shows in the next column),
+    and each point beside a non-finite y (where the drawn line breaks, e.g. past a diverged
+    member's last row): at most 8 points per column. Every column keeps its min and max
+    exactly ("M4" decimation; every-k-th sampling would drop the error's peaks). Columns
+    continue past ``span`` at the same width. ``t`` must be finite and non-decreasing; the
+    result is in t's order. A line of at most 4 * ``columns`` points is returned unchanged."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = t.size
+    if n <= 4 * columns:
+        return t, y
+    lo, hi = (t[0], t[-1]) if span is None else span
+    if not hi > lo:
+        return t, y
+    column = np.floor((t - lo) * (columns / (hi - lo)))
+    finite = np.isfinite(y)
+    keep = np.zeros(n, dtype=bool)
+    keep[[0, -1]] = True
+    gap = finite[1:] != finite[:-1]  # a line's end or restart: both sides of the change
+    keep[1:] |= gap
+    keep[:-1] |= gap
+    idx = np.flatnonzero(finite)
+    if idx.size:
+        col = column[idx]
+        starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])  # t sorted: runs
+        ends = np.r_[starts[1:], idx.size] - 1
+        keep[idx[starts]] = keep[idx[ends]] = True
+        values = y[idx]
+        run = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, idx.size]))
+        for extreme in (np.minimum, np.maximum):
+            hits = np.flatnonzero(values == extreme.reduceat(values, starts)[run])
+            first = np.r_[True, run[hits[1:]] != run[hits[:-1]]]  # one point per column
+            at = idx[hits[first]]
+            keep[at] = True
+            keep[np.maximum(at - 1, 0)] = keep[np.minimum(at + 1, n - 1)] = True
+    return t[keep], y[keep]
+
+
+def _decimate_lines(ax: Axes) -> None:
+    """Every long line of ``ax`` through :func:`decimate` at the axes' pixel columns (the
+    layout must be final: the columns are the canvas's pixels under the axes). Linear axes and
+    lines without markers only (a marker is drawn at every point); the view limits are
+    computed first, from the whole lines."""
+    if ax.get_xscale() != "linear" or ax.get_yscale() != "linear":
+        return
+    x0, x1 = ax.get_xlim()
+    p0, p1 = ax.transData.transform([(x0, 0.0), (x1, 0.0)])[:, 0]
+    if not (np.isfinite(p0) and np.isfinite(p1) and p1 > p0):
+        return
+    # Column k of the decimation is the canvas's pixel column floor(p0) + k.
+    columns = int(np.ceil(p1) - np.floor(p0))
+    per_pixel = (x1 - x0) / (p1 - p0)
+    lo = x0 - (p0 - np.floor(p0)) * per_pixel
+    span = (lo, lo + columns * per_pixel)
+    for line in ax.get_lines():
+        t, y = line.get_xdata(orig=False), line.get_ydata(orig=False)
+        bare = line.get_marker() in (None, "None", "none", "", " ")
+        if bare and len(t) > DECIMATE_ABOVE * columns and np.all(np.diff(t) >= 0):
+            line.set_data(*decimate(t, y, columns, span))
+
+
 def png_bytes(fig: Figure) -> bytes:
-    """The figure rendered to PNG, in memory."""
+    """The figure rendered to PNG, in memory: ``fig.savefig``'s image, with its layout engine
+    (constrained layout) run once and then switched off (savefig would draw the figure once
+    more, without output, to lay it out), and its dense lines decimated to the pixels (see
+    the module's docstring)."""
     FigureCanvasAgg(fig)
+    fig.set_dpi(DPI)
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        engine.execute(fig)  # what savefig's extra draw would do
+        fig.set_layout_engine("none")
+    for ax in fig.axes:
+        _decimate_lines(ax)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     return buf.getvalue()
@@ -155,8 +247,6 @@ def box_figure(scenario: str, boxes: Sequence[tuple[str, Sequence[float]]], metr
     """One box per ``(label, values)`` of ``metric`` over Monte Carlo samples, on a log axis
     (PID's error is ~100 times ABCA's); every sample is drawn as a dot over its box, and
     diverged samples (inf) are left out and counted in the label."""
-    import numpy as np
-
     fig = Figure(figsize=(WIDTH, 0.45 * len(boxes) + 1.6), layout="constrained")
     ax = fig.subplots()
     finite, labels = [], []

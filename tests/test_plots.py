@@ -1,0 +1,147 @@
+"""Figures: decimation for drawing (every pixel column's min and max kept), and the figures'
+lines and pixels unchanged by it."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from PIL import Image
+
+from tunebench import plots
+
+
+def peaky(seed: int, n: int = 20_000) -> tuple[np.ndarray, np.ndarray]:
+    """A trace like the error of Figs. 4-5: small noise, rare spikes of either sign, flat
+    stretches (ties), a NaN run inside and a NaN tail (a diverged member's rows)."""
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0.0, 25.0, n))
+    y = 1e-4 * np.cumsum(rng.standard_normal(n)) + 1e-5 * rng.standard_normal(n)
+    spikes = rng.integers(0, n, 60)
+    y[spikes] += rng.choice([-1.0, 1.0], spikes.size) * rng.uniform(1e-3, 1e-1, spikes.size)
+    flat = rng.integers(0, n - 500)
+    y[flat : flat + 400] = y[flat]
+    hole = rng.integers(0, n - 300)
+    y[hole : hole + rng.integers(1, 300)] = np.nan
+    y[n - rng.integers(0, n // 4) :] = np.nan  # a tail of 0 .. n/4 rows
+    return t, y
+
+
+def columns_of(t, span, columns):
+    lo, hi = span
+    return np.floor((t - lo) * (columns / (hi - lo)))
+
+
+def column_extremes(t, y, span, columns):
+    """{column: (min, max)} over the finite points, one column at a time."""
+    col = columns_of(t, span, columns)
+    out = {}
+    for c in np.unique(col):
+        v = y[col == c]
+        v = v[np.isfinite(v)]
+        if v.size:
+            out[c] = (v.min(), v.max())
+    return out
+
+
+CASES = [(seed, columns, shift) for seed in range(6) for columns, shift in ((97, 0.0), (640, 0.37))]
+
+
+@pytest.mark.parametrize(("seed", "columns", "shift"), CASES)
+def test_decimate_keeps_every_columns_min_and_max(seed, columns, shift):
+    t, y = peaky(seed)
+    # a span that is not the data's (an axes' view with margins, columns off the pixel grid)
+    span = (t[0] - shift, t[-1] + 2 * shift) if shift else None
+    td, yd = plots.decimate(t, y, columns, span)
+    span = span or (t[0], t[-1])
+    assert td.size < t.size / 4
+    assert column_extremes(td, yd, span, columns) == column_extremes(t, y, span, columns)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_decimate_keeps_endpoints_order_and_gaps(seed):
+    t, y = peaky(seed)
+    td, yd = plots.decimate(t, y, 200)
+    assert td[0] == t[0] and td[-1] == t[-1]
+    np.testing.assert_array_equal(yd[[0, -1]], y[[0, -1]])  # NaN == NaN here
+    assert np.all(np.diff(td) > 0)  # monotone, no point twice
+    at = np.searchsorted(t, td)  # the kept points are points of the line, with their y
+    np.testing.assert_array_equal(t[at], td)
+    np.testing.assert_array_equal(y[at], yd)
+    finite = np.isfinite(y)
+    edges = np.flatnonzero(finite[1:] != finite[:-1])  # the line breaks and restarts here
+    assert set(edges) | set(edges + 1) <= set(at)
+
+
+def test_every_kth_point_would_fail_the_min_max_check():
+    t, y = peaky(0)
+    span = (t[0], t[-1])
+    assert column_extremes(t[::8], y[::8], span, 200) != column_extremes(t, y, span, 200)
+
+
+def test_a_short_line_is_returned_unchanged():
+    t, y = peaky(1, n=800)
+    td, yd = plots.decimate(t, y, 200)
+    assert td is t and yd is y
+
+
+def rows(n: int) -> list[plots.Row]:
+    t = np.linspace(0.0, 25.0, n)
+    out = []
+    for i, (label, scale) in enumerate((("abca (paper)", 1e-4), ("pid (paper)", 1e-2))):
+        _, e = peaky(i, n)
+        e = np.nan_to_num(e) * scale / 1e-2
+        x_d = 0.2 * np.sin(2 * t)
+        out.append((label, pd.DataFrame({"t": t, "x_d": x_d, "x_p": x_d + e, "e": e})))
+    return out
+
+
+def figures(n: int):
+    r = rows(n)
+    return [
+        plots.tracking_figure([("one", r), ("two", r)]),
+        plots.error_figure("one", r),
+        plots.zoom_figure("one", 25.0, r),
+        plots.trace_figure(r[1][1], "one loop"),
+    ]
+
+
+def lines_of(fig):
+    return [[line.get_label() for line in ax.get_lines()] for ax in fig.axes]
+
+
+def test_png_bytes_keeps_the_lines_and_limits_and_decimates_dense_ones():
+    n = 60_000  # ~100 points per pixel column: above plots.DECIMATE_ABOVE
+    for fig in figures(n):
+        labels = lines_of(fig)
+        limits = [(ax.get_xlim(), ax.get_ylim()) for ax in fig.axes]
+        whole = [[(np.nanmin(ln.get_ydata()), np.nanmax(ln.get_ydata())) for ln in ax.get_lines()]
+                 for ax in fig.axes]  # fmt: skip
+        assert plots.png_bytes(fig)[:8] == b"\x89PNG\r\n\x1a\n"
+        assert lines_of(fig) == labels
+        assert [(ax.get_xlim(), ax.get_ylim()) for ax in fig.axes] == limits
+        for ax, extremes in zip(fig.axes, whole, strict=True):
+            for line, (lo, hi) in zip(ax.get_lines(), extremes, strict=True):
+                y = line.get_ydata()
+                assert (np.nanmin(y), np.nanmax(y)) == (lo, hi)
+                if ax.get_yscale() == "linear" and line.get_marker() in ("None", None, ""):
+                    assert len(y) < n / 8  # decimated; the zoom's windows are short anyway
+    assert lines_of(figures(n)[1]) == [["_child0"], ["_child0"]]  # one line per panel
+    assert lines_of(figures(n)[0])[0] == ["x_d (input)", "abca (paper)", "pid (paper)"]
+
+
+def pixels(png: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(png)))
+
+
+def test_png_bytes_draws_the_pixels_savefig_draws_at_the_bench_trace_density():
+    # 25 s traced every 2 ms, as the bench draws them: below DECIMATE_ABOVE, so the image is
+    # savefig's own (the layout runs once instead of twice, the lines are whole)
+    for make_new, make_ref in zip(figures(12_501), figures(12_501), strict=True):
+        FigureCanvasAgg(make_ref)
+        buf = io.BytesIO()
+        make_ref.savefig(buf, format="png", dpi=plots.DPI)
+        np.testing.assert_array_equal(pixels(plots.png_bytes(make_new)), pixels(buf.getvalue()))
