@@ -147,7 +147,9 @@ def test_check_exits_2_not_1_when_it_crashes(work, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("kernel failure")
 
-    monkeypatch.setattr(cli, "check_gains", broken)
+    from tunebench import check as gate  # the check command imports it when it runs
+
+    monkeypatch.setattr(gate, "check_gains", broken)
     result = invoke("check", "g.toml")
     assert result.exit_code == 2
     assert "internal error: RuntimeError: kernel failure" in one_error_line(result.stderr)
@@ -184,8 +186,10 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, m
     def never(*args, **kwargs):  # the command line is refused before anything runs
         raise AssertionError("ran with an out-of-range option")
 
+    from tunebench import check as gate
+
     monkeypatch.setattr(cli, "tune_controller", never)
-    monkeypatch.setattr(cli, "check_gains", never)
+    monkeypatch.setattr(gate, "check_gains", never)
     monkeypatch.setattr(bench, "simulate_batch", never)
     before = listing(work)
     result = invoke(*args)

@@ -1,12 +1,14 @@
 """tunebench: reproduce, tune and benchmark ESSVSC servo controllers (ABCA, BSMCA, PID)."""
 
+import importlib
+from typing import Any
+
 from tunebench._numba_cache import drop_stale_cache
 
 drop_stale_cache()  # before anything compiled is loaded
 
 # ruff: noqa: E402
 
-from tunebench.check import CheckReport, check_gains
 from tunebench.controllers import PAPER_CONTROLLERS, REGISTRY, Controller, get_controller
 from tunebench.errors import TunebenchError
 from tunebench.metrics import METRICS
@@ -20,9 +22,34 @@ from tunebench.scenario import (
 )
 from tunebench.signals import Disturbance, Reference
 from tunebench.simulator import TRACE_COLUMNS, Member, Result, simulate, simulate_batch
-from tunebench.tune import SPACES, Objective, SearchSpace, TuneResult, search_space, tune_controller
 
 __version__ = "0.1.0"
+
+# Imported when first used: the gate needs scipy.stats and tuning needs optuna (0.5-1 s of
+# imports together) that simulate, bench and report never use.
+_LAZY = {
+    "CheckReport": "tunebench.check",
+    "check_gains": "tunebench.check",
+    "SPACES": "tunebench.tune",
+    "Objective": "tunebench.tune",
+    "SearchSpace": "tunebench.tune",
+    "TuneResult": "tunebench.tune",
+    "search_space": "tunebench.tune",
+    "tune_controller": "tunebench.tune",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'tunebench' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "METRICS",

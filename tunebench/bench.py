@@ -729,21 +729,22 @@ def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[]
             )  # fmt: skip
         return out
 
+    rows = functools.cache(bench.rows)  # each trace a DataFrame once, not once per figure
     figures: list[tuple[str, Callable[[], Any]]] = [
         (
             "tracking.png",
-            lambda: plots.tracking_figure([(s.name, bench.rows(s.name)) for s in bench.scenarios]),
+            lambda: plots.tracking_figure([(s.name, rows(s.name)) for s in bench.scenarios]),
         )
     ]
     for sc in bench.scenarios:
         stem = plots.file_stem(sc.name)
         figures.append(
-            (f"error-{stem}.png", lambda sc=sc: plots.error_figure(sc.name, bench.rows(sc.name)))
+            (f"error-{stem}.png", lambda sc=sc: plots.error_figure(sc.name, rows(sc.name)))
         )
         figures.append(
             (
                 f"zoom-{stem}.png",
-                lambda sc=sc: plots.zoom_figure(sc.name, sc.duration, bench.rows(sc.name)),
+                lambda sc=sc: plots.zoom_figure(sc.name, sc.duration, rows(sc.name)),
             )
         )
     return figures
@@ -766,8 +767,6 @@ def write_outputs(
 ) -> list[Path]:
     """Write table.csv, table.md, summary.json and (``plots``) the figures; they replace the
     previous run in ``out`` in one step (:func:`tunebench.outdir.replaced_folder`)."""
-    from tunebench.plots import png_bytes
-
     names = []
     owned = owned_by(_previous_run(out), BENCH_FILES)
     with replaced_folder(out, owned) as stage:
@@ -780,6 +779,8 @@ def write_outputs(
             (stage / name).write_bytes(body.encode())
             names.append(name)
         if plots:
+            from tunebench.plots import png_bytes  # matplotlib: only when drawing
+
             for name, draw in bench_figures(bench):
                 step(f"plotting {name}")
                 (stage / name).write_bytes(png_bytes(draw()))

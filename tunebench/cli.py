@@ -24,7 +24,6 @@ from typer.core import TyperGroup
 import tunebench
 from tunebench import bench
 from tunebench import report as reproduction
-from tunebench.check import check_gains, render_check
 from tunebench.display import output_console, text
 from tunebench.errors import TunebenchError
 from tunebench.tune import (
@@ -464,6 +463,8 @@ def check(
 ) -> None:
     """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
     within the effort limits; with samples, on held-out draws and significantly (Wilcoxon)."""
+    from tunebench.check import check_gains, render_check  # scipy.stats: slow to import
+
     report = check_gains(
         gains_file,
         scenarios=scenario or None,
