@@ -145,3 +145,24 @@ def test_png_bytes_draws_the_pixels_savefig_draws_at_the_bench_trace_density():
         buf = io.BytesIO()
         make_ref.savefig(buf, format="png", dpi=plots.DPI)
         np.testing.assert_array_equal(pixels(plots.png_bytes(make_new)), pixels(buf.getvalue()))
+
+
+@pytest.mark.parametrize("kind", ["error", "zoom"])
+def test_a_reused_figure_draws_what_a_new_one_draws(kind):
+    def draw(name, r, into=None):
+        if kind == "error":
+            return plots.error_figure(name, r, into)
+        return plots.zoom_figure(name, 25.0, r, into)
+
+    first = rows(12_501)
+    second = [(f"{label} tuned", frame * 3.0) for label, frame in rows(12_501)[::-1]]
+    second[0][1]["t"] = first[0][1]["t"]
+    second[1][1]["t"] = first[0][1]["t"]
+    fig = draw("first", first)
+    plots.png_bytes(fig)
+    again = draw("second", second, into=fig)
+    assert again is fig
+    new = draw("second", second)
+    assert lines_of(again) == lines_of(new)
+    np.testing.assert_array_equal(pixels(plots.png_bytes(again)), pixels(plots.png_bytes(new)))
+    assert draw("third", first[:1], into=fig) is not fig  # another panel count: a new figure

@@ -712,8 +712,16 @@ def table_csv(table: pd.DataFrame) -> str:
 
 
 def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[], Any]]]:
-    """(file name, drawing function) of every bench figure, drawn lazily one by one."""
+    """(file name, drawing function) of every bench figure, drawn lazily one by one: a draw
+    may redraw the figure the previous draw of its kind returned (one figure per scenario, the
+    same panels), so render each figure before drawing the next."""
     from tunebench import plots  # matplotlib is slow to import; only when needed
+
+    last: dict[str, Any] = {}  # kind -> the figure drawn last
+
+    def again(kind: str, draw: Callable[[Any], Any]) -> Any:
+        last[kind] = draw(last.get(kind))
+        return last[kind]
 
     if isinstance(bench, MonteCarloBench):
         out: list[tuple[str, Callable[[], Any]]] = []
@@ -725,7 +733,8 @@ def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[]
             )  # fmt: skip
             out.append(
                 (f"worst-{stem}.png",
-                 lambda sc=sc: plots.error_figure(sc.name, bench.worst_rows(sc.name)))
+                 lambda sc=sc: again("error", lambda into: plots.error_figure(
+                     sc.name, bench.worst_rows(sc.name), into)))
             )  # fmt: skip
         return out
 
@@ -739,14 +748,15 @@ def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[]
     for sc in bench.scenarios:
         stem = plots.file_stem(sc.name)
         figures.append(
-            (f"error-{stem}.png", lambda sc=sc: plots.error_figure(sc.name, rows(sc.name)))
-        )
+            (f"error-{stem}.png",
+             lambda sc=sc: again("error", lambda into: plots.error_figure(
+                 sc.name, rows(sc.name), into)))
+        )  # fmt: skip
         figures.append(
-            (
-                f"zoom-{stem}.png",
-                lambda sc=sc: plots.zoom_figure(sc.name, sc.duration, rows(sc.name)),
-            )
-        )
+            (f"zoom-{stem}.png",
+             lambda sc=sc: again("zoom", lambda into: plots.zoom_figure(
+                 sc.name, sc.duration, rows(sc.name), into)))
+        )  # fmt: skip
     return figures
 
 

@@ -147,7 +147,7 @@ def png_bytes(fig: Figure) -> bytes:
     (constrained layout) run once and then switched off (savefig would draw the figure once
     more, without output, to lay it out), and its dense lines decimated to the pixels (see
     the module's docstring)."""
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)
     fig.set_dpi(DPI)
     engine = fig.get_layout_engine()
     if engine is not None:
@@ -156,7 +156,7 @@ def png_bytes(fig: Figure) -> bytes:
     for ax in fig.axes:
         _decimate_lines(ax)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
+    canvas.print_png(buf)  # savefig without its layout draw (the figure's own colours)
     return buf.getvalue()
 
 
@@ -192,38 +192,83 @@ def tracking_figure(panels: Sequence[tuple[str, Sequence[Row]]]) -> Figure:
     return fig
 
 
-def error_figure(scenario: str, rows: Sequence[Row]) -> Figure:
-    """e = x_p - x_d of each row on its own panel and scale."""
-    fig = Figure(figsize=(WIDTH, 1.8 * len(rows) + 0.6), layout="constrained")
-    axes = fig.subplots(len(rows), 1, squeeze=False, sharex=True)[:, 0]
-    for ax, (label, frame) in zip(axes, rows, strict=True):
-        ax.plot(frame["t"], frame["e"], lw=0.6)
+def _reused(into: Figure | None, kind: tuple[str, int]) -> Figure | None:
+    """``into`` if an earlier call made it as ``kind`` (figure, rows), ready to be laid out
+    again as a new figure would be; else None."""
+    if into is None or getattr(into, "_tunebench_kind", None) != kind:
+        return None
+    into.set_layout_engine("constrained")  # png_bytes switched it off
+    for ax in into.axes:  # where a new figure's axes start, so the layout comes out the same
+        ax._set_position(ax.get_subplotspec().get_position(into))  # as the layout engine does
+    return into
+
+
+def _rescale(axes: Sequence[Axes]) -> None:
+    """Data and view limits from the lines now in ``axes`` (after ``set_data``)."""
+    for ax in axes:
+        ax.relim()
+    for ax in axes:
+        ax.autoscale_view()
+
+
+def error_figure(scenario: str, rows: Sequence[Row], into: Figure | None = None) -> Figure:
+    """e = x_p - x_d of each row on its own panel and scale. ``into``: a figure an earlier
+    call returned for as many rows, rendered; it is redrawn with these rows (the same image as
+    a new figure, without building its axes and ticks again: a bench draws one per scenario)."""
+    fig = _reused(into, ("error", len(rows)))
+    if fig is None:
+        fig = Figure(figsize=(WIDTH, 1.8 * len(rows) + 0.6), layout="constrained")
+        fig._tunebench_kind = ("error", len(rows))  # type: ignore[attr-defined]
+        axes = fig.subplots(len(rows), 1, squeeze=False, sharex=True)[:, 0]
+        for ax, (_, frame) in zip(axes, rows, strict=True):
+            ax.plot(frame["t"], frame["e"], lw=0.6)
+            ax.set_ylabel("e (m)")
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+        axes[-1].set_xlabel("t (s)")
+    else:
+        axes = fig.axes
+        for ax, (_, frame) in zip(axes, rows, strict=True):
+            ax.get_lines()[0].set_data(frame["t"], frame["e"])
+        _rescale(axes)
+    for ax, (label, _) in zip(axes, rows, strict=True):
         ax.set_title(text(label), fontsize=9, loc="left")
-        ax.set_ylabel("e (m)")
-        ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
-    axes[-1].set_xlabel("t (s)")
     fig.suptitle(f"{text(scenario)}: displacement error e = x_p - x_d", fontsize=10)
     return fig
 
 
-def zoom_figure(scenario: str, duration: float, rows: Sequence[Row]) -> Figure:
+def zoom_figure(
+    scenario: str, duration: float, rows: Sequence[Row], into: Figure | None = None
+) -> Figure:
     """x_d and x_p over the zoom window of a ``duration`` s run (see :func:`zoom_window`), and
-    |e| on a log scale so every row set shows."""
+    |e| on a log scale so every row set shows. ``into``: as for :func:`error_figure`."""
     t0, t1 = zoom_window(duration)
-    fig = Figure(figsize=(WIDTH, 5.0), layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True)[:]
     ref = rows[0][1]
     inside = (ref["t"] >= t0) & (ref["t"] <= t1)
-    top.plot(ref["t"][inside], ref["x_d"][inside], "k--", lw=1.2, label="x_d (input)")
-    for label, frame in rows:
-        w = (frame["t"] >= t0) & (frame["t"] <= t1)
-        top.plot(frame["t"][w], frame["x_p"][w], lw=1.0, marker=".", ms=2, label=text(label))
-        bottom.semilogy(frame["t"][w], frame["e"][w].abs(), lw=1.0, label=text(label))
+    windows = [(frame["t"] >= t0) & (frame["t"] <= t1) for _, frame in rows]
+    fig = _reused(into, ("zoom", len(rows)))
+    if fig is None:
+        fig = Figure(figsize=(WIDTH, 5.0), layout="constrained")
+        fig._tunebench_kind = ("zoom", len(rows))  # type: ignore[attr-defined]
+        top, bottom = fig.subplots(2, 1, sharex=True)[:]
+        top.plot(ref["t"][inside], ref["x_d"][inside], "k--", lw=1.2, label="x_d (input)")
+        for (label, frame), w in zip(rows, windows, strict=True):
+            top.plot(frame["t"][w], frame["x_p"][w], lw=1.0, marker=".", ms=2, label=text(label))
+            bottom.semilogy(frame["t"][w], frame["e"][w].abs(), lw=1.0, label=text(label))
+        top.set_ylabel("displacement (m)")
+        bottom.set_ylabel("|e| (m)")
+        bottom.set_xlabel("t (s)")
+    else:
+        top, bottom = fig.axes
+        reference, *lines = top.get_lines()
+        reference.set_data(ref["t"][inside], ref["x_d"][inside])
+        for (label, frame), w, x_p, e in zip(rows, windows, lines, bottom.get_lines(), strict=True):
+            x_p.set_data(frame["t"][w], frame["x_p"][w])
+            e.set_data(frame["t"][w], frame["e"][w].abs())
+            x_p.set_label(text(label))
+            e.set_label(text(label))
+        _rescale([top, bottom])
     top.set_title(f"{text(scenario)}: t = {t0:g}-{t1:g} s", fontsize=10, loc="left")
-    top.set_ylabel("displacement (m)")
     top.legend(fontsize=7)
-    bottom.set_ylabel("|e| (m)")
-    bottom.set_xlabel("t (s)")
     return fig
 
 
