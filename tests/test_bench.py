@@ -201,6 +201,42 @@ def test_write_outputs(tmp_path, short, short_bench):
     assert "| abca | paper |" in md and "Winner" in md
 
 
+def test_bench_figures_redrawn_per_scenario_are_the_new_figures(tmp_path):
+    """The bench redraws one error and one zoom figure per scenario: each PNG is the one a
+    new figure of that scenario gives, with the same lines."""
+    import io
+
+    from PIL import Image
+
+    paths = [write_scenario(tmp_path, "one"), write_scenario(tmp_path, "two", kind="step")]
+    result = bench.run_bench(paths, tuned_dir=None)
+    fresh = {
+        "tracking.png": lambda: plots.tracking_figure(
+            [(s.name, result.rows(s.name)) for s in result.scenarios]
+        ),
+    }
+    for sc in result.scenarios:
+        fresh[f"error-{sc.name}.png"] = lambda sc=sc: plots.error_figure(
+            sc.name, result.rows(sc.name)
+        )
+        fresh[f"zoom-{sc.name}.png"] = lambda sc=sc: plots.zoom_figure(
+            sc.name, sc.duration, result.rows(sc.name)
+        )
+    drawn = bench.bench_figures(result)
+    assert [name for name, _ in drawn] == list(fresh)
+    figures = []  # held, so that no two share an id
+    for name, draw in drawn:
+        fig, new = draw(), fresh[name]()
+        figures.append(fig)
+        labels = [[line.get_label() for line in ax.get_lines()] for ax in fig.axes]
+        assert labels == [[line.get_label() for line in ax.get_lines()] for ax in new.axes]
+        image, expected = (
+            np.asarray(Image.open(io.BytesIO(plots.png_bytes(f)))) for f in (fig, new)
+        )
+        np.testing.assert_array_equal(image, expected, err_msg=name)
+    assert len({id(f) for f in figures}) == 3  # tracking, one error and one zoom figure
+
+
 def test_check_out_dir_refuses_a_file(tmp_path):
     (tmp_path / "f").write_text("")
     with pytest.raises(bench.BenchError, match="it is a file"):
