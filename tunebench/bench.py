@@ -712,8 +712,16 @@ def table_csv(table: pd.DataFrame) -> str:
 
 
 def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[], Any]]]:
-    """(file name, drawing function) of every bench figure, drawn lazily one by one."""
+    """(file name, drawing function) of every bench figure, drawn lazily one by one: a draw
+    may redraw the figure the previous draw of its kind returned (one figure per scenario, the
+    same panels), so render each figure before drawing the next."""
     from tunebench import plots  # matplotlib is slow to import; only when needed
+
+    last: dict[str, Any] = {}  # kind -> the figure drawn last
+
+    def again(kind: str, draw: Callable[[Any], Any]) -> Any:
+        last[kind] = draw(last.get(kind))
+        return last[kind]
 
     if isinstance(bench, MonteCarloBench):
         out: list[tuple[str, Callable[[], Any]]] = []
@@ -725,27 +733,30 @@ def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[]
             )  # fmt: skip
             out.append(
                 (f"worst-{stem}.png",
-                 lambda sc=sc: plots.error_figure(sc.name, bench.worst_rows(sc.name)))
+                 lambda sc=sc: again("error", lambda into: plots.error_figure(
+                     sc.name, bench.worst_rows(sc.name), into)))
             )  # fmt: skip
         return out
 
+    rows = functools.cache(bench.rows)  # each trace a DataFrame once, not once per figure
     figures: list[tuple[str, Callable[[], Any]]] = [
         (
             "tracking.png",
-            lambda: plots.tracking_figure([(s.name, bench.rows(s.name)) for s in bench.scenarios]),
+            lambda: plots.tracking_figure([(s.name, rows(s.name)) for s in bench.scenarios]),
         )
     ]
     for sc in bench.scenarios:
         stem = plots.file_stem(sc.name)
         figures.append(
-            (f"error-{stem}.png", lambda sc=sc: plots.error_figure(sc.name, bench.rows(sc.name)))
-        )
+            (f"error-{stem}.png",
+             lambda sc=sc: again("error", lambda into: plots.error_figure(
+                 sc.name, rows(sc.name), into)))
+        )  # fmt: skip
         figures.append(
-            (
-                f"zoom-{stem}.png",
-                lambda sc=sc: plots.zoom_figure(sc.name, sc.duration, bench.rows(sc.name)),
-            )
-        )
+            (f"zoom-{stem}.png",
+             lambda sc=sc: again("zoom", lambda into: plots.zoom_figure(
+                 sc.name, sc.duration, rows(sc.name), into)))
+        )  # fmt: skip
     return figures
 
 
@@ -766,8 +777,6 @@ def write_outputs(
 ) -> list[Path]:
     """Write table.csv, table.md, summary.json and (``plots``) the figures; they replace the
     previous run in ``out`` in one step (:func:`tunebench.outdir.replaced_folder`)."""
-    from tunebench.plots import png_bytes
-
     names = []
     owned = owned_by(_previous_run(out), BENCH_FILES)
     with replaced_folder(out, owned) as stage:
@@ -780,6 +789,8 @@ def write_outputs(
             (stage / name).write_bytes(body.encode())
             names.append(name)
         if plots:
+            from tunebench.plots import png_bytes  # matplotlib: only when drawing
+
             for name, draw in bench_figures(bench):
                 step(f"plotting {name}")
                 (stage / name).write_bytes(png_bytes(draw()))
