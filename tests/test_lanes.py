@@ -157,21 +157,56 @@ def test_a_batch_of_one_is_a_block_of_one():
 
 
 # --- fast mode: vecmath's functions and FMA (their accuracy: tests/test_vecmath.py) ----------
+def fast_gain_sets(ctrl: str, n: int) -> list[dict]:
+    """n gain sets: gain_sets' six, then the main gain times 0.7 .. 1.3."""
+    name, value = SPREAD_GAINS[ctrl]
+    more = np.linspace(0.7, 1.3, n - 6)
+    return [*gain_sets(ctrl), *({name: value * f} for f in more)][:n]
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_fast_mode_is_within_1e9_relative_of_exact_on_every_metric(name):
+    """A full block of W_FAST lanes per controller, and one member alone (one lane). The mean
+    error cancels (BSMCA on rig-table2: 2e-7 m from errors of 7e-6 m), so it is held to 1e-9 of
+    the largest error (measured: 9e-13 of it, 3e-9 of itself); every other metric to 1e-9 of
+    itself (measured: <= 1.5e-12)."""
     sc = tb.load_scenario(name)
-    members = [tb.Member(sc, ctrl) for ctrl in tb.PAPER_CONTROLLERS]
+    members = [
+        tb.Member(sc, ctrl, g)
+        for ctrl in tb.PAPER_CONTROLLERS
+        for g in fast_gain_sets(ctrl, lanes.W_FAST)
+    ]
+    members.append(tb.Member(sc, "abca", {"k2": 280.0}))
     exact = tb.simulate_batch(members, mode="scalar").metrics
     fast = tb.simulate_batch(members, mode="fast").metrics
     assert not fast.diverged.any()
     for key in tb.METRICS:
-        np.testing.assert_allclose(fast[key], exact[key], rtol=1e-9, atol=0, err_msg=key)
+        if key == "mean":  # a sum of signed errors that cancels: at the errors' scale
+            scale = 1e-9 * exact["max_abs"]
+            assert (np.abs(fast[key] - exact[key]) <= scale).all(), key
+        else:
+            np.testing.assert_allclose(fast[key], exact[key], rtol=1e-9, atol=0, err_msg=key)
     assert (fast[list(tb.METRICS)] != exact[list(tb.METRICS)]).any(axis=None)  # not exact
 
 
 @pytest.mark.parametrize("controller", tb.PAPER_CONTROLLERS)
+def test_fast_mode_member_i_of_a_full_block_is_the_single_run_i_bit_for_bit(controller):
+    """W_FAST + 3 members on the rig (spool, delay, noise): a block of W_FAST lanes and three
+    members on one lane each, against each member run alone."""
+    sc = dataclasses.replace(tb.load_scenario("rig-step"), duration=0.5)
+    gains = fast_gain_sets(controller, lanes.W_FAST + 3)
+    batch = tb.simulate(sc, controller, gains, samples=0, mode="fast")
+    for i in (0, 5, lanes.W_FAST - 1, lanes.W_FAST, lanes.W_FAST + 2):
+        single = tb.simulate_batch([batch.members[i]], mode="fast")
+        for key in tb.METRICS:
+            assert batch.metrics.loc[i, key].tobytes() == single.metrics.loc[0, key].tobytes()
+        assert batch.final_state[i].tobytes() == single.final_state[0].tobytes()
+
+
+@pytest.mark.parametrize("controller", tb.PAPER_CONTROLLERS)
 def test_fast_mode_member_i_is_the_single_run_i_bit_for_bit(tmp_path, controller):
-    """A Monte Carlo batch in blocks of 8 lanes against each member run alone (1 lane)."""
+    """A Monte Carlo batch (its members in blocks by delay and valve) against each member
+    run alone (1 lane)."""
     path = tmp_path / "spread.toml"
     path.write_text(SPREAD)
     batch = tb.simulate(str(path), controller, [{}, OTHER[controller]], mode="fast")

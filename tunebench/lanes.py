@@ -56,9 +56,14 @@ from tunebench.sensors import (
 )
 from tunebench.signals import disturbance, gaussian, gaussian_fast, reference
 
-__all__ = ["W_EXACT", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
+__all__ = ["W_EXACT", "W_FAST", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
 
-W_EXACT = 8  # lanes per block: 8 doubles are one 512-bit vector
+W_EXACT = 8  # lanes per block in exact mode: 8 doubles are two 256-bit vectors
+# Fast mode's blocks are twice as wide: a block's step is a chain of dependent divisions and
+# square roots, and 16 lanes keep twice as many of them in flight (measured, one thread, 1024
+# perturbed gain sets: PID 3.9 against 4.6 ms per loop, ABCA 6.8 against 7.4; exact mode, whose
+# libm calls run lane by lane, gains nothing from 16: 6.3 / 10.8 ms either way).
+W_FAST = 16
 _N_BASE_TRACE = 12  # trace columns before the controller's state (simulator.TRACE_COLUMNS)
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3  # simulator.DIVERGENCE_REASONS
 STATE_SIZE = 6  # simulator.STATE_SIZE
@@ -318,17 +323,23 @@ def _block(
     pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
     for n in range(n0, min(n1, n_steps)):
         t = n * dt
-        here = sig[n - n0]
-        xd0, xd1, xd2, xd3 = here[SIG_XD], here[SIG_XD + 1], here[SIG_XD + 2], here[SIG_XD + 3]
+        k = n - n0  # the row of this step in the call's tables (index them whole: a row view
+        # would cost a reference count in and out at every step)
+        xd0, xd1, xd2, xd3 = (
+            sig[k, SIG_XD],
+            sig[k, SIG_XD + 1],
+            sig[k, SIG_XD + 2],
+            sig[k, SIG_XD + 3],
+        )
         slot = n % delay if delay > 0 else 0
 
         # 1. measure; control, clip, delay, accumulate
         if position_noise or pressure_noise:  # this step's samples of each lane's streams
             for lane in range(W):
-                drawn = noise[noise_of[lane]]
-                B[R_NOISE * W + lane] = drawn[POSITION, n - n0]
-                B[(R_NOISE + 1) * W + lane] = drawn[PRESSURE_1, n - n0]
-                B[(R_NOISE + 2) * W + lane] = drawn[PRESSURE_2, n - n0]
+                src = noise_of[lane]
+                B[R_NOISE * W + lane] = noise[src, POSITION, k]
+                B[(R_NOISE + 1) * W + lane] = noise[src, PRESSURE_1, k]
+                B[(R_NOISE + 2) * W + lane] = noise[src, PRESSURE_2, k]
         for lane in range(W):
             at = R_NOISE * W + lane
             y1, y2, y3, y4 = measure_given_noise(
@@ -372,7 +383,7 @@ def _block(
         _delay_and_accumulate(B, W, slot, delay, xd0)
 
         if trace_every > 0 and n % trace_every == 0:
-            f_t = here[SIG_F]
+            f_t = sig[k, SIG_F]
             for lane in range(W):
                 if B[R_REASON * W + lane] == 0.0 and rows[lane] < trace.shape[1]:
                     row = trace[lane, rows[lane]]
@@ -396,20 +407,20 @@ def _block(
         # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
         for lane in range(W):
             _put6(B, R_XI, lane, W, _get6(B, R_X, lane, W))
-        _stage(B, W, 0, here[SIG_F_STAGE], h_b, fast)
+        _stage(B, W, 0, sig[k, SIG_F_STAGE], h_b, fast)
         if ns > 1:
             h10 = h_a[1, 0]
             for lane in range(W):
                 x = _get6(B, R_X, lane, W)
                 _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
-            _stage(B, W, 1, here[SIG_F_STAGE + 1], h_b, fast)
+            _stage(B, W, 1, sig[k, SIG_F_STAGE + 1], h_b, fast)
         if ns > 2:
             h20, h21 = h_a[2, 0], h_a[2, 1]
             for lane in range(W):
                 xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
                 _put6(B, R_XI, lane, W, xi)
-            _stage(B, W, 2, here[SIG_F_STAGE + 2], h_b, fast)
+            _stage(B, W, 2, sig[k, SIG_F_STAGE + 2], h_b, fast)
         if ns > 3:
             h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
             for lane in range(W):
@@ -417,7 +428,7 @@ def _block(
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
                 xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
                 _put6(B, R_XI, lane, W, xi)
-            _stage(B, W, 3, here[SIG_F_STAGE + 3], h_b, fast)
+            _stage(B, W, 3, sig[k, SIG_F_STAGE + 3], h_b, fast)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
@@ -599,7 +610,7 @@ def run(
     reason = np.zeros(batch, dtype=np.int64)
     step = np.full(batch, -1, dtype=np.int64)
     rows_out = np.zeros(batch, dtype=np.int64)
-    for width, lanes in block_layout(keys, W_EXACT):
+    for width, lanes in block_layout(keys, W_FAST if fast else W_EXACT):
         if width == 1 and narrow is not None:
             i = np.array([lane[0] for lane in lanes], dtype=np.int64)
             acc_out[i], state[i], reason[i], step[i], rows_out[i] = narrow(i)
