@@ -749,8 +749,12 @@ class _Blocks:
         return by_lane.reshape(nb_ * w, self.n_rows)
 
     def advance(self, n0, n1) -> None:
-        """Steps n0 .. n1 - 1, in windows of the shared signal and noise tables."""
+        """Steps n0 .. n1 - 1, in windows of the shared signal and noise tables (none past
+        the blocks' last step: a chunk of a small batch is millions of steps long)."""
         if self.B.shape[0] == 0:
+            return
+        n1 = min(n1, int(self.block_args[2].max()))
+        if n1 <= n0:
             return
         window = min(n1 - n0, SIGNAL_WINDOW)
         if self.tables is None or self.tables.shape[1] != window:
