@@ -215,3 +215,19 @@ def test_fast_mode_member_i_is_the_single_run_i_bit_for_bit(tmp_path, controller
         for key in tb.METRICS:
             assert batch.metrics.loc[i, key].tobytes() == single.metrics.loc[0, key].tobytes()
         assert batch.final_state[i].tobytes() == single.final_state[0].tobytes()
+
+
+def test_a_lone_member_builds_signal_tables_only_up_to_its_last_step(monkeypatch):
+    """A batch of one runs in one chunk of millions of steps; the driver's windows of shared
+    signals stop at the blocks' last step (they once ran to the chunk's end: 1 s a loop)."""
+    calls = []
+    real = lanes.signal_table
+
+    def counted(ref, dist, dt, c, n0, out):
+        calls.append(n0)
+        real(ref, dist, dt, c, n0, out)
+
+    monkeypatch.setattr(lanes, "signal_table", counted)
+    sc = dataclasses.replace(tb.load_scenario("paper-table2"), duration=2.0)  # 10,000 steps
+    tb.simulate(sc, "pid", mode="fast")
+    assert calls == list(range(0, 10_000, lanes.SIGNAL_WINDOW))
