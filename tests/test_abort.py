@@ -288,3 +288,28 @@ def test_a_tune_with_early_abort_records_its_aborted_trials(tmp_path, short_file
     again = tb.tune_controller("pid", trials=32, early_abort=1.0, out=out, force=True, **kw)
     assert again.trials == 32 and again.new_trials == 8
     assert again.aborted >= len(pruned)
+
+
+def test_a_fast_mode_study_is_its_own_and_says_so(tmp_path, short_files):
+    """tune --mode fast: values within 1e-9 of the exact study's for the same trials, its own
+    identity and name (-fast), the mode in the provenance; an exact resume is refused."""
+    url = f"journal:{tmp_path / 'studies.log'}"
+    kw = {"scenarios": short_files, "sampler": "random", "batch": 8, "seed": 5, "storage": url}
+    exact = tb.tune_controller("pid", trials=16, out=tmp_path / "exact.toml", **kw)
+    fast = tb.tune_controller("pid", trials=16, mode="fast", out=tmp_path / "fast.toml", **kw)
+    assert fast.study == exact.study + "-fast"
+    a = optuna.load_study(study_name=exact.study, storage=open_storage(url)).get_trials()
+    b = optuna.load_study(study_name=fast.study, storage=open_storage(url)).get_trials()
+    assert [t.params for t in a] == [t.params for t in b]  # the same seeded random trials
+    values = [(t.value, u.value) for t, u in zip(a, b, strict=True) if t.value is not None]
+    assert values and all(abs(u - v) <= 1e-9 * abs(v) for v, u in values)
+    assert any(u != v for v, u in values)  # fast arithmetic, not the exact one
+    assert read_gains_file(tmp_path / "fast.toml", "pid").provenance["mode"] == "fast"
+    assert "mode" not in read_gains_file(tmp_path / "exact.toml", "pid").provenance
+    with pytest.raises(TuneError):
+        tb.tune_controller("pid", trials=24, study=fast.study, out=tmp_path / "x.toml", **kw)
+    result = runner.invoke(app, ["tune", "pid", "--mode", "quick", "--storage", url])
+    assert result.exit_code == 2
+    assert result.stderr.strip().splitlines() == [
+        "error: --mode must be one of exact, fast, got 'quick'"
+    ]

@@ -405,6 +405,13 @@ def tune(
             " far: it can never be the best. Off by default; rms, max_abs, iae, peak_to_peak.",
         ),
     ] = None,
+    mode: Annotated[
+        str,
+        typer.Option(
+            help="Simulator arithmetic: exact (bit for bit the reference kernel) or fast"
+            " (within 1e-9, faster on big batches); part of the study's identity.",
+        ),
+    ] = "exact",
 ) -> None:
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
 
@@ -435,6 +442,7 @@ def tune(
             lease=lease,
             console=output_console(),
             early_abort=early_abort,
+            mode=mode,
         )
     except TuneInterrupted as exc:
         typer.echo(f"interrupted: {exc}", err=True)

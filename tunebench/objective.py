@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_U_LIMIT",
     "OBJECTIVE_METRICS",
     "PARETO_METRICS",
+    "TUNE_MODES",
     "EarlyAbort",
     "Evaluation",
     "Objective",
@@ -55,6 +56,9 @@ OBJECTIVE_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "std", "peak_to_p
 PARETO_METRICS: tuple[str, ...] = OBJECTIVE_METRICS + EFFORT_METRICS
 AGGREGATES: tuple[str, ...] = metrics.AGGREGATES  # mean, max, p90, p95, cvar90, worst
 DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
+# The simulator's arithmetic a study runs in: exact (the default, bit for bit the scalar
+# kernel) or fast (within 1e-9, see simulator.MODES); part of the study's identity.
+TUNE_MODES: tuple[str, ...] = ("exact", "fast")
 # At most 1 % of the control steps with the demand at the command limit: a loop that tracks
 # within its actuator saturates only in short transients (the paper's ABCA on rig-table2:
 # 0.0008 %), while the best ABCA a search finds with neither effort bound sits at the limit in
@@ -146,6 +150,7 @@ class Objective:
     max_fail_rate: float = 0.0
     lost_fraction: float = DEFAULT_LOST_FRACTION
     objectives: tuple[str, ...] = ()  # several: a multi-objective study, metric first
+    mode: str = "exact"  # the simulator's arithmetic (simulator.MODES): exact or fast
     # the closed loops: every scenario's samples, scenario-major (set in __post_init__)
     loops: tuple[Scenario, ...] = dataclasses.field(default=(), init=False, repr=False)
 
@@ -188,6 +193,8 @@ class Objective:
             raise TuneError(f"--max-fail-rate must be in [0, 1], got {self.max_fail_rate!r}")
         if not self.lost_fraction > 0.0:
             raise TuneError(f"--lost-fraction must be > 0, got {self.lost_fraction!r}")
+        if self.mode not in TUNE_MODES:
+            raise TuneError(f"--mode must be one of {', '.join(TUNE_MODES)}, got {self.mode!r}")
         if not self.scenarios:
             raise TuneError("no scenarios to tune on")
         names = [sc.name for sc in self.scenarios]
@@ -239,6 +246,8 @@ class Objective:
             "u_limit_on": "demand",  # judged before the command limit (since the rig issue)
             "max_sat_fraction": self.max_sat_fraction,
         }
+        if self.mode != "exact":  # fast values differ from exact ones at 1e-12: never mixed
+            identity["mode"] = self.mode
         if self.monte_carlo:  # the nominal objective's identity is what it was before
             identity |= {
                 "samples": {sc.name: sum(s.name == sc.name for s in self.loops)
@@ -302,7 +311,7 @@ class Objective:
             if rule is not None and check_every is None:
                 check_every = max(1, -(-int(n_total.max()) // ABORT_LOOKS))
             abort = None if rule is None else Abort(rule, every=check_every)
-            table = simulate_batch(members, abort=abort).metrics
+            table = simulate_batch(members, abort=abort, mode=self.mode).metrics
             columns = (self.metric, "u_demand_max_abs", "sat_fraction", "diverged", "rms")
             columns += self.metrics[1:]
             per_set = [table[c].to_numpy().reshape(len(valid), n) for c in columns]

@@ -186,8 +186,8 @@ def _first_line(exc: BaseException) -> str:
 
 
 def default_study_name(controller: str, objective: Objective) -> str:
-    """controller-metric-aggregate-scenarios[-uLIMIT][-mcN-seedS], e.g. ``abca-rms-mean-paper``
-    or ``abca-rms-cvar90-rig-table2+rig-step-mc16-seed1``."""
+    """controller-metric-aggregate-scenarios[-uLIMIT][-mcN-seedS][-fast], e.g.
+    ``abca-rms-mean-paper`` or ``abca-rms-cvar90-rig-table2+rig-step-mc16-seed1``."""
     names = objective.scenario_names
     if names == PAPER_SCENARIOS:
         part = "paper"
@@ -205,6 +205,8 @@ def default_study_name(controller: str, objective: Objective) -> str:
         limit += f"-seed{seeds.pop()}" if len(seeds) == 1 else ""
         if objective.max_fail_rate:
             limit += f"-fail{objective.max_fail_rate:g}"
+    if objective.mode != "exact":
+        limit += f"-{objective.mode}"
     return f"{controller}-{objective.metric}-{objective.aggregate}-{part}{limit}"
 
 

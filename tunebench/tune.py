@@ -373,6 +373,7 @@ def tune_controller(
     poll: float = 1.0,
     console: Any = None,
     early_abort: float | None = None,
+    mode: str = "exact",
 ) -> TuneResult:
     """Tune ``controller`` until its study holds ``trials`` finished trials (or ``timeout`` s).
 
@@ -401,6 +402,11 @@ def tune_controller(
     before its batch; such a trial could never have been the best. Only for one objective
     with a bounded metric (rms, max_abs, iae, peak_to_peak); the factor is part of the study's
     identity and default name (``-abortF``) and of the gains file's provenance.
+
+    ``mode``: the simulator's arithmetic, "exact" (default) or "fast" (the lane kernel's fast
+    mode, within 1e-9 of exact and faster on big batches); part of the study's identity and,
+    when fast, of its default name (``-fast``) and the provenance. ``check`` judges the gains
+    in exact mode either way.
     """
     wall0 = time.perf_counter()
     ctrl = get_controller(controller)
@@ -420,7 +426,7 @@ def tune_controller(
     loaded = tuple(load_scenario(s) for s in (scenarios or PAPER_SCENARIOS))
     objective = Objective(
         ctrl.name, loaded, metric, aggregate, u_limit, max_sat_fraction, samples, sample_seed,
-        max_fail_rate, objectives=tuple(objectives),
+        max_fail_rate, objectives=tuple(objectives), mode=mode,
     )  # fmt: skip
     multi = bool(objective.objectives)
     if early_abort is not None:
@@ -826,6 +832,8 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
     }
     if result.early_abort is not None:  # the search stopped trials that could not be the best
         prov["early_abort"] = result.early_abort
+    if result.objective.mode != "exact":
+        prov["mode"] = result.objective.mode
     if prov["seed"] is None:  # the paper's gains, or a trial from before run records
         del prov["seed"]
     if result.best_is_paper:
