@@ -4,6 +4,7 @@
     python benchmarks/tuning.py --robust [--trials 512] [--samples 16]
     python benchmarks/tuning.py --early-abort 2 [--controller pid] [--trials 256]
     python benchmarks/tuning.py --abort-direct [--controller pid] [--batch 64]
+    python benchmarks/tuning.py --mode fast   # the search in the lane kernel's fast mode
 
 ``--robust``: what a robust tune costs: the rig scenarios (rig-table2, rig-step) over
 ``--samples`` Monte Carlo draws each, cvar90 over the loops (scripts/tune_rig.py's objective):
@@ -55,6 +56,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--early-abort", type=float, default=None, metavar="F")
     parser.add_argument("--abort-direct", action="store_true")
+    parser.add_argument("--mode", default="exact", choices=("exact", "fast"))
     args = parser.parse_args()
     if args.abort_direct:
         _abort_direct(args.controller, args.batch, args.seed)
@@ -67,11 +69,11 @@ def main() -> None:
         }  # fmt: skip
 
     # Compile (or load the cache) before the clock starts: it is paid once per install. A
-    # batch of 8 fills a block of lanes, so the lane kernel is compiled here too.
+    # batch of 16 fills a block of lanes in either mode, so the lane kernel is compiled here.
     with tempfile.TemporaryDirectory() as tmp:
         tune_controller(
-            args.controller, trials=8, batch=8, seed=0, storage="sqlite:///" + tmp + "/w.db",
-            out=Path(tmp) / "w.toml", early_abort=args.early_abort,
+            args.controller, trials=16, batch=16, seed=0, storage="sqlite:///" + tmp + "/w.db",
+            out=Path(tmp) / "w.toml", early_abort=args.early_abort, mode=args.mode,
         )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         storage = args.storage or f"sqlite:///{tmp}/bench.db"
@@ -85,6 +87,7 @@ def main() -> None:
             storage=storage,
             out=Path(tmp) / "gains.toml",
             early_abort=args.early_abort,
+            mode=args.mode,
             **objective,
         )
         wall = time.perf_counter() - t0
@@ -99,6 +102,7 @@ def main() -> None:
         "closed_loops": closed_loops,
         "batch": args.batch,
         "sampler": args.sampler,
+        "mode": args.mode,
         "storage": "sqlite (temporary)" if args.storage is None else args.storage,
         "cpu_count": os.cpu_count(),
         "numba_threads": numba.get_num_threads(),

@@ -171,20 +171,12 @@ def brute_force():
      ("iae", "p90", True, "fast"), ("peak_to_peak", "cvar90", True, "exact"),
      ("rms", "worst", False, "fast")],
 )  # fmt: skip
-def test_early_abort_never_stops_the_best(brute_force, metric, aggregate, monte_carlo, mode,
-                                          monkeypatch):  # fmt: skip
+def test_early_abort_never_stops_the_best(brute_force, metric, aggregate, monte_carlo, mode):
     """Brute force: every gain set in full, then with abort at 1.0x and 1.5x the median value.
     (a) every stopped gain set's full value is above the threshold, (b) the best gain set is
     never stopped, (c) the others' values are bit for bit the full run's."""
     objective_of, gains = brute_force
-    obj = objective_of(metric, aggregate, monte_carlo)
-    if mode == "fast":
-        import tunebench.objective as objective_module
-
-        real = objective_module.simulate_batch
-        monkeypatch.setattr(
-            objective_module, "simulate_batch", lambda m, **kw: real(m, mode="fast", **kw)
-        )
+    obj = dataclasses.replace(objective_of(metric, aggregate, monte_carlo), mode=mode)
     full = obj.evaluate(gains)
     values = np.array([math.inf if ev.value is None else ev.value for ev in full])
     best = int(np.argmin(values))
