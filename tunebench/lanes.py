@@ -25,10 +25,12 @@ Two kernels come from the one body (:func:`_block`):
 - exact: the arithmetic as written, in the scalar kernel's order, libm's functions: every
   member's numbers are bit for bit those of ``simulate_batch(..., mode="scalar")``, the
   member-per-thread kernel (tests/test_lanes.py);
-- fast: :func:`tunebench.vecmath.atan` for the friction shape (<= 1 ulp, vectorises) and
-  fused multiply-adds (fastmath "contract" only), within 1e-9 relative of exact.
+- fast: blocks of :data:`W_FAST` lanes; :mod:`tunebench.vecmath`'s functions for the
+  friction shape and the noise (no libm call: they vectorise), one division per plant stage
+  (the shared functions' ``fast=`` branches) and fused multiply-adds (fastmath "contract"
+  only), within 1e-9 relative of exact.
 
-In both, member i of a batch is the single run i bit for bit: a block of 8 lanes and a run of
+In both, member i of a batch is the single run i bit for bit: a block of lanes and a run of
 one lane do the same operations on each member.
 """
 

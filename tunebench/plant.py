@@ -167,7 +167,7 @@ def lane_plant(soa, col, stride):
 def friction_shape(x2, slope, fast=False):
     """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5).
 
-    ``fast``: with :func:`tunebench.vecmath.atan` (<= 1 ulp, no libm call: it vectorises)
+    ``fast``: with :func:`tunebench.vecmath.atan` (<= 2 ulp, no libm call: it vectorises)
     instead of libm's; the lane kernel's fast mode.
     """
     cx = slope * x2
