@@ -55,6 +55,7 @@ from tunebench.sensors import (
     PRESSURE_2,
     VELOCITY,
     measure_given_noise,
+    reads_true_state,
 )
 from tunebench.signals import disturbance, gaussian, gaussian_fast, reference
 
@@ -213,12 +214,15 @@ def _clip(lane, W, B, demand):
 def _delay_and_accumulate(B, W, slot, delay, xd0):
     """Pass the commands through the delay line (in a loop of its own: its row, picked by
     the step, is no compile-time distance from the others), then accumulate the metrics."""
-    for lane in range(W):
-        u = B[(R_DEM + 1) * W + lane]
-        at = (R_LINE + slot) * W + lane
-        old = B[at]  # the command of step n - delay (0 before the first)
-        B[at] = u
-        B[(R_DEM + 2) * W + lane] = u if delay == 0 else old
+    if delay == 0:  # the block's members share the delay: applied is the command
+        for lane in range(W):
+            B[(R_DEM + 2) * W + lane] = B[(R_DEM + 1) * W + lane]
+    else:
+        for lane in range(W):
+            u = B[(R_DEM + 1) * W + lane]
+            at = (R_LINE + slot) * W + lane
+            B[(R_DEM + 2) * W + lane] = B[at]  # the command of step n - delay (0 before)
+            B[at] = u
     for lane in range(W):
         e = B[R_X * W + lane] - xd0
         demand = B[R_DEM * W + lane]
@@ -253,17 +257,18 @@ def _put6(B, row, lane, W, v):
 
 
 @nb.njit(cache=True, inline="always")
-def _stage(B, W, i, f, h_b, fast):
-    """Stage i of the step from the stage state (row R_XI): the friction shape in a loop of
-    its own (the arctangent is a libm call), then the derivatives, added into the step's sum
-    (row R_OUT) with weight h_b[i] as integrators.rk_step does."""
+def _stage(B, W, i, xi_row, f, h_b, fast):
+    """Stage i of the step from the stage state (row ``xi_row``: R_X for stage 0, else
+    R_XI): the friction shape in a loop of its own (the arctangent is a libm call), then the
+    derivatives, added into the step's sum (row R_OUT) with weight h_b[i] as
+    integrators.rk_step does."""
     for lane in range(W):
         p = lane_plant(B, R_P * W + lane, W)
-        B[R_SF * W + lane] = friction_shape(B[(R_XI + 1) * W + lane], p.friction_slope, fast)
+        B[R_SF * W + lane] = friction_shape(B[(xi_row + 1) * W + lane], p.friction_slope, fast)
     base = R_X if i == 0 else R_OUT
     h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
     for lane in range(W):
-        xi = _get6(B, R_XI, lane, W)
+        xi = _get6(B, xi_row, lane, W)
         k = loop_rhs_given_friction(
             xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
             lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane],
@@ -271,6 +276,27 @@ def _stage(B, W, i, f, h_b, fast):
         )  # fmt: skip
         _put6(B, R_K + 6 * i, lane, W, k)
         _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
+
+
+@nb.njit(cache=True, inline="always")
+def _stage_fused(B, W, i, hs, f, h):
+    """Stage i of the step in one lane loop (fast mode, whose arctangent vectorises): the
+    stage state x + hs[0] k_0 + ... + hs[i-1] k_(i-1) formed as integrators.rk_step forms
+    it, the friction shape, the derivatives k_i, and the step's sum (row R_OUT) plus h k_i,
+    with no row of the block written in between."""
+    for lane in range(W):
+        x = _get6(B, R_X, lane, W)
+        xi = x
+        for j in range(i):
+            xi = _shift(xi, _get6(B, R_K + 6 * j, lane, W), hs[j])
+        p = lane_plant(B, R_P * W + lane, W)
+        sf = friction_shape(xi[1], p.friction_slope, True)
+        k = loop_rhs_given_friction(
+            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f, p,
+            B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, True,
+        )  # fmt: skip
+        _put6(B, R_K + 6 * i, lane, W, k)
+        _put6(B, R_OUT, lane, W, _shift(x if i == 0 else _get6(B, R_OUT, lane, W), k, h))
 
 
 @nb.njit(cache=True, inline="always")
@@ -299,14 +325,15 @@ def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt, fast):
 
 @nb.njit(cache=True, inline="always")
 def _block(
-    lanes, fast, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
-    trace_every, trace, rows, n0, n1,
+    lanes, fast, cid, sig, dt, n_steps, model, delay, true_state, traced, a, b, c, B, noise,
+    noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """Steps n0 .. n1 - 1 of one block of W lanes (resumable, like the scalar kernel's
     ``_run_member``; a stopped member's state stays as it was when it stopped). ``lanes`` is a
     tuple of W zeros: its length, part of its type, makes W a compile-time constant.
     ``sig``: the block's :func:`signal_table` rows for steps n0 .. n1 - 1; lane j's noise
-    samples are ``noise[noise_of[j]]`` (:func:`noise_table`, steps n0 .. n1 - 1)."""
+    samples are ``noise[noise_of[j]]`` (:func:`noise_table`, steps n0 .. n1 - 1);
+    ``true_state``: the members' sensors read the true state (sensors.reads_true_state)."""
     W = len(lanes)
     mp = lane_plant(model, 0, 1)  # the believed plant as a value (no loads in the loops)
     ns = b.shape[0]
@@ -336,22 +363,29 @@ def _block(
         slot = n % delay if delay > 0 else 0
 
         # 1. measure; control, clip, delay, accumulate
-        if position_noise or pressure_noise:  # this step's samples of each lane's streams
+        if true_state:  # what measure_given_noise returns for such sensors
             for lane in range(W):
-                src = noise_of[lane]
-                B[R_NOISE * W + lane] = noise[src, POSITION, k]
-                B[(R_NOISE + 1) * W + lane] = noise[src, PRESSURE_1, k]
-                B[(R_NOISE + 2) * W + lane] = noise[src, PRESSURE_2, k]
-        for lane in range(W):
-            at = R_NOISE * W + lane
-            y1, y2, y3, y4 = measure_given_noise(
-                n, x_rows, sen_rows, vel_rows, lane, W, dt, B[at], B[at + W], B[at + 2 * W]
-            )
-            y = R_Y * W + lane
-            B[y] = y1
-            B[y + W] = y2
-            B[y + 2 * W] = y3
-            B[y + 3 * W] = y4
+                B[R_Y * W + lane] = B[R_X * W + lane]
+                B[(R_Y + 1) * W + lane] = B[(R_X + 1) * W + lane]
+                B[(R_Y + 2) * W + lane] = B[(R_X + 2) * W + lane]
+                B[(R_Y + 3) * W + lane] = B[(R_X + 3) * W + lane]
+        else:
+            if position_noise or pressure_noise:  # this step's samples of the lanes' streams
+                for lane in range(W):
+                    src = noise_of[lane]
+                    B[R_NOISE * W + lane] = noise[src, POSITION, k]
+                    B[(R_NOISE + 1) * W + lane] = noise[src, PRESSURE_1, k]
+                    B[(R_NOISE + 2) * W + lane] = noise[src, PRESSURE_2, k]
+            for lane in range(W):
+                at = R_NOISE * W + lane
+                y1, y2, y3, y4 = measure_given_noise(
+                    n, x_rows, sen_rows, vel_rows, lane, W, dt, B[at], B[at + W], B[at + 2 * W]
+                )
+                y = R_Y * W + lane
+                B[y] = y1
+                B[y + W] = y2
+                B[y + 2 * W] = y3
+                B[y + 3 * W] = y4
         if cid == abca.ID or cid == bsmca.ID:  # the model's S_f(y2), in a loop of its own
             slope = mp.friction_slope
             for lane in range(W):
@@ -407,30 +441,39 @@ def _block(
                     rows[lane] += 1
 
         # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
-        for lane in range(W):
-            _put6(B, R_XI, lane, W, _get6(B, R_X, lane, W))
-        _stage(B, W, 0, sig[k, SIG_F_STAGE], h_b, fast)
-        if ns > 1:
-            h10 = h_a[1, 0]
-            for lane in range(W):
-                x = _get6(B, R_X, lane, W)
-                _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
-            _stage(B, W, 1, sig[k, SIG_F_STAGE + 1], h_b, fast)
-        if ns > 2:
-            h20, h21 = h_a[2, 0], h_a[2, 1]
-            for lane in range(W):
-                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
-                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
-                _put6(B, R_XI, lane, W, xi)
-            _stage(B, W, 2, sig[k, SIG_F_STAGE + 2], h_b, fast)
-        if ns > 3:
-            h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
-            for lane in range(W):
-                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h30)
-                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
-                xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
-                _put6(B, R_XI, lane, W, xi)
-            _stage(B, W, 3, sig[k, SIG_F_STAGE + 3], h_b, fast)
+        if fast:
+            _stage_fused(B, W, 0, (0.0, 0.0, 0.0), sig[k, SIG_F_STAGE], h_b[0])
+            if ns > 1:
+                _stage_fused(B, W, 1, (h_a[1, 0], 0.0, 0.0), sig[k, SIG_F_STAGE + 1], h_b[1])
+            if ns > 2:
+                hs = (h_a[2, 0], h_a[2, 1], 0.0)
+                _stage_fused(B, W, 2, hs, sig[k, SIG_F_STAGE + 2], h_b[2])
+            if ns > 3:
+                hs = (h_a[3, 0], h_a[3, 1], h_a[3, 2])
+                _stage_fused(B, W, 3, hs, sig[k, SIG_F_STAGE + 3], h_b[3])
+        else:
+            _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, False)
+            if ns > 1:
+                h10 = h_a[1, 0]
+                for lane in range(W):
+                    x = _get6(B, R_X, lane, W)
+                    _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
+                _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, False)
+            if ns > 2:
+                h20, h21 = h_a[2, 0], h_a[2, 1]
+                for lane in range(W):
+                    xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
+                    xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
+                    _put6(B, R_XI, lane, W, xi)
+                _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, False)
+            if ns > 3:
+                h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
+                for lane in range(W):
+                    xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h30)
+                    xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
+                    xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
+                    _put6(B, R_XI, lane, W, xi)
+                _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, False)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
@@ -454,10 +497,10 @@ def _block(
                     xn[5] if active else x[5],
                 ),
             )  # fmt: skip
-            stops = active and reason != 0
+            stops = active & (reason != 0)
             B[R_REASON * W + lane] = float(reason) if active else B[R_REASON * W + lane]
             B[(R_REASON + 1) * W + lane] = n if stops else B[(R_REASON + 1) * W + lane]
-            running += 1 if active and reason == 0 else 0
+            running += 1 if active & (reason == 0) else 0
         if running == 0:
             break
 
@@ -467,30 +510,30 @@ def _block(
 # one FMA (fastmath "contract", nothing else of fastmath).
 @nb.njit(cache=True, error_model="numpy")
 def _run_block_exact(
-    lanes, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
-    trace_every, trace, rows, n0, n1,
+    lanes, cid, sig, dt, n_steps, model, delay, true_state, traced, a, b, c, B, noise,
+    noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     _block(
-        lanes, False, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
-        trace_every, trace, rows, n0, n1,
+        lanes, False, cid, sig, dt, n_steps, model, delay, true_state, traced, a, b, c, B,
+        noise, noise_of, trace_every, trace, rows, n0, n1,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _run_block_fast(
-    lanes, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
-    trace_every, trace, rows, n0, n1,
+    lanes, cid, sig, dt, n_steps, model, delay, true_state, traced, a, b, c, B, noise,
+    noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     _block(
-        lanes, True, cid, sig, dt, n_steps, model, delay, traced, a, b, c, B, noise, noise_of,
-        trace_every, trace, rows, n0, n1,
+        lanes, True, cid, sig, dt, n_steps, model, delay, true_state, traced, a, b, c, B,
+        noise, noise_of, trace_every, trace, rows, n0, n1,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def run_blocks_exact(
-    lanes, cid, tables, table_of, dt, n_steps, model, delay, traced, a, b, c, B, noise,
-    noise_of, trace_every, trace, rows, n0, n1,
+    lanes, cid, tables, table_of, dt, n_steps, model, delay, true_state, traced, a, b, c, B,
+    noise, noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """Steps n0 .. n1 - 1 of every block of width W = len(lanes) (one row of ``B``,
     ``seeds``, ``trace``, ``rows`` each), the blocks in parallel over the cores; block k reads
@@ -500,30 +543,30 @@ def run_blocks_exact(
         if n0 < n_steps[k]:
             _run_block_exact(
                 lanes, cid[k], tables[table_of[k]], dt[k], n_steps[k], model[k], delay[k],
-                traced[k], a, b, c, B[k], noise, noise_of[k], trace_every, trace[k], rows[k],
-                n0, n1,
+                true_state[k], traced[k], a, b, c, B[k], noise, noise_of[k], trace_every,
+                trace[k], rows[k], n0, n1,
             )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
 def run_blocks_fast(
-    lanes, cid, tables, table_of, dt, n_steps, model, delay, traced, a, b, c, B, noise,
-    noise_of, trace_every, trace, rows, n0, n1,
+    lanes, cid, tables, table_of, dt, n_steps, model, delay, true_state, traced, a, b, c, B,
+    noise, noise_of, trace_every, trace, rows, n0, n1,
 ):  # fmt: skip
     """:func:`run_blocks_exact` in fast mode."""
     for k in nb.prange(B.shape[0]):
         if n0 < n_steps[k]:
             _run_block_fast(
                 lanes, cid[k], tables[table_of[k]], dt[k], n_steps[k], model[k], delay[k],
-                traced[k], a, b, c, B[k], noise, noise_of[k], trace_every, trace[k], rows[k],
-                n0, n1,
+                true_state[k], traced[k], a, b, c, B[k], noise, noise_of[k], trace_every,
+                trace[k], rows[k], n0, n1,
             )  # fmt: skip
 
 
 def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
     """What a block's members must share: the controller, the signals, dt, the number of
     steps, the believed model, the delay and the loop's branches (instant valve or spool,
-    velocity estimate, position and pressure noise on)."""
+    velocity estimate, position and pressure noise on, sensors that read the true state)."""
     return [
         (
             cid[i],
@@ -537,6 +580,7 @@ def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
             sensor[i, VELOCITY],
             sensor[i, NOISE_STD] > 0.0,
             sensor[i, P_NOISE_STD] > 0.0,
+            reads_true_state(sensor[i]),
         )
         for i in range(cid.shape[0])
     ]
@@ -592,7 +636,15 @@ def run(
     """
     keys = _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor)
     per_member = dict(
-        cid=cid, ref=ref, dist=dist, dt=dt, n_steps=n_steps, model=model, act=act, traced=traced
+        cid=cid,
+        ref=ref,
+        dist=dist,
+        dt=dt,
+        n_steps=n_steps,
+        model=model,
+        act=act,
+        traced=traced,
+        true_state=np.array([reads_true_state(row) for row in sensor], dtype=np.bool_),
     )
     rows_in = _rows_in(gains, cstate, plant, x0, act, sensor, accumulators)
     runners = []
@@ -741,7 +793,7 @@ class _Blocks:
         self.block_args = (
             pm["cid"][first], pm["dt"][first], pm["n_steps"][first],
             np.stack([pm["model"][first][name] for name in pm["model"].dtype.names], axis=1),
-            pm["act"][first, 3].astype(np.int64), pm["traced"][first],
+            pm["act"][first, 3].astype(np.int64), pm["true_state"][first], pm["traced"][first],
         )  # fmt: skip
 
     def _lanes(self) -> np.ndarray:
@@ -764,7 +816,7 @@ class _Blocks:
             self.noise = np.zeros((len(self.streams[0]), 3, window))
         kernel = run_blocks_fast if self.fast else run_blocks_exact
         t = self.tableau
-        cid, dt, n_steps, models, delay, traced = self.block_args
+        cid, dt, n_steps, models, delay, true_state, traced = self.block_args
         for w0 in range(n0, n1, window):
             for table, (r, d, h) in zip(self.tables, self.signals, strict=True):
                 signal_table(r, d, h, t.c, w0, table)
@@ -772,8 +824,8 @@ class _Blocks:
                 noise_table(*self.streams, w0, self.fast, self.noise)
             kernel(
                 (0,) * self.width, cid, self.tables, self.table_of, dt, n_steps, models, delay,
-                traced, t.a, t.b, t.c, self.B, self.noise, self.noise_of, self.trace_every,
-                self.trace_b, self.rows_b, w0, min(w0 + window, n1),
+                true_state, traced, t.a, t.b, t.c, self.B, self.noise, self.noise_of,
+                self.trace_every, self.trace_b, self.rows_b, w0, min(w0 + window, n1),
             )  # fmt: skip
 
     def _harvest(self, which: np.ndarray) -> None:

@@ -34,6 +34,7 @@ __all__ = [
     "measure",
     "measure_lane",
     "quantise",
+    "reads_true_state",
     "velocity_filter_alpha",
 ]
 
@@ -132,6 +133,20 @@ def measure_lane(n, x, row, seeds, vel, col, stride, dt):
     g3 = gaussian(seeds[PRESSURE_1 * stride + col], n) if noisy_p else 0.0
     g4 = gaussian(seeds[PRESSURE_2 * stride + col], n) if noisy_p else 0.0
     return measure_given_noise(n, x, row, vel, col, stride, dt, g1, g3, g4)
+
+
+def reads_true_state(row: np.ndarray) -> bool:
+    """Whether a sensor row (:meth:`Sensor.as_array`) measures the true state as it is: no
+    noise, no quantisation, the ideal velocity (the paper's sensing). Then :func:`measure`
+    returns (x_p, x_p', p1, p2) unchanged and leaves the velocity estimator alone, and the
+    lane kernel skips it for blocks whose members all read so."""
+    return bool(
+        row[NOISE_STD] == 0.0
+        and row[RESOLUTION] == 0.0
+        and row[P_NOISE_STD] == 0.0
+        and row[P_RESOLUTION] == 0.0
+        and row[VELOCITY] == IDEAL
+    )
 
 
 @nb.njit(cache=True, inline="always")

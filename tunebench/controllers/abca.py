@@ -212,6 +212,6 @@ def control_lane(
     difference = g[DIFF * w + col] == 1.0
     prev = s[PREV_X3D * w + col]
     step = (x3d - prev) * inv_dt if fast else (x3d - prev) / dt
-    dx3d = step if difference and not math.isnan(prev) else dx3d
+    dx3d = step if difference & (not math.isnan(prev)) else dx3d
     s[PREV_X3D * w + col] = x3d if difference else prev
     return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp, fast)  # Eq. (20)

@@ -62,6 +62,6 @@ def control_lane(
     e = xd0 - y1
     integral = s[col]
     u = g[KP * w + col] * e + g[KI * w + col] * integral + g[KD * w + col] * (xd1 - y2)
-    hold = g[ANTI_WINDUP * w + col] == 1.0 and abs(u) >= u_max and u * e > 0.0
+    hold = (g[ANTI_WINDUP * w + col] == 1.0) & (abs(u) >= u_max) & (u * e > 0.0)
     s[col] = integral if hold else integral + dt * e
     return u
