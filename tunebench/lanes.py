@@ -261,42 +261,23 @@ def _stage(B, W, i, xi_row, f, h_b, fast):
     """Stage i of the step from the stage state (row ``xi_row``: R_X for stage 0, else
     R_XI): the friction shape in a loop of its own (the arctangent is a libm call), then the
     derivatives, added into the step's sum (row R_OUT) with weight h_b[i] as
-    integrators.rk_step does."""
-    for lane in range(W):
-        p = lane_plant(B, R_P * W + lane, W)
-        B[R_SF * W + lane] = friction_shape(B[(xi_row + 1) * W + lane], p.friction_slope, fast)
+    integrators.rk_step does. In fast mode the arctangent vectorises: one loop."""
+    if not fast:
+        for lane in range(W):
+            p = lane_plant(B, R_P * W + lane, W)
+            B[R_SF * W + lane] = friction_shape(B[(xi_row + 1) * W + lane], p.friction_slope)
     base = R_X if i == 0 else R_OUT
     h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
     for lane in range(W):
         xi = _get6(B, xi_row, lane, W)
+        p = lane_plant(B, R_P * W + lane, W)
+        sf = friction_shape(xi[1], p.friction_slope, True) if fast else B[R_SF * W + lane]
         k = loop_rhs_given_friction(
-            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f,
-            lane_plant(B, R_P * W + lane, W), B[(R_ACT + 1) * W + lane],
-            B[(R_ACT + 2) * W + lane], B[R_SF * W + lane], fast,
+            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f, p,
+            B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, fast,
         )  # fmt: skip
         _put6(B, R_K + 6 * i, lane, W, k)
         _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
-
-
-@nb.njit(cache=True, inline="always")
-def _stage_fused(B, W, i, hs, f, h):
-    """Stage i of the step in one lane loop (fast mode, whose arctangent vectorises): the
-    stage state x + hs[0] k_0 + ... + hs[i-1] k_(i-1) formed as integrators.rk_step forms
-    it, the friction shape, the derivatives k_i, and the step's sum (row R_OUT) plus h k_i,
-    with no row of the block written in between."""
-    for lane in range(W):
-        x = _get6(B, R_X, lane, W)
-        xi = x
-        for j in range(i):
-            xi = _shift(xi, _get6(B, R_K + 6 * j, lane, W), hs[j])
-        p = lane_plant(B, R_P * W + lane, W)
-        sf = friction_shape(xi[1], p.friction_slope, True)
-        k = loop_rhs_given_friction(
-            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f, p,
-            B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, True,
-        )  # fmt: skip
-        _put6(B, R_K + 6 * i, lane, W, k)
-        _put6(B, R_OUT, lane, W, _shift(x if i == 0 else _get6(B, R_OUT, lane, W), k, h))
 
 
 @nb.njit(cache=True, inline="always")
@@ -441,39 +422,28 @@ def _block(
                     rows[lane] += 1
 
         # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
-        if fast:
-            _stage_fused(B, W, 0, (0.0, 0.0, 0.0), sig[k, SIG_F_STAGE], h_b[0])
-            if ns > 1:
-                _stage_fused(B, W, 1, (h_a[1, 0], 0.0, 0.0), sig[k, SIG_F_STAGE + 1], h_b[1])
-            if ns > 2:
-                hs = (h_a[2, 0], h_a[2, 1], 0.0)
-                _stage_fused(B, W, 2, hs, sig[k, SIG_F_STAGE + 2], h_b[2])
-            if ns > 3:
-                hs = (h_a[3, 0], h_a[3, 1], h_a[3, 2])
-                _stage_fused(B, W, 3, hs, sig[k, SIG_F_STAGE + 3], h_b[3])
-        else:
-            _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, False)
-            if ns > 1:
-                h10 = h_a[1, 0]
-                for lane in range(W):
-                    x = _get6(B, R_X, lane, W)
-                    _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
-                _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, False)
-            if ns > 2:
-                h20, h21 = h_a[2, 0], h_a[2, 1]
-                for lane in range(W):
-                    xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
-                    xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
-                    _put6(B, R_XI, lane, W, xi)
-                _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, False)
-            if ns > 3:
-                h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
-                for lane in range(W):
-                    xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h30)
-                    xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
-                    xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
-                    _put6(B, R_XI, lane, W, xi)
-                _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, False)
+        _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast)
+        if ns > 1:
+            h10 = h_a[1, 0]
+            for lane in range(W):
+                x = _get6(B, R_X, lane, W)
+                _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
+            _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, fast)
+        if ns > 2:
+            h20, h21 = h_a[2, 0], h_a[2, 1]
+            for lane in range(W):
+                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
+                _put6(B, R_XI, lane, W, xi)
+            _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, fast)
+        if ns > 3:
+            h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
+            for lane in range(W):
+                xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h30)
+                xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
+                xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
+                _put6(B, R_XI, lane, W, xi)
+            _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0
