@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -15,6 +16,7 @@ import tunebench as tb
 from tunebench import bench, paper, plots, report
 from tunebench.errors import TunebenchError
 from tunebench.gains import GainsFileError, write_gains_file
+from tunebench.outputs import candidate_path
 
 SHORT = """
 name = "{name}"
@@ -99,6 +101,15 @@ def test_tuned_gains_files_are_picked_up_from_results_gains(tmp_path, monkeypatc
     # Asking for one controller skips the other controller's tuned file, silently.
     assert [gs.label for gs in bench.select_gain_sets(["pid"])] == ["paper", "pid-fast"]
     assert [gs.label for gs in bench.select_gain_sets(["pid"], tuned_dir=None)] == ["paper"]
+
+
+def test_a_candidate_beside_a_tuned_file_is_not_a_row_set(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    kept = Path("results/gains/pid-fast.toml")
+    write_gains_file(kept, "pid", {"kp": 25.0})
+    write_gains_file(candidate_path(kept), "pid", {"kp": 26.0})  # tune's worse run, kept aside
+    assert bench.tuned_gains_files() == [kept]
+    assert [gs.label for gs in bench.select_gain_sets(["pid"])] == ["paper", "pid-fast"]
 
 
 def test_gains_file_for_a_controller_outside_the_defaults(tmp_path):

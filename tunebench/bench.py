@@ -271,10 +271,12 @@ def load_scenarios(specs: Sequence[str | Path] | None) -> list[Scenario]:
 
 
 def tuned_gains_files(folder: Path | None = TUNED_GAINS_DIR) -> list[Path]:
-    """The tuned gains files ``tune`` leaves in ``folder`` (none when it does not exist)."""
+    """The tuned gains files ``tune`` leaves in ``folder`` (none when it does not exist); not
+    the ``<stem>.candidate.toml`` it leaves beside one it kept
+    (:func:`tunebench.outputs.candidate_path`): a candidate is no tuned result until promoted."""
     if folder is None or not folder.is_dir():
         return []
-    return sorted(folder.glob("*.toml"))
+    return sorted(p for p in folder.glob("*.toml") if not p.name.endswith(".candidate.toml"))
 
 
 def select_gain_sets(
