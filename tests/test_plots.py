@@ -1,9 +1,13 @@
-"""Figures: decimation for drawing (every pixel column's min and max kept), and the figures'
-lines and pixels unchanged by it."""
+"""Figures: decimation for drawing (every pixel column's min and max kept), the figures' lines
+and pixels unchanged by it, and their fixed layout: every text inside the image and apart."""
 
 from __future__ import annotations
 
+import ast
 import io
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -147,6 +151,81 @@ def test_png_bytes_draws_the_pixels_savefig_draws_at_the_bench_trace_density():
         np.testing.assert_array_equal(pixels(plots.png_bytes(make_new)), pixels(buf.getvalue()))
 
 
+def scaled(r: list[plots.Row], k: float, offset: float = 0.0) -> list[plots.Row]:
+    """The rows with displacements times ``k`` plus ``offset``: other tick labels."""
+    return [
+        (label, f.assign(x_d=f["x_d"] * k + offset, x_p=f["x_p"] * k + offset, e=f["e"] * k))
+        for label, f in r
+    ]
+
+
+def make(kind: str, r: list[plots.Row], into=None):
+    if kind == "tracking":
+        return plots.tracking_figure([("one", r), ("two", r)])
+    if kind == "error":
+        return plots.error_figure("one", r, into)
+    if kind == "zoom":
+        return plots.zoom_figure("one", 25.0, r, into)
+    return plots.trace_figure(r[1][1], "one loop")
+
+
+def assert_readable(fig):
+    """Every axes' tight bounding box (its texts, legend, frame) and the suptitle inside the
+    image and no two overlapping, by matplotlib's own measure, as drawn last."""
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_tightbbox(renderer) for ax in fig.axes]
+    if fig.get_suptitle():
+        boxes.append(fig._suptitle.get_window_extent(renderer))
+    image = fig.bbox.padded(1.0)  # a pixel: text boxes are rounded outwards
+    for box in boxes:
+        assert image.x0 <= box.x0 and box.x1 <= image.x1, box
+        assert image.y0 <= box.y0 and box.y1 <= image.y1, box
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
+
+
+KINDS = ["tracking", "error", "zoom", "trace"]
+# Displacements of other magnitudes: wider tick labels, an offset (+1e3), sci notation (1e-6)
+SCALES = [(1.0, 0.0), (1e-3, 0.0), (1e4, 0.0), (1.0, 1e3), (1e-6, 0.0)]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize(("k", "offset"), SCALES)
+def test_every_text_is_inside_the_image_and_apart(kind, k, offset):
+    # Most of these do not fit the fixed margins: png_bytes must lay them out instead
+    fig = make(kind, scaled(rows(12_501), k, offset))
+    plots.png_bytes(fig)
+    assert_readable(fig)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_fixed_margins_are_kept_where_the_texts_fit_them(kind):
+    # the bench's case (displacements ~0.2 m): no layout engine runs, the axes stay placed
+    fig = make(kind, rows(12_501))
+    plots.png_bytes(fig)
+    assert fig.get_layout_engine() is None
+    for ax in fig.axes:
+        assert ax.get_position().bounds == ax.get_subplotspec().get_position(fig).bounds
+    width, height = fig.get_size_inches()
+    left, bottom, right, _ = fig.axes[-1].get_position().extents * np.tile([width, height], 2)
+    assert (left, width - right, bottom) == pytest.approx((plots.LEFT, plots.RIGHT, plots.BOTTOM))
+    assert_readable(fig)
+
+
+def test_plots_does_not_import_bench():
+    # imports flow one way: bench draws its figures with plots, plots knows nothing of bench
+    tree = ast.parse(Path(plots.__file__).read_text(encoding="utf-8"))
+    named = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+             for alias in node.names}  # fmt: skip
+    named |= {f"{node.module}.{alias.name}" for node in ast.walk(tree)
+              if isinstance(node, ast.ImportFrom) for alias in node.names}  # fmt: skip
+    assert not {n for n in named if n.startswith("tunebench.bench")}
+    code = "import sys, tunebench.plots; print('tunebench.bench' in sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"  # nor through another module
+
+
 @pytest.mark.parametrize("kind", ["error", "zoom"])
 def test_a_reused_figure_draws_what_a_new_one_draws(kind):
     def draw(name, r, into=None):
@@ -166,3 +245,16 @@ def test_a_reused_figure_draws_what_a_new_one_draws(kind):
     assert lines_of(again) == lines_of(new)
     np.testing.assert_array_equal(pixels(plots.png_bytes(again)), pixels(plots.png_bytes(new)))
     assert draw("third", first[:1], into=fig) is not fig  # another panel count: a new figure
+
+
+def test_a_figure_laid_out_again_is_reused_at_the_fixed_margins():
+    # the first rows' tick labels are too wide for the margins, the second rows' are not: the
+    # reused figure must be drawn where a new one is, not where the layout engine put it
+    first = scaled(rows(12_501), 1e-3)
+    fig = make("zoom", first)
+    plots.png_bytes(fig)
+    assert fig.axes[0].get_position().x0 != fig.axes[0].get_subplotspec().get_position(fig).x0
+    again = make("zoom", rows(12_501), into=fig)
+    assert again is fig
+    new = make("zoom", rows(12_501))
+    np.testing.assert_array_equal(pixels(plots.png_bytes(again)), pixels(plots.png_bytes(new)))

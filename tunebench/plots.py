@@ -9,9 +9,13 @@
 - :func:`box_figure`: the distribution of a metric over Monte Carlo samples, one box per row
   set (``bench --samples``; the worst sample's trace goes to :func:`error_figure`).
 
-A figure holds its lines whole; :func:`png_bytes` lays it out once, then draws a line denser
-than :data:`DECIMATE_ABOVE` points per pixel column through :func:`decimate` at its axes'
-pixel columns (first, lowest, highest and last point of each column and the extremes'
+The panels sit at fixed margins (:data:`LEFT`, :data:`RIGHT`, :data:`BOTTOM` and a top and a
+gap per figure, in inches), which fit the tick labels of displacements and errors like the
+paper's: :func:`png_bytes` checks the texts of the drawn figure and lays a figure whose texts
+do not fit out again by constrained layout (:func:`box_figure`, whose labels are row set names,
+always is). A figure holds its lines whole; :func:`png_bytes` draws a line denser than
+:data:`DECIMATE_ABOVE` points per pixel column through :func:`decimate` at its axes' pixel
+columns (first, lowest, highest and last point of each column and the extremes'
 neighbours: every column's extent is the whole line's), so a dense line (``simulate --every
 1``, a long run) costs no more to draw than the pixels need. The bench's 2 ms traces (about 20
 points per column) stay below it and are drawn whole. Traces written to CSV are always whole.
@@ -32,8 +36,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
+from matplotlib.axis import Axis
+from matplotlib.backend_bases import RendererBase
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.image import imsave
+from matplotlib.layout_engine import ConstrainedLayoutEngine, PlaceHolderLayoutEngine
+from matplotlib.lines import Line2D
+from matplotlib.text import Text
+from matplotlib.transforms import Bbox
 
 from tunebench.display import text
 from tunebench.gains import write_atomic
@@ -62,6 +73,15 @@ WIDTH = 8.0  # inches
 # took as long from traces 10x sparser) and the image stays savefig's bit for bit; decimating
 # a line only a few times denser than the pixels would lighten its antialiasing.
 DECIMATE_ABOVE = 32
+# Margins of the panels (inches): constrained layout's on the bench's figures of the paper
+# scenarios, rounded up. Constrained layout measures every artist twice, and cost more than
+# drawing the figures; these cost nothing, and png_bytes lays out by constrained layout (and
+# draws again) a figure whose texts would not fit them (see _fits).
+LEFT, RIGHT, BOTTOM = 0.78, 0.2, 0.5
+SUPTITLE_PAD = 3 / 72  # constrained layout's h_pad
+# PNG deflate effort (zlib 0-9; Pillow's default 6): 3 encodes the bench's figures in 0.7 of
+# the time, into files 8 % larger; the pixels are the same.
+COMPRESS_LEVEL = 3
 
 
 def file_stem(name: str) -> str:
@@ -119,44 +139,106 @@ def decimate(
     return t[keep], y[keep]
 
 
-def _decimate_lines(ax: Axes) -> None:
+def _decimate_lines(ax: Axes) -> list[tuple[Line2D, np.ndarray, np.ndarray]]:
     """Every long line of ``ax`` through :func:`decimate` at the axes' pixel columns (the
-    layout must be final: the columns are the canvas's pixels under the axes). Linear axes and
-    lines without markers only (a marker is drawn at every point); the view limits are
-    computed first, from the whole lines."""
+    layout must be final: the columns are the canvas's pixels under the axes); returns each
+    decimated line with its whole data. Linear axes and lines without markers only (a marker
+    is drawn at every point); the view limits are computed first, from the whole lines."""
     if ax.get_xscale() != "linear" or ax.get_yscale() != "linear":
-        return
+        return []
     x0, x1 = ax.get_xlim()
     p0, p1 = ax.transData.transform([(x0, 0.0), (x1, 0.0)])[:, 0]
     if not (np.isfinite(p0) and np.isfinite(p1) and p1 > p0):
-        return
+        return []
     # Column k of the decimation is the canvas's pixel column floor(p0) + k.
     columns = int(np.ceil(p1) - np.floor(p0))
     per_pixel = (x1 - x0) / (p1 - p0)
     lo = x0 - (p0 - np.floor(p0)) * per_pixel
     span = (lo, lo + columns * per_pixel)
+    whole = []
     for line in ax.get_lines():
         t, y = line.get_xdata(orig=False), line.get_ydata(orig=False)
         bare = line.get_marker() in (None, "None", "none", "", " ")
         if bare and len(t) > DECIMATE_ABOVE * columns and np.all(np.diff(t) >= 0):
+            whole.append((line, t, y))
             line.set_data(*decimate(t, y, columns, span))
+    return whole
+
+
+def _tick_labels(axis: Axis) -> list[Text]:
+    """The tick labels of ``axis`` that bound its texts, as drawn last (ticks in view, labels
+    shown): the first and the last of its major and of its minor ticks, and every one on a y
+    axis without a label (a y label is placed beyond the widest)."""
+    lo, hi = sorted(axis.get_view_interval())
+    tol = 1e-9 * (hi - lo)
+    out = []
+    for ticks in (axis.get_major_ticks(), axis.get_minor_ticks(len(axis.get_minorticklocs()))):
+        labels = [
+            label
+            for tick in ticks
+            if lo - tol <= tick.get_loc() <= hi + tol
+            for label in (tick.label1, tick.label2)
+            if label.get_visible() and label.get_text()
+        ]
+        every = axis.axis_name == "y" and not axis.label.get_text()
+        out += labels if every or len(labels) < 3 else [labels[0], labels[-1]]
+    return out
+
+
+def _fits(fig: Figure, renderer: RendererBase) -> bool:
+    """Whether the figure as drawn last keeps every axes' texts (titles, axis and tick labels,
+    offsets, legend) and its suptitle inside the canvas, and no two axes' (frame and texts)
+    overlap each other or the suptitle: what constrained layout ensures, from the few texts at
+    an axes' edges (a fraction of the cost of the artists' tight bounding boxes)."""
+    boxes = []
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        texts = [ax.title, ax._left_title, ax._right_title, *ax.texts]
+        for axis in (ax.xaxis, ax.yaxis):
+            texts += [axis.label, axis.offsetText, *_tick_labels(axis)]
+        shown = [t for t in texts if t.get_visible() and t.get_text()]
+        extents = [ax.get_window_extent(renderer), *(t.get_window_extent(renderer) for t in shown)]
+        if (legend := ax.get_legend()) is not None:
+            extents.append(legend.get_window_extent(renderer))
+        boxes.append(Bbox.union(extents))
+    if fig._suptitle is not None and fig._suptitle.get_text():
+        boxes.append(fig._suptitle.get_window_extent(renderer))
+    canvas = fig.bbox.padded(0.5)  # half a pixel: a text's box is rounded outwards
+    if not all(canvas.containsx(b.x0) and canvas.containsx(b.x1) for b in boxes):
+        return False
+    if not all(canvas.containsy(b.y0) and canvas.containsy(b.y1) for b in boxes):
+        return False
+    return not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])
 
 
 def png_bytes(fig: Figure) -> bytes:
-    """The figure rendered to PNG, in memory: ``fig.savefig``'s image, with its layout engine
-    (constrained layout) run once and then switched off (savefig would draw the figure once
-    more, without output, to lay it out), and its dense lines decimated to the pixels (see
-    the module's docstring)."""
+    """The figure rendered to PNG, in memory: ``fig.savefig``'s image, with its dense lines
+    decimated to the pixels (see the module's docstring), drawn once.
+
+    A figure with a layout engine (constrained layout) is laid out once and the engine
+    switched off (savefig would draw the figure once more, without output, to lay it out). A
+    figure without one (this module's fixed margins) is drawn as placed, unless a text would
+    not fit (:func:`_fits`): then it is laid out by constrained layout and drawn again."""
     canvas = FigureCanvasAgg(fig)
     fig.set_dpi(DPI)
     engine = fig.get_layout_engine()
-    if engine is not None:
+    placed = engine is None or isinstance(engine, PlaceHolderLayoutEngine)
+    if not placed:
         engine.execute(fig)  # what savefig's extra draw would do
         fig.set_layout_engine("none")
-    for ax in fig.axes:
-        _decimate_lines(ax)
+    whole = [w for ax in fig.axes for w in _decimate_lines(ax)]
+    canvas.draw()
+    if placed and not _fits(fig, canvas.get_renderer()):
+        for line, t, y in whole:  # decimated for the old axes' pixel columns
+            line.set_data(t, y)
+        ConstrainedLayoutEngine().execute(fig)
+        for ax in fig.axes:
+            _decimate_lines(ax)
+        canvas.draw()
     buf = io.BytesIO()
-    canvas.print_png(buf)  # savefig without its layout draw (the figure's own colours)
+    imsave(buf, canvas.buffer_rgba(), format="png", origin="upper", dpi=fig.dpi,
+           pil_kwargs={"compress_level": COMPRESS_LEVEL})  # fmt: skip
     return buf.getvalue()
 
 
@@ -175,11 +257,31 @@ def zoom_window(duration: float) -> tuple[float, float]:
     return duration - width, duration
 
 
+def _panels(fig: Figure, rows: int, top: float, gap: float, sharex: bool = False) -> list[Axes]:
+    """``rows`` panels one above the other at fixed margins (inches): :data:`LEFT`,
+    :data:`RIGHT`, :data:`BOTTOM`, ``top`` above the first and ``gap`` between two."""
+    width, height = fig.get_size_inches()
+    panel = (height - top - BOTTOM - (rows - 1) * gap) / rows
+    grid = {
+        "left": LEFT / width,
+        "right": 1.0 - RIGHT / width,
+        "bottom": BOTTOM / height,
+        "top": 1.0 - top / height,
+        "hspace": gap / panel,
+    }
+    return list(fig.subplots(rows, 1, squeeze=False, sharex=sharex, gridspec_kw=grid)[:, 0])
+
+
+def _suptitle(fig: Figure, title: str) -> None:
+    """The figure's title, at constrained layout's place (which can still move it)."""
+    fig.suptitle(title, fontsize=10).set_y(1.0 - SUPTITLE_PAD / fig.get_size_inches()[1])
+
+
 def tracking_figure(panels: Sequence[tuple[str, Sequence[Row]]]) -> Figure:
     """One panel per ``(scenario name, rows)``: x_d of its first row, x_p of every row."""
     n = len(panels)
-    fig = Figure(figsize=(WIDTH, 2.2 * n + 0.6), layout="constrained")
-    axes = fig.subplots(n, 1, squeeze=False)[:, 0]
+    fig = Figure(figsize=(WIDTH, 2.2 * n + 0.6))
+    axes = _panels(fig, n, top=0.25, gap=0.52)  # gap: x tick labels and a title
     for ax, (name, rows) in zip(axes, panels, strict=True):
         ref = rows[0][1]
         ax.plot(ref["t"], ref["x_d"], "k--", lw=1.0, label="x_d (input)")
@@ -193,13 +295,12 @@ def tracking_figure(panels: Sequence[tuple[str, Sequence[Row]]]) -> Figure:
 
 
 def _reused(into: Figure | None, kind: tuple[str, int]) -> Figure | None:
-    """``into`` if an earlier call made it as ``kind`` (figure, rows), ready to be laid out
-    again as a new figure would be; else None."""
+    """``into`` if an earlier call made it as ``kind`` (figure, rows), its axes back where a
+    new figure's are (png_bytes may have laid it out); else None."""
     if into is None or getattr(into, "_tunebench_kind", None) != kind:
         return None
-    into.set_layout_engine("constrained")  # png_bytes switched it off
-    for ax in into.axes:  # where a new figure's axes start, so the layout comes out the same
-        ax._set_position(ax.get_subplotspec().get_position(into))  # as the layout engine does
+    for ax in into.axes:  # as the layout engine does: set_position would take them out of it
+        ax._set_position(ax.get_subplotspec().get_position(into))
     return into
 
 
@@ -217,9 +318,10 @@ def error_figure(scenario: str, rows: Sequence[Row], into: Figure | None = None)
     a new figure, without building its axes and ticks again: a bench draws one per scenario)."""
     fig = _reused(into, ("error", len(rows)))
     if fig is None:
-        fig = Figure(figsize=(WIDTH, 1.8 * len(rows) + 0.6), layout="constrained")
+        fig = Figure(figsize=(WIDTH, 1.8 * len(rows) + 0.6))
         fig._tunebench_kind = ("error", len(rows))  # type: ignore[attr-defined]
-        axes = fig.subplots(len(rows), 1, squeeze=False, sharex=True)[:, 0]
+        # top: the suptitle, a title and the y offset (1e-4); gap: a title and the offset
+        axes = _panels(fig, len(rows), top=0.63, gap=0.48, sharex=True)
         for ax, (_, frame) in zip(axes, rows, strict=True):
             ax.plot(frame["t"], frame["e"], lw=0.6)
             ax.set_ylabel("e (m)")
@@ -232,7 +334,7 @@ def error_figure(scenario: str, rows: Sequence[Row], into: Figure | None = None)
         _rescale(axes)
     for ax, (label, _) in zip(axes, rows, strict=True):
         ax.set_title(text(label), fontsize=9, loc="left")
-    fig.suptitle(f"{text(scenario)}: displacement error e = x_p - x_d", fontsize=10)
+    _suptitle(fig, f"{text(scenario)}: displacement error e = x_p - x_d")
     return fig
 
 
@@ -247,9 +349,9 @@ def zoom_figure(
     windows = [(frame["t"] >= t0) & (frame["t"] <= t1) for _, frame in rows]
     fig = _reused(into, ("zoom", len(rows)))
     if fig is None:
-        fig = Figure(figsize=(WIDTH, 5.0), layout="constrained")
+        fig = Figure(figsize=(WIDTH, 5.0))
         fig._tunebench_kind = ("zoom", len(rows))  # type: ignore[attr-defined]
-        top, bottom = fig.subplots(2, 1, sharex=True)[:]
+        top, bottom = _panels(fig, 2, top=0.25, gap=0.15, sharex=True)
         top.plot(ref["t"][inside], ref["x_d"][inside], "k--", lw=1.2, label="x_d (input)")
         for (label, frame), w in zip(rows, windows, strict=True):
             top.plot(frame["t"][w], frame["x_p"][w], lw=1.0, marker=".", ms=2, label=text(label))
@@ -274,8 +376,8 @@ def zoom_figure(
 
 def trace_figure(frame: pd.DataFrame, title: str) -> Figure:
     """One closed loop: tracking (x_d, x_p) above, error below (``simulate``)."""
-    fig = Figure(figsize=(WIDTH, 5.0), layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True)[:]
+    fig = Figure(figsize=(WIDTH, 5.0))
+    top, bottom = _panels(fig, 2, top=0.25, gap=0.3, sharex=True)  # gap: the offset (1e-4)
     top.plot(frame["t"], frame["x_d"], "k--", lw=1.0, label="x_d (input)")
     top.plot(frame["t"], frame["x_p"], lw=0.8, label="x_p (output)")
     top.set_ylabel("displacement (m)")
