@@ -14,7 +14,12 @@ timers) whose fastest gives the split:
 - simulation: ``tunebench.bench.run`` (the compiled batch and its metrics table);
 - figures: the matplotlib import, drawing the figures and rendering the PNGs;
 - tables: table.csv, table.md, summary.json;
-- other: the rest (Typer, scenarios and gains files, the output folder swap, printing).
+- other: the rest (Typer, scenarios and gains files, the output folder swap, printing);
+- exit: from the end of the command to the end of the process (the interpreter's shutdown:
+  it frees every module and object), not part of the total in the process.
+
+Each stage is given in wall time and in the process's CPU time (the simulation's threads add
+up: it can take more CPU than wall time).
 
 ``--pythonpath DIR`` times another copy of the package (a ``git archive`` of main, with its
 ``scenarios/``) instead of the installed one, to compare before and after in one sitting. The
@@ -39,18 +44,19 @@ REPO = Path(__file__).resolve().parents[1]
 # Runs in the child: the CLI as `tunebench bench`, its stages wrapped with timers.
 DRIVER = r"""
 import json, sys, time
-start = time.perf_counter()
+start, start_cpu = time.perf_counter(), time.process_time()
 from tunebench import bench, cli
-imported = time.perf_counter()
-spent = {"imports": imported - start, "simulation": 0.0, "figures": 0.0, "tables": 0.0}
+spent = {"imports": time.perf_counter() - start, "simulation": 0.0, "figures": 0.0, "tables": 0.0}
+cpu = {"imports": time.process_time() - start_cpu, "simulation": 0.0, "figures": 0.0, "tables": 0.0}
 
 def timed(key, fn):
     def wrapper(*args, **kwargs):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             return fn(*args, **kwargs)
         finally:
             spent[key] += time.perf_counter() - t
+            cpu[key] += time.process_time() - c
     return wrapper
 
 bench.run = timed("simulation", bench.run)
@@ -65,10 +71,11 @@ def bench_figures(result):
 
 def write_outputs(result, out, plots=True, **kwargs):
     if plots:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         from tunebench import plots as module  # matplotlib: counted with the figures
         module.png_bytes = timed("figures", module.png_bytes)
         spent["figures"] += time.perf_counter() - t
+        cpu["figures"] += time.process_time() - c
     return original_write(result, out, plots=plots, **kwargs)
 
 bench.bench_figures, bench.write_outputs = bench_figures, write_outputs
@@ -77,11 +84,12 @@ try:
 except SystemExit as exc:
     if exc.code:
         raise
-spent["total"] = time.perf_counter() - start
+spent["total"], cpu["total"] = time.perf_counter() - start, time.process_time() - start_cpu
 stages = ("imports", "simulation", "figures", "tables")
 spent["other"] = spent["total"] - sum(spent[k] for k in stages)
+cpu["other"] = cpu["total"] - sum(cpu[k] for k in stages)
 with open(sys.argv[1], "w") as fh:
-    json.dump(spent, fh)
+    json.dump({"wall": spent, "cpu": cpu, "end": time.time()}, fh)
 """
 
 
@@ -132,14 +140,23 @@ def main() -> None:
             walls.append(wall)
             cpus.append(cpu)
             run(instrumented, env)
-            splits.append(json.loads(timings.read_text()))
+            ended = time.time()  # the process has exited
+            split = json.loads(timings.read_text())
+            split["wall"]["exit"] = ended - split["end"]
+            splits.append(split)
         print(f"tunebench {' '.join(args.bench_args) or 'bench'} (warm, best of {args.repeats}):"
               f" {min(walls):.2f} s wall, {min(cpus):.2f} s CPU"
               f" (all: {', '.join(f'{w:.2f}' for w in walls)} s)")  # fmt: skip
-        best = min(splits, key=lambda s: s["total"])
-        print(f"split of the fastest instrumented run ({best['total']:.2f} s in the process):")
+        best = min(splits, key=lambda s: s["wall"]["total"])
+        wall, cpu = best["wall"], best["cpu"]
+        print(
+            f"split of the fastest instrumented run ({wall['total']:.2f} s wall,"
+            f" {cpu['total']:.2f} s CPU in the process, then {wall['exit']:.2f} s to exit):"
+        )
         for key in ("imports", "simulation", "figures", "tables", "other"):
-            print(f"  {key:<11} {best[key]:6.2f} s  {100 * best[key] / best['total']:4.0f} %")
+            print(f"  {key:<11} {wall[key]:6.2f} s  {100 * wall[key] / wall['total']:4.0f} %"
+                  f"   CPU {cpu[key]:6.2f} s")  # fmt: skip
+        print(f"  {'exit':<11} {wall['exit']:6.2f} s  (interpreter shutdown, after the total)")
         print(load())
 
 
