@@ -143,7 +143,7 @@ def pixels(png: bytes) -> np.ndarray:
 
 def test_png_bytes_draws_the_pixels_savefig_draws_at_the_bench_trace_density():
     # 25 s traced every 2 ms, as the bench draws them: below DECIMATE_ABOVE, so the image is
-    # savefig's own (the layout runs once instead of twice, the lines are whole)
+    # savefig's own (drawn once, at the fixed margins, the lines whole; another PNG encoding)
     for make_new, make_ref in zip(figures(12_501), figures(12_501), strict=True):
         FigureCanvasAgg(make_ref)
         buf = io.BytesIO()
