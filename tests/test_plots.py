@@ -3,11 +3,9 @@ and pixels unchanged by it, and their fixed layout: every text inside the image 
 
 from __future__ import annotations
 
-import ast
 import io
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -213,17 +211,12 @@ def test_the_fixed_margins_are_kept_where_the_texts_fit_them(kind):
     assert_readable(fig)
 
 
-def test_plots_does_not_import_bench():
-    # imports flow one way: bench draws its figures with plots, plots knows nothing of bench
-    tree = ast.parse(Path(plots.__file__).read_text(encoding="utf-8"))
-    named = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
-             for alias in node.names}  # fmt: skip
-    named |= {f"{node.module}.{alias.name}" for node in ast.walk(tree)
-              if isinstance(node, ast.ImportFrom) for alias in node.names}  # fmt: skip
-    assert not {n for n in named if n.startswith("tunebench.bench")}
+def test_importing_plots_does_not_import_bench():
+    # imports flow one way: bench draws its figures with plots, plots knows nothing of bench,
+    # not even through another module (test_hardening reads plots' own import statements)
     code = "import sys, tunebench.plots; print('tunebench.bench' in sys.modules)"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False"  # nor through another module
+    assert done.stdout.strip() == "False"
 
 
 @pytest.mark.parametrize("kind", ["error", "zoom"])
