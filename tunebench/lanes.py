@@ -281,26 +281,28 @@ def _stage(B, W, i, xi_row, f, h_b, fast):
 
 
 @nb.njit(cache=True, inline="always")
-def _control(cid, t, lane, W, B, g, s, xd0, xd1, xd2, xd3, mp, dt, fast):
-    """The controller's demand for one lane; ``g``, ``s``: the block's gain and state rows."""
+def _control(cid, t, lane, W, B, xd0, xd1, xd2, xd3, mp, dt, fast):
+    """The controller's demand for one lane: gain j at row R_G + j, state j at R_S + j of the
+    block's one array (passed as both the gains and the state: no aliasing to rule out)."""
     y = R_Y * W + lane
     y1, y2, y3, y4 = B[y], B[y + W], B[y + 2 * W], B[y + 3 * W]
     u_max = B[R_ACT * W + lane]
     sf = B[R_SFY * W + lane]
+    g, s = R_G * W + lane, R_S * W + lane
     if cid == abca.ID:
         return abca.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, B, B, g, s, W, mp, dt, u_max, sf, fast
         )
     if cid == bsmca.ID:
         return bsmca.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, B, B, g, s, W, mp, dt, u_max, sf, fast
         )
     if cid == pid.ID:
         return pid.control_lane(
-            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
+            t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, B, B, g, s, W, mp, dt, u_max, sf, fast
         )
     return openloop.control_lane(
-        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, lane, W, mp, dt, u_max, sf, fast
+        t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, B, B, g, s, W, mp, dt, u_max, sf, fast
     )
 
 
@@ -325,9 +327,6 @@ def _block(
         running += 1 if B[R_REASON * W + lane] == 0.0 else 0
     if running == 0:
         return
-    # the rows the shared functions address as their own arrays (lane j of row r at r W + j)
-    x_rows, sen_rows, vel_rows = B[R_X * W :], B[R_SEN * W :], B[R_VEL * W :]
-    g_rows, s_rows = B[R_G * W :], B[R_S * W :]
     # the block's members share which noise is on (lanes._block_keys); lane 0 is a real member
     position_noise = B[(R_SEN + NOISE_STD) * W] > 0.0
     pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
@@ -360,8 +359,9 @@ def _block(
             for lane in range(W):
                 at = R_NOISE * W + lane
                 y1, y2, y3, y4 = measure_given_noise(
-                    n, x_rows, sen_rows, vel_rows, lane, W, dt, B[at], B[at + W], B[at + 2 * W]
-                )
+                    n, B, R_X * W + lane, B, R_SEN * W + lane, B, R_VEL * W + lane, W, dt,
+                    B[at], B[at + W], B[at + 2 * W],
+                )  # fmt: skip
                 y = R_Y * W + lane
                 B[y] = y1
                 B[y + W] = y2
@@ -374,27 +374,19 @@ def _block(
                 B[R_SFY * W + lane] = friction_shape(y2, slope, fast)
         if cid == abca.ID:
             for lane in range(W):
-                demand = _control(
-                    abca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
-                )
+                demand = _control(abca.ID, t, lane, W, B, xd0, xd1, xd2, xd3, mp, dt, fast)
                 _clip(lane, W, B, demand)
         elif cid == bsmca.ID:
             for lane in range(W):
-                demand = _control(
-                    bsmca.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
-                )
+                demand = _control(bsmca.ID, t, lane, W, B, xd0, xd1, xd2, xd3, mp, dt, fast)
                 _clip(lane, W, B, demand)
         elif cid == pid.ID:
             for lane in range(W):
-                demand = _control(
-                    pid.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
-                )
+                demand = _control(pid.ID, t, lane, W, B, xd0, xd1, xd2, xd3, mp, dt, fast)
                 _clip(lane, W, B, demand)
         else:
             for lane in range(W):
-                demand = _control(
-                    openloop.ID, t, lane, W, B, g_rows, s_rows, xd0, xd1, xd2, xd3, mp, dt, fast
-                )
+                demand = _control(openloop.ID, t, lane, W, B, xd0, xd1, xd2, xd3, mp, dt, fast)
                 _clip(lane, W, B, demand)
 
         _delay_and_accumulate(B, W, slot, delay, xd0)

@@ -132,7 +132,7 @@ def measure_lane(n, x, row, seeds, vel, col, stride, dt):
     noisy_p = row[P_NOISE_STD * stride + col] > 0.0
     g3 = gaussian(seeds[PRESSURE_1 * stride + col], n) if noisy_p else 0.0
     g4 = gaussian(seeds[PRESSURE_2 * stride + col], n) if noisy_p else 0.0
-    return measure_given_noise(n, x, row, vel, col, stride, dt, g1, g3, g4)
+    return measure_given_noise(n, x, col, row, col, vel, col, stride, dt, g1, g3, g4)
 
 
 def reads_true_state(row: np.ndarray) -> bool:
@@ -150,25 +150,27 @@ def reads_true_state(row: np.ndarray) -> bool:
 
 
 @nb.njit(cache=True, inline="always")
-def measure_given_noise(n, x, row, vel, col, stride, dt, g1, g3, g4):
+def measure_given_noise(n, x, xcol, row, rcol, vel, vcol, stride, dt, g1, g3, g4):
     """:func:`measure_lane` with the standard normal samples of the position and the two
     pressure channels given (the lane kernel draws them in loops of their own); a channel
-    whose noise std is 0 ignores its sample. Selects, not branches, where a member's data
-    decides, so that a lane loop over members vectorises."""
-    std = row[NOISE_STD * stride + col]
-    y1 = x[col] + std * g1 if std > 0.0 else x[col]
-    y1 = quantise(y1, row[RESOLUTION * stride + col])
-    difference = row[VELOCITY * stride + col] == DIFFERENCE
-    prev = y1 if n == 0 else vel[col]  # y1_{-1} = y1_0: a rig starts at rest
-    filtered = vel[stride + col]
-    filtered += row[ALPHA * stride + col] * ((y1 - prev) / dt - filtered)
-    vel[col] = y1 if difference else vel[col]
-    vel[stride + col] = filtered if difference else vel[stride + col]
-    y2 = filtered if difference else x[stride + col]
-    p_std = row[P_NOISE_STD * stride + col]
+    whose noise std is 0 ignores its sample; entry j of the member's ``x``, ``row``, ``vel``
+    at ``j * stride`` + ``xcol``, ``rcol``, ``vcol`` (the lane kernel passes its block's one
+    array as all three: one array, no aliasing for the compiler to rule out). Selects, not
+    branches, where a member's data decides, so that a lane loop over members vectorises."""
+    std = row[NOISE_STD * stride + rcol]
+    y1 = x[xcol] + std * g1 if std > 0.0 else x[xcol]
+    y1 = quantise(y1, row[RESOLUTION * stride + rcol])
+    difference = row[VELOCITY * stride + rcol] == DIFFERENCE
+    prev = y1 if n == 0 else vel[vcol]  # y1_{-1} = y1_0: a rig starts at rest
+    filtered = vel[stride + vcol]
+    filtered += row[ALPHA * stride + rcol] * ((y1 - prev) / dt - filtered)
+    vel[vcol] = y1 if difference else vel[vcol]
+    vel[stride + vcol] = filtered if difference else vel[stride + vcol]
+    y2 = filtered if difference else x[stride + xcol]
+    p_std = row[P_NOISE_STD * stride + rcol]
     noisy_p = p_std > 0.0
-    y3 = x[2 * stride + col] + p_std * g3 if noisy_p else x[2 * stride + col]
-    y4 = x[3 * stride + col] + p_std * g4 if noisy_p else x[3 * stride + col]
-    y3 = quantise(y3, row[P_RESOLUTION * stride + col])
-    y4 = quantise(y4, row[P_RESOLUTION * stride + col])
+    y3 = x[2 * stride + xcol] + p_std * g3 if noisy_p else x[2 * stride + xcol]
+    y4 = x[3 * stride + xcol] + p_std * g4 if noisy_p else x[3 * stride + xcol]
+    y3 = quantise(y3, row[P_RESOLUTION * stride + rcol])
+    y4 = quantise(y4, row[P_RESOLUTION * stride + rcol])
     return y1, y2, y3, y4

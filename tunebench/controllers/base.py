@@ -14,11 +14,13 @@ controller may use against windup. It returns the demand u in V; the simulator c
 
 Each module writes its law once, as
 
-    control_lane(t, y1, ..., xd3, g, s, col, w, mp, dt, u_max, sf) -> u_demand
+    control_lane(t, y1, ..., xd3, g, s, gcol, scol, w, mp, dt, u_max, sf) -> u_demand
 
-for member ``col`` of gains and states laid out structure-of-arrays (gain j at
-``g[j * w + col]``, state j at ``s[j * w + col]``) with the model's friction shape
-``sf`` = S_f(y2) given; ``control`` is that law for one member (col = 0, w = 1), and the lane
+for one member of gains and states laid out structure-of-arrays (gain j at
+``g[j * w + gcol]``, state j at ``s[j * w + scol]``; the lane kernel passes its block's one
+array as both ``g`` and ``s``, so that the compiler sees a single array and no aliasing) with
+the model's friction shape ``sf`` = S_f(y2) given; ``control`` is that law for one member
+(gcol = scol = 0, w = 1), and the lane
 kernel (:mod:`tunebench.lanes`) calls ``control_lane`` for every lane of a block.
 """
 

@@ -59,19 +59,19 @@ class BSMCA(Controller):
 
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
+    """The law for one member: :func:`control_lane` with gcol = scol = 0, w = 1."""
     sf = friction_shape(y2, mp.friction_slope)
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, sf)
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, sf)
 
 
 @nb.njit(cache=True, inline="always")
 def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
 ):
-    """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays); no state. ``sf``
+    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays); no state. ``sf``
     is the friction shape S_f(y2) of the model; ``fast``: see abca.control_lane."""
-    k1 = g[K1 * w + col]
-    k2 = g[K2 * w + col]
+    k1 = g[K1 * w + gcol]
+    k2 = g[K2 * w + gcol]
     m = mp.mass
     b = mp.viscous_damping
     af = mp.coulomb_friction
@@ -86,6 +86,6 @@ def control_lane(
     dx3d = m * ddx2d + b * dx2 + af * dsf - k2 * (dx2 - dx2d) - de1
 
     fc, fu = reduced_model_drift(y1, y2, y3, y4, mp, fast)
-    switch = min(max(sigma / g[PHI * w + col], -1.0), 1.0)
-    num = fc + mp.leakage * fu + dx3d - e2 - g[K3 * w + col] * sigma - g[ETA * w + col] * switch
+    switch = min(max(sigma / g[PHI * w + gcol], -1.0), 1.0)
+    num = fc + mp.leakage * fu + dx3d - e2 - g[K3 * w + gcol] * sigma - g[ETA * w + gcol] * switch
     return invert_valve(num, y1, y3, y4, mp, fast)

@@ -28,15 +28,15 @@ class OpenLoop(Controller):
 
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, 0.0)
+    """The law for one member: :func:`control_lane` with gcol = scol = 0, w = 1."""
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, 0.0)
 
 
 @nb.njit(cache=True, inline="always")
 def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
 ):
-    """Gain j of member ``col`` is at ``j * w + col`` (structure of arrays)."""
-    offset = g[OFFSET * w + col]
-    amplitude = g[AMPLITUDE * w + col]
-    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + col] * t)
+    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays)."""
+    offset = g[OFFSET * w + gcol]
+    amplitude = g[AMPLITUDE * w + gcol]
+    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + gcol] * t)

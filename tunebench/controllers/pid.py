@@ -50,18 +50,18 @@ class PID(Controller):
 
 @nb.njit(cache=True, inline="always")
 def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """The law for one member: :func:`control_lane` with col = 0, stride = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 1, mp, dt, u_max, 0.0)
+    """The law for one member: :func:`control_lane` with gcol = scol = 0, w = 1."""
+    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, 0.0)
 
 
 @nb.njit(cache=True, inline="always")
 def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, col, w, mp, dt, u_max, sf, fast=False
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
 ):
-    """Gain j and state j of member ``col`` are at ``j * w + col`` (structure of arrays)."""
+    """Gain j and state j of the member are at ``g[j * w + gcol]``, ``s[j * w + scol]``."""
     e = xd0 - y1
-    integral = s[col]
-    u = g[KP * w + col] * e + g[KI * w + col] * integral + g[KD * w + col] * (xd1 - y2)
-    hold = (g[ANTI_WINDUP * w + col] == 1.0) & (abs(u) >= u_max) & (u * e > 0.0)
-    s[col] = integral if hold else integral + dt * e
+    integral = s[scol]
+    u = g[KP * w + gcol] * e + g[KI * w + gcol] * integral + g[KD * w + gcol] * (xd1 - y2)
+    hold = (g[ANTI_WINDUP * w + gcol] == 1.0) & (abs(u) >= u_max) & (u * e > 0.0)
+    s[scol] = integral if hold else integral + dt * e
     return u
