@@ -3,22 +3,30 @@
 A block's members differ in their gains, controller state, true plant, actuator and sensor
 levels and noise streams, and share the controller, the reference, the disturbance, dt, the
 number of steps, the controllers' believed model, the delay and the branches of the loop
-(instant valve or spool, velocity estimate, which noise is on). Per step the block computes
-the shared signals once (x_d and its derivatives, f at the Runge-Kutta nodes), then runs short
-loops over its W lanes: measure; the model's friction shape; control, clip, delay and
-accumulate the metrics; per Runge-Kutta stage, form the stage's state, the friction shape,
-the derivatives; then take the step or stop a diverged member.
+(instant valve or spool, velocity estimate, which noise is on, sensors that read the true
+state). Per step the block computes the shared signals once (x_d and its derivatives, f at
+the Runge-Kutta nodes), then runs short loops over its W lanes: measure (a copy of the state
+when the sensors read it as it is); the model's friction shape; control, clip, delay (none at
+delay 0) and accumulate the metrics; per Runge-Kutta stage, form the stage's state (stage 0
+reads the state itself), the friction shape, the derivatives; then take the step or stop a
+diverged member.
 
 A block is one flat array (:data:`R_X` ... :data:`R_LINE`: row r of lane j at r W + j, W a
 compile-time constant, the length of the ``lanes`` tuple), so a lane loop reads consecutive
 members (vector loads) and the compiler sees constant distances between the rows, no alias
-checks. The physics is not copied here: each lane calls the same compiled functions as the
-scalar kernel (plant.py, actuator.py, sensors.py, the controllers' ``control_lane``,
-metrics.py), inlined (``inline="always"``) so that they vectorise and take this module's
-``error_model="numpy"`` (the default "python" model's zero-division checks keep a loop
-scalar). Where a member's data decides, the shared functions use selects, not branches.
-libm's arctangent is a call no loop around it vectorises past, so the friction shape S_f gets
-loops of its own (``plant_rhs_given_friction``, ``control_lane(..., sf)``).
+checks. The shared functions get that one array and column offsets (the controllers' gains
+at ``R_G W + j``, state at ``R_S W + j``; the sensors' state, sensor and filter rows), never
+views of it: two views are two pointers the compiler cannot prove apart, and that kept
+ABCA's control loop scalar (measured: fast ABCA 43.6 -> 30.9 ns per member-step, one thread,
+when the views went). The physics is not copied here: each lane calls the same compiled
+functions as the scalar kernel (plant.py, actuator.py, sensors.py, the controllers'
+``control_lane``, metrics.py), inlined (``inline="always"``) so that they vectorise and take
+this module's ``error_model="numpy"`` (the default "python" model's zero-division checks keep
+a loop scalar). Where a member's data decides, the shared functions use selects, not branches
+(``&`` on booleans: Python's ``and`` is a branch). libm's arctangent is a call no loop around
+it vectorises past, so in exact mode the friction shape S_f gets loops of its own
+(``plant_rhs_given_friction``, ``control_lane(..., sf)``); fast mode's arctangent is
+straight-line code and runs in the stage's loop.
 
 Two kernels come from the one body (:func:`_block`):
 
