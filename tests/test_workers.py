@@ -74,6 +74,52 @@ def _finish(worker: Worker, claim: FrozenTrial, value: float = 1.0) -> None:
     assert worker.finish([claim], [told]) == [True]
 
 
+def _batch(worker: Worker, storage, sid: int) -> list[FrozenTrial]:
+    """Claim up to four trials and finish them as a tune batch would: parameters, attributes, a
+    constraint, a FAIL and an early abort's PRUNED with its bound; the stored trials."""
+    claims, paper, _ = worker.claim(4, read_view(storage, sid))
+    dist = optuna.distributions.FloatDistribution(1e-3, 1e3, log=True)
+    told = []
+    for i in range(len(claims)):
+        kwargs = {"state": TrialState.COMPLETE, "value": 0.1 * i + 1 / 3}
+        if i == 1:
+            kwargs = {"state": TrialState.FAIL}
+        if i == 2:
+            kwargs = {"state": TrialState.PRUNED, "intermediate_values": {17: 2.5}}
+        told.append(optuna.trial.create_trial(
+            params={"b": 10.0 ** (i - 1), "a": 1 / 7}, distributions={"b": dist, "a": dist},
+            user_attrs={"scores": {"s1": 1 / 3, "s2": None}, "paper": paper and i == 0,
+                        "aborted": i == 2},
+            system_attrs={"constraints": [0.5]} if i == 3 else {}, **kwargs,
+        ))  # fmt: skip
+    assert worker.finish(claims, told) == [True] * len(claims)
+    return storage.get_all_trials(sid)
+
+
+def test_the_bulk_rdb_path_stores_what_optunas_own_api_stores(tmp_path):
+    """Claims and finished trials written in bulk on SQLite equal those written one call at a
+    time through Optuna's storage API (the in-memory storage's path), numbers included."""
+    results = []
+    for storage in (
+        open_storage(f"sqlite:///{tmp_path / 'b.db'}"),
+        optuna.storages.InMemoryStorage(),
+    ):
+        sid = optuna.create_study(storage=storage, study_name="b")._study_id
+        worker = Worker(storage, sid, budget=7)
+        _batch(worker, storage, sid)
+        trials = _batch(worker, storage, sid)  # the last 3 of the budget
+        results.append([
+            (t.number, t.state, t.values, t.params, t.distributions, t.user_attrs,
+             {k: v for k, v in t.system_attrs.items() if k != CLAIM}, t.intermediate_values,
+             t.constraints, t.datetime_start is None, t.datetime_complete is None)
+            for t in trials
+        ])  # fmt: skip
+    bulk, plain = results
+    C, F, P = TrialState.COMPLETE, TrialState.FAIL, TrialState.PRUNED
+    assert [row[:2] for row in bulk] == list(enumerate([C, F, P, C, C, F, P]))
+    assert bulk == plain
+
+
 @pytest.mark.parametrize("kind", ["sqlite", "journal"])
 def test_a_claim_of_a_silent_worker_elsewhere_is_retired_after_its_lease(tmp_path, kind):
     url = f"sqlite:///{tmp_path / 'c.db'}" if kind == "sqlite" else f"journal:{tmp_path / 'j'}"

@@ -105,7 +105,7 @@ def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSample
     nsga2: NSGA-II with one generation per batch (for several objectives; it reads the
     constraints, so infeasible trials lose to feasible ones)."""
     if name == "tpe":
-        return optuna.samplers.TPESampler(seed=seed, constant_liar=True, multivariate=True)
+        return CachedTPESampler(seed=seed, constant_liar=True, multivariate=True)
     if name == "cmaes":
         if importlib.util.find_spec("cmaes") is None:
             raise TuneError("sampler 'cmaes' needs the cmaes package: pip install cmaes")
@@ -119,6 +119,52 @@ def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSample
     if name == "nsga2":
         return optuna.samplers.NSGAIISampler(seed=seed, population_size=max(batch, 2))
     raise TuneError(f"unknown sampler {name!r} (samplers: {', '.join(SAMPLERS)})")
+
+
+class CachedTPESampler(optuna.samplers.TPESampler):
+    """Optuna's TPESampler, drawing the same points, with the finished trials' parameters kept
+    in its internal representation between asks.
+
+    Every ask rebuilds both Parzen estimators from all the trials (constant liar adds the
+    running ones), and Optuna converts every parameter of every trial again for each: with
+    1000 trials of 15 gains, 7.5 million conversions, a sixth of the sampler's time. A finished
+    trial's parameters never change, so its row is converted once; a running trial's (the
+    liar's, from its system attributes) are converted at every ask, as Optuna does. The arrays
+    hold the same floats in the same order, so the estimators, and the points drawn, are
+    Optuna's bit for bit (tests/test_sampler.py runs both side by side).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._rows: dict[tuple[Any, ...], dict[int, tuple[float, ...]]] = {}
+        self._rows_of: tuple[Any, int] | None = None  # the study the rows belong to
+
+    def _get_internal_repr(
+        self,
+        trials: list[FrozenTrial],
+        search_space: dict[str, optuna.distributions.BaseDistribution],
+        study: optuna.Study,
+    ) -> dict[str, np.ndarray]:
+        owner = self._rows_of
+        if owner is None or owner[0] is not study._storage or owner[1] != study._study_id:
+            self._rows, self._rows_of = {}, (study._storage, study._study_id)
+        cached = self._rows.setdefault(tuple(search_space.items()), {})
+        rows = []
+        for trial in trials:
+            row = cached.get(trial._trial_id)
+            if row is None:
+                params = self._get_params(trial, study)
+                row = ()  # a trial without every parameter of the space is left out
+                if search_space.keys() <= params.keys():
+                    row = tuple(d.to_internal_repr(params[k]) for k, d in search_space.items())
+                if trial.state.is_finished():
+                    cached[trial._trial_id] = row
+            if row:
+                rows.append(row)
+        if not rows:
+            return {k: np.asarray([]) for k in search_space}
+        columns = np.array(rows, dtype=float).T.copy()  # contiguous, as np.asarray(list) is
+        return {k: columns[j] for j, k in enumerate(search_space)}
 
 
 def _sampler_seed(seed: int, first_claim: int) -> int:

@@ -386,20 +386,59 @@ def _rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | N
 # The RDB paths below use Optuna's RDB models and session helper, as its own create_new_trial
 # does: Optuna's public API commits every parameter and attribute on its own (about 50
 # statements and a commit per ABCA trial), which made storage the largest cost of a batch.
+# A batch's rows go in with one bulk INSERT per table, and its claims are read and locked with
+# one SELECT: a handful of statements per batch instead of a few per trial.
 
 
 def _create_rdb(
     storage: optuna.storages.RDBStorage, study_id: int, templates: Sequence[FrozenTrial]
 ) -> None:
-    """Create the claims in one transaction, under the study-row lock that numbers trials."""
+    """Create the claims in one transaction, under the study-row lock that numbers trials.
+
+    The numbers are those of Optuna's ``create_new_trial``: the count of the study's trials
+    with a lower id. The lock keeps other trials of the study out of the batch's range of ids,
+    so a claim's number is the first claim's count plus the rank of its id.
+    """
+    import json
+
     from optuna.storages._rdb import models
     from optuna.storages._rdb.storage import _create_scoped_session
 
     with _create_scoped_session(storage.scoped_session) as session:
         models.StudyModel.find_or_raise_by_id(study_id, session, for_update=True)
-        for template in templates:
-            storage._get_prepared_new_trial(study_id, template, session)
-            session.flush()  # the next trial's number counts this one
+        rows = [
+            models.TrialModel(
+                study_id=study_id,
+                number=None,
+                state=TrialState.RUNNING,
+                datetime_start=template.datetime_start,
+                datetime_complete=None,
+            )
+            for template in templates
+        ]
+        session.add_all(rows)
+        session.flush()  # the ids
+        ranked = sorted(rows, key=lambda row: row.trial_id)
+        first = ranked[0].count_past_trials(session)
+        for rank, row in enumerate(ranked):
+            row.number = first + rank
+        _insert(
+            session,
+            models.TrialSystemAttributeModel,
+            [
+                {"trial_id": row.trial_id, "key": key, "value_json": json.dumps(value)}
+                for row, template in zip(rows, templates, strict=True)
+                for key, value in template.system_attrs.items()
+            ],
+        )
+
+
+def _insert(session: Any, model: Any, rows: list[dict[str, Any]]) -> None:
+    """One bulk INSERT of ``rows`` into ``model``'s table (an executemany)."""
+    if rows:
+        import sqlalchemy
+
+        session.execute(sqlalchemy.insert(model), rows)
 
 
 def _finish_rdb(
@@ -414,24 +453,34 @@ def _finish_rdb(
 
     with _create_scoped_session(storage.scoped_session) as session:
         now = datetime.datetime.now()
+        found = (
+            session.query(models.TrialModel)
+            .filter(models.TrialModel.trial_id.in_(list(trial_ids)))
+            .with_for_update()  # row locks on PostgreSQL; SQLite locks the file at the first write
+            .all()
+        )
+        by_id = {row.trial_id: row for row in found}
+        for trial_id in trial_ids:
+            if trial_id not in by_id:
+                raise KeyError(f"No trial with trial_id {trial_id} exists.")
+            storage.check_trial_is_updatable(trial_id, by_id[trial_id].state)  # retired meanwhile
+        params: list[dict[str, Any]] = []
+        user: list[dict[str, Any]] = []
+        system: list[dict[str, Any]] = []
+        steps: list[dict[str, Any]] = []
+        values: list[dict[str, Any]] = []
         for trial_id, trial in zip(trial_ids, told, strict=True):
-            row = models.TrialModel.find_or_raise_by_id(trial_id, session, for_update=True)
-            storage.check_trial_is_updatable(trial_id, row.state)  # retired by another worker
-            rows: list[Any] = [
-                models.TrialParamModel(
-                    trial_id=trial_id,
-                    param_name=name,
-                    param_value=trial.distributions[name].to_internal_repr(value),
-                    distribution_json=distribution_to_json(trial.distributions[name]),
-                )
-                for name, value in trial.params.items()
-            ]
-            rows += [
-                models.TrialUserAttributeModel(trial_id=trial_id, key=k, value_json=json.dumps(v))
+            for name, value in trial.params.items():
+                dist = trial.distributions[name]
+                params.append({"trial_id": trial_id, "param_name": name,
+                               "param_value": dist.to_internal_repr(value),
+                               "distribution_json": distribution_to_json(dist)})  # fmt: skip
+            user += [
+                {"trial_id": trial_id, "key": k, "value_json": json.dumps(v)}
                 for k, v in trial.user_attrs.items()
             ]
-            rows += [  # the claim's own system attributes are already there
-                models.TrialSystemAttributeModel(trial_id=trial_id, key=k, value_json=json.dumps(v))
+            system += [  # the claim's own system attributes are already there
+                {"trial_id": trial_id, "key": k, "value_json": json.dumps(v)}
                 for k, v in trial.system_attrs.items()
                 if k not in (CLAIM, PAPER)
             ]
@@ -439,18 +488,18 @@ def _finish_rdb(
                 stored, kind = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(
                     value
                 )
-                row_iv = models.TrialIntermediateValueModel(
-                    trial_id=trial_id, step=step, intermediate_value=stored,
-                    intermediate_value_type=kind,
-                )  # fmt: skip
-                rows.append(row_iv)
+                steps.append({"trial_id": trial_id, "step": step, "intermediate_value": stored,
+                              "intermediate_value_type": kind})  # fmt: skip
             for k, value in enumerate(trial.values or ()):  # one per objective of the study
                 stored, kind = models.TrialValueModel.value_to_stored_repr(value)
-                rows.append(
-                    models.TrialValueModel(
-                        trial_id=trial_id, objective=k, value=stored, value_type=kind
-                    )
-                )
-            session.add_all(rows)
+                values.append({"trial_id": trial_id, "objective": k, "value": stored,
+                               "value_type": kind})  # fmt: skip
+        _insert(session, models.TrialParamModel, params)
+        _insert(session, models.TrialUserAttributeModel, user)
+        _insert(session, models.TrialSystemAttributeModel, system)
+        _insert(session, models.TrialIntermediateValueModel, steps)
+        _insert(session, models.TrialValueModel, values)
+        for trial_id, trial in zip(trial_ids, told, strict=True):
+            row = by_id[trial_id]
             row.state = trial.state
             row.datetime_complete = now
