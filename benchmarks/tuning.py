@@ -5,6 +5,7 @@
     python benchmarks/tuning.py --early-abort 2 [--controller pid] [--trials 256]
     python benchmarks/tuning.py --abort-direct [--controller pid] [--batch 64]
     python benchmarks/tuning.py --mode fast   # the search in the lane kernel's fast mode
+    python benchmarks/tuning.py --sampler-direct [--gc-off]  # the sampler alone, ours vs Optuna's
 
 ``--robust``: what a robust tune costs: the rig scenarios (rig-table2, rig-step) over
 ``--samples`` Monte Carlo draws each, cvar90 over the loops (scripts/tune_rig.py's objective):
@@ -20,6 +21,12 @@ to compare with: nothing is stopped there). ``--abort-direct``: one fixed batch 
 gain sets evaluated with and without an abort at thresholds that are the 10th percentile and
 the median of their values, alternately (best of 2): simulation time against member-steps
 saved on the same members (a tuning run with aborts follows another search path).
+
+``--sampler-direct``: the sampler alone, on the loop's ask-and-tell with a cheap objective
+(no simulation, no storage) over the controller's search space: tune's TPE
+(:class:`~tunebench.tune.CachedTPESampler`) and Optuna's own ``TPESampler``, alternately, in CPU
+seconds, per batch as the study grows; both must draw the same trials. ``--gc-off`` runs the
+asks with Python's cyclic garbage collector paused (same trials; what the collector costs).
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
 there, as ``tunebench tune`` uses) and prints the wall time split into simulation (the
@@ -37,6 +44,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
@@ -57,7 +65,12 @@ def main() -> None:
     parser.add_argument("--early-abort", type=float, default=None, metavar="F")
     parser.add_argument("--abort-direct", action="store_true")
     parser.add_argument("--mode", default="exact", choices=("exact", "fast"))
+    parser.add_argument("--sampler-direct", action="store_true")
+    parser.add_argument("--gc-off", action="store_true")
     args = parser.parse_args()
+    if args.sampler_direct:
+        _sampler_direct(args.controller, args.trials, args.batch, args.seed, args.gc_off)
+        return
     if args.abort_direct:
         _abort_direct(args.controller, args.batch, args.seed)
         return
@@ -77,7 +90,7 @@ def main() -> None:
         )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         storage = args.storage or f"sqlite:///{tmp}/bench.db"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = tune_controller(
             args.controller,
             trials=args.trials,
@@ -90,7 +103,7 @@ def main() -> None:
             mode=args.mode,
             **objective,
         )
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         by_batch = _saved_by_batch(result, storage, args.batch) if args.early_abort else []
     t = result.timings
     other = wall - sum(t.values())
@@ -107,6 +120,7 @@ def main() -> None:
         "cpu_count": os.cpu_count(),
         "numba_threads": numba.get_num_threads(),
         "wall_s": round(wall, 1),
+        "cpu_s": round(cpu, 1),  # all threads: the simulator's numba threads count each
         "simulation_s": round(t["simulation"], 1),
         "sampler_s": round(t["sampler"], 1),
         "storage_s": round(t["storage"], 1),
@@ -187,6 +201,60 @@ def _abort_direct(controller: str, batch: int, seed: int) -> None:
             f" saved ({best[0]:.2f} s -> {best[1]:.2f} s)"
         )
     print(json.dumps({"rows": rows, "load_average": [round(x, 2) for x in os.getloadavg()]}))
+
+
+def _sampler_direct(controller: str, trials: int, batch: int, seed: int, gc_off: bool) -> None:
+    import gc
+
+    import optuna
+
+    from tunebench.controllers import get_controller
+    from tunebench.scenario import PAPER_SCENARIOS, load_scenario
+    from tunebench.spaces import search_space
+    from tunebench.tune import CachedTPESampler
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    model = load_scenario(PAPER_SCENARIOS[0]).model
+    space = search_space(controller, model)
+    paper = space.encode(get_controller(controller).defaults(model))
+
+    def cheap(params: dict[str, float]) -> float:  # a bowl half a decade from the paper's gains
+        return sum((math.log(params[k] / paper[k]) - 0.5) ** 2 for k in paper)
+
+    def run(cls: Any) -> tuple[list[Any], list[float]]:
+        study = optuna.create_study(sampler=cls(seed=seed, constant_liar=True, multivariate=True))
+        study.enqueue_trial(paper)
+        per_batch = []
+        while len(study.trials) < trials:
+            if gc_off:
+                gc.disable()
+            c0 = time.process_time()
+            asked = [study.ask(space.distributions) for _ in range(batch)]
+            for trial in asked:
+                study.tell(trial, cheap(trial.params))
+            per_batch.append((time.process_time() - c0) / batch)  # per trial
+            gc.enable()
+        return [(t.number, t.params, t.values) for t in study.trials], per_batch
+
+    runs: dict[str, list[tuple[list[Any], list[float]]]] = {}
+    for cls in (CachedTPESampler, optuna.samplers.TPESampler) * 2:  # alternately
+        runs.setdefault(cls.__name__, []).append(run(cls))
+    first = runs["CachedTPESampler"][0][0]
+    same = all(history == first for both in runs.values() for history, _ in both)
+    figures: dict[str, Any] = {
+        "controller": controller, "trials": len(first), "batch": batch, "gc_off": gc_off,
+        "same_trials": same, "load_average": [round(x, 2) for x in os.getloadavg()],
+    }  # fmt: skip
+    for name, both in runs.items():
+        best = [min(pair) for pair in zip(*(p for _, p in both), strict=True)]  # best of 2
+        ms = [round(1e3 * b, 1) for b in best]
+        figures[name] = {"cpu_s": round(batch * sum(best), 2), "ms_per_trial_by_batch": ms}
+        print(
+            f"{name:<16} {batch * sum(best):5.1f} s CPU for {len(first)} asks + tells (best of 2);"
+            f" ms per trial, batch by batch: {', '.join(map(str, ms))}"
+        )
+    print(f"same trials: {same}")
+    print(json.dumps(figures))
 
 
 def _saved_by_batch(result, storage: str, batch: int) -> list[float]:

@@ -79,6 +79,7 @@ __all__ = [
     "OBJECTIVE_METRICS",
     "SAMPLERS",
     "SPACES",
+    "CachedTPESampler",
     "Evaluation",
     "Objective",
     "SearchSpace",
@@ -98,7 +99,8 @@ SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random", "nsga2")
 
 
 def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSampler:
-    """tpe: multivariate TPE with constant liar (a batch asked at once stays diverse);
+    """tpe: multivariate TPE with constant liar (a batch asked at once stays diverse), Optuna's
+    with a cache that draws the same points (:class:`CachedTPESampler`);
     cmaes: CMA-ES with one generation per batch, centred on the paper's gains (every
     range is symmetric about them in log scale, and CMA-ES starts at the centre);
     gp: Gaussian-process BO (needs PyTorch); random: uniform in the (log) space;
