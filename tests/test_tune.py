@@ -447,7 +447,12 @@ def _start(short_files, tmp_path, url):
         "--trials", "100000", "--batch", "2", "--seed", "5", "--storage", url, "--study", "k",
         "--out", str(tmp_path / "g.toml"),
     ]  # fmt: skip
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # a pytest started in the background of a non-interactive shell hands SIGINT down ignored,
+    # and the Ctrl-C test would then time out: give the CLI the disposition a terminal gives
+    return subprocess.Popen(
+        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
 
 
 def _wait_for_trials(proc, url, n):

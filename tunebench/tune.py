@@ -123,6 +123,9 @@ def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSample
     raise TuneError(f"unknown sampler {name!r} (samplers: {', '.join(SAMPLERS)})")
 
 
+_NUMERICAL = (optuna.distributions.FloatDistribution, optuna.distributions.IntDistribution)
+
+
 class CachedTPESampler(optuna.samplers.TPESampler):
     """Optuna's TPESampler, drawing the same points, with the finished trials' parameters kept
     in its internal representation between asks.
@@ -133,7 +136,8 @@ class CachedTPESampler(optuna.samplers.TPESampler):
     trial's parameters never change, so its row is converted once; a running trial's (the
     liar's, from its system attributes) are converted at every ask, as Optuna does. The arrays
     hold the same floats in the same order, so the estimators, and the points drawn, are
-    Optuna's bit for bit (tests/test_sampler.py runs both side by side).
+    Optuna's bit for bit (tests/test_sampler.py runs both side by side). A space with a
+    categorical parameter (Optuna keeps its choices as integers) is left to Optuna.
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -147,6 +151,8 @@ class CachedTPESampler(optuna.samplers.TPESampler):
         search_space: dict[str, optuna.distributions.BaseDistribution],
         study: optuna.Study,
     ) -> dict[str, np.ndarray]:
+        if not all(isinstance(d, _NUMERICAL) for d in search_space.values()):
+            return super()._get_internal_repr(trials, search_space, study)  # ints for choices
         owner = self._rows_of
         if owner is None or owner[0] is not study._storage or owner[1] != study._study_id:
             self._rows, self._rows_of = {}, (study._storage, study._study_id)
