@@ -49,3 +49,41 @@ def test_ctrl_c_during_a_long_bench_is_answered_at_once(tmp_path):
     out = tmp_path / "out"  # checked writable (so created) up front, never filled
     assert not out.exists() or not any(out.iterdir())
     assert {p.name for p in tmp_path.iterdir()} <= {"long.toml", "out"}  # no temp folder left
+
+
+def test_a_process_started_with_sigint_ignored_keeps_ignoring_it_while_tune_writes():
+    """A background job or ``nohup`` starts with SIGINT ignored; the storage blocks' hold on
+    Ctrl-C must not turn it back on (before, a SIGINT inside a block was caught and re-raised
+    as KeyboardInterrupt at its end)."""
+    from tunebench.tune import _interrupt_after
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        try:
+            with _interrupt_after():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # let the signal arrive inside the block
+        except KeyboardInterrupt:
+            raise AssertionError("an ignored SIGINT was raised as KeyboardInterrupt") from None
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_ctrl_c_inside_a_storage_block_is_raised_at_its_end():
+    from tunebench.tune import _interrupt_after
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        reached_end = False
+        try:
+            with _interrupt_after():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+                reached_end = True  # held: the block runs to its end
+        except KeyboardInterrupt:
+            assert reached_end
+        else:
+            raise AssertionError("the held Ctrl-C was not raised")
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -382,8 +382,12 @@ def _quiet() -> Iterator[None]:
 @contextlib.contextmanager
 def _interrupt_after() -> Iterator[None]:
     """Hold Ctrl-C until the block is done: a claim half made or a trial half written would
-    leave an open transaction (and, on SQLite, a held lock) behind the interrupt."""
-    if threading.current_thread() is not threading.main_thread():
+    leave an open transaction (and, on SQLite, a held lock) behind the interrupt. A process
+    started with SIGINT ignored (a background job, ``nohup``) keeps ignoring it here too."""
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    ):
         yield
         return
     caught: list[int] = []
