@@ -408,6 +408,22 @@ def test_two_objectives_write_the_front_and_the_knee(short_files, tmp_path, samp
     assert front.meta["study"] == r.study and front.meta["scenario_files"] == short_files
 
 
+def test_a_front_names_scenario_files_under_the_working_directory_relatively(
+    short_files, tmp_path, monkeypatch
+):
+    """A front committed from a repository names scenarios/..., not the machine's absolute
+    path (results/pareto/*.csv named another worktree's files); files elsewhere stay as given."""
+    monkeypatch.chdir(tmp_path)
+    _tune(short_files, tmp_path, "rel", objectives=["rms", "u_tv"], trials=8)
+    front = P.read_front(tmp_path / "rel-pareto.csv")
+    assert front.meta["scenario_files"] == ["short-sine.toml", "short-step.toml"]
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    monkeypatch.chdir(other)
+    _tune(short_files, tmp_path, "abs", objectives=["rms", "u_tv"], trials=8)
+    assert P.read_front(tmp_path / "abs-pareto.csv").meta["scenario_files"] == short_files
+
+
 def test_pick_is_the_lowest_error_within_the_bound(short_files, tmp_path):
     r = _tune(short_files, tmp_path, "k", objectives=["rms", "u_tv"])
     front = P.read_front(tmp_path / "k-pareto.csv")

@@ -821,6 +821,18 @@ def _recorded_objective_id(out: Path, controller: str) -> Any:
         return None
 
 
+def _portable(path: str) -> str:
+    """A scenario file as a front file records it: relative to the working directory when it
+    lies under it (a front committed from a repository names ``scenarios/...``, not the
+    machine's absolute path), else as given; a reader falls back to the scenario's name."""
+    if not path:
+        return path
+    try:
+        return Path(path).resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return path
+
+
 def _front_meta(result: TuneResult) -> dict[str, Any]:
     """The first line of a front file: what it is a front of."""
     obj = result.objective
@@ -831,7 +843,7 @@ def _front_meta(result: TuneResult) -> dict[str, Any]:
         "objectives": list(obj.metrics),
         "aggregate": obj.aggregate,
         "scenarios": list(obj.scenario_names),
-        "scenario_files": [sc.source for sc in obj.scenarios],
+        "scenario_files": [_portable(sc.source) for sc in obj.scenarios],
         "objective_id": obj.describe(),
         # what `front --paper/--gains` needs to simulate a point on the same loops
         "objective_args": {
