@@ -231,3 +231,32 @@ def test_a_lone_member_builds_signal_tables_only_up_to_its_last_step(monkeypatch
     sc = dataclasses.replace(tb.load_scenario("paper-table2"), duration=2.0)  # 10,000 steps
     tb.simulate(sc, "pid", mode="fast")
     assert calls == list(range(0, 10_000, lanes.SIGNAL_WINDOW))
+
+
+@pytest.mark.parametrize(
+    "sensor, true",
+    [
+        (Sensor(), True),
+        (Sensor(noise_std=1e-6), False),
+        (Sensor(resolution=1e-6), False),
+        (Sensor(velocity="difference"), False),
+        (Sensor(pressure_noise_std=1e3), False),
+        (Sensor(pressure_resolution=1e3), False),
+    ],
+)
+def test_sensors_that_read_the_true_state_measure_it_unchanged(sensor, true):
+    """The lane kernel copies the state for blocks whose sensors read it as it is
+    (sensors.reads_true_state); for those, measure returns the state and leaves the velocity
+    estimator alone, at every step; any noise, resolution or estimate makes it False."""
+    from tunebench.sensors import measure, reads_true_state
+
+    row = sensor.as_array(2e-4)
+    assert reads_true_state(row) is true
+    if true:
+        rng = np.random.default_rng(1)
+        seeds = sensor.stream_seeds()
+        for n in range(5):
+            x = rng.normal(size=6) * np.array([0.1, 0.5, 1e6, 1e6, 1e-3, 1.0])
+            vel = np.array([0.3, -0.7])
+            y = measure(n, x, row, seeds, 2e-4, vel)
+            assert y == tuple(x[:4]) and vel.tolist() == [0.3, -0.7]

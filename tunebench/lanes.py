@@ -533,7 +533,7 @@ def run_blocks_fast(
             )  # fmt: skip
 
 
-def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
+def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor, true_state) -> list[tuple]:
     """What a block's members must share: the controller, the signals, dt, the number of
     steps, the believed model, the delay and the loop's branches (instant valve or spool,
     velocity estimate, position and pressure noise on, sensors that read the true state)."""
@@ -550,7 +550,7 @@ def _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor) -> list[tuple]:
             sensor[i, VELOCITY],
             sensor[i, NOISE_STD] > 0.0,
             sensor[i, P_NOISE_STD] > 0.0,
-            reads_true_state(sensor[i]),
+            true_state[i],
         )
         for i in range(cid.shape[0])
     ]
@@ -604,7 +604,8 @@ def run(
     Returns (accumulators, final state, divergence reason, its step or -1, trace rows) per
     member, and fills ``trace_out``: what simulator._scalar returns.
     """
-    keys = _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor)
+    true_state = np.array([reads_true_state(row) for row in sensor], dtype=np.bool_)
+    keys = _block_keys(cid, ref, dist, dt, n_steps, model, act, sensor, true_state)
     per_member = dict(
         cid=cid,
         ref=ref,
@@ -614,7 +615,7 @@ def run(
         model=model,
         act=act,
         traced=traced,
-        true_state=np.array([reads_true_state(row) for row in sensor], dtype=np.bool_),
+        true_state=true_state,
     )
     rows_in = _rows_in(gains, cstate, plant, x0, act, sensor, accumulators)
     runners = []
