@@ -3,6 +3,7 @@
     python benchmarks/throughput.py            # full run, about a minute on 2 cores
     python benchmarks/throughput.py --quick    # smaller batches, for a smoke test
     python benchmarks/throughput.py --lanes    # only the kernels table: scalar vs lanes
+        [--modes exact fast] [--seconds 25] [--repeats 3]
 
 Prints one table: time per 25 s closed loop (125,000 steps at dt = 0.2 ms) at batch 1 and at
 large batches, on paper-table2 and on rig-table2 (the valve spool, delay and sensor chain on),
@@ -16,9 +17,10 @@ each ``mode`` of ``simulate`` -- "scalar" (one member per thread, the kernel bef
 "exact" (blocks of 8 members in SIMD lanes, bit for bit the same numbers) and "fast" (the lanes
 with vecmath's functions, one division per plant stage and FMA, within 1e-9) -- on batches of
 perturbed gain sets (and, on the rig, Monte Carlo samples: a robust tuning batch), alternately in
-one process, best of ``--repeats`` rounds, on a 5 s cut of the scenario (the cost per step does
-not depend on t) scaled to the 25 s loop, with the load average before and after: on a shared
-machine only figures measured side by side compare.
+one process, best of ``--repeats`` rounds, with the load average before and after: on a shared
+machine only figures measured side by side compare. The loops are the scenarios' whole 25 s
+(``--seconds`` cuts them and scales the time to 25 s: quicker, but ``simulate``'s setup per
+member, about 25 us of Python, is then counted 25 / seconds times over).
 """
 
 from __future__ import annotations
@@ -68,7 +70,9 @@ def perturbed(controller: str, model: tb.PlantParams, n: int, seed: int = 0) -> 
     return [{k: paper[k] * f for k, f in zip(keys, row, strict=True)} for row in factors]
 
 
-def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) -> None:
+def kernels_table(
+    batches: tuple[int, ...], repeats: int, seconds: float = 25.0, modes: tuple[str, ...] = MODES
+) -> None:
     """ms per 25 s closed loop under every mode, measured alternately (see the docstring).
 
     Cases: paper-table2 and rig-table2 (nominal plant) with ``batch`` gain sets; rig-table2 as
@@ -77,7 +81,7 @@ def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) 
     brackets (on a shared machine the CPU time is the steadier figure).
     """
     print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    print(f"{'case':46s} " + " ".join(f"{m:>15s}" for m in MODES) + "  scalar/exact scalar/fast")
+    print(f"{'case':46s} " + " ".join(f"{m:>15s}" for m in modes))
     for scenario, samples in ((SCENARIO, 0), (RIG, 0), (RIG, 16)):
         sc = dataclasses.replace(tb.load_scenario(scenario), duration=seconds)
         scale = tb.load_scenario(scenario).duration / seconds
@@ -86,25 +90,24 @@ def kernels_table(batches: tuple[int, ...], repeats: int, seconds: float = 5.0) 
                 if samples and batch < samples:
                     continue
                 gains = perturbed(name, sc.model, batch // max(samples, 1)) if batch > 1 else [{}]
-                for mode in MODES:  # warm-up: compile or load the cache, 8 lanes and 1 lane
+                for mode in modes:  # warm-up: compile or load the cache, 8 lanes and 1 lane
                     tb.simulate(sc, name, [{}] * 16, samples=0, mode=mode)
                     tb.simulate(sc, name, [{}], samples=0, mode=mode)
-                best = dict.fromkeys(MODES, math.inf)
-                cpu = dict.fromkeys(MODES, math.inf)
+                best = dict.fromkeys(modes, math.inf)
+                cpu = dict.fromkeys(modes, math.inf)
                 for _ in range(repeats):
-                    for mode in MODES:
+                    for mode in modes:
                         t0, c0 = time.perf_counter(), time.process_time()
                         tb.simulate(sc, name, gains, samples=samples, mode=mode)
                         best[mode] = min(best[mode], time.perf_counter() - t0)
                         cpu[mode] = min(cpu[mode], time.process_time() - c0)
-                ms = {m: 1e3 * scale * best[m] / batch for m in MODES}
+                ms = {m: 1e3 * scale * best[m] / batch for m in modes}
                 cells = " ".join(
-                    f"{ms[m]:6.2f} [{1e3 * scale * cpu[m] / batch:6.2f}]" for m in MODES
+                    f"{ms[m]:6.2f} [{1e3 * scale * cpu[m] / batch:6.2f}]" for m in modes
                 )
                 what = f"{len(gains)} x {samples} samples" if samples else f"{batch}"
                 label = f"{name}, batch {what}, {scenario}"
-                ratios = f"{ms['scalar'] / ms['exact']:9.2f} x {ms['scalar'] / ms['fast']:9.2f} x"
-                print(f"{label:46s} {cells}   {ratios}", flush=True)
+                print(f"{label:46s} {cells}", flush=True)
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
@@ -179,6 +182,10 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small batches (smoke test)")
     parser.add_argument("--lanes", action="store_true", help="only the kernels table")
     parser.add_argument("--repeats", type=int, default=3, help="rounds of the kernels table")
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument(
+        "--seconds", type=float, default=25.0, help="cut the loops of the kernels table to this"
+    )
     args = parser.parse_args()
     big = 64 if args.quick else 1024
     huge = 128 if args.quick else 4096
@@ -187,7 +194,12 @@ def main() -> None:
     import numba
 
     print(f"cores: {os.cpu_count()}, numba threads: {numba.config.NUMBA_NUM_THREADS}")
-    kernels_table((1, big), 1 if args.quick else args.repeats, 1.0 if args.quick else 5.0)
+    kernels_table(
+        (1, big),
+        1 if args.quick else args.repeats,
+        1.0 if args.quick else args.seconds,
+        tuple(args.modes),
+    )
     if args.lanes:
         return
 

@@ -217,6 +217,38 @@ def test_fast_mode_member_i_is_the_single_run_i_bit_for_bit(tmp_path, controller
         assert batch.final_state[i].tobytes() == single.final_state[0].tobytes()
 
 
+@pytest.mark.parametrize("mode", ["exact", "fast"])
+@pytest.mark.parametrize("controller", ["abca", "bsmca"])
+def test_stage_0_reuses_the_models_friction_shape_only_where_it_is_the_same_number(
+    mode, controller
+):
+    """ABCA and BSMCA compute the model's S_f(y2); on a paper scenario (sensors that read the
+    true state) a block whose lanes all have the model's friction slope reads it in stage 0
+    instead of computing S_f(x2) again (lanes._same_friction). A block with one lane of
+    another slope computes its own. Every member is its single run (which reuses when its
+    slope is the model's) bit for bit, and in exact mode the scalar kernel's numbers."""
+    sc = dataclasses.replace(tb.load_scenario("paper-table2"), duration=0.3)
+    n = lanes.W_FAST if mode == "fast" else lanes.W_EXACT
+    gains = fast_gain_sets(controller, 2 * n)
+    slope = sc.model.friction_slope
+    members = [
+        tb.Member(sc, controller, g, plant={"friction_slope": 0.5 * slope} if i == 3 else {})
+        for i, g in enumerate(gains)
+    ]  # block 0: lane 3 has its own slope; block 1: every lane the model's
+    batch = tb.simulate_batch(members, mode=mode)
+    assert batch.metrics["rms"].notna().all() and not batch.metrics["diverged"].any()
+    for i in (0, 3, n - 1, n, 2 * n - 1):
+        single = tb.simulate_batch([members[i]], mode=mode)
+        for key in tb.METRICS:
+            assert batch.metrics.loc[i, key].tobytes() == single.metrics.loc[0, key].tobytes()
+        assert batch.final_state[i].tobytes() == single.final_state[0].tobytes()
+    if mode == "exact":
+        assert_same(batch, tb.simulate_batch(members, mode="scalar"))
+    # the lane with half the slope is another closed loop than with the model's
+    own = tb.simulate_batch([dataclasses.replace(members[3], plant={})], mode=mode)
+    assert own.metrics.loc[0, "rms"] != batch.metrics.loc[3, "rms"]
+
+
 def test_a_lone_member_builds_signal_tables_only_up_to_its_last_step(monkeypatch):
     """A batch of one runs in one chunk of millions of steps; the driver's windows of shared
     signals stop at the blocks' last step (they once ran to the chunk's end: 1 s a loop)."""

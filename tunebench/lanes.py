@@ -66,6 +66,7 @@ from tunebench.sensors import (
     reads_true_state,
 )
 from tunebench.signals import disturbance, gaussian, gaussian_fast, reference
+from tunebench.vecmath import fmax, fmin
 
 __all__ = ["W_EXACT", "W_FAST", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
 
@@ -215,7 +216,7 @@ def _clip(lane, W, B, demand):
     """Clip the demand to the command limit."""
     u_max = B[R_ACT * W + lane]
     B[R_DEM * W + lane] = demand
-    B[(R_DEM + 1) * W + lane] = min(max(demand, -u_max), u_max)
+    B[(R_DEM + 1) * W + lane] = fmin(fmax(demand, -u_max), u_max)
 
 
 @nb.njit(cache=True, inline="always")
@@ -265,27 +266,50 @@ def _put6(B, row, lane, W, v):
 
 
 @nb.njit(cache=True, inline="always")
-def _stage(B, W, i, xi_row, f, h_b, fast):
+def _stage(B, W, i, xi_row, f, h_b, fast, given_sf):
     """Stage i of the step from the stage state (row ``xi_row``: R_X for stage 0, else
     R_XI): the friction shape in a loop of its own (the arctangent is a libm call), then the
     derivatives, added into the step's sum (row R_OUT) with weight h_b[i] as
-    integrators.rk_step does. In fast mode the arctangent vectorises: one loop."""
-    if not fast:
+    integrators.rk_step does. In fast mode the arctangent vectorises: one loop.
+
+    ``given_sf`` (a literal): the friction shape at the stage's velocity is already in row
+    R_SFY, and is read from there instead of computed again (see :func:`_same_friction`)."""
+    if not fast and not given_sf:
         for lane in range(W):
             p = lane_plant(B, R_P * W + lane, W)
             B[R_SF * W + lane] = friction_shape(B[(xi_row + 1) * W + lane], p.friction_slope)
+    sf_row = R_SFY if given_sf else R_SF
     base = R_X if i == 0 else R_OUT
     h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
     for lane in range(W):
         xi = _get6(B, xi_row, lane, W)
         p = lane_plant(B, R_P * W + lane, W)
-        sf = friction_shape(xi[1], p.friction_slope, True) if fast else B[R_SF * W + lane]
+        if fast and not given_sf:
+            sf = friction_shape(xi[1], p.friction_slope, True)
+        else:
+            sf = B[sf_row * W + lane]
         k = loop_rhs_given_friction(
             xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f, p,
             B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, fast,
         )  # fmt: skip
         _put6(B, R_K + 6 * i, lane, W, k)
         _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
+
+
+@nb.njit(cache=True, inline="always")
+def _same_friction(B, W, cid, true_state, mp):
+    """Whether stage 0 may read the friction shape the controller's model computed (row
+    R_SFY, S_f(y2) with the model's slope) instead of computing S_f(x2) with the member's
+    own: ABCA and BSMCA compute it, their sensors read the true state (y2 is x2, copied) and
+    every lane's true plant has the model's friction slope. Then both are the same function
+    of the same two numbers, so the same double bit for bit (the paper's scenarios: one
+    arctangent of five a step saved for ABCA)."""
+    if not true_state or not (cid == abca.ID or cid == bsmca.ID):
+        return False
+    same = True
+    for lane in range(W):
+        same = same & (lane_plant(B, R_P * W + lane, W).friction_slope == mp.friction_slope)
+    return same
 
 
 @nb.njit(cache=True, inline="always")
@@ -338,6 +362,7 @@ def _block(
     # the block's members share which noise is on (lanes._block_keys); lane 0 is a real member
     position_noise = B[(R_SEN + NOISE_STD) * W] > 0.0
     pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
+    same_friction = _same_friction(B, W, cid, true_state, mp)
     for n in range(n0, min(n1, n_steps)):
         t = n * dt
         k = n - n0  # the row of this step in the call's tables (index them whole: a row view
@@ -351,12 +376,9 @@ def _block(
         slot = n % delay if delay > 0 else 0
 
         # 1. measure; control, clip, delay, accumulate
-        if true_state:  # what measure_given_noise returns for such sensors
-            for lane in range(W):
-                B[R_Y * W + lane] = B[R_X * W + lane]
-                B[(R_Y + 1) * W + lane] = B[(R_X + 1) * W + lane]
-                B[(R_Y + 2) * W + lane] = B[(R_X + 2) * W + lane]
-                B[(R_Y + 3) * W + lane] = B[(R_X + 3) * W + lane]
+        if true_state:  # what measure_given_noise returns for such sensors: rows R_X .. + 3
+            for j in range(4 * W):  # one run of 4 W doubles (row by row, lane by lane)
+                B[R_Y * W + j] = B[R_X * W + j]
         else:
             if position_noise or pressure_noise:  # this step's samples of the lanes' streams
                 for lane in range(W):
@@ -422,20 +444,23 @@ def _block(
                     rows[lane] += 1
 
         # 2. the Runge-Kutta stages, their states formed as integrators.rk_step forms them
-        _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast)
+        if same_friction:  # two copies of the stage, each with its literal
+            _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, True)
+        else:
+            _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, False)
         if ns > 1:
             h10 = h_a[1, 0]
             for lane in range(W):
                 x = _get6(B, R_X, lane, W)
                 _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
-            _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, fast)
+            _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, fast, False)
         if ns > 2:
             h20, h21 = h_a[2, 0], h_a[2, 1]
             for lane in range(W):
                 xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
                 _put6(B, R_XI, lane, W, xi)
-            _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, fast)
+            _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, fast, False)
         if ns > 3:
             h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
             for lane in range(W):
@@ -443,7 +468,7 @@ def _block(
                 xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
                 xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
                 _put6(B, R_XI, lane, W, xi)
-            _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast)
+            _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast, False)
 
         # 3. take the step; a member that leaves the valid region stops where it is
         running = 0

@@ -35,6 +35,8 @@ import math
 import numba as nb
 import numpy as np
 
+from tunebench.vecmath import fmax, fmin
+
 __all__ = [
     "AGGREGATES",
     "BOUNDED_METRICS",
@@ -107,8 +109,8 @@ def accumulate_lane(acc, col, stride, e, u, u_demand, u_max, u_applied):
     (slot j at ``j * stride + col``)."""
     n = acc[_N * stride + col] + 1.0
     acc[_N * stride + col] = n
-    acc[_MAX * stride + col] = max(acc[_MAX * stride + col], e)
-    acc[_MIN * stride + col] = min(acc[_MIN * stride + col], e)
+    acc[_MAX * stride + col] = fmax(acc[_MAX * stride + col], e)
+    acc[_MIN * stride + col] = fmin(acc[_MIN * stride + col], e)
     mean = acc[_MEAN * stride + col]
     delta = e - mean
     mean += delta / n
@@ -116,9 +118,9 @@ def accumulate_lane(acc, col, stride, e, u, u_demand, u_max, u_applied):
     acc[_M2 * stride + col] += delta * (e - mean)
     acc[_SUM_E2 * stride + col] += e * e
     acc[_SUM_ABS * stride + col] += abs(e)
-    acc[_U_MAX * stride + col] = max(acc[_U_MAX * stride + col], abs(u))
+    acc[_U_MAX * stride + col] = fmax(acc[_U_MAX * stride + col], abs(u))
     acc[_SUM_U2 * stride + col] += u * u
-    acc[_DEMAND_MAX * stride + col] = max(acc[_DEMAND_MAX * stride + col], abs(u_demand))
+    acc[_DEMAND_MAX * stride + col] = fmax(acc[_DEMAND_MAX * stride + col], abs(u_demand))
     # a select, not a branch: adds exactly 1.0 or 0.0 to a whole number
     acc[_N_SAT * stride + col] += 1.0 if abs(u_demand) >= u_max else 0.0
     acc[_TV * stride + col] += abs(u_applied - acc[_U_PREV * stride + col])

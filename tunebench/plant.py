@@ -271,6 +271,10 @@ def valve_input_gain(u_positive, x1, p1, p2, p, fast=False):
     v2 = p.volume_2 - a * x1
     d1 = p.supply_pressure - p1 if u_positive else p1 - p.return_pressure
     d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
+    # the builtins, not vecmath.fmax (see its note): where a select would let another loop
+    # vectorise, its 16-lane code may fuse multiply-adds its one-lane code does not, and
+    # fast mode's member i would no longer be its single run bit for bit. Used only where
+    # that was measured to hold (tests/test_lanes.py)
     r11 = math.sqrt(max(d1, 0.0))
     r22 = math.sqrt(max(d2, 0.0))
     if fast:

@@ -40,6 +40,7 @@ from tunebench.plant import PLANT_DTYPE, PlantParams
 from tunebench.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
 from tunebench.sensors import N_SLOTS, measure
 from tunebench.signals import disturbance, disturbance_table, reference
+from tunebench.vecmath import fmax, fmin
 
 __all__ = [
     "ABORTED",
@@ -127,7 +128,7 @@ def _run_member(
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
         y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
         demand = control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, model, dt, u_max)
-        u = min(max(demand, -u_max), u_max)
+        u = fmin(fmax(demand, -u_max), u_max)
         if delay == 0:
             applied = u
         else:
@@ -318,6 +319,10 @@ def simulate_batch(
     act = np.zeros((batch, 4))
     sensor = np.zeros((batch, N_SLOTS))
     seeds = np.zeros((batch, 3), dtype=np.uint64)
+    # what a scenario or a plant gives is packed once per distinct object, not once per member
+    # (a tuning batch is many gain sets on a few scenarios); ``members`` keeps them alive
+    scenario_rows: dict[int, tuple] = {}
+    plant_rows: dict[int, tuple] = {}
     for i, (m, (ctrl, values)) in enumerate(zip(members, resolved, strict=True)):
         sc = m.scenario
         vec = ctrl.pack(values)
@@ -325,19 +330,26 @@ def simulate_batch(
         st = ctrl.initial_state(values)
         cstate[i, : st.size] = st
         traced[i] = ctrl.traced_state
-        true_plant = true_plant_of(m, i)
-        plant[i] = true_plant.to_record()
-        model[i] = sc.model.to_record()
-        x0[i] = sc.initial_state(true_plant)
-        ref[i] = sc.reference.as_array()
-        dist[i] = disturbance_table(sc.disturbances, n_dist)
+        rows = scenario_rows.get(id(sc))
+        if rows is None:
+            if not sc.actuator.instant:
+                _check_spool(sc, tableau)
+            rows = scenario_rows[id(sc)] = (
+                sc.model.to_record(),
+                sc.reference.as_array(),
+                disturbance_table(sc.disturbances, n_dist),
+                sc.actuator.as_array(),
+                sc.sensor.as_array(sc.dt),
+                sc.sensor.stream_seeds(),
+            )
+        model[i], ref[i], dist[i], act[i], sensor[i], seeds[i] = rows
         dt[i] = sc.dt
         n_steps[i] = sc.n_steps
-        if not sc.actuator.instant:
-            _check_spool(sc, tableau)
-        act[i] = sc.actuator.as_array()
-        sensor[i] = sc.sensor.as_array(sc.dt)
-        seeds[i] = sc.sensor.stream_seeds()
+        true_plant = true_plant_of(m, i)
+        key = id(true_plant), id(sc)
+        if key not in plant_rows:
+            plant_rows[key] = (true_plant, true_plant.to_record(), sc.initial_state(true_plant))
+        plant[i], x0[i] = plant_rows[key][1:]
 
     if trace:
         if trace_every < 1:

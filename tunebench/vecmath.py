@@ -36,7 +36,29 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-__all__ = ["atan", "cos_2pi", "log"]
+__all__ = ["atan", "cos_2pi", "fmax", "fmin", "log"]
+
+
+@nb.njit(cache=True, inline="always")
+def fmax(a, b):
+    """max(a, b) written as the select it compiles to (b if b > a else a): the same double
+    bit for bit, NaN and signed zeros included. Numba's builtin ``max`` is a call of its own,
+    and one in a lane loop whose body passes the block's array to an inlined function keeps
+    the loop scalar (the array's reference count is still counted around the call when the
+    loop vectoriser runs); the select does not. Used where that was the case (the metrics'
+    accumulators, the command limit, ABCA's projection). Not everywhere: where a select lets
+    a loop vectorise that stayed scalar, its 16-lane code may fuse multiply-adds differently
+    from the one-lane code of a member run alone, and fast mode's member i would no longer be
+    its single run bit for bit (measured for BSMCA with the arctangent's clip as a select;
+    tests/test_lanes.py holds every use)."""
+    return b if b > a else a
+
+
+@nb.njit(cache=True, inline="always")
+def fmin(a, b):
+    """min(a, b) as a select (b if b < a else a), bit for bit; see :func:`fmax`."""
+    return b if b < a else a
+
 
 _T3P8 = 2.41421356237309504880  # tan(3 pi / 8)
 _MOREBITS = 6.123233995736765886130e-17  # pi/2 - fl(pi/2)
@@ -65,7 +87,7 @@ def atan(x):
     atan z = (a Q + a^3 P) / (b Q). |x| is first clipped to 1e20: above it atan x rounds to
     pi/2 (1/|x| is below half an ulp of pi/2), and below it no power of b here overflows.
     """
-    t = min(abs(x), 1e20)
+    t = min(abs(x), 1e20)  # the builtin: see plant.valve_input_gain
     big = t > _T3P8
     small = t < 0.66
     a = -1.0 if big else (t if small else t - 1.0)

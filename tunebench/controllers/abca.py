@@ -51,6 +51,7 @@ import numpy as np
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
 from tunebench.plant import PlantParams, friction_shape, friction_shape_slope, reduced_model_drift
+from tunebench.vecmath import fmax, fmin
 
 ID = 0
 # The paper's bounds and the nominal theta they were written around (Table 1: B = 80 N s/m,
@@ -156,8 +157,8 @@ def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
 @nb.njit(cache=True, inline="always")
 def _project(s, scol, j, w, rate, g, gcol, dt):
     """theta_hat_j += dt rate, clipped to [theta_min_j, theta_max_j] (projection)."""
-    s[j * w + scol] = min(
-        max(s[j * w + scol] + dt * rate, g[(THETA_MIN + j) * w + gcol]),
+    s[j * w + scol] = fmin(
+        fmax(s[j * w + scol] + dt * rate, g[(THETA_MIN + j) * w + gcol]),
         g[(THETA_MAX + j) * w + gcol],
     )
 

@@ -100,7 +100,14 @@ class Controller:
     @classmethod
     def pack(cls, values: Mapping[str, Any]) -> np.ndarray:
         """Flatten resolved gains into the vector the compiled law reads."""
-        return np.concatenate([np.atleast_1d(np.asarray(values[g.name], float)) for g in cls.gains])
+        flat: list[float] = []
+        for g in cls.gains:
+            value = values[g.name]
+            if g.size > 1:
+                flat.extend(value)
+            else:
+                flat.append(value)
+        return np.array(flat, dtype=float)
 
     @classmethod
     def initial_state(cls, values: Mapping[str, Any]) -> np.ndarray:

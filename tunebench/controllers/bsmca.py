@@ -86,6 +86,7 @@ def control_lane(
     dx3d = m * ddx2d + b * dx2 + af * dsf - k2 * (dx2 - dx2d) - de1
 
     fc, fu = reduced_model_drift(y1, y2, y3, y4, mp, fast)
+    # the builtins, not vecmath.fmin/fmax: see plant.valve_input_gain
     switch = min(max(sigma / g[PHI * w + gcol], -1.0), 1.0)
     num = fc + mp.leakage * fu + dx3d - e2 - g[K3 * w + gcol] * sigma - g[ETA * w + gcol] * switch
     return invert_valve(num, y1, y3, y4, mp, fast)
