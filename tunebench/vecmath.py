@@ -13,9 +13,11 @@ the loop. Each is measured against libm in tests/test_vecmath.py (max ulp over i
   0.66 <= t <= tan(3 pi/8), and atan t = pi/2 + atan(-1 / t) above; the three cases are
   one quotient z = a / b with a, b picked by selects;
 - atan z = z + z^3 P(z^2) / Q(z^2), Cephes' degree 4 / 5 rational approximation (peak
-  relative error 2.6e-18 on [0, 0.66]), with the quotient a / b folded into it: one division
-  in all, where Cephes and Fog divide twice (a division costs a vector lane as much as ten
-  multiplications); <= 2 ulp against libm;
+  relative error 2.6e-18 on [0, 0.66]), two divisions as Cephes has them; <= 1 ulp against
+  libm measured (tests/test_vecmath.py holds it to 2). An earlier version folded a / b into
+  the fraction, one division but 20 more multiplications (powers of b): measured, the
+  stages of a fast block are not bound by the divider, and the folded form cost 2 ns more
+  per lane-step (benchmarks/stage_floor.py: 17.3 against 15.2 ns);
 - add pi/4 or pi/2 in two parts (the second, MOREBITS, is what pi/2 loses to rounding), and
   give the result the sign of x.
 
@@ -80,26 +82,21 @@ _Q0, _Q1, _Q2, _Q3, _Q4 = (
 
 @nb.njit(cache=True, inline="always")
 def atan(x):
-    """arctan x in radians, for every double x (NaN for NaN), within 2 ulp, one division.
+    """arctan x in radians, for every double x (NaN for NaN), within 2 ulp (1 measured).
 
-    z = a / b and z + z^3 P(z^2) / Q(z^2) are one fraction: with P and Q written as
-    polynomials homogeneous in (a^2, b^2) (b^8 P(a^2 / b^2) and b^10 Q(a^2 / b^2)),
-    atan z = (a Q + a^3 P) / (b Q). |x| is first clipped to 1e20: above it atan x rounds to
-    pi/2 (1/|x| is below half an ulp of pi/2), and below it no power of b here overflows.
+    Cephes' order of operations: z = a / b, then z + z (z^2 P(z^2) / Q(z^2)). |x| is first
+    clipped to 1e20 (above it atan x rounds to pi/2: 1/|x| is below half an ulp of pi/2).
     """
     t = min(abs(x), 1e20)  # the builtin: see plant.valve_input_gain
     big = t > _T3P8
     small = t < 0.66
     a = -1.0 if big else (t if small else t - 1.0)
     b = t if big else (1.0 if small else t + 1.0)
-    aa = a * a
-    b2 = b * b
-    b4 = b2 * b2
-    b6 = b4 * b2
-    b8 = b4 * b4
-    p = (((_P0 * aa + _P1 * b2) * aa + _P2 * b4) * aa + _P3 * b6) * aa + _P4 * b8
-    q = ((((aa + _Q0 * b2) * aa + _Q1 * b4) * aa + _Q2 * b6) * aa + _Q3 * b8) * aa + _Q4 * b8 * b2
-    r = (a * q + a * aa * p) / (b * q)
+    z = a / b
+    zz = z * z
+    p = (((_P0 * zz + _P1) * zz + _P2) * zz + _P3) * zz + _P4
+    q = ((((zz + _Q0) * zz + _Q1) * zz + _Q2) * zz + _Q3) * zz + _Q4
+    r = z * (zz * p / q) + z
     base = 0.0 if small else (0.5 * math.pi if big else 0.25 * math.pi)
     extra = 0.0 if small else (_MOREBITS if big else 0.5 * _MOREBITS)
     return math.copysign(base + (r + extra), x)
