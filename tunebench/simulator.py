@@ -322,7 +322,7 @@ def simulate_batch(
     # what a scenario or a plant gives is packed once per distinct object, not once per member
     # (a tuning batch is many gain sets on a few scenarios); ``members`` keeps them alive
     scenario_rows: dict[int, tuple] = {}
-    plant_rows: dict[int, tuple] = {}
+    plant_rows: dict[tuple[int, int], tuple] = {}
     for i, (m, (ctrl, values)) in enumerate(zip(members, resolved, strict=True)):
         sc = m.scenario
         vec = ctrl.pack(values)
