@@ -24,7 +24,7 @@ saved on the same members (a tuning run with aborts follows another search path)
 
 ``--sampler-direct``: the sampler alone, on the loop's ask-and-tell with a cheap objective
 (no simulation, no storage) over the controller's search space: tune's TPE
-(:class:`~tunebench.tune.CachedTPESampler`) and Optuna's own ``TPESampler``, alternately, in CPU
+(:class:`~tunebench.samplers.CachedTPESampler`) and Optuna's own ``TPESampler``, alternately, in CPU
 seconds, per batch as the study grows; both must draw the same trials. ``--gc-off`` runs the
 asks with Python's cyclic garbage collector paused (same trials; what the collector costs).
 
@@ -209,9 +209,9 @@ def _sampler_direct(controller: str, trials: int, batch: int, seed: int, gc_off:
     import optuna
 
     from tunebench.controllers import get_controller
+    from tunebench.samplers import CachedTPESampler
     from tunebench.scenario import PAPER_SCENARIOS, load_scenario
     from tunebench.spaces import search_space
-    from tunebench.tune import CachedTPESampler
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     model = load_scenario(PAPER_SCENARIOS[0]).model

@@ -1,6 +1,6 @@
 """tune's TPE sampler: the same points as Optuna's own TPESampler, bit for bit.
 
-:class:`~tunebench.tune.CachedTPESampler` keeps finished trials' parameters converted between
+:class:`~tunebench.samplers.CachedTPESampler` keeps finished trials' parameters converted between
 asks. It is run here side by side with the installed Optuna's ``TPESampler`` on the tune loop's
 ask-and-tell (batches asked at once under constant liar, an enqueued first trial, trials told
 COMPLETE, FAIL, PRUNED with a bound, over a constraint, and a trial with only some of the
@@ -23,7 +23,8 @@ import pytest
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
-from tunebench.tune import CachedTPESampler, make_sampler, tune_controller
+from tunebench.samplers import CachedTPESampler, log_ndtr, make_sampler
+from tunebench.tune import tune_controller
 
 REFERENCE = Path(__file__).parent / "data" / "tune_reference.json"
 
@@ -106,3 +107,47 @@ def test_a_seeded_tune_gives_the_trials_recorded_before_the_speed_ups(short_file
     assert len(got) == len(recorded) == 48
     assert sum(t["state"] == "COMPLETE" for t in got) > 40
     assert got == recorded
+
+
+def test_log_ndtr_gives_optunas_double_for_every_input():
+    """tune's compiled log Phi against the function it stands in for (Optuna's, one element at
+    a time in Python): equal bits on each of its branches, their edges and special values."""
+    from optuna.samplers._tpe import _truncnorm
+
+    rng = np.random.default_rng(0)
+    edges = np.array([6.0, -20.0, -1.0, 1.0, 0.0, -0.0, 38.0, -38.0, -1e10, 5e-324])
+    a = np.concatenate(
+        [
+            rng.uniform(-60.0, 12.0, 200_000),  # the asymptotic series below -20, erfc, erf
+            rng.normal(0.0, 3.0, 100_000),
+            rng.uniform(-20.5, -19.5, 20_000),
+            rng.uniform(5.5, 6.5, 20_000),
+            edges,
+            np.nextafter(edges, np.inf),
+            np.nextafter(edges, -np.inf),
+            [np.inf, -np.inf, np.nan],
+        ]
+    )
+    _truncnorm._log_ndtr_single.cache_clear()
+    with np.errstate(invalid="ignore"):
+        theirs = _truncnorm._log_ndtr(a)
+    ours = log_ndtr(a)
+    assert ours.dtype == np.float64 and ours.shape == a.shape
+    same = (ours.view(np.int64) == theirs.view(np.int64)) | (np.isnan(ours) & np.isnan(theirs))
+    assert same.all(), a[~same][:5]
+    # every branch taken: the series below -20, -Phi(-a) above 6 (negative, not log's 0)
+    assert np.isfinite(theirs[a < -20]).any() and (theirs[(a > 6) & (a < 8)] < 0).all()
+    grid = a[: 40 * 1000].reshape(40, 1000)[:, ::3]  # a strided 2-d view keeps its shape
+    assert np.array_equal(log_ndtr(grid), _truncnorm._log_ndtr(grid))
+
+
+def test_the_sampler_puts_optunas_functions_back():
+    """The swap lasts while the sampler draws: afterwards Optuna's own TPESampler, and its
+    truncated normal, run Optuna's code."""
+    from optuna.samplers._tpe import _truncnorm
+    from optuna.samplers._tpe import sampler as tpe
+
+    before = (_truncnorm._log_ndtr, tpe._get_infeasible_trial_score)
+    _run(CachedTPESampler(seed=0, constant_liar=True, multivariate=True), 1, trials=32)
+    assert (_truncnorm._log_ndtr, tpe._get_infeasible_trial_score) == before
+    assert before[0].__module__ == _truncnorm.__name__

@@ -203,7 +203,9 @@ def test_two_workers_with_one_seed_draw_different_points(short_files, tmp_path):
 # --- real processes ----------------------------------------------------------------------------
 
 
-def _worker(url: str, scenario: str, out: Path, trials: int, log: Path) -> subprocess.Popen:
+def _worker(
+    url: str, scenario: str, out: Path, trials: int, log: Path, extra: tuple[str, ...] = ()
+) -> subprocess.Popen:
     env = {
         **os.environ,
         "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
@@ -211,6 +213,7 @@ def _worker(url: str, scenario: str, out: Path, trials: int, log: Path) -> subpr
     cmd = [
         sys.executable, "-m", "tunebench", "tune", "pid", "-s", scenario, "--trials", str(trials),
         "--batch", "3", "--seed", "0", "--storage", url, "--study", "many", "--out", str(out),
+        *extra,
     ]  # fmt: skip
     return subprocess.Popen(cmd, env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT)
 
@@ -233,14 +236,19 @@ def _streams_count(url: str) -> int:
     return sum("sampler_seed" in r for r in runs)
 
 
-def _run_many(url: str, short_files: list[str], tmp_path: Path, trials: int = 45) -> None:
-    """Three workers started together on a fresh storage; one killed mid-run and restarted."""
-    logs = [tmp_path / f"w{i}.log" for i in range(4)]
-    # 6 s loops (not the 2 s of short_files): slow enough that all three workers claim trials
-    # before the others have finished the budget, on an idle machine too
+def _six_seconds(short_files: list[str], tmp_path: Path) -> Path:
+    """6 s loops (not the 2 s of short_files): slow enough that all three workers claim trials
+    before the others have finished the budget, on an idle machine too."""
     scenario = tmp_path / "six.toml"
     text = Path(short_files[0]).read_text()
     scenario.write_text(text.replace("duration = 2.0", "duration = 6.0"))
+    return scenario
+
+
+def _run_many(url: str, short_files: list[str], tmp_path: Path, trials: int = 45) -> None:
+    """Three workers started together on a fresh storage; one killed mid-run and restarted."""
+    logs = [tmp_path / f"w{i}.log" for i in range(4)]
+    scenario = _six_seconds(short_files, tmp_path)
     procs = [_worker(url, str(scenario), tmp_path / "g.toml", trials, logs[i]) for i in range(3)]
     deadline = time.monotonic() + 300
     # kill mid-run: once 9 trials are stored and all three workers have claimed trials (a
@@ -279,6 +287,42 @@ def test_three_workers_on_sqlite(short_files, tmp_path):
 @pytest.mark.slow
 def test_three_workers_on_a_journal_file(short_files, tmp_path):
     _run_many(f"journal:{tmp_path / 'many.log'}", short_files, tmp_path)
+
+
+@pytest.mark.slow
+def test_three_workers_with_early_abort_never_stop_the_best(short_files, tmp_path):
+    """``--early-abort 1`` with three workers on one study: a worker's threshold is the best it
+    has read, which may be stale (another worker's better trial not yet read), never below
+    the study's best. Checked, not argued: every stopped trial, simulated in full afterwards,
+    is above its bound, its bound above its threshold, the threshold at or above the best."""
+    url = f"sqlite:///{tmp_path / 'many.db'}"
+    scenario = _six_seconds(short_files, tmp_path)
+    logs = [tmp_path / f"w{i}.log" for i in range(3)]
+    extra = ("--sampler", "random", "--early-abort", "1")
+    procs = [_worker(url, str(scenario), tmp_path / "g.toml", 24, logs[i], extra) for i in range(3)]
+    for proc, log in zip(procs, logs, strict=True):
+        assert proc.wait(timeout=300) == 0, log.read_text()
+    study = optuna.load_study(study_name="many", storage=open_storage(url))
+    trials = study.get_trials(deepcopy=False)
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    aborted = [t for t in trials if t.user_attrs.get("aborted")]
+    assert len(complete) + len(aborted) + sum(t.state == TrialState.FAIL for t in trials) == 24
+    assert aborted and all(t.state == TrialState.PRUNED for t in aborted)
+    assert len({t.user_attrs["run"] for t in complete + aborted}) == 3  # all three worked
+    best = min(t.value for t in complete)
+    values = {t.value for t in complete}
+    for t in aborted:
+        a = t.user_attrs
+        assert a["aborted_bound"] > a["aborted_threshold"] >= best
+        assert a["aborted_threshold"] in values  # 1 x a best that was stored when it was read
+    # the stopped trials in full, with the study's objective (a complete one gives its value)
+    model = tb.load_scenario(str(scenario)).model
+    space = tb.search_space("pid", model)
+    objective = tb.Objective("pid", (tb.load_scenario(str(scenario)),))
+    full = objective.evaluate([space.decode(t.params) for t in [complete[0], *aborted]])
+    assert full[0].value == complete[0].value
+    for t, ev in zip(aborted, full[1:], strict=True):
+        assert ev.value is None or ev.value >= t.user_attrs["aborted_bound"] > best
 
 
 @pytest.fixture(scope="module")

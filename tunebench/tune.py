@@ -5,8 +5,8 @@
 One step of the loop asks ``batch`` trials, simulates every trial x scenario in ONE
 :func:`~tunebench.simulator.simulate_batch` call and tells all of them. The parts live in their
 own modules: the search spaces in :mod:`tunebench.spaces`, the objective in
-:mod:`tunebench.objective`, storages, studies and the in-memory mirror in
-:mod:`tunebench.storage`; this module holds the samplers, the loop, the result and its
+:mod:`tunebench.objective`, the samplers in :mod:`tunebench.samplers`, storages, studies and the
+in-memory mirror in :mod:`tunebench.storage`; this module holds the loop, the result and its
 provenance.
 
 - **The loop** (one worker): claim up to ``batch`` trials against the study's budget
@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
-import importlib.util
 import math
 import os
 import signal
@@ -56,6 +55,7 @@ from tunebench.objective import (
 )
 from tunebench.outputs import Placed, check_writable, place_gains
 from tunebench.plant import PlantParams
+from tunebench.samplers import SAMPLERS, CachedTPESampler, make_sampler, sampler_seed
 from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.spaces import SPACES, SearchSpace, search_space
 from tunebench.storage import (
@@ -92,101 +92,6 @@ __all__ = [
     "search_space",
     "tune_controller",
 ]
-
-SAMPLERS: tuple[str, ...] = ("tpe", "cmaes", "gp", "random", "nsga2")
-
-# --- samplers ----------------------------------------------------------------------------------
-
-
-def make_sampler(name: str, seed: int, batch: int) -> optuna.samplers.BaseSampler:
-    """tpe: multivariate TPE with constant liar (a batch asked at once stays diverse), Optuna's
-    with a cache that draws the same points (:class:`CachedTPESampler`);
-    cmaes: CMA-ES with one generation per batch, centred on the paper's gains (every
-    range is symmetric about them in log scale, and CMA-ES starts at the centre);
-    gp: Gaussian-process BO (needs PyTorch); random: uniform in the (log) space;
-    nsga2: NSGA-II with one generation per batch (for several objectives; it reads the
-    constraints, so infeasible trials lose to feasible ones)."""
-    if name == "tpe":
-        return CachedTPESampler(seed=seed, constant_liar=True, multivariate=True)
-    if name == "cmaes":
-        if importlib.util.find_spec("cmaes") is None:
-            raise TuneError("sampler 'cmaes' needs the cmaes package: pip install cmaes")
-        return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(batch, 2))
-    if name == "gp":
-        if importlib.util.find_spec("torch") is None:
-            raise TuneError("sampler 'gp' needs PyTorch, which is not installed: pip install torch")
-        return optuna.samplers.GPSampler(seed=seed, deterministic_objective=True)
-    if name == "random":
-        return optuna.samplers.RandomSampler(seed=seed)
-    if name == "nsga2":
-        return optuna.samplers.NSGAIISampler(seed=seed, population_size=max(batch, 2))
-    raise TuneError(f"unknown sampler {name!r} (samplers: {', '.join(SAMPLERS)})")
-
-
-_NUMERICAL = (optuna.distributions.FloatDistribution, optuna.distributions.IntDistribution)
-
-
-class CachedTPESampler(optuna.samplers.TPESampler):
-    """Optuna's TPESampler, drawing the same points, with the finished trials' parameters kept
-    in its internal representation between asks.
-
-    Every ask rebuilds both Parzen estimators from all the trials (constant liar adds the
-    running ones), and Optuna converts every parameter of every trial again for each: with
-    1000 trials of 15 gains, 7.5 million conversions, a sixth of the sampler's time. A finished
-    trial's parameters never change, so its row is converted once; a running trial's (the
-    liar's, from its system attributes) are converted at every ask, as Optuna does. The arrays
-    hold the same floats in the same order, so the estimators, and the points drawn, are
-    Optuna's bit for bit (tests/test_sampler.py runs both side by side). A space with a
-    categorical parameter (Optuna keeps its choices as integers) is left to Optuna.
-    """
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._rows: dict[tuple[Any, ...], dict[int, tuple[float, ...]]] = {}
-        self._rows_of: tuple[Any, int] | None = None  # the study the rows belong to
-
-    def _get_internal_repr(
-        self,
-        trials: list[FrozenTrial],
-        search_space: dict[str, optuna.distributions.BaseDistribution],
-        study: optuna.Study,
-    ) -> dict[str, np.ndarray]:
-        if not all(isinstance(d, _NUMERICAL) for d in search_space.values()):
-            return super()._get_internal_repr(trials, search_space, study)  # ints for choices
-        owner = self._rows_of
-        if owner is None or owner[0] is not study._storage or owner[1] != study._study_id:
-            self._rows, self._rows_of = {}, (study._storage, study._study_id)
-        cached = self._rows.setdefault(tuple(search_space.items()), {})
-        rows = []
-        for trial in trials:
-            row = cached.get(trial._trial_id)
-            if row is None:
-                params = self._get_params(trial, study)
-                row = ()  # a trial without every parameter of the space is left out
-                if search_space.keys() <= params.keys():
-                    row = tuple(d.to_internal_repr(params[k]) for k, d in search_space.items())
-                if trial.state.is_finished():
-                    cached[trial._trial_id] = row
-            if row:
-                rows.append(row)
-        if not rows:
-            return {k: np.asarray([]) for k in search_space}
-        columns = np.array(rows, dtype=float).T.copy()  # contiguous, as np.asarray(list) is
-        return {k: columns[j] for j, k in enumerate(search_space)}
-
-
-def _sampler_seed(seed: int, first_claim: int) -> int:
-    """A worker's sampler seed: ``seed`` for the study's first claim, else a stream of its own.
-
-    ``first_claim`` is the number of the worker's first claimed trial, unique in the study and
-    recorded in its run (``stream``). Re-seeding a second worker, or a resumed run, with the bare
-    seed would replay the first run's random start and evaluate the same points again. For a
-    single worker the first claim is the number of trials already stored, as before claims.
-    """
-    if first_claim == 0:
-        return seed
-    return int(np.random.SeedSequence([seed, first_claim]).generate_state(1)[0])
-
 
 # --- the loop ----------------------------------------------------------------------------------
 
@@ -569,7 +474,7 @@ def tune_controller(
                         continue
                     t0 = time.perf_counter()
                     if "sampler_seed" not in tags:  # this worker's stream: seed and first claim
-                        tags["sampler_seed"] = _sampler_seed(seed, claims[0].number)
+                        tags["sampler_seed"] = sampler_seed(seed, claims[0].number)
                         mirror.memory.sampler = make_sampler(sampler, tags["sampler_seed"], batch)
                         run["sampler_seed"] = tags["sampler_seed"]
                         run["stream"] = claims[0].number
