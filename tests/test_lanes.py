@@ -13,7 +13,10 @@ from tunebench.scenario import Sensor
 SCENARIOS = sorted(p.stem for p in (Path(tb.__file__).parents[1] / "scenarios").glob("*.toml"))
 # a perturbed gain set per controller, so that a block holds members with different gains
 OTHER = {"abca": {"k1": 350.0, "k3": 70.0}, "bsmca": {"k1": 45.0}, "pid": {"kp": 35.0, "ki": 9.0}}
-SPREAD = """
+# Not conftest.SPREAD (the Monte Carlo tests' scenario): for the lanes, a 1.5 V limit (the
+# command saturates), noisy and quantised pressure sensors, a spread of spool dampings (not of
+# leakage) and 11 samples (blocks of mixed sizes)
+SATURATING_SPREAD = """
 name = "spread"
 duration = 0.6
 [[disturbance]]
@@ -88,7 +91,7 @@ def test_monte_carlo_blocks_of_mixed_sizes_with_traces(tmp_path, controller):
     delay, drawn from 0..2, splits them into blocks) x 2 gain sets, traced, limited to 1.5 V
     (saturating); batch member i is the single run i."""
     path = tmp_path / "spread.toml"
-    path.write_text(SPREAD)
+    path.write_text(SATURATING_SPREAD)
     path = str(path)
     gains = [{}, OTHER.get(controller, {"offset": 0.1})]
     lane = tb.simulate(path, controller, gains, trace=True, trace_every=9)
@@ -208,7 +211,7 @@ def test_fast_mode_member_i_is_the_single_run_i_bit_for_bit(tmp_path, controller
     """A Monte Carlo batch (its members in blocks by delay and valve) against each member
     run alone (1 lane)."""
     path = tmp_path / "spread.toml"
-    path.write_text(SPREAD)
+    path.write_text(SATURATING_SPREAD)
     batch = tb.simulate(str(path), controller, [{}, OTHER[controller]], mode="fast")
     for i in range(len(batch.members)):
         single = tb.simulate_batch([batch.members[i]], mode="fast")
