@@ -534,6 +534,27 @@ def test_front_command_marks_paper_and_gains_points(short_files, tmp_path):
     assert f"{paper[0]:.4g}" in result.stdout and f"{paper[1]:.4g}" in result.stdout
 
 
+def test_each_mark_is_simulated_under_its_own_controllers_front(short_files, tmp_path):
+    """Two fronts recording different limits: the paper's PID is judged by the PID front's
+    (a generous |u| limit, every loop may lose tracking), not the first front's (0.001 V),
+    and each label names the limit its point breaks."""
+    where = {"scenarios": ["short-sine"], "scenario_files": [short_files[0]]}
+    tight = {**where, "objective_args": {"u_limit": 1e-3, "aggregate": "mean"}}
+    loose = {**where, "objective_args": {"u_limit": 1e6, "max_fail_rate": 1.0}}
+    a = _front_file(tmp_path / "abca-pareto.csv", "abca", [[1.0, 2.0]], tight)
+    b = _front_file(tmp_path / "pid-pareto.csv", "pid", [[2.0, 1.0]], loose)
+    marks = {m.label.split(" (")[0]: m for m in P.mark_points(P.load_fronts([a, b]), paper=True)}
+    sc = (tb.load_scenario(short_files[0]),)
+    for name, args in (("abca", tight), ("pid", loose)):
+        obj = Objective(name, sc, objectives=("rms", "u_tv"), **args["objective_args"])
+        ev = obj.evaluate([tb.get_controller(name).defaults(sc[0].model)])[0]
+        assert marks[f"{name} paper gains"].values == ev.values
+    assert marks["abca paper gains"].label == "abca paper gains (over the limits: |u_demand|)"
+    assert marks["pid paper gains"].label == "pid paper gains"  # under the first's: over
+    strict = Objective("pid", sc, objectives=("rms", "u_tv"), **tight["objective_args"])
+    assert not strict.evaluate([tb.get_controller("pid").defaults(sc[0].model)])[0].feasible
+
+
 @pytest.mark.parametrize(
     ("make", "message"),
     [

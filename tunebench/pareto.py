@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from tunebench.errors import TunebenchError
+from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.metrics import METRICS
 
 __all__ = [
@@ -811,24 +811,63 @@ def mark_points(
     fronts: Sequence[Front], gains_files: Sequence[str | Path] = (), paper: bool = False
 ) -> list[Mark]:
     """The paper's gains of each front's controller (``paper``) and gains files, simulated
-    on the loops the first front records (its line 1: scenarios, aggregate, effort limits,
-    Monte Carlo samples), as points in the fronts' objectives. A point over the limits says
-    so in its label."""
+    as points in the fronts' objectives on the loops its own controller's front records (its
+    line 1: scenarios, aggregate, effort limits, allowed fail rate, Monte Carlo samples), or
+    the first front's for a controller without one. A point over the limits says which in
+    its label."""
     import warnings
 
     from tunebench.controllers import get_controller
-    from tunebench.errors import TunebenchWarning
     from tunebench.gains import read_gains_file
-    from tunebench.objective import Objective
-    from tunebench.scenario import load_scenario
 
     if not gains_files and not paper:
         return []
-    ref = fronts[0]
-    meta = ref.meta
+    wanted: list[tuple[str, str, dict[str, Any] | None]] = []
+    if paper:  # the paper's gains are a function of the model: filled in below
+        for name in dict.fromkeys(f.controller for f in fronts):
+            wanted.append((f"{get_controller(name).name} paper gains", name, None))
+    for path in gains_files:
+        gs = read_gains_file(path)
+        wanted.append((gs.label, gs.controller, gs.gains))
+    marks = []
+    for label, controller, gains in wanted:
+        ref = next((f for f in fronts if f.controller == controller), fronts[0])
+        objective = _recorded_objective(ref, controller)
+        if gains is None:
+            gains = get_controller(controller).defaults(objective.scenarios[0].model)
+        (ev,) = objective.evaluate([gains])
+        if ev.value is None:
+            warnings.warn(
+                f"{label}: not marked, no point on {ref.label}'s scenarios: {ev.reason}",
+                TunebenchWarning,
+                stacklevel=2,
+            )
+            continue
+        over = [_LIMIT_NAMES.get(k, k) for k, v in ev.constraints.items() if v > 0]
+        if over:
+            label += f" (over the limits: {', '.join(over)})"
+        marks.append(Mark(label, tuple(ev.values), ref.label))
+    return marks
+
+
+# what an Evaluation's constraints say, in a mark's label
+_LIMIT_NAMES = {
+    "u_demand_over_limit": "|u_demand|",
+    "sat_fraction_over_limit": "time at the limit",
+    "fail_rate_over_limit": "loops that lose tracking",
+}
+
+
+def _recorded_objective(front: Front, controller: str) -> Any:
+    """The objective ``front``'s line 1 records (its scenarios and arguments), for
+    ``controller``'s gains."""
+    from tunebench.objective import Objective
+    from tunebench.scenario import load_scenario
+
+    meta = front.meta
     if not isinstance(meta.get("scenarios"), list) or not meta["scenarios"]:
         raise FrontFileError(
-            f"{ref.path}: line 1 records no scenarios; --paper and --gains simulate on them"
+            f"{front.path}: line 1 records no scenarios; --paper and --gains simulate on them"
         )
     files = meta.get("scenario_files") or [""] * len(meta["scenarios"])
     scenarios = tuple(
@@ -844,34 +883,10 @@ def mark_points(
         args["aggregate"] = meta.get("aggregate", "mean")
     if "u_limit" in args:
         args["u_limit"] = float(args["u_limit"])  # "inf" reads as inf
-    wanted: list[tuple[str, str, dict[str, Any]]] = []
-    if paper:
-        for name in dict.fromkeys(f.controller for f in fronts):
-            ctrl = get_controller(name)
-            wanted.append(
-                (f"{ctrl.name} paper gains", ctrl.name, ctrl.defaults(scenarios[0].model))
-            )
-    for path in gains_files:
-        gs = read_gains_file(path)
-        wanted.append((gs.label, gs.controller, gs.gains))
-    marks = []
-    for label, controller, gains in wanted:
-        try:
-            objective = Objective(controller, scenarios, objectives=ref.objectives, **args)
-        except TypeError as exc:
-            raise FrontFileError(f"{ref.path}: line 1: key 'objective_args': {exc}") from None
-        (ev,) = objective.evaluate([gains])
-        if ev.value is None:
-            warnings.warn(
-                f"{label}: not marked, no point on {ref.label}'s scenarios: {ev.reason}",
-                TunebenchWarning,
-                stacklevel=2,
-            )
-            continue
-        if not ev.feasible:
-            label += " (over the effort limits)"
-        marks.append(Mark(label, tuple(ev.values), ref.label))
-    return marks
+    try:
+        return Objective(controller, scenarios, objectives=front.objectives, **args)
+    except TypeError as exc:
+        raise FrontFileError(f"{front.path}: line 1: key 'objective_args': {exc}") from None
 
 
 def front_report(
