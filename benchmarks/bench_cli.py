@@ -11,7 +11,7 @@ instrumented runs (the same command in a subprocess that wraps the bench's stage
 timers) whose fastest gives the split:
 
 - imports: ``import tunebench.cli`` (numba, pandas, the package; matplotlib is not in it);
-- simulation: ``tunebench.bench.run`` (the compiled batch and its metrics table);
+- simulation: ``tunebench.reports.bench.run`` (the compiled batch and its metrics table);
 - figures: the matplotlib import, drawing the figures and rendering the PNGs;
 - tables: table.csv, table.md, summary.json;
 - other: the rest (Typer, scenarios and gains files, the output folder swap, printing);
@@ -45,7 +45,8 @@ REPO = Path(__file__).resolve().parents[1]
 DRIVER = r"""
 import json, sys, time
 start, start_cpu = time.perf_counter(), time.process_time()
-from tunebench import bench, cli
+from tunebench import cli
+from tunebench.reports import bench
 spent = {"imports": time.perf_counter() - start, "simulation": 0.0, "figures": 0.0, "tables": 0.0}
 cpu = {"imports": time.process_time() - start_cpu, "simulation": 0.0, "figures": 0.0, "tables": 0.0}
 
@@ -72,7 +73,7 @@ def bench_figures(result):
 def write_outputs(result, out, plots=True, **kwargs):
     if plots:
         t, c = time.perf_counter(), time.process_time()
-        from tunebench import plots as module  # matplotlib: counted with the figures
+        from tunebench.reports import plots as module  # matplotlib: counted with the figures
         module.png_bytes = timed("figures", module.png_bytes)
         spent["figures"] += time.perf_counter() - t
         cpu["figures"] += time.process_time() - c

@@ -23,10 +23,10 @@ import numba as nb
 import numpy as np
 
 import tunebench as tb
-from tunebench import lanes as L
-from tunebench.actuator import loop_rhs_given_friction
-from tunebench.integrators import RK4, _shift
-from tunebench.plant import lane_plant
+from tunebench.model.actuator import loop_rhs_given_friction
+from tunebench.model.integrators import RK4, _shift
+from tunebench.model.plant import lane_plant
+from tunebench.sim import lanes as L
 
 
 def make_kernel(no_atan: bool):

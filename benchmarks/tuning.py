@@ -22,10 +22,10 @@ gain sets evaluated with and without an abort at thresholds that are the 10th pe
 the median of their values, alternately (best of 2): simulation time against member-steps
 saved on the same members (a tuning run with aborts follows another search path).
 
-``--sampler-direct``: the sampler alone, on the loop's ask-and-tell with a cheap objective
-(no simulation, no storage) over the controller's search space: tune's TPE
-(:class:`~tunebench.samplers.CachedTPESampler`) and Optuna's own ``TPESampler``, alternately, in CPU
-seconds, per batch as the study grows; both must draw the same trials. ``--gc-off`` runs the
+``--sampler-direct``: the sampler alone, on the loop's ask-and-tell with a cheap objective (no
+simulation, no storage) over the controller's search space: tune's TPE
+(:class:`~tunebench.tuning.samplers.CachedTPESampler`) and Optuna's own ``TPESampler``, alternately,
+in CPU seconds, per batch as the study grows; both must draw the same trials. ``--gc-off`` runs the
 asks with Python's cyclic garbage collector paused (same trials; what the collector costs).
 
 Runs ``tune_controller`` on a fresh study in a temporary folder (default storage: SQLite
@@ -49,7 +49,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from tunebench.tune import tune_controller
+from tunebench.tuning.loop import tune_controller
 
 
 def main() -> None:
@@ -161,9 +161,9 @@ def main() -> None:
 def _abort_direct(controller: str, batch: int, seed: int) -> None:
     import optuna
 
-    from tunebench.objective import Objective
-    from tunebench.scenario import PAPER_SCENARIOS, load_scenario
-    from tunebench.spaces import search_space
+    from tunebench.model.scenario import PAPER_SCENARIOS, load_scenario
+    from tunebench.tuning.objective import Objective
+    from tunebench.tuning.spaces import search_space
 
     scenarios = tuple(load_scenario(s) for s in PAPER_SCENARIOS)
     objective = Objective(controller, scenarios)
@@ -209,9 +209,9 @@ def _sampler_direct(controller: str, trials: int, batch: int, seed: int, gc_off:
     import optuna
 
     from tunebench.controllers import get_controller
-    from tunebench.samplers import CachedTPESampler
-    from tunebench.scenario import PAPER_SCENARIOS, load_scenario
-    from tunebench.spaces import search_space
+    from tunebench.model.scenario import PAPER_SCENARIOS, load_scenario
+    from tunebench.tuning.samplers import CachedTPESampler
+    from tunebench.tuning.spaces import search_space
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     model = load_scenario(PAPER_SCENARIOS[0]).model
@@ -262,7 +262,7 @@ def _saved_by_batch(result, storage: str, batch: int) -> list[float]:
     trial records its saving; a trial's full cost is its loops' steps)."""
     import optuna
 
-    from tunebench.storage import open_storage
+    from tunebench.tuning.storage import open_storage
 
     study = optuna.load_study(study_name=result.study, storage=open_storage(storage))
     trials = sorted((t for t in study.get_trials() if t.params), key=lambda t: t.number)

@@ -33,7 +33,7 @@ sys.path.insert(0, str(REPO / "tests"))
 
 from pgserver import throwaway_postgres  # noqa: E402
 
-from tunebench.storage import open_storage  # noqa: E402
+from tunebench.tuning.storage import open_storage  # noqa: E402
 
 
 def _run(url: str, n: int, args: argparse.Namespace, tmp: str) -> tuple[float, int, int]:

@@ -29,9 +29,9 @@ import os
 from pathlib import Path
 
 import tunebench as tb
-from tunebench.objective import DEFAULT_U_LIMIT
-from tunebench.pareto import front_report
-from tunebench.tune import tune_controller
+from tunebench.tuning.loop import tune_controller
+from tunebench.tuning.objective import DEFAULT_U_LIMIT
+from tunebench.tuning.pareto import front_report
 
 RIG_SCENARIOS = ("rig-table2", "rig-step")
 
@@ -168,7 +168,8 @@ def _report(args, runs, report) -> list[str]:
         "## Which front dominates where",
         "",
         f"Each front read as the lowest {metrics[0]} it reaches at or below a given {metrics[1]},"
-        f" on a common log-spaced grid of {metrics[1]} (`tunebench front`, `tunebench/pareto.py`):",
+        f" on a common log-spaced grid of {metrics[1]} (`tunebench front`,"
+        " `tunebench/tuning/pareto.py`):",
         "",
     ]
     out += [f"- {line}" for line in report.dominance.lines]

@@ -23,11 +23,11 @@ from pathlib import Path
 from tune_paper import gate_lines  # scripts/ is on the path
 
 import tunebench as tb
-from tunebench import plots
-from tunebench.bench import run_monte_carlo
-from tunebench.check import check_gains
-from tunebench.gains import GainSet, read_gains_file
-from tunebench.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
+from tunebench.controllers.gains import GainSet, read_gains_file
+from tunebench.reports import plots
+from tunebench.reports.bench import run_monte_carlo
+from tunebench.tuning.check import check_gains
+from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 
 RIG_SCENARIOS = ("rig-table2", "rig-step")
 SETS = (  # label, gains file (None: the paper's gains)

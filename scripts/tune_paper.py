@@ -20,9 +20,9 @@ from typing import Any
 import optuna
 
 import tunebench as tb
-from tunebench.check import check_gains
-from tunebench.gains import read_gains_file
-from tunebench.tune import (
+from tunebench.controllers.gains import read_gains_file
+from tunebench.tuning.check import check_gains
+from tunebench.tuning.loop import (
     DEFAULT_STORAGE,
     DEFAULT_U_LIMIT,
     Objective,

@@ -30,7 +30,7 @@ import os
 from tune_paper import arguments, delete_studies  # scripts/ is on the path
 
 import tunebench as tb
-from tunebench.tune import format_gain, tune_controller
+from tunebench.tuning.loop import format_gain, tune_controller
 
 RIG_SCENARIOS = ("rig-table2", "rig-step")
 

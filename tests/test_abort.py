@@ -14,13 +14,13 @@ from optuna.trial import TrialState
 from typer.testing import CliRunner
 
 import tunebench as tb
-from tunebench import metrics
 from tunebench.cli import app
+from tunebench.controllers.gains import read_gains_file
 from tunebench.errors import TuneError
-from tunebench.gains import read_gains_file
-from tunebench.objective import EarlyAbort, Objective
-from tunebench.simulator import Abort
-from tunebench.storage import open_storage
+from tunebench.sim import metrics
+from tunebench.sim.batch import Abort
+from tunebench.tuning.objective import EarlyAbort, Objective
+from tunebench.tuning.storage import open_storage
 
 PAPER = {"abca": {"k1": 500.0, "k2": 300.0, "k3": 50.0}, "pid": {"kp": 20.0, "ki": 5.0, "kd": 3.0}}
 

@@ -13,10 +13,11 @@ import pandas as pd
 import pytest
 
 import tunebench as tb
-from tunebench import bench, paper, plots, report
+from tunebench.controllers.gains import GainsFileError, write_gains_file
 from tunebench.errors import TunebenchError
-from tunebench.gains import GainsFileError, write_gains_file
-from tunebench.outputs import candidate_path
+from tunebench.reports import bench, paper, plots
+from tunebench.reports import reproduction as report
+from tunebench.tuning.outputs import candidate_path
 
 SHORT = """
 name = "{name}"
@@ -317,7 +318,7 @@ def test_report_numbers_equal_simulate(short, short_report):
     expected = tb.simulate(str(short), "abca", {"cross_term": 1.0}).metrics.iloc[0]
     assert_row_equals(cross, expected)
     euler = short_report.variants.query("variant == 'euler' and controller == 'pid'").iloc[0]
-    expected = tb.simulate(str(short), "pid", tableau=tb.integrators.EULER).metrics.iloc[0]
+    expected = tb.simulate(str(short), "pid", tableau=tb.model.integrators.EULER).metrics.iloc[0]
     assert_row_equals(euler, expected)
 
 
@@ -345,7 +346,7 @@ def test_render_cites_every_table2_cell_and_ours(short_report):
     assert text.startswith("# Reproduction report")
     assert f"`{report.COMMAND}`" in text
     for c in tb.PAPER_CONTROLLERS:
-        for key in tb.metrics.TABLE2_COLUMNS.values():
+        for key in tb.sim.metrics.TABLE2_COLUMNS.values():
             assert f"{paper.PAPER_TABLE2[c][key]:.3e}" in text
             assert f"{short_report.ours.loc[c, key]:.3e}" in text
     assert "48.33 %" in text and "94.76 %" in text

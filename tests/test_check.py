@@ -8,9 +8,9 @@ import pytest
 from typer.testing import CliRunner
 
 import tunebench as tb
-from tunebench.check import check_gains
 from tunebench.cli import app
-from tunebench.gains import write_gains_file
+from tunebench.controllers.gains import write_gains_file
+from tunebench.tuning.check import check_gains
 
 runner = CliRunner()
 

@@ -11,9 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 import tunebench as tb
-from tunebench import bench, paper, report
 from tunebench.cli import app
-from tunebench.gains import write_gains_file
+from tunebench.controllers.gains import write_gains_file
+from tunebench.reports import bench, paper
+from tunebench.reports import reproduction as report
 
 SHORT = """
 name = "{name}"
@@ -279,7 +280,7 @@ def test_a_diverged_simulate_says_when_and_why(work):
     row = json.loads(invoke(*args, "-f", "json").stdout)
     expected = tb.simulate("edge.toml", "openloop", {"offset": 1000.0}).metrics.iloc[0]
     assert row["diverged"] is True and row["diverged_reason"] == expected["diverged_reason"]
-    assert row["diverged_reason"] in tb.simulator.DIVERGENCE_REASONS[1:]  # a bound, not "-"
+    assert row["diverged_reason"] in tb.sim.batch.DIVERGENCE_REASONS[1:]  # a bound, not "-"
     assert row["diverged_t"] == expected["diverged_t"] > 0.0
     trace = pd.read_csv(row["trace_csv"])
     assert trace.t.max() < row["diverged_t"]  # the trace runs up to the divergence

@@ -18,10 +18,11 @@ import pytest
 from typer.testing import CliRunner
 
 import tunebench as tb
-from tunebench import bench, cli
-from tunebench.gains import write_gains_file
-from tunebench.scenario import ScenarioError
-from tunebench.tune import TuneInterrupted
+from tunebench import cli
+from tunebench.controllers.gains import write_gains_file
+from tunebench.model.scenario import ScenarioError
+from tunebench.reports import bench
+from tunebench.tuning.loop import TuneInterrupted
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
@@ -147,7 +148,7 @@ def test_check_exits_2_not_1_when_it_crashes(work, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("kernel failure")
 
-    from tunebench import check as gate  # the check command imports it when it runs
+    from tunebench.tuning import check as gate  # the check command imports it when it runs
 
     monkeypatch.setattr(gate, "check_gains", broken)
     result = invoke("check", "g.toml")
@@ -186,7 +187,7 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, m
     def never(*args, **kwargs):  # the command line is refused before anything runs
         raise AssertionError("ran with an out-of-range option")
 
-    from tunebench import check as gate
+    from tunebench.tuning import check as gate
 
     monkeypatch.setattr(cli, "tune_controller", never)
     monkeypatch.setattr(gate, "check_gains", never)
@@ -310,7 +311,8 @@ def test_a_non_utf8_path_in_an_error_is_printable(work, latin1):
 
 KILL_AFTER_TWO_FIGURES = """
 import os, signal, sys
-from tunebench import cli, plots
+from tunebench import cli
+from tunebench.reports import plots
 
 drawn = 0
 real = plots.png_bytes
@@ -388,7 +390,7 @@ def test_two_scenario_names_with_one_file_stem_write_two_figures(work):
 
 
 def test_simulate_writes_the_trace_and_plot_together_or_not_at_all(work, monkeypatch):
-    from tunebench import plots
+    from tunebench.reports import plots
 
     def broken(*args, **kwargs):
         raise RuntimeError("cannot draw")
@@ -411,14 +413,14 @@ def test_a_local_scenario_that_shadows_a_shipped_one_is_announced(work):
     result = invoke("check", "g.toml", "-s", "paper-table2")
     assert result.exit_code == 1  # PID at kp = 30 does not beat ABCA: the gate runs
     (line,) = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
-    shipped = tb.scenario.shipped_scenario_dirs()[0] / "paper-table2.toml"
+    shipped = tb.model.scenario.shipped_scenario_dirs()[0] / "paper-table2.toml"
     assert line == (
         f"warning: scenario 'paper-table2' is read from {work}/scenarios/paper-table2.toml,"
         f" which shadows the shipped {shipped}"
     )
     # the same text as the shipped file hides nothing: no warning
     (work / "scenarios" / "paper-table2.toml").write_bytes(shipped.read_bytes())
-    assert not tb.scenario.shadowed_scenarios()
+    assert not tb.model.scenario.shadowed_scenarios()
 
 
 # --- 8. output for CI logs -------------------------------------------------------------------
@@ -470,7 +472,7 @@ def test_python_m_tunebench_gives_the_same_one_line_errors(work):
 
 
 def test_plots_does_not_import_bench():
-    tree = ast.parse((ROOT / "tunebench" / "plots.py").read_text())
+    tree = ast.parse((ROOT / "tunebench" / "reports" / "plots.py").read_text())
     imported = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
@@ -478,7 +480,7 @@ def test_plots_does_not_import_bench():
             imported.update(f"{node.module}.{a.name}" for a in node.names)
         elif isinstance(node, ast.Import):
             imported.update(a.name for a in node.names)
-    assert "tunebench.bench" not in imported
+    assert "tunebench.reports.bench" not in imported
 
 
 def test_the_swap_without_an_atomic_exchange_gives_the_same_folder(work, monkeypatch):

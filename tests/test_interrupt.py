@@ -55,7 +55,7 @@ def test_a_process_started_with_sigint_ignored_keeps_ignoring_it_while_tune_writ
     """A background job or ``nohup`` starts with SIGINT ignored; the storage blocks' hold on
     Ctrl-C must not turn it back on (before, a SIGINT inside a block was caught and re-raised
     as KeyboardInterrupt at its end)."""
-    from tunebench.tune import _interrupt_after
+    from tunebench.tuning.loop import _interrupt_after
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -71,7 +71,7 @@ def test_a_process_started_with_sigint_ignored_keeps_ignoring_it_while_tune_writ
 
 
 def test_ctrl_c_inside_a_storage_block_is_raised_at_its_end():
-    from tunebench.tune import _interrupt_after
+    from tunebench.tuning.loop import _interrupt_after
 
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:

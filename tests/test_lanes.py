@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import tunebench as tb
-from tunebench import lanes
-from tunebench.scenario import Sensor
+from tunebench.model.scenario import Sensor
+from tunebench.sim import lanes
 
 SCENARIOS = sorted(p.stem for p in (Path(tb.__file__).parents[1] / "scenarios").glob("*.toml"))
 # a perturbed gain set per controller, so that a block holds members with different gains
@@ -283,7 +283,7 @@ def test_sensors_that_read_the_true_state_measure_it_unchanged(sensor, true):
     """The lane kernel copies the state for blocks whose sensors read it as it is
     (sensors.reads_true_state); for those, measure returns the state and leaves the velocity
     estimator alone, at every step; any noise, resolution or estimate makes it False."""
-    from tunebench.sensors import measure, reads_true_state
+    from tunebench.model.sensors import measure, reads_true_state
 
     row = sensor.as_array(2e-4)
     assert reads_true_state(row) is true

@@ -13,11 +13,11 @@ from optuna.trial import TrialState
 from typer.testing import CliRunner
 
 import tunebench as tb
-from tunebench import pareto as P
 from tunebench.cli import app
-from tunebench.gains import read_gains_file
-from tunebench.objective import Objective
-from tunebench.tune import TuneError, search_space, tune_controller
+from tunebench.controllers.gains import read_gains_file
+from tunebench.tuning import pareto as P
+from tunebench.tuning.loop import TuneError, search_space, tune_controller
+from tunebench.tuning.objective import Objective
 
 # --- non-dominated filtering against a brute-force check ---------------------------------------
 

@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import tunebench as tb
-from tunebench.integrators import EULER, HEUN, RK4
+from tunebench.model.integrators import EULER, HEUN, RK4
 
 # Scales that make the state's errors comparable: 1 cm, 1 cm/s, 1 MPa.
 SCALE = np.array([1e-2, 1e-2, 1e6, 1e6])

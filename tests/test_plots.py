@@ -13,7 +13,7 @@ import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from PIL import Image
 
-from tunebench import plots
+from tunebench.reports import plots
 
 
 def peaky(seed: int, n: int = 20_000) -> tuple[np.ndarray, np.ndarray]:
@@ -214,7 +214,7 @@ def test_the_fixed_margins_are_kept_where_the_texts_fit_them(kind):
 def test_importing_plots_does_not_import_bench():
     # imports flow one way: bench draws its figures with plots, plots knows nothing of bench,
     # not even through another module (test_hardening reads plots' own import statements)
-    code = "import sys, tunebench.plots; print('tunebench.bench' in sys.modules)"
+    code = "import sys, tunebench.reports.plots; print('tunebench.reports.bench' in sys.modules)"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "False"
 

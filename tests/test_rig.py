@@ -14,12 +14,12 @@ from test_plant import SCALE, eq1_rhs
 from typer.testing import CliRunner
 
 import tunebench as tb
-from tunebench.actuator import Actuator, largest_stable_bandwidth
 from tunebench.cli import app
 from tunebench.controllers import GainError
-from tunebench.integrators import RK4
-from tunebench.sensors import Sensor, measure
-from tunebench.signals import gaussian
+from tunebench.model.actuator import Actuator, largest_stable_bandwidth
+from tunebench.model.integrators import RK4
+from tunebench.model.sensors import Sensor, measure
+from tunebench.model.signals import gaussian
 
 BEFORE = Path(__file__).parent / "data" / "before_rig.json"
 
@@ -327,7 +327,7 @@ def test_check_fails_gains_over_the_input_limit(tmp_path, short_files):
 def test_a_batch_run_in_chunks_of_steps_is_bit_for_bit_the_whole_run(short, monkeypatch):
     """Chunks (so Ctrl-C is answered between them) carry every state: plant, spool, delay line,
     velocity filter, controller, metrics, trace rows; a member that diverges mid-chunk stops."""
-    from tunebench import simulator
+    from tunebench.sim import batch as simulator
 
     rig = short("rig-table2", duration=0.6)
     members = [

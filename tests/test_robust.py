@@ -11,11 +11,11 @@ from typer.testing import CliRunner
 
 import tunebench as tb
 from tunebench.cli import app
+from tunebench.controllers.gains import read_gains_file
 from tunebench.errors import TuneError
-from tunebench.gains import read_gains_file
-from tunebench.objective import Objective
-from tunebench.robust import SUMMARY_KEYS
-from tunebench.tune import default_study_name, tune_controller
+from tunebench.reports.robust import SUMMARY_KEYS
+from tunebench.tuning.loop import default_study_name, tune_controller
+from tunebench.tuning.objective import Objective
 
 PID = {"kp": 20.0, "ki": 5.0, "kd": 3.0}
 

@@ -1,8 +1,8 @@
 """tune's TPE sampler: the same points as Optuna's own TPESampler, bit for bit.
 
-:class:`~tunebench.samplers.CachedTPESampler` keeps finished trials' parameters converted between
-asks. It is run here side by side with the installed Optuna's ``TPESampler`` on the tune loop's
-ask-and-tell (batches asked at once under constant liar, an enqueued first trial, trials told
+:class:`~tunebench.tuning.samplers.CachedTPESampler` keeps finished trials' parameters converted
+between asks. It is run here side by side with the installed Optuna's ``TPESampler`` on the tune
+loop's ask-and-tell (batches asked at once under constant liar, an enqueued first trial, trials told
 COMPLETE, FAIL, PRUNED with a bound, over a constraint, and a trial with only some of the
 parameters); every trial's parameters and values must be equal, not close. A cache that mixed up two
 studies, or reordered or dropped a trial, changes the points drawn after it.
@@ -23,8 +23,8 @@ import pytest
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
-from tunebench.samplers import CachedTPESampler, log_ndtr, make_sampler
-from tunebench.tune import tune_controller
+from tunebench.tuning.loop import tune_controller
+from tunebench.tuning.samplers import CachedTPESampler, log_ndtr, make_sampler
 
 REFERENCE = Path(__file__).parent / "data" / "tune_reference.json"
 

@@ -5,7 +5,7 @@ import math
 import pytest
 
 import tunebench as tb
-from tunebench.scenario import PAPER_SCENARIOS, ScenarioError, load_scenario
+from tunebench.model.scenario import PAPER_SCENARIOS, ScenarioError, load_scenario
 
 
 def test_shipped_scenarios_load():

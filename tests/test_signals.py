@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tunebench.signals import Disturbance, disturbance, disturbance_table, gaussian, reference
+from tunebench.model.signals import Disturbance, disturbance, disturbance_table, gaussian, reference
 
 
 def xd(t, a=0.2, w=2.0, r=0.01):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import tunebench as tb
-from tunebench.scenario import Actuator, Sensor
+from tunebench.model.scenario import Actuator, Sensor
 
 
 @pytest.fixture

@@ -9,8 +9,8 @@ import pandas as pd
 from typer.testing import CliRunner
 
 from tunebench.cli import app
-from tunebench.studies import list_studies, show_study
-from tunebench.tune import tune_controller
+from tunebench.tuning.loop import tune_controller
+from tunebench.tuning.studies import list_studies, show_study
 
 runner = CliRunner()
 

@@ -20,8 +20,8 @@ from typer.testing import CliRunner
 
 import tunebench as tb
 from tunebench.cli import app
-from tunebench.gains import read_gains_file
-from tunebench.tune import (
+from tunebench.controllers.gains import read_gains_file
+from tunebench.tuning.loop import (
     SPACES,
     Objective,
     TuneError,

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 import tunebench as tb
 from tunebench.cli import app
-from tunebench.gains import read_gains_file
-from tunebench.storage import open_storage, storage_note
+from tunebench.controllers.gains import read_gains_file
+from tunebench.tuning.storage import open_storage, storage_note
 
 runner = CliRunner()
 REPO = Path(tb.__file__).resolve().parents[1]

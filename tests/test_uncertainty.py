@@ -9,9 +9,9 @@ import pytest
 from scipy import stats
 
 import tunebench as tb
-from tunebench.gains import read_gains_file
-from tunebench.metrics import aggregate
-from tunebench.uncertainty import Draw, sample_seed, uniform01
+from tunebench.controllers.gains import read_gains_file
+from tunebench.model.uncertainty import Draw, sample_seed, uniform01
+from tunebench.sim.metrics import aggregate
 
 
 def test_the_model_stays_nominal_and_only_the_true_plant_moves(spread):
@@ -52,7 +52,7 @@ def test_a_monte_carlo_member_is_the_single_run_of_its_sample(spread):
         plant=spread.plant.replace(**{n: getattr(spread.plant, n) * f for n, f in factors.items()}),
         actuator=dataclasses.replace(spread.actuator, **values["actuator"]),
         sensor=dataclasses.replace(spread.sensor, **values["sensor"], seed=sample_seed(3, k)),
-        uncertainty=tb.scenario.Uncertainty(),
+        uncertainty=tb.model.scenario.Uncertainty(),
     )
     single = tb.simulate(by_hand, "pid", {"kp": 40.0}).metrics.iloc[0]
     row = res.metrics.iloc[5 + k]
@@ -134,7 +134,7 @@ SLOW_ABCA = {"k1": 5.0, "k2": 3.0, "k3": 0.5}
 
 
 def _gains(tmp_path, name, gains, **provenance):
-    from tunebench.gains import write_gains_file
+    from tunebench.controllers.gains import write_gains_file
 
     path = tmp_path / f"{name}.toml"
     write_gains_file(path, "abca", gains, {"note": "test", **provenance})
@@ -173,7 +173,7 @@ def test_the_gate_fails_worse_gains_and_refuses_the_tuning_seed(tmp_path, spread
 
 
 def test_wilcoxon_on_known_pairs():
-    from tunebench.check import _wilcoxon_less
+    from tunebench.tuning.check import _wilcoxon_less
 
     a = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
     b = a + np.array([0.5, 0.1, 0.7, 0.2, 0.9, 0.3, 0.4, 0.6])
@@ -187,7 +187,7 @@ def test_wilcoxon_on_known_pairs():
 
 
 def test_monte_carlo_summary_against_numpy(spread):
-    from tunebench.robust import SUMMARY_KEYS, summarise
+    from tunebench.reports.robust import SUMMARY_KEYS, summarise
 
     res = tb.simulate(spread, "pid", [{}, {"kp": 2.0}], samples=6, sample_seed=4)
     table = res.metrics.copy()

@@ -5,7 +5,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench import signals, vecmath
+from tunebench.model import signals, vecmath
 
 PI = np.longdouble("3.14159265358979323846264338327950288")
 

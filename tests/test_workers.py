@@ -1,6 +1,6 @@
 """Several workers on one study: exact budgets, dead workers, the paper's trial once, seeds.
 
-The in-process tests drive two :class:`~tunebench.workers.Worker` objects by hand through the
+The in-process tests drive two :class:`~tunebench.tuning.workers.Worker` objects by hand through the
 interleavings that broke the budget; the slow ones run real ``tunebench tune`` processes on
 SQLite, a journal file and a throwaway PostgreSQL server, kill one with SIGKILL mid-run and
 restart it.
@@ -22,9 +22,9 @@ from optuna.trial import FrozenTrial, TrialState
 from pgserver import find_pg_bin, throwaway_postgres
 
 import tunebench as tb
-from tunebench.storage import open_storage
-from tunebench.tune import tune_controller
-from tunebench.workers import CLAIM, PAPER, WORKER_PREFIX, Worker, read_view
+from tunebench.tuning.loop import tune_controller
+from tunebench.tuning.storage import open_storage
+from tunebench.tuning.workers import CLAIM, PAPER, WORKER_PREFIX, Worker, read_view
 
 REPO = Path(tb.__file__).resolve().parents[1]
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL)

@@ -11,31 +11,30 @@ drop_stale_cache()  # before anything compiled is loaded
 
 from tunebench.controllers import PAPER_CONTROLLERS, REGISTRY, Controller, get_controller
 from tunebench.errors import TunebenchError
-from tunebench.metrics import METRICS
-from tunebench.plant import PlantParams
-from tunebench.scenario import (
+from tunebench.model.plant import PlantParams
+from tunebench.model.scenario import (
     PAPER_SCENARIOS,
     Scenario,
     ScenarioError,
     available_scenarios,
     load_scenario,
 )
-from tunebench.signals import Disturbance, Reference
-from tunebench.simulator import TRACE_COLUMNS, Abort, Member, Result, simulate, simulate_batch
-
-__version__ = "0.1.0"
+from tunebench.model.signals import Disturbance, Reference
+from tunebench.sim.batch import TRACE_COLUMNS, Abort, Member, Result, simulate, simulate_batch
+from tunebench.sim.metrics import METRICS
+from tunebench.version import __version__
 
 # Imported when first used: the gate needs scipy.stats and tuning needs optuna (0.5-1 s of
 # imports together) that simulate, bench and report never use.
 _LAZY = {
-    "CheckReport": "tunebench.check",
-    "check_gains": "tunebench.check",
-    "SPACES": "tunebench.tune",
-    "Objective": "tunebench.tune",
-    "SearchSpace": "tunebench.tune",
-    "TuneResult": "tunebench.tune",
-    "search_space": "tunebench.tune",
-    "tune_controller": "tunebench.tune",
+    "CheckReport": "tunebench.tuning.check",
+    "check_gains": "tunebench.tuning.check",
+    "SPACES": "tunebench.tuning.loop",
+    "Objective": "tunebench.tuning.loop",
+    "SearchSpace": "tunebench.tuning.loop",
+    "TuneResult": "tunebench.tuning.loop",
+    "search_space": "tunebench.tuning.loop",
+    "tune_controller": "tunebench.tuning.loop",
 }
 
 

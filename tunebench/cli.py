@@ -21,19 +21,18 @@ from typing import Annotated, Any
 import typer
 from typer.core import TyperGroup
 
-import tunebench
-from tunebench import bench
-from tunebench import report as reproduction
 from tunebench.display import output_console, text
 from tunebench.errors import TunebenchError
-from tunebench.tune import (
+from tunebench.reports import bench, reproduction
+from tunebench.tuning.loop import (
     DEFAULT_MAX_SAT_FRACTION,
     DEFAULT_STORAGE,
     DEFAULT_U_LIMIT,
     TuneInterrupted,
     tune_controller,
 )
-from tunebench.workers import DEFAULT_LEASE
+from tunebench.tuning.workers import DEFAULT_LEASE
+from tunebench.version import __version__
 
 try:  # typer >= 0.24 carries its own copy of click
     from typer._click.exceptions import ClickException
@@ -135,7 +134,7 @@ app = typer.Typer(
 
 def _version(value: bool) -> None:
     if value:
-        typer.echo(f"tunebench {tunebench.__version__}")
+        typer.echo(f"tunebench {__version__}")
         raise typer.Exit()
 
 
@@ -480,7 +479,7 @@ def check(
 ) -> None:
     """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
     within the effort limits; with samples, on held-out draws and significantly (Wilcoxon)."""
-    from tunebench.check import check_gains, render_check  # scipy.stats: slow to import
+    from tunebench.tuning.check import check_gains, render_check  # scipy.stats: slow to import
 
     report = check_gains(
         gains_file,
@@ -515,7 +514,7 @@ def front(
 ) -> None:
     """Compare Pareto fronts: extremes and knees, which front is lowest at which effort,
     which are dominated, hypervolumes; marked points simulated on the first front's scenarios."""
-    from tunebench.pareto import front_report, render_fronts
+    from tunebench.tuning.pareto import front_report, render_fronts
 
     render_fronts(front_report(csv, gains or (), paper, png), output_console())
 
@@ -539,7 +538,7 @@ def studies(ctx: typer.Context, storage: StorageOption = DEFAULT_STORAGE) -> Non
     ctx.obj = storage  # `studies --storage URL show NAME` works too
     if ctx.invoked_subcommand is not None:
         return
-    from tunebench.studies import list_studies, render_studies
+    from tunebench.tuning.studies import list_studies, render_studies
 
     render_studies(list_studies(storage), storage, output_console())
 
@@ -558,7 +557,7 @@ def studies_show(
     ] = None,
 ) -> None:
     """Show one study: what it optimises, its best trial and who proposed it, its runs."""
-    from tunebench.studies import render_study, show_study
+    from tunebench.tuning.studies import render_study, show_study
 
     detail = show_study(storage or ctx.obj or DEFAULT_STORAGE, name, csv=csv)
     render_study(detail, output_console())

@@ -50,8 +50,13 @@ import numpy as np
 
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.plant import PlantParams, friction_shape, friction_shape_slope, reduced_model_drift
-from tunebench.vecmath import fmax, fmin
+from tunebench.model.plant import (
+    PlantParams,
+    friction_shape,
+    friction_shape_slope,
+    reduced_model_drift,
+)
+from tunebench.model.vecmath import fmax, fmin
 
 ID = 0
 # The paper's bounds and the nominal theta they were written around (Table 1: B = 80 N s/m,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from tunebench.plant import valve_input_gain
+from tunebench.model.plant import valve_input_gain
 
 
 @nb.njit(cache=True, inline="always")

@@ -5,12 +5,12 @@ signature
 
     control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max) -> u_demand
 
-where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its
-derivatives; ``g`` the packed gain vector; ``s`` the controller's state (updated in place, one
-sample later); ``mp`` the controller's *believed* plant (a :data:`~tunebench.plant.PLANT_DTYPE`
-record); ``dt`` the control period; ``u_max`` the command limit (V, inf for none), which a
-controller may use against windup. It returns the demand u in V; the simulator clips it to
-+-u_max, delays it and holds it over the period (see :mod:`tunebench.actuator`).
+where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its derivatives;
+``g`` the packed gain vector; ``s`` the controller's state (updated in place, one sample later);
+``mp`` the controller's *believed* plant (a :data:`~tunebench.model.plant.PLANT_DTYPE` record);
+``dt`` the control period; ``u_max`` the command limit (V, inf for none), which a controller may use
+against windup. It returns the demand u in V; the simulator clips it to +-u_max, delays it and holds
+it over the period (see :mod:`tunebench.model.actuator`).
 
 Each module writes its law once, as
 
@@ -21,7 +21,7 @@ for one member of gains and states laid out structure-of-arrays (gain j at
 array as both ``g`` and ``s``, so that the compiler sees a single array and no aliasing) with
 the model's friction shape ``sf`` = S_f(y2) given; ``control`` is that law for one member
 (gcol = scol = 0, w = 1), and the lane
-kernel (:mod:`tunebench.lanes`) calls ``control_lane`` for every lane of a block.
+kernel (:mod:`tunebench.sim.lanes`) calls ``control_lane`` for every lane of a block.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from tunebench.errors import TunebenchError
-from tunebench.plant import PlantParams
+from tunebench.model.plant import PlantParams
 
 
 class GainError(TunebenchError):

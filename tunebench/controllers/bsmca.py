@@ -32,7 +32,7 @@ import numba as nb
 
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.plant import friction_shape, friction_shape_slope, reduced_model_drift
+from tunebench.model.plant import friction_shape, friction_shape_slope, reduced_model_drift
 
 ID = 1
 K1, K2, K3, ETA, PHI = range(5)

@@ -21,7 +21,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench import vecmath
+from tunebench.model import vecmath
 
 __all__ = [
     "DISTURBANCE_KINDS",
@@ -174,7 +174,7 @@ def gaussian(seed, k):
 
 @nb.njit(cache=True, inline="always")
 def gaussian_fast(seed, k):
-    """:func:`gaussian` with :mod:`tunebench.vecmath`'s log and cos (no libm call: it
+    """:func:`gaussian` with :mod:`tunebench.model.vecmath`'s log and cos (no libm call: it
     vectorises), for the lane kernel's fast mode; within a few 1e-16 of :func:`gaussian`."""
     u1, u2 = _uniforms(seed, k)
     return math.sqrt(-2.0 * vecmath.log(u1)) * vecmath.cos_2pi(u2)

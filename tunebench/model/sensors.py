@@ -14,8 +14,8 @@ All controllers get the same measurements, taken once per control period t_k = k
   y1_{-1} = y1_0 (a rig starts at rest);
 - pressures y3, y4 = Q(p_i + n_i), each channel with its own noise stream.
 
-The noise is counter-based (:func:`tunebench.signals.gaussian`): sample k of stream s is a pure
-function of (s, k), so a run draws the same noise wherever it sits in a batch.
+The noise is counter-based (:func:`tunebench.model.signals.gaussian`): sample k of stream s is a
+pure function of (s, k), so a run draws the same noise wherever it sits in a batch.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench.signals import gaussian, stream_seed
+from tunebench.model.signals import gaussian, stream_seed
 
 __all__ = [
     "VELOCITY_MODES",

@@ -3,22 +3,22 @@
     tune_controller("abca") -> TuneResult; results/gains/abca.toml
 
 One step of the loop asks ``batch`` trials, simulates every trial x scenario in ONE
-:func:`~tunebench.simulator.simulate_batch` call and tells all of them. The parts live in their
-own modules: the search spaces in :mod:`tunebench.spaces`, the objective in
-:mod:`tunebench.objective`, the samplers in :mod:`tunebench.samplers`, storages, studies and the
-in-memory mirror in :mod:`tunebench.storage`; this module holds the loop, the result and its
-provenance.
+:func:`~tunebench.sim.batch.simulate_batch` call and tells all of them. The parts live in their
+own modules: the search spaces in :mod:`tunebench.tuning.spaces`, the objective in
+:mod:`tunebench.tuning.objective`, the samplers in :mod:`tunebench.tuning.samplers`, storages,
+studies and the in-memory mirror in :mod:`tunebench.tuning.storage`; this module holds the loop,
+the result and its provenance.
 
 - **The loop** (one worker): claim up to ``batch`` trials against the study's budget
-  (:mod:`tunebench.workers`), ask them of the sampler's in-memory copy of the study, simulate,
-  tell, write each into its claim, read back what other workers finished; until the study holds
-  ``--trials`` finished trials. A killed worker leaves finished trials and at most one batch of
-  claims without parameters, which other workers retire; the same command resumes.
+  (:mod:`tunebench.tuning.workers`), ask them of the sampler's in-memory copy of the study,
+  simulate, tell, write each into its claim, read back what other workers finished; until the study
+  holds ``--trials`` finished trials. A killed worker leaves finished trials and at most one batch
+  of claims without parameters, which other workers retire; the same command resumes.
 - **Streams**: a worker's sampler seed is ``--seed`` for the first claim of a fresh study (so a
   single worker's run is what it was before workers existed) and is derived from the seed and
   the number of its first claim otherwise, so workers with one ``--seed`` draw different points.
 - **Output**: the best feasible trial's gains go to ``--out`` by the rule of
-  :mod:`tunebench.outputs`; its provenance names the run that proposed that trial.
+  :mod:`tunebench.tuning.outputs`; its provenance names the run that proposed that trial.
 """
 
 from __future__ import annotations
@@ -40,12 +40,13 @@ import numpy as np
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-import tunebench
-from tunebench import pareto as fronts
 from tunebench.controllers import get_controller
+from tunebench.controllers.gains import read_gains_file
 from tunebench.errors import TunebenchError, TuneError
-from tunebench.gains import read_gains_file
-from tunebench.objective import (
+from tunebench.model.plant import PlantParams
+from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
+from tunebench.tuning import pareto as fronts
+from tunebench.tuning.objective import (
     AGGREGATES,
     DEFAULT_MAX_SAT_FRACTION,
     DEFAULT_U_LIMIT,
@@ -53,12 +54,10 @@ from tunebench.objective import (
     Evaluation,
     Objective,
 )
-from tunebench.outputs import Placed, check_writable, place_gains
-from tunebench.plant import PlantParams
-from tunebench.samplers import SAMPLERS, CachedTPESampler, make_sampler, sampler_seed
-from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
-from tunebench.spaces import SPACES, SearchSpace, search_space
-from tunebench.storage import (
+from tunebench.tuning.outputs import Placed, check_writable, place_gains
+from tunebench.tuning.samplers import SAMPLERS, CachedTPESampler, make_sampler, sampler_seed
+from tunebench.tuning.spaces import SPACES, SearchSpace, search_space
+from tunebench.tuning.storage import (
     DEFAULT_STORAGE,
     Mirror,
     default_study_name,
@@ -69,7 +68,8 @@ from tunebench.storage import (
     storage_errors,
     storage_note,
 )
-from tunebench.workers import ABORTED, DEFAULT_LEASE, RUN_PREFIX, Worker, read_view
+from tunebench.tuning.workers import ABORTED, DEFAULT_LEASE, RUN_PREFIX, Worker, read_view
+from tunebench.version import __version__
 
 __all__ = [
     "AGGREGATES",
@@ -344,25 +344,26 @@ def tune_controller(
     ``sample_seed``: Monte Carlo samples of each scenario's ``[uncertainty]`` (default the
     file's; 0 = the nominal scenarios), every trial on all of them, ``aggregate`` over the
     loops; ``max_fail_rate``: the fraction of those loops that may diverge or lose tracking
-    (see :class:`~tunebench.objective.Objective`). ``seed``: the
+    (see :class:`~tunebench.tuning.objective.Objective`). ``seed``: the
     sampler's seed (drawn and recorded when None). ``out``: the gains file, default
     ``results/gains/CONTROLLER.toml``; an existing one with a better objective for the same
-    objective is kept unless ``force`` (see :func:`tunebench.outputs.place_gains`).
+    objective is kept unless ``force`` (see :func:`tunebench.tuning.outputs.place_gains`).
     ``lease`` (s): how long other hosts wait for this worker's heartbeat before they take
     back its claims; ``poll`` (s): how often a worker with nothing left to claim looks again.
     ``console``: a rich Console for the progress bar (on stderr) and the final table; None is
     silent. Every input is checked before the storage is touched; an existing study made for
     another controller, search space or objective raises TuneError and is left as it was.
-    Any number of processes may run this on one study at once (see :mod:`tunebench.workers`).
+    Any number of processes may run this on one study at once (see :mod:`tunebench.tuning.workers`).
 
     ``objectives`` (2 or 3 metrics, the first an error; one is ``metric``): a multi-objective
     study; its non-dominated feasible trials go to ``pareto`` (default ``OUT-pareto.csv``
     beside ``out``) and the gains file holds the knee of that front, or with ``pick`` (bounds
-    like ``"u_tv<=2000"``) the lowest first objective within the bounds (:mod:`tunebench.pareto`).
+    like ``"u_tv<=2000"``) the lowest first objective within the bounds
+    (:mod:`tunebench.tuning.pareto`).
 
     ``early_abort`` (FACTOR >= 1, off by default): stop a trial's loops once its lower bound
-    (:class:`~tunebench.objective.EarlyAbort`) exceeds FACTOR x the best feasible value stored
-    before its batch; such a trial could never have been the best. Only for one objective
+    (:class:`~tunebench.tuning.objective.EarlyAbort`) exceeds FACTOR x the best feasible value
+    stored before its batch; such a trial could never have been the best. Only for one objective
     with a bounded metric (rms, max_abs, iae, peak_to_peak); the factor is part of the study's
     identity and default name (``-abortF``) and of the gains file's provenance.
 
@@ -438,7 +439,7 @@ def tune_controller(
                 "worker": worker.token, "host": printable(worker.host), "pid": worker.pid,
                 "sampler": sampler, "seed": seed, "batch": batch, "budget": trials,
                 "started": started.isoformat(timespec="seconds"), "trials": 0,
-                "tunebench": tunebench.__version__,
+                "tunebench": __version__,
             }  # fmt: skip
             if early_abort is not None:
                 run |= {"early_abort": early_abort, "aborted": 0, "member_steps": 0,
@@ -707,7 +708,7 @@ def _study_name(controller: str, objective: Objective, early_abort: float | None
 
 
 def _place(result: TuneResult, out: Path, pareto: Path | None, force: bool) -> Placed:
-    """Write the gains file (:func:`~tunebench.outputs.place_gains`) and, for several
+    """Write the gains file (:func:`~tunebench.tuning.outputs.place_gains`) and, for several
     objectives, the front file first (the gains file names it)."""
     if pareto is not None:
         result.pareto = printable(str(pareto))
@@ -742,7 +743,7 @@ def _front_meta(result: TuneResult) -> dict[str, Any]:
     """The first line of a front file: what it is a front of."""
     obj = result.objective
     return {
-        "tunebench": tunebench.__version__,
+        "tunebench": __version__,
         "study": result.study,
         "storage": result.storage,
         "objectives": list(obj.metrics),
@@ -785,7 +786,7 @@ def _provenance(result: TuneResult) -> dict[str, Any]:
     who = result.proposer
     best_run = result.runs.get(who.get("run", ""), {})
     prov = {
-        "tunebench": tunebench.__version__,
+        "tunebench": __version__,
         "study": result.study,
         "storage": result.storage,
         "trial": result.best_number,

@@ -51,7 +51,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench import vecmath
+from tunebench.model import vecmath
 
 __all__ = [
     "PLANT_DTYPE",
@@ -131,7 +131,7 @@ PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantPa
 PLANT_DTYPE = np.dtype([(name, np.float64) for name in (*PLANT_FIELDS, "flow_gain")], align=True)
 
 # Inlined into every caller (numba IR): the lane kernel calls these per lane, and only inlined
-# code takes the caller's error model and vectorises with it (see tunebench/lanes.py).
+# code takes the caller's error model and vectorises with it (see tunebench/sim/lanes.py).
 _jit = nb.njit(cache=True, inline="always")
 # One member's plant in the lane kernel: the same fields as a PLANT_DTYPE record, read from
 # the block's structure-of-arrays; the functions below take either (they read attributes).
@@ -167,7 +167,7 @@ def lane_plant(soa, col, stride):
 def friction_shape(x2, slope, fast=False):
     """S_f = (2/pi) atan(c x2): smooth sign of velocity (paper Eq. 1, Sec. 5).
 
-    ``fast``: with :func:`tunebench.vecmath.atan` (<= 2 ulp, no libm call: it vectorises)
+    ``fast``: with :func:`tunebench.model.vecmath.atan` (<= 2 ulp, no libm call: it vectorises)
     instead of libm's; the lane kernel's fast mode.
     """
     cx = slope * x2

@@ -22,12 +22,12 @@ from typing import Any, TypeVar
 import optuna
 from optuna.trial import FrozenTrial
 
-import tunebench
 from tunebench.errors import TuneError
-from tunebench.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT, Objective
-from tunebench.scenario import PAPER_SCENARIOS
-from tunebench.spaces import SearchSpace
-from tunebench.workers import Worker
+from tunebench.model.scenario import PAPER_SCENARIOS
+from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT, Objective
+from tunebench.tuning.spaces import SearchSpace
+from tunebench.tuning.workers import Worker
+from tunebench.version import __version__
 
 __all__ = [
     "DEFAULT_STORAGE",
@@ -273,7 +273,7 @@ def _open_study(
             )
         except Exception as exc:
             raise TuneError(f"cannot create {where}: {_first_line(exc)}") from None
-    study.set_user_attr(_ATTR, {**wanted, "created_by": f"tunebench {tunebench.__version__}"})
+    study.set_user_attr(_ATTR, {**wanted, "created_by": f"tunebench {__version__}"})
     # another worker may have recorded a different identity at the same moment: the last write
     # stands, and whoever lost finds out here
     _compare(where, optuna.load_study(study_name=name, storage=storage).user_attrs[_ATTR], wanted)

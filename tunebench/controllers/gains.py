@@ -23,7 +23,7 @@ import tomli_w
 from tunebench.controllers import get_controller
 from tunebench.display import text
 from tunebench.errors import TunebenchError
-from tunebench.plant import PlantParams
+from tunebench.model.plant import PlantParams
 
 __all__ = ["GainSet", "GainsFileError", "read_gains_file", "write_atomic", "write_gains_file"]
 

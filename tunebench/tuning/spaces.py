@@ -19,7 +19,7 @@ from optuna.distributions import FloatDistribution
 
 from tunebench.controllers import get_controller
 from tunebench.errors import TuneError
-from tunebench.plant import PlantParams
+from tunebench.model.plant import PlantParams
 
 __all__ = ["DECADES", "SPACES", "SearchSpace", "search_space"]
 

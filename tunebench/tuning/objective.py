@@ -1,20 +1,20 @@
 """The tuning objective: one error metric per closed loop, aggregated over the loops.
 
 A multi-objective study (``objectives``, 2 or 3 metrics, e.g. rms and u_tv: the Pareto front
-of :mod:`tunebench.pareto`) aggregates each metric over the same loops in the same way; the
+of :mod:`tunebench.tuning.pareto`) aggregates each metric over the same loops in the same way; the
 first is ``metric`` and judges the trial as before, and one objective is exactly the
 single-objective case.
 
 A gain set is simulated on every scenario, or on every scenario x Monte Carlo sample of its
 ``[uncertainty]`` (all gain sets of a batch in one compiled call), and judged by
 :meth:`Objective.judge`: its value (the aggregate of the metric over those loops, see
-:func:`tunebench.metrics.aggregate`), whether it failed, and by how much it exceeds the limits
+:func:`tunebench.sim.metrics.aggregate`), whether it failed, and by how much it exceeds the limits
 (Optuna constraints): the valve demand before the command limit, the fraction of steps at that
 limit and, with samples, the fraction of loops that failed.
 
 Failures are counted, not ignored. On the nominal scenarios (no samples) a loop that diverges
 fails the trial, as it always did. With samples, a loop fails when it diverges or loses
-tracking (rms above :data:`~tunebench.robust.DEFAULT_LOST_FRACTION` of the reference
+tracking (rms above :data:`~tunebench.sim.metrics.DEFAULT_LOST_FRACTION` of the reference
 amplitude); the fraction of failed loops above ``max_fail_rate`` (default 0) makes the trial
 infeasible, and a trial whose aggregate is not finite (e.g. the worst loop diverged) fails.
 """
@@ -29,13 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from tunebench import metrics
 from tunebench.controllers import get_controller
 from tunebench.errors import TunebenchError, TuneError
-from tunebench.metrics import EFFORT_METRICS
-from tunebench.robust import DEFAULT_LOST_FRACTION
-from tunebench.scenario import Scenario
-from tunebench.simulator import ABORTED, Abort, Member, simulate_batch
+from tunebench.model.scenario import Scenario
+from tunebench.sim import metrics
+from tunebench.sim.batch import ABORTED, Abort, Member, simulate_batch
+from tunebench.sim.metrics import DEFAULT_LOST_FRACTION, EFFORT_METRICS
 
 __all__ = [
     "AGGREGATES",
@@ -432,7 +431,7 @@ class EarlyAbort:
     bounds exceeds ``threshold`` (x (1 + ABORT_MARGIN)); called by the simulator between
     chunks (``simulator.Abort.stop``). Members are gain set-major, ``n_loops`` a gain set.
 
-    Why it is exact. A loop's bound b_j (:func:`tunebench.metrics.lower_bounds`; +inf once the
+    Why it is exact. A loop's bound b_j (:func:`tunebench.sim.metrics.lower_bounds`; +inf once the
     loop diverged, whose value is +inf) never exceeds its final value v_j. Every aggregate is
     non-decreasing in each of its arguments: the mean (a sum of them over n), the max, the
     order statistics and so the p90/p95 interpolation between two of them with weights

@@ -33,7 +33,7 @@ Two kernels come from the one body (:func:`_block`):
 - exact: the arithmetic as written, in the scalar kernel's order, libm's functions: every
   member's numbers are bit for bit those of ``simulate_batch(..., mode="scalar")``, the
   member-per-thread kernel (tests/test_lanes.py);
-- fast: blocks of :data:`W_FAST` lanes; :mod:`tunebench.vecmath`'s functions for the
+- fast: blocks of :data:`W_FAST` lanes; :mod:`tunebench.model.vecmath`'s functions for the
   friction shape and the noise (no libm call: they vectorise), one division per plant stage
   (the shared functions' ``fast=`` branches) and fused multiply-adds (fastmath "contract"
   only), within 1e-9 relative of exact.
@@ -49,12 +49,11 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench import metrics
-from tunebench.actuator import loop_rhs_given_friction
 from tunebench.controllers import REGISTRY, abca, bsmca, openloop, pid
-from tunebench.integrators import _shift
-from tunebench.plant import N_PLANT, friction_shape, lane_plant
-from tunebench.sensors import (
+from tunebench.model.actuator import loop_rhs_given_friction
+from tunebench.model.integrators import _shift
+from tunebench.model.plant import N_PLANT, friction_shape, lane_plant
+from tunebench.model.sensors import (
     N_SLOTS,
     NOISE_STD,
     P_NOISE_STD,
@@ -65,8 +64,9 @@ from tunebench.sensors import (
     measure_given_noise,
     reads_true_state,
 )
-from tunebench.signals import disturbance, gaussian, gaussian_fast, reference
-from tunebench.vecmath import fmax, fmin
+from tunebench.model.signals import disturbance, gaussian, gaussian_fast, reference
+from tunebench.model.vecmath import fmax, fmin
+from tunebench.sim import metrics
 
 __all__ = ["W_EXACT", "W_FAST", "block_layout", "run", "run_blocks_exact", "run_blocks_fast"]
 

@@ -22,7 +22,7 @@ the loop. Each is measured against libm in tests/test_vecmath.py (max ulp over i
   give the result the sign of x.
 
 :func:`log` and :func:`cos_2pi` are what the sensor noise's Box-Muller transform needs
-(:func:`tunebench.signals.gaussian_fast`): Cephes' ``log.c`` (x = m 2^e, m in
+(:func:`tunebench.model.signals.gaussian_fast`): Cephes' ``log.c`` (x = m 2^e, m in
 [sqrt(1/2), sqrt(2)), log(1 + z) = z - z^2/2 + z^3 P(z)/Q(z), degree 5 / 5; e log 2 added in two
 parts) and ``sin.c``'s polynomials on [-pi/4, pi/4] after an exact reduction of u to the
 nearest quarter turn (cos(2 pi u) for u in [0, 1) without forming 2 pi u, so without its

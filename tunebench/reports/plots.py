@@ -22,7 +22,7 @@ points per column) stay below it and are drawn whole. Traces written to CSV are 
 
 The figures take plain data: a *row* is ``(label, trace)``, a trace a DataFrame with the
 simulator's trace columns (t, x_d, x_p, e, ...). Which figures a bench draws, and from which
-traces, is :mod:`tunebench.bench`'s business; this module does not import it.
+traces, is :mod:`tunebench.reports.bench`'s business; this module does not import it.
 """
 
 from __future__ import annotations
@@ -46,9 +46,9 @@ from matplotlib.lines import Line2D
 from matplotlib.text import Text
 from matplotlib.transforms import Bbox
 
+from tunebench.controllers.gains import write_atomic
 from tunebench.display import text
-from tunebench.gains import write_atomic
-from tunebench.paper import FIG5_ZOOM_WINDOWS
+from tunebench.reports.paper import FIG5_ZOOM_WINDOWS
 
 __all__ = [
     "Row",

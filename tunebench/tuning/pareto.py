@@ -9,7 +9,7 @@ dominance statement are pure functions of arrays (numpy). The front file is a CS
 (:func:`write_front`, :func:`read_front`), the figure a log-log PNG (:func:`plot_fronts`,
 matplotlib's Agg backend); ``tunebench front`` is :func:`front_report` and
 :func:`render_fronts`, and only :func:`mark_points` simulates (the paper's gains and gains
-files as marked points, through :class:`tunebench.objective.Objective`).
+files as marked points, through :class:`tunebench.tuning.objective.Objective`).
 
 **Scale.** Errors and efforts span decades, so distances and volumes are taken in log10 of
 each objective. An objective that is 0 somewhere (``sat_fraction`` of a loop that never
@@ -53,7 +53,7 @@ import numpy as np
 import pandas as pd
 
 from tunebench.errors import TunebenchError, TunebenchWarning
-from tunebench.metrics import METRICS
+from tunebench.sim.metrics import METRICS
 
 __all__ = [
     "Bound",
@@ -84,7 +84,7 @@ __all__ = [
     "write_front",
 ]
 
-# Units of the metrics a front may hold (tunebench.metrics), for the statement's numbers.
+# Units of the metrics a front may hold (tunebench.sim.metrics), for the statement's numbers.
 UNITS = {
     "rms": "m", "max_abs": "m", "std": "m", "peak_to_peak": "m", "iae": "m s",
     "u_tv": "V/s", "u_rms": "V", "u_max_abs": "V", "u_demand_max_abs": "V", "sat_fraction": "",
@@ -387,7 +387,7 @@ def write_front(
     ``meta`` (JSON-able: study, scenarios, aggregate, limits, version) goes in a first line
     ``# tunebench-front {...}``, which :func:`read_front` returns as ``Front.meta``.
     """
-    from tunebench.gains import write_atomic
+    from tunebench.controllers.gains import write_atomic
 
     buf = io.StringIO()
     if meta:
@@ -650,7 +650,7 @@ def plot_fronts(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from tunebench.gains import write_atomic
+    from tunebench.controllers.gains import write_atomic
 
     fig = Figure(figsize=(7.0, 5.0), dpi=120)
     FigureCanvasAgg(fig)
@@ -818,7 +818,7 @@ def mark_points(
     import warnings
 
     from tunebench.controllers import get_controller
-    from tunebench.gains import read_gains_file
+    from tunebench.controllers.gains import read_gains_file
 
     if not gains_files and not paper:
         return []
@@ -861,8 +861,8 @@ _LIMIT_NAMES = {
 def _recorded_objective(front: Front, controller: str) -> Any:
     """The objective ``front``'s line 1 records (its scenarios and arguments), for
     ``controller``'s gains."""
-    from tunebench.objective import Objective
-    from tunebench.scenario import load_scenario
+    from tunebench.model.scenario import load_scenario
+    from tunebench.tuning.objective import Objective
 
     meta = front.meta
     if not isinstance(meta.get("scenarios"), list) or not meta["scenarios"]:

@@ -34,7 +34,7 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench.plant import friction_shape, plant_rhs_given_friction
+from tunebench.model.plant import friction_shape, plant_rhs_given_friction
 
 __all__ = [
     "Actuator",

@@ -14,8 +14,8 @@ import dataclasses
 import numba as nb
 import numpy as np
 
-from tunebench.actuator import loop_rhs
-from tunebench.signals import disturbance
+from tunebench.model.actuator import loop_rhs
+from tunebench.model.signals import disturbance
 
 __all__ = ["EULER", "HEUN", "RK4", "TABLEAUS", "Tableau", "rk_step"]
 
@@ -74,7 +74,7 @@ def rk_step(t, x, u, dt, a, b, c, dist, p, act):
     """Advance the rig state ``x`` (6,) in place by one step of the tableau (a, b, c).
 
     The state is (x_p, x_p', p1, p2, x_v, x_v'): the plant of Eq. (1) and the valve spool
-    (see :mod:`tunebench.actuator`; ``act`` = (u_max, omega, zeta, delay), omega = 0 for the
+    (see :mod:`tunebench.model.actuator`; ``act`` = (u_max, omega, zeta, delay), omega = 0 for the
     paper's instant valve). Any explicit tableau of up to four stages. The stages live in
     registers (tuples), not in a work array, and the disturbance is evaluated once per distinct
     node c_i: this keeps the generic step within a few percent of a hand-unrolled RK4.

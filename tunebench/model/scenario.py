@@ -42,6 +42,7 @@ files in ``./scenarios/`` of the working directory can be named too and take pre
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import tomllib
 import warnings
@@ -51,14 +52,14 @@ from typing import Any
 
 import numpy as np
 
-from tunebench.actuator import Actuator, largest_stable_bandwidth
 from tunebench.display import text as display_text
 from tunebench.errors import TunebenchError, TunebenchWarning
-from tunebench.integrators import RK4
-from tunebench.plant import PLANT_FIELDS, PlantParams
-from tunebench.sensors import Sensor
-from tunebench.signals import DISTURBANCE_KINDS, Disturbance, Reference
-from tunebench.uncertainty import Uncertainty, parse_uncertainty, sample_seed
+from tunebench.model.actuator import Actuator, largest_stable_bandwidth
+from tunebench.model.integrators import RK4
+from tunebench.model.plant import PLANT_FIELDS, PlantParams
+from tunebench.model.sensors import Sensor
+from tunebench.model.signals import DISTURBANCE_KINDS, Disturbance, Reference
+from tunebench.model.uncertainty import Uncertainty, parse_uncertainty, sample_seed
 
 __all__ = [
     "Actuator",
@@ -127,7 +128,7 @@ class Scenario:
     def draw(self, index: int, seed: int | None = None) -> Scenario:
         """Monte Carlo sample ``index`` (draw seed ``seed``, default the file's): the true
         plant x the drawn factors, the drawn actuator and sensor levels, its own noise streams;
-        the controllers' model is left as it is (see :mod:`tunebench.uncertainty`)."""
+        the controllers' model is left as it is (see :mod:`tunebench.model.uncertainty`)."""
         where = f"{self.source or self.name}: [uncertainty] sample {index}"
         drawn = self.uncertainty.values(index, seed)
         factors = {k: getattr(self.plant, k) * v for k, v in drawn["plant"].items()}
@@ -366,9 +367,10 @@ def read_scenario_file(path: Path) -> Scenario:
 
 
 def shipped_scenario_dirs() -> list[Path]:
-    """Where shipped scenarios live: inside the installed package, or the source checkout."""
-    here = Path(__file__).resolve().parent
-    return [d for d in (here / "scenarios", here.parent / "scenarios") if d.is_dir()]
+    """Where shipped scenarios live: the package's ``scenarios`` resource (in a source checkout a
+    link to the repository's ``scenarios/``; in a wheel, the files themselves)."""
+    folder = Path(str(importlib.resources.files("tunebench") / "scenarios"))
+    return [folder] if folder.is_dir() else []
 
 
 def _scenario_files() -> dict[str, list[Path]]:

@@ -13,12 +13,12 @@ earlier runs are gone; files the bench does not own, like ``simulate``'s, are ke
 - ``table.md``: one table per scenario in the paper's Table 2 layout, and who wins;
 - ``summary.json``: tunebench version, date, integrator, each scenario file's text and SHA-256,
   each gain set with its source and provenance, the resolved gains of every run, the rows;
-- figures like the paper's Figs. 3-5 (see :mod:`tunebench.plots`), one file stem per scenario
-  (:func:`tunebench.plots.file_stem`).
+- figures like the paper's Figs. 3-5 (see :mod:`tunebench.reports.plots`), one file stem per
+  scenario (:func:`tunebench.reports.plots.file_stem`).
 
 With Monte Carlo samples (``--samples``, a scenario's ``[uncertainty]``) every row set runs on
 every sample of every scenario, and a row is one scenario x controller x gains summarised over
-its samples (:mod:`tunebench.robust`: for each metric m the median ``m``, ``m_p95``,
+its samples (:mod:`tunebench.reports.robust`: for each metric m the median ``m``, ``m_p95``,
 ``m_worst``, then ``samples``, ``diverged_rate``, ``lost_rate``); ``samples.csv`` keeps every
 sample's metrics, ``box-*.png`` shows the rms distribution per scenario and ``worst-*.png`` the
 error of each row set's worst sample (re-simulated with its trace).
@@ -61,14 +61,20 @@ from rich.progress import (
 )
 from rich.table import Table
 
-import tunebench
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
+from tunebench.controllers.gains import GainSet, GainsFileError, read_gains_file
 from tunebench.display import output_console, text
 from tunebench.errors import TunebenchError, TunebenchWarning
-from tunebench.gains import GainSet, GainsFileError, read_gains_file
-from tunebench.metrics import METRICS
+from tunebench.model.scenario import (
+    PAPER_SCENARIOS,
+    Scenario,
+    ScenarioError,
+    available_scenarios,
+    load_scenario,
+    shadowed_scenarios,
+)
 from tunebench.outdir import check_replaceable, owned_by, replaced_folder, write_together
-from tunebench.robust import (
+from tunebench.reports.robust import (
     DEFAULT_LOST_FRACTION,
     SUMMARY_KEYS,
     SUMMARY_NOTE,
@@ -77,15 +83,9 @@ from tunebench.robust import (
     summarise,
     worst_samples,
 )
-from tunebench.scenario import (
-    PAPER_SCENARIOS,
-    Scenario,
-    ScenarioError,
-    available_scenarios,
-    load_scenario,
-    shadowed_scenarios,
-)
-from tunebench.simulator import TRACE_COLUMNS, Member, Result, simulate_batch
+from tunebench.sim.batch import TRACE_COLUMNS, Member, Result, simulate_batch
+from tunebench.sim.metrics import METRICS
+from tunebench.version import __version__
 
 __all__ = [
     "DEFAULT_OUT",
@@ -195,7 +195,8 @@ class Bench:
         return s * len(self.gain_sets) + self.gain_sets.index(gain_set)
 
     def rows(self, scenario: str) -> list[tuple[str, pd.DataFrame]]:
-        """(label, trace) of every row set on ``scenario``, as :mod:`tunebench.plots` takes."""
+        """(label, trace) of every row set on ``scenario``, as :mod:`tunebench.reports.plots`
+        takes."""
         return [
             (
                 f"{gs.controller} ({gs.label})",
@@ -273,7 +274,8 @@ def load_scenarios(specs: Sequence[str | Path] | None) -> list[Scenario]:
 def tuned_gains_files(folder: Path | None = TUNED_GAINS_DIR) -> list[Path]:
     """The tuned gains files ``tune`` leaves in ``folder`` (none when it does not exist); not
     the ``<stem>.candidate.toml`` it leaves beside one it kept
-    (:func:`tunebench.outputs.candidate_path`): a candidate is no tuned result until promoted."""
+    (:func:`tunebench.tuning.outputs.candidate_path`): a candidate is no tuned result until
+    promoted."""
     if folder is None or not folder.is_dir():
         return []
     return sorted(p for p in folder.glob("*.toml") if not p.name.endswith(".candidate.toml"))
@@ -568,7 +570,7 @@ def _mc_markdown(bench: MonteCarloBench) -> str:
     lines = [
         "# tunebench bench (Monte Carlo)",
         "",
-        f"tunebench {tunebench.__version__}, {bench.created}, integrator RK4. {_UNITS_NOTE}",
+        f"tunebench {__version__}, {bench.created}, integrator RK4. {_UNITS_NOTE}",
         "",
     ]
     for sc in bench.scenarios:
@@ -597,7 +599,7 @@ def markdown_tables(bench: Bench | MonteCarloBench) -> str:
     lines = [
         "# tunebench bench",
         "",
-        f"tunebench {tunebench.__version__}, {bench.created}, integrator RK4. {_UNITS_NOTE}",
+        f"tunebench {__version__}, {bench.created}, integrator RK4. {_UNITS_NOTE}",
         "",
     ]
     wins = dict(zip([sc.name for sc in bench.scenarios], winners(bench.table), strict=True))
@@ -667,7 +669,7 @@ def summary(bench: Bench | MonteCarloBench, files: Sequence[Path] = ()) -> dict[
     if isinstance(bench, MonteCarloBench):
         return _finite(
             {
-                "tunebench_version": tunebench.__version__,
+                "tunebench_version": __version__,
                 "created": bench.created,
                 "integrator": "rk4",
                 "monte_carlo": {
@@ -693,7 +695,7 @@ def summary(bench: Bench | MonteCarloBench, files: Sequence[Path] = ()) -> dict[
         runs.append({**row, "resolved_gains": ctrl.resolve(member.gains, member.scenario.model)})
     return _finite(
         {
-            "tunebench_version": tunebench.__version__,
+            "tunebench_version": __version__,
             "created": bench.created,
             "integrator": "rk4",
             "trace_every": TRACE_EVERY,
@@ -717,7 +719,7 @@ def bench_figures(bench: Bench | MonteCarloBench) -> list[tuple[str, Callable[[]
     """(file name, drawing function) of every bench figure, drawn lazily one by one: a draw
     may redraw the figure the previous draw of its kind returned (one figure per scenario, the
     same panels), so render each figure before drawing the next."""
-    from tunebench import plots  # matplotlib is slow to import; only when needed
+    from tunebench.reports import plots  # matplotlib is slow to import; only when needed
 
     last: dict[str, Any] = {}  # kind -> the figure drawn last
 
@@ -791,7 +793,7 @@ def write_outputs(
             (stage / name).write_bytes(body.encode())
             names.append(name)
         if plots:
-            from tunebench.plots import png_bytes  # matplotlib: only when drawing
+            from tunebench.reports.plots import png_bytes  # matplotlib: only when drawing
 
             for name, draw in bench_figures(bench):
                 step(f"plotting {name}")
@@ -826,7 +828,7 @@ def bench(
     figures whose traces would take more memory (MB) than this. ``samples``, ``sample_seed``:
     Monte Carlo samples of each scenario's ``[uncertainty]`` (default the file's; 0 = the
     nominal scenarios, the bench of Table 2); then a row summarises the samples (keys
-    :data:`~tunebench.robust.SUMMARY_KEYS`), tracking counts as lost above ``lost_fraction``
+    :data:`~tunebench.reports.robust.SUMMARY_KEYS`), tracking counts as lost above ``lost_fraction``
     of the reference amplitude.
     """
     if fmt not in FORMATS:
@@ -915,7 +917,7 @@ def simulate_one(
     and the trace and plot are the worst sample's (largest rms, a diverged one first). The
     returned Result is the batch of samples; json adds ``samples`` (a list of rows).
     """
-    from tunebench import plots
+    from tunebench.reports import plots
 
     if fmt not in ("table", "json"):
         raise BenchError(f"unknown format {fmt!r} (formats: table, json)")
@@ -1051,8 +1053,8 @@ def _changed(obj: Any, base: Any) -> list[str]:
 
 def _realism_text(sc: Scenario) -> str:
     """What makes the scenario depart from the paper's ideal set-up."""
-    from tunebench.plant import PlantParams
-    from tunebench.signals import Reference
+    from tunebench.model.plant import PlantParams
+    from tunebench.model.signals import Reference
 
     parts = []
     if changed := _changed(sc.plant, PlantParams()):

@@ -1,10 +1,10 @@
 """The batch simulator: many closed loops (gain sets x scenarios x plant samples) in one call.
 
 Each batch member is one closed loop: a 5 kHz digital controller (u computed once per step from
-the measured signals, :mod:`tunebench.sensors`) whose demand is clipped, delayed and held over
-the step (:mod:`tunebench.actuator`), driving the valve spool and the plant of Eq. (1),
+the measured signals, :mod:`tunebench.model.sensors`) whose demand is clipped, delayed and held over
+the step (:mod:`tunebench.model.actuator`), driving the valve spool and the plant of Eq. (1),
 integrated together with an explicit Runge-Kutta step. Members are independent; those that
-share a scenario are stepped together in blocks of SIMD lanes (:mod:`tunebench.lanes`), the
+share a scenario are stepped together in blocks of SIMD lanes (:mod:`tunebench.sim.lanes`), the
 blocks in parallel over the cores; a single run is a batch of one through the same compiled
 code, so member i of a batch reproduces the single run of member i bit for bit. Metrics are
 accumulated on the fly (memory O(batch)); a decimated trace can be asked for.
@@ -32,15 +32,15 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
-from tunebench import lanes, metrics
-from tunebench.actuator import largest_stable_bandwidth
 from tunebench.controllers import GainError, control, get_controller
-from tunebench.integrators import RK4, TABLEAUS, Tableau, rk_step
-from tunebench.plant import PLANT_DTYPE, PlantParams
-from tunebench.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
-from tunebench.sensors import N_SLOTS, measure
-from tunebench.signals import disturbance, disturbance_table, reference
-from tunebench.vecmath import fmax, fmin
+from tunebench.model.actuator import largest_stable_bandwidth
+from tunebench.model.integrators import RK4, TABLEAUS, Tableau, rk_step
+from tunebench.model.plant import PLANT_DTYPE, PlantParams
+from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
+from tunebench.model.sensors import N_SLOTS, measure
+from tunebench.model.signals import disturbance, disturbance_table, reference
+from tunebench.model.vecmath import fmax, fmin
+from tunebench.sim import lanes, metrics
 
 __all__ = [
     "ABORTED",
@@ -84,7 +84,7 @@ DIVERGENCE_REASONS = (
 _NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
 ABORTED = lanes.ABORTED  # stopped early by an Abort (reason code 4; not a divergence)
 # How a batch is stepped (simulate_batch's ``mode``). "exact" (the default): blocks of members
-# in SIMD lanes (tunebench/lanes.py), bit for bit the numbers of "scalar", the member-per-thread
+# in SIMD lanes (tunebench/sim/lanes.py), bit for bit the numbers of "scalar", the member-per-thread
 # kernel below, which stays as the independent reference the lane kernel is tested against.
 # "fast": the lane kernel with its own arctangent and FMA, within 1e-9 relative of "exact" on
 # every metric (not bit for bit: committed results and studies are in exact numbers).
@@ -438,7 +438,7 @@ def _scalar(
 
 class _ScalarRun:
     """The member-per-thread kernel over ``members`` (default 0..batch-1), resumable chunk by
-    chunk (:func:`tunebench.lanes.drive`); members stopped early drop out of the kernel's
+    chunk (:func:`tunebench.sim.lanes.drive`); members stopped early drop out of the kernel's
     batch, so that the threads share the survivors (the same numbers bit for bit: every
     member is its own loop)."""
 

@@ -34,18 +34,18 @@ import pandas as pd
 from scipy import stats
 
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
+from tunebench.controllers.gains import read_gains_file
 from tunebench.errors import TunebenchError
-from tunebench.gains import read_gains_file
-from tunebench.metrics import AGGREGATES
-from tunebench.metrics import aggregate as combine
-from tunebench.objective import (
+from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
+from tunebench.sim.batch import Member, simulate_batch
+from tunebench.sim.metrics import AGGREGATES
+from tunebench.sim.metrics import aggregate as combine
+from tunebench.tuning.objective import (
     DEFAULT_MAX_SAT_FRACTION,
     DEFAULT_U_LIMIT,
     OBJECTIVE_METRICS,
     effort_violations,
 )
-from tunebench.scenario import PAPER_SCENARIOS, Scenario, load_scenario
-from tunebench.simulator import Member, simulate_batch
 
 __all__ = ["CheckError", "CheckReport", "Contender", "check_gains", "render_check"]
 

@@ -5,14 +5,14 @@ sleeve press-fitting process of bearing pressing machine", Sec. 5, Table 2, Figs
 abstract. Only numbers are copied here; the paper's text is not.
 
 Table 2's fourth column is titled "Rms" but holds the standard deviation of the error, so its
-values are stored under our metric name ``std`` (see :data:`tunebench.metrics.TABLE2_COLUMNS`).
+values are stored under our metric name ``std`` (see :data:`tunebench.sim.metrics.TABLE2_COLUMNS`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-from tunebench.metrics import TABLE2_COLUMNS
+from tunebench.sim.metrics import TABLE2_COLUMNS
 
 __all__ = [
     "CITATION",

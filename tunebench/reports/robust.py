@@ -3,7 +3,7 @@
     summarise(metrics, amplitudes) -> DataFrame, one row per (scenario, controller, gains)
     markdown_summary(summary, scenarios), rich_summary_tables(...): median [p95] tables
 
-For every metric m of :data:`tunebench.metrics.METRICS`: ``m`` = the median over the samples,
+For every metric m of :data:`tunebench.sim.metrics.METRICS`: ``m`` = the median over the samples,
 ``m_p95`` (95th percentile) and ``m_worst`` (largest; for ``min``, the most negative error is
 not "worse", so every metric is summarised the same way and read with its definition). Then
 ``samples``, ``diverged_rate`` (fraction of samples whose loop diverged) and ``lost_rate``
@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from tunebench.metrics import METRICS, aggregate
+from tunebench.sim.metrics import DEFAULT_LOST_FRACTION, METRICS, aggregate
 
 __all__ = [
     "DEFAULT_LOST_FRACTION",
@@ -33,7 +33,6 @@ __all__ = [
     "worst_samples",
 ]
 
-DEFAULT_LOST_FRACTION = 0.05  # tracking is lost when rms(e) > 5 % of the reference amplitude
 GROUP = ("scenario", "controller", "gains")
 SUMMARY_KEYS: tuple[str, ...] = (
     *GROUP,

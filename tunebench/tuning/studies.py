@@ -15,10 +15,10 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
+from tunebench.controllers.gains import write_atomic
 from tunebench.errors import TuneError
-from tunebench.gains import write_atomic
-from tunebench.storage import open_storage, printable, redact, storage_file
-from tunebench.workers import ABORTED, CLAIM, RUN_PREFIX
+from tunebench.tuning.storage import open_storage, printable, redact, storage_file
+from tunebench.tuning.workers import ABORTED, CLAIM, RUN_PREFIX
 
 __all__ = [
     "StudyDetail",

@@ -3,7 +3,7 @@
 e = x_p - x_d (the paper's e1), sampled at every control instant t_k = k dt, k = 0..N-1,
 together with the controller's demand u_demand,k, the command u_k (the demand clipped to
 +-u_max) and the input u_a,k that reaches the valve over [t_k, t_k+1) (the command of
-``delay`` periods earlier; see :mod:`tunebench.actuator`).
+``delay`` periods earlier; see :mod:`tunebench.model.actuator`).
 
 ================  ====================================================  =====
 metric            definition                                            unit
@@ -35,11 +35,12 @@ import math
 import numba as nb
 import numpy as np
 
-from tunebench.vecmath import fmax, fmin
+from tunebench.model.vecmath import fmax, fmin
 
 __all__ = [
     "AGGREGATES",
     "BOUNDED_METRICS",
+    "DEFAULT_LOST_FRACTION",
     "EFFORT_METRICS",
     "METRICS",
     "TABLE2_COLUMNS",
@@ -50,6 +51,10 @@ __all__ = [
     "lower_bounds",
     "new_accumulator",
 ]
+
+# Tracking is lost when rms(e) exceeds this fraction of the reference amplitude (the Monte Carlo
+# summaries' lost_rate, the tuner's fail rate).
+DEFAULT_LOST_FRACTION = 0.05
 
 METRICS: tuple[str, ...] = (
     "max",

@@ -19,9 +19,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from tunebench.controllers.gains import read_gains_file, write_gains_file
 from tunebench.errors import TunebenchError, TuneError
-from tunebench.gains import read_gains_file, write_gains_file
-from tunebench.storage import printable
+from tunebench.tuning.storage import printable
 
 __all__ = ["Placed", "candidate_path", "check_writable", "place_gains"]
 
