@@ -38,7 +38,10 @@ PAPER_CONTROLLERS: tuple[str, ...] = ("abca", "bsmca", "pid")
 assert sorted(c.id for c in REGISTRY.values()) == list(range(len(REGISTRY)))
 
 
-def get_controller(name: str) -> type[Controller]:
+def get_controller(name: str | type[Controller]) -> type[Controller]:
+    """The registered controller of that name (any case); a registered controller as it is."""
+    if isinstance(name, type) and REGISTRY.get(getattr(name, "name", None)) is name:
+        return name
     try:
         return REGISTRY[name.lower()]
     except KeyError:

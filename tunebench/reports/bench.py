@@ -236,7 +236,7 @@ class MonteCarloBench:
         for i, m in enumerate(self.worst.members):
             if m.scenario.name == scenario:
                 rms = self.worst.metrics.at[i, "rms"]
-                label = f"{m.controller} ({m.label}): worst sample {m.scenario.sample}"
+                label = f"{m.controller.name} ({m.label}): worst sample {m.scenario.sample}"
                 rows.append((f"{label}, rms {rms:.3g} m", self.worst.trace_frame(i)))
         return rows
 
@@ -691,7 +691,7 @@ def summary(bench: Bench | MonteCarloBench, files: Sequence[Path] = ()) -> dict[
         )
     runs = []
     for member, row in zip(bench.result.members, records(bench.table), strict=True):
-        ctrl = get_controller(member.controller)
+        ctrl = member.controller
         runs.append({**row, "resolved_gains": ctrl.resolve(member.gains, member.scenario.model)})
     return _finite(
         {
@@ -1005,7 +1005,8 @@ def _print_samples(
         }
         console.file.write(json.dumps(doc, indent=2, allow_nan=False) + "\n")
         return batch
-    heading = f"{sc.name}: {batch.members[0].controller} ({batch.members[0].label}) per sample"
+    first = batch.members[0]
+    heading = f"{sc.name}: {first.controller.name} ({first.label}) per sample"
     table = Table(title=escape(heading), box=box.SIMPLE_HEAD)
     table.add_column("sample", justify="right")
     for key in SAMPLE_COLUMNS:

@@ -32,7 +32,7 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
-from tunebench.controllers import GainError, control, get_controller
+from tunebench.controllers import Controller, GainError, control, get_controller
 from tunebench.model.actuator import largest_stable_bandwidth
 from tunebench.model.integrators import RK4, TABLEAUS, Tableau, rk_step
 from tunebench.model.plant import PLANT_DTYPE, PlantParams
@@ -222,13 +222,20 @@ class Abort:
 
 @dataclasses.dataclass(frozen=True)
 class Member:
-    """One closed loop of a batch: a scenario, a controller and its (partial) gains."""
+    """One closed loop of a batch: a scenario, a controller and its (partial) gains.
+
+    ``controller``: a registered controller, or its name, resolved here once (a bad name raises
+    GainError); the member carries the controller, not its name.
+    """
 
     scenario: Scenario
-    controller: str
+    controller: type[Controller]
     gains: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     plant: Mapping[str, float] = dataclasses.field(default_factory=dict)  # true-plant overrides
     label: str = ""  # names the gain set in tables; default "paper" for no overrides
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "controller", get_controller(self.controller))
 
 
 @dataclasses.dataclass
@@ -299,7 +306,7 @@ def simulate_batch(
     batch = len(members)
     resolved = []
     for m in members:
-        ctrl = get_controller(m.controller)
+        ctrl = m.controller
         resolved.append((ctrl, ctrl.resolve(m.gains, m.scenario.model)))
     width = max(ctrl.width() for ctrl, _ in resolved)
     state_size = max(1, *(ctrl.state_size for ctrl, _ in resolved))
@@ -397,7 +404,7 @@ def simulate_batch(
     table = pd.DataFrame(
         {
             "scenario": [m.scenario.name for m in members],
-            "controller": [get_controller(m.controller).name for m in members],
+            "controller": [m.controller.name for m in members],
             "gains": [m.label or ("paper" if not m.gains else "custom") for m in members],
         }
     )
