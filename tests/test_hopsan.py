@@ -1,0 +1,64 @@
+"""tunebench against HopsanCLI, an independent fluid-power solver (Hopsan, Linköping University).
+
+Hopsan integrates with transmission-line elements and bilinear transfer functions at a fixed
+step; tunebench with RK4 at the control period, its valve input held over each period. The
+traces in ``tests/data/`` came out of HopsanCLI (each file's first line names its source).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tunebench as tb
+from tunebench.model.scenario import parse_scenario
+
+DATA = Path(__file__).parent / "data"
+
+
+def _hopsan(name: str) -> np.ndarray:
+    return np.genfromtxt(DATA / name, delimiter=",", names=True, skip_header=1)  # line 1: source
+
+
+def _open_loop(dt: float) -> tb.Scenario:
+    """The circuit both tools express: tunebench's default plant without Coulomb friction (the
+    model has none), a 100 Hz / zeta 0.7 spool, constant 6 MPa supply, open loop."""
+    data = {
+        "duration": 2.0,
+        "dt": dt,
+        "plant": {"coulomb_friction": 0.0},
+        "actuator": {"bandwidth": 100.0, "damping": 0.7},
+    }
+    return parse_scenario(data, "hopsan-openloop.toml", "hopsan-openloop")
+
+
+def _residuals(dt: float) -> dict[str, tuple[float, float]]:
+    """(max |tunebench - Hopsan|, swing) of x_p, p1, p2 over the 2 s, on Hopsan's 1 ms grid."""
+    ref = _hopsan("hopsan_cli_openloop_1V_1Hz.csv")
+    every = round(1e-3 / dt)
+    gains = {"amplitude": 1.0, "frequency": 1.0}  # 1 V, 1 Hz: Hopsan's 4e-5 m spool demand
+    trace = tb.simulate(_open_loop(dt), "openloop", gains, trace=True, trace_every=every)
+    frame = trace.trace_frame(0)
+    k = np.rint(frame["t"].to_numpy() / 1e-3).astype(int)
+    out = {}
+    for ours, theirs, offset in (("x_p", "x_load_m", 1.0), ("p1", "p_A_Pa", 0.0),
+                                 ("p2", "p_B_Pa", 0.0)):  # fmt: skip
+        hopsan = ref[theirs][k] - offset  # Hopsan's stroke runs 0..2 m, tunebench's x_p = x - 1
+        out[ours] = (np.abs(frame[ours].to_numpy() - hopsan).max(), np.ptp(hopsan))
+    return out
+
+
+def test_open_loop_agrees_with_hopsan_within_0p05_percent_of_the_swing():
+    for name, (residual, swing) in _residuals(2.0e-4).items():
+        assert residual <= 5e-4 * swing, f"{name}: {residual:.3g} of a {swing:.3g} swing"
+
+
+def test_the_open_loop_residual_is_the_held_input_and_halves_with_dt():
+    """What the residual is: tunebench holds u over each control period, so its input runs
+    dt/2 late on average, and the position lags by about v_max dt / 2 (v_max from Hopsan's
+    trace). The residual matches that estimate and is first order in dt."""
+    v_max = np.abs(_hopsan("hopsan_cli_openloop_1V_1Hz.csv")["v_load_ms"]).max()
+    coarse, fine = _residuals(2.0e-4), _residuals(1.0e-4)
+    assert coarse["x_p"][0] == pytest.approx(v_max * 2.0e-4 / 2, rel=0.2)
+    for name in coarse:
+        assert coarse[name][0] / fine[name][0] == pytest.approx(2.0, rel=0.1), name
