@@ -10,7 +10,7 @@ large batches, on paper-table2 and on rig-table2 (the valve spool, delay and sen
 with the rig's cost relative to the paper's; the same PID loop under scipy's solve_ivp
 (LSODA, rtol 1e-8), the compile cost (cold cache vs. warm cache, each in a fresh process)
 and the peak resident memory of a batch of 4096 closed loops. Nothing here is asserted; the
-figures go to the README.
+figures go to benchmarks/README.md.
 
 The kernels table (``--lanes``, also printed by the full run) times the same closed loops under
 each ``mode`` of ``simulate`` -- "scalar" (one member per thread, the kernel before issue 12),

@@ -114,7 +114,7 @@ def _report(args, mc, wall, scenarios) -> list[str]:
         f" {tb.__version__}: {len(per_loop)} closed loops in {wall:.0f} s.",
         "",
         f"Each rig scenario over {args.samples} draws of its `[uncertainty]` with seed"
-        f' {args.sample_seed} (README, "Plant uncertainty"); the robust gains were tuned on the'
+        f' {args.sample_seed} (docs/rig-and-robustness.md, "Plant uncertainty"); the robust gains were tuned on the'
         " draws of seed 1, so none of these plants was seen by any tuning. Gain sets: paper;"
         " ideal-tuned (`results/gains/C.toml`, the paper's ideal scenarios); rig-nominal"
         " (`results/gains/rig-nominal/C.toml`, the rig without a spread); robust"

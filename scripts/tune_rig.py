@@ -96,10 +96,10 @@ def _report(args, runs) -> list[str]:
         + f"{' --fresh' if args.fresh else ''}` on {datetime.date.today().isoformat()}"
         f" ({os.cpu_count()} cores), tunebench {tb.__version__}.",
         "",
-        f'- Scenarios: {", ".join(obj.scenario_names)} (README, "A realistic rig"), each over'
+        f'- Scenarios: {", ".join(obj.scenario_names)} (docs/rig-and-robustness.md, "A realistic rig"), each over'
         f" the Monte Carlo samples of its `[uncertainty]` ({', '.join(map(str, per.values()))}"
         f" draws, seed {', '.join(str(s) for s in sorted(set(obj.sample_seeds.values())))};"
-        ' README, "Plant uncertainty"): every trial runs on'
+        ' docs/rig-and-robustness.md, "Plant uncertainty"): every trial runs on'
         f" {obj.n_loops} closed loops in one batch.",
         f"- Budget: {args.trials} trials per controller (the paper's gains are trial 0),"
         f" asked and simulated in batches of {args.batch}; sampler {args.sampler},"

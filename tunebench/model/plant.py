@@ -32,7 +32,7 @@ rho        oil density                                  kg/m^3
 g          sqrt(2/rho) C_d omega K_i                    m^3/(s V sqrt(Pa))
 =========  ===========================================  =============
 
-Departures from the printed paper (each argued in the README):
+Departures from the printed paper (each argued in docs/modelling.md):
 
 - ``valve_gain`` defaults to 4e-5 m/V, not Table 1's 4e-8 m/V (printed value is off by 10^3);
 - ``oil_density`` is not in the paper; 850 kg/m^3;
@@ -76,7 +76,7 @@ class PlantParams:
     bulk_modulus: float = 1.5e8  # beta_e, Pa
     mass: float = 80.0  # m, kg
     viscous_damping: float = 80.0  # B, N s/m
-    valve_gain: float = 4.0e-5  # K_i, m/V (Table 1 prints 4e-8; see README)
+    valve_gain: float = 4.0e-5  # K_i, m/V (Table 1 prints 4e-8; docs/modelling.md)
     volume_1: float = 2.0e-3  # V01, m^3
     volume_2: float = 2.0e-3  # V02, m^3
     leakage: float = 9.0e-12  # C_t, m^5/(N s)
