@@ -114,8 +114,9 @@ def _report(args, mc, wall, scenarios) -> list[str]:
         f" {tb.__version__}: {len(per_loop)} closed loops in {wall:.0f} s.",
         "",
         f"Each rig scenario over {args.samples} draws of its `[uncertainty]` with seed"
-        f' {args.sample_seed} (docs/rig-and-robustness.md, "Plant uncertainty"); the robust gains were tuned on the'
-        " draws of seed 1, so none of these plants was seen by any tuning. Gain sets: paper;"
+        f" {args.sample_seed} (docs/rig-and-robustness.md,"
+        ' "Plant uncertainty"); the robust gains were tuned on the draws of seed 1, so none of'
+        " these plants was seen by any tuning. Gain sets: paper;"
         " ideal-tuned (`results/gains/C.toml`, the paper's ideal scenarios); rig-nominal"
         " (`results/gains/rig-nominal/C.toml`, the rig without a spread); robust"
         " (`results/gains/rig/C.toml`, `scripts/tune_rig.py`: cvar90 of rms over 16 draws x 2"

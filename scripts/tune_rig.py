@@ -96,7 +96,8 @@ def _report(args, runs) -> list[str]:
         + f"{' --fresh' if args.fresh else ''}` on {datetime.date.today().isoformat()}"
         f" ({os.cpu_count()} cores), tunebench {tb.__version__}.",
         "",
-        f'- Scenarios: {", ".join(obj.scenario_names)} (docs/rig-and-robustness.md, "A realistic rig"), each over'
+        f"- Scenarios: {', '.join(obj.scenario_names)} (docs/rig-and-robustness.md,"
+        ' "A realistic rig"), each over'
         f" the Monte Carlo samples of its `[uncertainty]` ({', '.join(map(str, per.values()))}"
         f" draws, seed {', '.join(str(s) for s in sorted(set(obj.sample_seeds.values())))};"
         ' docs/rig-and-robustness.md, "Plant uncertainty"): every trial runs on'
