@@ -15,7 +15,7 @@ import pytest
 import tunebench as tb
 from tunebench.controllers.gains import GainsFileError, write_gains_file
 from tunebench.errors import TunebenchError
-from tunebench.reports import bench, paper, plots
+from tunebench.reports import bench, formats, listing, paper, plots, preflight
 from tunebench.reports import reproduction as report
 from tunebench.tuning.outputs import candidate_path
 
@@ -165,7 +165,7 @@ def test_winners_names_the_best_and_the_factors():
             "diverged": [False, False, True],
         }
     )
-    (line,) = bench.winners(table)
+    (line,) = formats.winners(table)
     assert line == (
         "s: abca (paper) wins, max_abs = 1.000e-03 - 4x below pid (paper); diverged: bsmca (paper)"
     )
@@ -179,7 +179,7 @@ def test_records_are_json_ready():
     table["diverged"] = np.bool_(True)
     table["diverged_t"] = 0.5
     table["diverged_reason"] = "chamber pressure out of range"
-    (row,) = bench.records(table)
+    (row,) = formats.records(table)
     assert list(row) == list(bench.ROW_KEYS)
     assert row["max"] is None and row["diverged"] is True
     json.dumps(row, allow_nan=False)
@@ -252,9 +252,9 @@ def test_bench_figures_redrawn_per_scenario_are_the_new_figures(tmp_path):
 def test_check_out_dir_refuses_a_file(tmp_path):
     (tmp_path / "f").write_text("")
     with pytest.raises(bench.BenchError, match="it is a file"):
-        bench.check_out_dir(tmp_path / "f")
+        preflight.check_out_dir(tmp_path / "f")
     with pytest.raises(bench.BenchError, match="cannot write to output folder"):
-        bench.check_out_dir(tmp_path / "f" / "sub")
+        preflight.check_out_dir(tmp_path / "f" / "sub")
 
 
 def test_zoom_window():
@@ -268,7 +268,7 @@ def test_scenario_overview_lists_local_files_with_their_realism(tmp_path, monkey
     (tmp_path / "scenarios").mkdir()
     extra = "\n[actuator]\nu_max = 10.0\n[sensor]\nnoise_std = 1e-5\n[model]\nmass = 90.0\n"
     write_scenario(tmp_path / "scenarios", "noisy", "step", extra)
-    rows = {row["name"]: row for row in bench.scenario_overview()}
+    rows = {row["name"]: row for row in listing.scenario_overview()}
     assert set(tb.PAPER_SCENARIOS) <= set(rows)
     noisy = rows["noisy"]
     assert noisy["source"] == "./scenarios"

@@ -21,7 +21,8 @@ import tunebench as tb
 from tunebench import cli
 from tunebench.controllers.gains import write_gains_file
 from tunebench.model.scenario import ScenarioError
-from tunebench.reports import bench
+from tunebench.reports import bench, preflight
+from tunebench.reports import simulate as simulating
 from tunebench.tuning.loop import TuneInterrupted
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,7 +128,7 @@ def test_an_unexpected_exception_is_one_line_exit_2_and_the_traceback_is_opt_in(
     def broken(*args, **kwargs):
         raise ZeroDivisionError("float division by zero")
 
-    monkeypatch.setattr(bench, "simulate_one", broken)
+    monkeypatch.setattr(simulating, "simulate_one", broken)
     result = invoke("simulate", "pid")
     assert result.exit_code == 2
     line = one_error_line(result.stderr)
@@ -192,6 +193,7 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, m
     monkeypatch.setattr(cli, "tune_controller", never)
     monkeypatch.setattr(gate, "check_gains", never)
     monkeypatch.setattr(bench, "simulate_batch", never)
+    monkeypatch.setattr(simulating, "simulate_batch", never)
     before = listing(work)
     result = invoke(*args)
     assert result.exit_code == 2, result.output
@@ -212,6 +214,7 @@ def test_a_huge_trace_is_refused_up_front_with_its_size(work, command, monkeypat
         raise AssertionError("simulated a trace of 48 GB")
 
     monkeypatch.setattr(bench, "simulate_batch", never)
+    monkeypatch.setattr(simulating, "simulate_batch", never)
     (work / "huge.toml").write_text("duration = 1.0e6\n")  # 5e9 steps, 5e8 trace rows
     before = listing(work)
     result = invoke(*command)
@@ -226,7 +229,7 @@ def test_a_huge_trace_is_refused_up_front_with_its_size(work, command, monkeypat
 def test_the_trace_limit_is_settable_and_a_big_trace_is_announced(work, monkeypatch):
     # 0.5 s at every step: 2,500 rows of C values, 20 bytes each in the CSV, 2 x 8 in memory.
     columns = len(tb.TRACE_COLUMNS)
-    size = bench.trace_size([tb.load_scenario("short.toml")], 1, 1, csv=True, copies=2)
+    size = preflight.trace_size([tb.load_scenario("short.toml")], 1, 1, csv=True, copies=2)
     assert size.rows == 2500
     assert size.csv_mb == pytest.approx(2500 * columns * 20 / 1e6)
     assert size.memory_mb == pytest.approx(2500 * columns * 16 / 1e6)
@@ -235,7 +238,7 @@ def test_the_trace_limit_is_settable_and_a_big_trace_is_announced(work, monkeypa
     assert result.exit_code == 2
     assert "MB of CSV" in one_error_line(result.stderr)
 
-    monkeypatch.setattr(bench, "WARN_TRACE_MB", 0.1)
+    monkeypatch.setattr(preflight, "WARN_TRACE_MB", 0.1)
     result = invoke("simulate", "pid", "-s", "short.toml", "--every", "1", "-o", "out")
     assert result.exit_code == 0, result.output
     (line,) = result.stderr.splitlines()

@@ -23,7 +23,8 @@ from typer.core import TyperGroup
 
 from tunebench.display import output_console, text
 from tunebench.errors import TunebenchError
-from tunebench.reports import bench, reproduction
+from tunebench.reports import bench, listing, preflight, reproduction
+from tunebench.reports import simulate as simulating
 from tunebench.tuning.loop import (
     DEFAULT_MAX_SAT_FRACTION,
     DEFAULT_STORAGE,
@@ -169,7 +170,7 @@ MaxTraceOption = Annotated[
         min=1,
         max=TRACE_MB_MAX,
         help="Refuse a trace that would take more MB (memory, or CSV on disk) than this;"
-        f" a warning above {bench.WARN_TRACE_MB:g} MB.",
+        f" a warning above {preflight.WARN_TRACE_MB:g} MB.",
     ),
 ]
 
@@ -229,7 +230,7 @@ def scenarios(
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """List the scenarios that can be named: shipped ones and ./scenarios/*.toml."""
-    bench.list_scenarios(fmt)
+    listing.list_scenarios(fmt)
 
 
 @app.command()
@@ -241,19 +242,19 @@ def simulate(
     gains: Annotated[
         Path | None, typer.Option("--gains", "-g", help="A TOML gains file for CONTROLLER.")
     ] = None,
-    out: OutOption = bench.DEFAULT_OUT,
+    out: OutOption = preflight.DEFAULT_OUT,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
     every: Annotated[
         int, typer.Option(max=EVERY_MAX, help="Write every that many steps to the trace.")
-    ] = bench.TRACE_EVERY,
-    max_trace_mb: MaxTraceOption = bench.DEFAULT_MAX_TRACE_MB,
+    ] = preflight.TRACE_EVERY,
+    max_trace_mb: MaxTraceOption = preflight.DEFAULT_MAX_TRACE_MB,
     samples: SamplesOption = None,
     sample_seed: SampleSeedOption = None,
 ) -> None:
     """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot.
 
     With Monte Carlo samples: every sample's metrics (and a CSV of them), the worst's trace."""
-    bench.simulate_one(
+    simulating.simulate_one(
         controller, scenario, gains, out=out, fmt=fmt, every=every, max_trace_mb=max_trace_mb,
         samples=samples, sample_seed=sample_seed,
     )  # fmt: skip
@@ -272,7 +273,7 @@ def bench_command(
         list[Path] | None,
         typer.Option("--gains", "-g", help="Add a row set from a TOML gains file; repeatable."),
     ] = None,
-    out: OutOption = bench.DEFAULT_OUT,
+    out: OutOption = preflight.DEFAULT_OUT,
     fmt: Annotated[
         str, typer.Option("--format", "-f", help="table, csv, markdown or json (stdout).")
     ] = "table",
@@ -280,7 +281,7 @@ def bench_command(
     tuned: Annotated[
         bool, typer.Option(help="Add every tuned gains file in results/gains/*.toml.")
     ] = True,
-    max_trace_mb: MaxTraceOption = bench.DEFAULT_MAX_TRACE_MB,
+    max_trace_mb: MaxTraceOption = preflight.DEFAULT_MAX_TRACE_MB,
     samples: SamplesOption = None,
     sample_seed: SampleSeedOption = None,
     lost_fraction: LostOption = bench.DEFAULT_LOST_FRACTION,

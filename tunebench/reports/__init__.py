@@ -3,7 +3,11 @@
 =================  ==============================================================================
 module             holds
 =================  ==============================================================================
-``bench``          ``tunebench bench``, ``simulate`` and ``scenarios``: tables and files
+``bench``          ``tunebench bench``: row sets, one batch, the finished bench and its files
+``formats``        how a bench row is written: Table 2's layout, Markdown, CSV, JSON, who wins
+``preflight``      what the commands refuse before simulating (trace size, output folder)
+``simulate``       ``tunebench simulate``: one closed loop, its trace and plot
+``listing``        ``tunebench scenarios``: every scenario that can be named
 ``robust``         Monte Carlo summaries: median, p95, worst, lost and diverged rates
 ``plots``          the figures (like the paper's Figs. 3-5), matplotlib only when drawing
 ``paper``          the paper's own numbers (Table 2, Fig. 3, headline claims)

@@ -28,7 +28,8 @@ from tunebench.controllers.gains import write_atomic
 from tunebench.model.integrators import EULER, HEUN, RK4, Tableau
 from tunebench.model.scenario import Scenario, load_scenario
 from tunebench.reports import paper
-from tunebench.reports.bench import BenchError, check_out_dir, progress_steps
+from tunebench.reports.listing import disturbance_text
+from tunebench.reports.preflight import BenchError, check_out_dir, progress_steps
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.metrics import TABLE2_COLUMNS
 from tunebench.version import __version__
@@ -637,12 +638,10 @@ def _fig3_section(rep: Reproduction) -> list[str]:
         "| ours | ours < 5 % | ours within 0.1 pp of paper | our max abs e (m) |",
         "|---|---|---:|---:|---:|---:|---:|---|---|---:|",
     ]
-    from tunebench.reports.bench import _disturbance_text
-
     for r in rep.fig3:
         close = abs(r.relative_error - r.claim.relative_error) <= 0.001
         lines.append(
-            f"| `{r.scenario.name}` | {_disturbance_text(r.scenario)} | "
+            f"| `{r.scenario.name}` | {disturbance_text(r.scenario)} | "
             f"{r.claim.max_output:.4f} | {r.max_output:.4f} | {r.max_output_time:.3f} | "
             f"{100 * r.claim.relative_error:.2f} % | {100 * r.relative_error:.2f} % | "
             f"{_yes(r.relative_error < 0.05)} | {_yes(close)} | {_e(r.max_abs_error)} |"

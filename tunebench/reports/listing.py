@@ -1,0 +1,164 @@
+"""The ``scenarios`` command: every scenario that can be named, and what each one simulates.
+
+:func:`scenario_overview` reads every shipped scenario and every ``./scenarios/*.toml`` (see
+:func:`tunebench.model.scenario.available_scenarios`) into one row each: duration, step, the
+disturbance (:func:`disturbance_text`) and what departs from the paper's ideal set-up
+(:func:`realism_text`); :func:`list_scenarios` prints the rows as a table or JSON. It simulates
+nothing, so it is apart from the bench; the reproduction report names its Fig. 3 disturbances
+with :func:`disturbance_text`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from rich import box
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from tunebench.display import output_console, text
+from tunebench.model.scenario import (
+    Scenario,
+    ScenarioError,
+    available_scenarios,
+    load_scenario,
+    shadowed_scenarios,
+)
+from tunebench.reports.preflight import BenchError
+
+__all__ = ["disturbance_text", "list_scenarios", "realism_text", "scenario_overview"]
+
+
+def disturbance_text(sc: Scenario) -> str:
+    """The scenario's disturbance f in a few words, e.g. ``sine 20 N 2 Hz + step 5 N at 1 s``."""
+    terms = []
+    for d in sc.disturbances:
+        if d.kind in ("sine", "cosine"):
+            terms.append(f"{d.kind} {d.amplitude:g} N {d.frequency:g} Hz")
+        elif d.kind == "step":
+            terms.append(f"step {d.amplitude:g} N at {d.start:g} s")
+        elif d.kind == "ramp":
+            terms.append(f"ramp {d.amplitude:g} N/s from {d.start:g} s")
+        else:
+            terms.append(f"pulse {d.amplitude:g} N, {d.start:g}-{d.start + d.width:g} s")
+    return " + ".join(terms) or "none"
+
+
+def _changed(obj: Any, base: Any) -> list[str]:
+    return [
+        f"{f.name}={getattr(obj, f.name):g}"
+        for f in dataclasses.fields(obj)
+        if getattr(obj, f.name) != getattr(base, f.name)
+    ]
+
+
+def realism_text(sc: Scenario) -> str:
+    """What makes the scenario depart from the paper's ideal set-up."""
+    from tunebench.model.plant import PlantParams
+    from tunebench.model.signals import Reference
+
+    parts = []
+    if changed := _changed(sc.plant, PlantParams()):
+        parts.append("plant " + ", ".join(changed))
+    if changed := _changed(sc.model, sc.plant):
+        parts.append("model " + ", ".join(changed))
+    if changed := _changed(sc.reference, Reference()):
+        parts.append("reference " + ", ".join(changed))
+    if math.isfinite(sc.u_max):
+        parts.append(f"u_max {sc.u_max:g} V")
+    if not sc.actuator.instant:
+        parts.append(f"valve {sc.actuator.bandwidth:g} Hz, zeta {sc.actuator.damping:g}")
+    if sc.actuator.delay:
+        parts.append(f"delay {sc.actuator.delay} periods")
+    if sc.sensor.noise_std > 0.0:
+        parts.append(f"noise {sc.sensor.noise_std:g} m (seed {sc.sensor.seed})")
+    if sc.sensor.resolution > 0.0:
+        parts.append(f"resolution {sc.sensor.resolution:g} m")
+    if sc.sensor.velocity != "ideal":
+        parts.append(f"velocity by {sc.sensor.velocity} at {sc.sensor.velocity_cutoff:g} Hz")
+    if sc.sensor.pressure_noise_std > 0.0 or sc.sensor.pressure_resolution > 0.0:
+        parts.append(
+            f"pressure noise {sc.sensor.pressure_noise_std:g} Pa,"
+            f" resolution {sc.sensor.pressure_resolution:g} Pa"
+        )
+    if sc.uncertainty.draws:
+        parts.append(
+            f"uncertainty {', '.join(f'{d.table}.{d.name}' for d in sc.uncertainty.draws)}"
+            f" ({sc.uncertainty.samples} samples)"
+        )
+    x_p, v, p1, p2 = sc.initial
+    if x_p or v or p1 is not None or p2 is not None:
+        parts.append(f"initial state {', '.join(f'{x:g}' for x in sc.initial_state()[:4])}")
+    return "; ".join(parts) or "none (paper plant, ideal sensor)"
+
+
+def scenario_overview() -> list[dict[str, Any]]:
+    """Every scenario that can be named: name, duration, dt, disturbance, realism, source;
+    ``shadows``: the shipped file a ./scenarios file hides; ``error``: why a file cannot be
+    loaded (its other fields are then None), so one broken file does not hide the rest."""
+    rows = []
+    local = (Path.cwd() / "scenarios").resolve()
+    hidden = shadowed_scenarios()
+    for name, path in available_scenarios().items():
+        row: dict[str, Any] = {
+            "name": name,
+            "duration": None,
+            "dt": None,
+            "disturbance": None,
+            "realism": None,
+            "source": "./scenarios" if path.resolve().parent == local else "shipped",
+            "shadows": text(hidden[name]) if name in hidden else None,
+            "path": text(path),
+            "description": None,
+            "error": None,
+        }
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as exc:
+            row["error"] = str(exc)
+        else:
+            row |= {
+                "duration": sc.duration,
+                "dt": sc.dt,
+                "disturbance": disturbance_text(sc),
+                "realism": realism_text(sc),
+                "description": sc.description,
+            }
+        rows.append(row)
+    return rows
+
+
+def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[dict[str, Any]]:
+    """The ``scenarios`` command: :func:`scenario_overview` as a table or JSON."""
+    if fmt not in ("table", "json"):
+        raise BenchError(f"unknown format {fmt!r} (formats: table, json)")
+    console = console or output_console()
+    rows = scenario_overview()
+    if fmt == "json":
+        console.file.write(json.dumps(rows, indent=2) + "\n")
+        return rows
+    table = Table(box=box.SIMPLE_HEAD, title="Scenarios (name them with --scenario)")
+    for title in ("Name", "Duration (s)", "dt (s)", "Disturbance f", "Realism", "Source"):
+        table.add_column(title, overflow="fold")
+    for row in rows:
+        source = row["source"] + (", shadows the shipped file" if row["shadows"] else "")
+        if row["error"]:
+            table.add_row(
+                row["name"], "-", "-", f"BROKEN: {escape(row['error'])}", "", source, style="red"
+            )
+            continue
+        table.add_row(
+            row["name"],
+            f"{row['duration']:g}",
+            f"{row['dt']:g}",
+            row["disturbance"],
+            row["realism"],
+            source,
+        )
+    console.print(table)
+    return rows
