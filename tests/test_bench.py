@@ -15,7 +15,16 @@ import pytest
 import tunebench as tb
 from tunebench.controllers.gains import GainsFileError, write_gains_file
 from tunebench.errors import TunebenchError
-from tunebench.reports import bench, formats, listing, paper, plots, preflight
+from tunebench.reports import (
+    bench,
+    comparison,
+    formats,
+    listing,
+    measurements,
+    paper,
+    plots,
+    preflight,
+)
 from tunebench.reports import reproduction as report
 from tunebench.tuning.outputs import candidate_path
 
@@ -325,7 +334,7 @@ def test_report_numbers_equal_simulate(short, short_report):
 def test_window_statistics_from_t0_equal_the_accumulated_metrics(short):
     # The report's trace statistics and the simulator's running ones are computed apart.
     result = tb.simulate(str(short), "bsmca", trace=True, trace_every=1)
-    window = report._window_metrics(result.trace_frame(0), 0.0)
+    window = measurements._window_metrics(result.trace_frame(0), 0.0)
     metrics = result.metrics.iloc[0]
     for key in ("max", "min", "peak_to_peak", "max_abs", "u_max_abs"):
         assert window[key] == metrics[key], key
@@ -355,14 +364,14 @@ def test_render_cites_every_table2_cell_and_ours(short_report):
 
 
 def test_claim_verdicts_follow_the_numbers(short_report):
-    claims = {c.text: c for c in report._claims(short_report)}
+    claims = {c.text: c for c in comparison.claims(short_report)}
     o = short_report.ours
     ranked = o.loc["abca", "std"] < o.loc["bsmca", "std"] < o.loc["pid", "std"]
     assert claims["ABCA < BSMCA < PID on std (Table 2's Rms column), Table 2"].supported == ranked
     # Scale ABCA's errors to the paper's: the Table 2 claim flips to supported.
     scaled = dataclasses.replace(short_report, ours=o.copy())
     scaled.ours.loc["abca", "max_abs"] = paper.PAPER_TABLE2["abca"]["max"]
-    claims = {c.text: c for c in report._claims(scaled)}
+    claims = {c.text: c for c in comparison.claims(scaled)}
     assert claims["ABCA's max |e| is 1.688e-04 m (Table 2)"].supported
 
 

@@ -11,6 +11,8 @@ module             holds
 ``robust``         Monte Carlo summaries: median, p95, worst, lost and diverged rates
 ``plots``          the figures (like the paper's Figs. 3-5), matplotlib only when drawing
 ``paper``          the paper's own numbers (Table 2, Fig. 3, headline claims)
+``measurements``   what the reproduction report measures: Table 2's set-up, its variants, Fig. 3
+``comparison``     the report's judgments: our measurements against the paper's numbers
 ``reproduction``   ``tunebench report``: the paper's comparison against ours, cell by cell
 =================  ==============================================================================
 

@@ -9,12 +9,13 @@
 - :func:`winners`: per scenario, who has the smallest max abs error and by what factor;
 - :func:`table_csv` (floats with all their digits), :func:`records` and :func:`json_ready`
   (JSON has no inf: null), :func:`provenance` (``summary.json``'s scenario files and gain sets);
-- :func:`cell`: the number format of a table cell.
+- the number formats of the cells and of the reproduction report: :func:`cell`, :func:`sci`,
+  :func:`sig`, :func:`percent`.
 
 Plain functions of a table (a DataFrame) and the scenarios. Which table a nominal or a Monte
 Carlo bench passes them is :mod:`tunebench.reports.bench_result`'s business; the Monte Carlo
 summary's own tables are :mod:`tunebench.reports.robust`'s. Apart from the bench because
-``simulate`` writes in the same formats.
+``simulate`` and the reproduction report write in the same formats.
 """
 
 from __future__ import annotations
@@ -46,9 +47,12 @@ __all__ = [
     "json_ready",
     "markdown_head",
     "markdown_layout",
+    "percent",
     "provenance",
     "records",
     "rich_tables",
+    "sci",
+    "sig",
     "table_csv",
     "winners",
 ]
@@ -92,15 +96,30 @@ UNITS_NOTE = (
 # --- numbers -----------------------------------------------------------------------------
 
 
+def sci(x: float) -> str:
+    """Four significant digits, scientific: ``1.688e-04``."""
+    return f"{x:.3e}"
+
+
+def sig(x: float) -> str:
+    """Three significant digits: a ratio, a frequency."""
+    return f"{x:.3g}"
+
+
+def percent(x: float) -> str:
+    """A fraction as a percentage with two decimals: ``48.33 %``."""
+    return f"{100.0 * x:.2f} %"
+
+
 def cell(value: Any) -> str:
-    """A table cell: yes/no, a text ("-" when empty), "-" for NaN, else 4 digits (1.688e-04)."""
+    """A table cell: yes/no, a text ("-" when empty), "-" for NaN, else :func:`sci`."""
     if isinstance(value, (bool, np.bool_)):
         return "yes" if value else "no"
     if isinstance(value, str):
         return value or "-"
     if isinstance(value, (float, np.floating)) and math.isnan(value):
         return "-"
-    return f"{value:.3e}"
+    return sci(value)
 
 
 # --- who wins ----------------------------------------------------------------------------
