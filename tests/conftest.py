@@ -1,11 +1,19 @@
-"""Shared fixtures: short scenarios, as objects (``short``) or as files (``short_files``)."""
+"""Shared fixtures and helpers: the short test scenario, as objects (``short``), as text and
+files (:func:`short_toml`, :func:`write_short`, ``short_files``), the Monte Carlo one
+(``spread``); running the command line (:func:`invoke`, :func:`run_module`, a clean working
+directory ``work``, :func:`one_error_line`)."""
 
 import dataclasses
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 import tunebench as tb
+from tunebench import cli
 
 
 @pytest.fixture
@@ -18,33 +26,44 @@ def short():
     return make
 
 
-# The paper's Table 2 set-up, shortened to 2 s; a faster ramp-in (1/s^3 instead of 0.01)
-# so the reference moves within the window.
-_SHORT = """
-name = "{name}"
-duration = 2.0
-[reference]
-amplitude = 0.2
-omega = 2.0
-ramp = 1.0
-[[disturbance]]
-kind = "{kind}"
-amplitude = 20.0
-{extra}
-"""
-SHORT_SINE = _SHORT.format(name="short-sine", kind="sine", extra="frequency = 2.0")
-SHORT_STEP = _SHORT.format(name="short-step", kind="step", extra="start = 1.0")
+def short_toml(
+    name: str = "short",
+    *,
+    duration: float = 1.0,
+    kind: str = "sine",
+    description: str = "",
+    ramp: float | None = None,
+    **disturbance: float,
+) -> str:
+    """The short test scenario as a file's text: the paper's plant at dt = 0.2 ms under 20 N of
+    ``kind`` (at 2 Hz for a sine), ``duration`` seconds; ``disturbance``: more keys of its
+    ``[[disturbance]]`` table (start, width); ``ramp``: the reference's ramp-in instead of the
+    paper's 0.01 /s^3 (1 /s^3 moves the reference within a 2 s window)."""
+    lines = [f'name = "{name}"']
+    if description:
+        lines.append(f'description = "{description}"')
+    lines += [f"duration = {duration!r}", "dt = 2.0e-4"]
+    if ramp is not None:
+        lines += ["[reference]", "amplitude = 0.2", "omega = 2.0", f"ramp = {ramp!r}"]
+    lines += ["[[disturbance]]", f'kind = "{kind}"', "amplitude = 20.0", "frequency = 2.0"]
+    lines += [f"{key} = {value!r}" for key, value in disturbance.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_short(folder: Path, name: str = "short", **keys) -> Path:
+    """:func:`short_toml` written to ``folder/NAME.toml``; its path."""
+    path = folder / f"{name}.toml"
+    path.write_text(short_toml(name, **keys), encoding="utf-8")
+    return path
 
 
 @pytest.fixture
 def short_files(tmp_path: Path) -> list[str]:
-    """Two 2 s scenario files; their paths, to pass as --scenario."""
-    paths = []
-    for name, text in (("short-sine", SHORT_SINE), ("short-step", SHORT_STEP)):
-        path = tmp_path / f"{name}.toml"
-        path.write_text(text, encoding="utf-8")
-        paths.append(str(path))
-    return paths
+    """Two 2 s scenario files (a sine and a step at 1 s); their paths, to pass as --scenario."""
+    return [
+        str(write_short(tmp_path, "short-sine", duration=2.0, ramp=1.0)),
+        str(write_short(tmp_path, "short-step", duration=2.0, ramp=1.0, kind="step", start=1.0)),
+    ]
 
 
 # A 0.5 s rig-like scenario with an [uncertainty] section (Monte Carlo tests).
@@ -85,3 +104,46 @@ def spread(tmp_path):
     path = tmp_path / "spread.toml"
     path.write_text(SPREAD)
     return tb.load_scenario(path)
+
+
+# --- running the command line ---------------------------------------------------------------
+
+runner = CliRunner()
+
+
+def invoke(*args, **kwargs):
+    return runner.invoke(cli.app, [str(a) for a in args], **kwargs)
+
+
+def one_error_line(result_stderr: str) -> str:
+    """The single line of stderr, which must start with 'error: '."""
+    lines = result_stderr.splitlines()
+    assert len(lines) == 1, result_stderr
+    assert lines[0].startswith("error: "), result_stderr
+    assert "Traceback" not in result_stderr
+    return lines[0]
+
+
+def listing(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir())
+
+
+@pytest.fixture
+def work(tmp_path, monkeypatch):
+    """A clean working directory with a 0.5 s scenario ``short.toml``."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "short.toml").write_text(short_toml("short", duration=0.5))
+    return tmp_path
+
+
+def run_module(
+    *args: str | bytes, cwd: Path, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    """``python -m tunebench ARGS`` in a subprocess (bytes args: file names that are not UTF-8)."""
+    return subprocess.run(
+        [sys.executable, "-m", "tunebench", *args],
+        cwd=cwd,
+        capture_output=True,
+        env={**os.environ, **(env or {})},
+        check=False,
+    )

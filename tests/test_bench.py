@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import write_short
 
 import tunebench as tb
 from tunebench.controllers.gains import GainsFileError, write_gains_file
@@ -28,24 +29,14 @@ from tunebench.reports import (
 from tunebench.reports import reproduction as report
 from tunebench.tuning.outputs import candidate_path
 
-SHORT = """
-name = "{name}"
-description = "short test scenario"
-duration = 1.0
-dt = 2.0e-4
-
-[[disturbance]]
-kind = "{kind}"
-amplitude = 20.0
-frequency = 2.0
-start = 0.5
-width = 0.2
-"""
-
 
 def write_scenario(folder, name="short", kind="sine", extra=""):
-    path = folder / f"{name}.toml"
-    path.write_text(SHORT.format(name=name, kind=kind) + extra)
+    """The conftest short scenario with a description and a pulse's start and width; ``extra``:
+    TOML appended (tables of its own)."""
+    path = write_short(folder, name, kind=kind, description="short test scenario", start=0.5,
+                       width=0.2)  # fmt: skip
+    if extra:
+        path.write_text(path.read_text(encoding="utf-8") + extra, encoding="utf-8")
     return path
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -157,3 +158,22 @@ def test_bad_input_is_one_line_exit_2(tmp_path, monkeypatch, args, message):
     assert result.exit_code == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+# --- the effort limits ----------------------------------------------------------------------------
+
+
+def test_check_fails_gains_over_the_input_limit(tmp_path, short_files):
+    wild = tmp_path / "wild.toml"
+    wild.write_text('controller = "abca"\n[gains]\nk1 = 5000.0\nk2 = 30000.0\nk3 = 5000.0\n')
+    report = tb.check_gains([wild], scenarios=short_files)
+    assert not report.passed
+    assert any(
+        "asks for |u| up to" in line and "> u_limit 10 V" in line for line in report.failures
+    )
+    # the same gains pass once the limit is lifted: the failure was the limit, not the error
+    assert tb.check_gains([wild], scenarios=short_files, u_limit=math.inf).passed
+    result = CliRunner().invoke(
+        app, ["check", str(wild), *(a for s in short_files for a in ("-s", s))]
+    )
+    assert result.exit_code == 1 and "FAIL wild.toml on short-sine: asks for |u|" in result.stdout

@@ -8,6 +8,7 @@ import json
 
 import pandas as pd
 import pytest
+from conftest import write_short
 from typer.testing import CliRunner
 
 import tunebench as tb
@@ -16,25 +17,11 @@ from tunebench.controllers.gains import write_gains_file
 from tunebench.reports import bench, paper
 from tunebench.reports import reproduction as report
 
-SHORT = """
-name = "{name}"
-duration = 1.0
-dt = 2.0e-4
-
-[[disturbance]]
-kind = "{kind}"
-amplitude = 20.0
-frequency = 2.0
-start = 0.5
-"""
-
 runner = CliRunner()
 
 
 def write_scenario(folder, name="short", kind="sine"):
-    path = folder / f"{name}.toml"
-    path.write_text(SHORT.format(name=name, kind=kind))
-    return path
+    return write_short(folder, name, kind=kind, start=0.5)
 
 
 @pytest.fixture

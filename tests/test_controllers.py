@@ -8,6 +8,7 @@ from scipy.linalg import expm
 
 import tunebench as tb
 from tunebench.controllers import GainError
+from tunebench.model.actuator import Actuator
 
 
 @pytest.mark.parametrize("name", list(tb.REGISTRY))
@@ -123,3 +124,50 @@ def test_scenario_model_mismatch_changes_only_the_controller(short):
     p = tb.simulate([sc, wrong], "pid").metrics["rms"].to_numpy()
     assert a[0] != a[1]
     assert p[0] == p[1]  # PID uses no model
+
+
+# --- ABCA's bounds follow the model; PID's anti-windup --------------------------------------------
+
+
+def test_abca_default_bounds_give_the_papers_numbers_on_the_paper_plant():
+    """Only theta_min,2 moved (-20 -> 0, its sign limit); theta_hat_2 never gets there."""
+    paper_bounds = {
+        "theta_min": [60.0, -20.0, -30.0, 4e-12],
+        "theta_max": [100.0, 20.0, 30.0, 1e-11],
+    }
+    res = tb.simulate(list(tb.PAPER_SCENARIOS), "abca", [{}, paper_bounds])
+    m = res.metrics[list(tb.METRICS)].to_numpy()
+    n = len(tb.PAPER_SCENARIOS)
+    np.testing.assert_array_equal(m[:n], m[n:])
+
+
+def test_abca_bounds_follow_the_model(short):
+    """B = 120 in the model: the default bounds scale with it and ABCA runs (it did not)."""
+    model = tb.PlantParams(viscous_damping=120.0, coulomb_friction=25.0, leakage=2e-11)
+    d = tb.get_controller("abca").defaults(model)
+    assert d["theta0"] == (120.0, 25.0, 0.0, 2e-11)
+    assert d["theta_min"] == pytest.approx((90.0, 0.0, -30.0, 2e-11 * 4 / 9), rel=1e-15)
+    assert d["theta_max"] == pytest.approx((150.0, 50.0, 30.0, 2e-11 * 10 / 9), rel=1e-15)
+    sc = short(duration=0.5, model=model)
+    assert not tb.simulate(sc, "abca").metrics.diverged[0]
+    with pytest.raises(GainError, match=r"theta0\[1\] = 120 lies outside .*\[model\]"):
+        tb.get_controller("abca").resolve({"theta_max": [100.0, 50.0, 30.0, 1e-10]}, model)
+
+
+def test_pid_anti_windup(short):
+    """Without a limit the switch changes nothing; with one, clamping the integral cuts the
+    overshoot that windup causes after the valve comes off the limit."""
+    free = tb.simulate(short(duration=2.0), "pid", [{}, {"anti_windup": 1.0}]).metrics
+    np.testing.assert_array_equal(free.iloc[0][list(tb.METRICS)], free.iloc[1][list(tb.METRICS)])
+    # start 5 cm above a reference at 0: the valve sits at the limit on the way down
+    sc = short(
+        duration=3.0,
+        reference=tb.Reference(amplitude=0.0),
+        initial=(0.05, 0.0, None, None),
+        actuator=Actuator(u_max=0.2),
+    )
+    gains = {"kp": 20.0, "ki": 50.0}
+    res = tb.simulate(sc, "pid", [gains, {**gains, "anti_windup": 1.0}]).metrics
+    assert (res.sat_fraction > 0.05).all()
+    wound, clamped = -res["min"]  # the overshoot below the reference
+    assert wound > 0.0 and clamped < 0.5 * wound

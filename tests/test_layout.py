@@ -72,3 +72,15 @@ def test_the_layer_check_sees_an_upward_import(tmp_path):
     bad.write_text("from tunebench.sim.batch import simulate\n", encoding="utf-8")
     ((module, _),) = _imports(bad)
     assert LAYERS[_concept(module)] > LAYERS["model"]
+
+
+def test_plots_does_not_import_bench():
+    tree = ast.parse((PACKAGE / "reports" / "plots.py").read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            imported.add(node.module or "")
+            imported.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            imported.update(a.name for a in node.names)
+    assert "tunebench.reports.bench" not in imported

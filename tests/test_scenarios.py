@@ -3,8 +3,11 @@
 import math
 
 import pytest
+from conftest import invoke
 
 import tunebench as tb
+from tunebench.controllers.gains import write_gains_file
+from tunebench.model.actuator import Actuator
 from tunebench.model.scenario import PAPER_SCENARIOS, ScenarioError, load_scenario
 
 
@@ -80,3 +83,58 @@ def test_working_directory_scenarios_can_be_named(tmp_path, monkeypatch):
     (tmp_path / "scenarios" / "local.toml").write_text("duration = 2.0\n")
     monkeypatch.chdir(tmp_path)
     assert load_scenario("local").duration == 2.0
+
+
+# --- the cylinder, ./scenarios/ of the working directory ------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("initial", "key"),
+    [
+        ("position = 10.0", "initial.position"),  # volume_2 / piston_area = 10 m: chamber 2 empty
+        ("position = -10.5", "initial.position"),
+        ("pressure_1 = -1.0", "initial.pressure_1"),  # below p_r = 0
+        ("pressure_2 = 6.5e6", "initial.pressure_2"),  # above p_s = 6 MPa
+    ],
+)
+def test_an_initial_state_outside_the_cylinder_is_refused_at_load(tmp_path, initial, key):
+    path = tmp_path / "i.toml"
+    path.write_text(f"[initial]\n{initial}\n")
+    with pytest.raises(ScenarioError) as err:
+        tb.load_scenario(path)
+    assert str(err.value).startswith(f"{path}: key '{key}' must be")
+    assert "\n" not in str(err.value)
+
+
+def test_the_cylinder_is_the_true_plants(tmp_path):
+    path = tmp_path / "i.toml"
+    path.write_text("[plant]\nvolume_2 = 4.0e-3\n[initial]\nposition = 15.0\n")  # x_hi = 20 m
+    assert tb.load_scenario(path).initial[0] == 15.0
+
+
+def test_a_local_scenario_that_shadows_a_shipped_one_is_announced(work):
+    (work / "scenarios").mkdir()
+    (work / "scenarios" / "paper-table2.toml").write_text("duration = 0.5\n")
+    write_gains_file(work / "g.toml", "pid", {"kp": 30.0})
+    result = invoke("check", "g.toml", "-s", "paper-table2")
+    assert result.exit_code == 1  # PID at kp = 30 does not beat ABCA: the gate runs
+    (line,) = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    shipped = tb.model.scenario.shipped_scenario_dirs()[0] / "paper-table2.toml"
+    assert line == (
+        f"warning: scenario 'paper-table2' is read from {work}/scenarios/paper-table2.toml,"
+        f" which shadows the shipped {shipped}"
+    )
+    # the same text as the shipped file hides nothing: no warning
+    (work / "scenarios" / "paper-table2.toml").write_bytes(shipped.read_bytes())
+    assert not tb.model.scenario.shadowed_scenarios()
+
+
+# --- the shipped rig ------------------------------------------------------------------------------
+
+
+def test_rig_scenarios_load_with_the_documented_chain():
+    for name in ("rig-table2", "rig-step"):
+        sc = tb.load_scenario(name)
+        assert sc.actuator == Actuator(u_max=10.0, bandwidth=100.0, damping=0.7, delay=1)
+        assert sc.sensor.velocity == "difference" and sc.sensor.velocity_cutoff == 100.0
+        assert sc.sensor.pressure_noise_std == 5e3 and sc.sensor.noise_std == 2e-6

@@ -1,6 +1,8 @@
 """The batch simulator: batch == single runs bit for bit, determinism, divergence, metrics."""
 
 import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,3 +131,64 @@ def test_api_as_documented():
     assert {"max", "min", "mean", "rms", "std", "peak_to_peak", "max_abs", "iae"} <= set(
         res.metrics.columns
     )
+
+
+# --- the paper's world is what it was before the rig, chunks, plant overrides ---------------------
+
+
+BEFORE = Path(__file__).parent / "data" / "before_rig.json"
+
+
+def test_paper_scenarios_are_bit_for_bit_what_they_were():
+    """Every shipped pre-rig scenario x controller x (paper, then-committed tuned) gains gives
+    the metrics main gave before the rig existed (recorded as float.hex in tests/data)."""
+    before = json.loads(BEFORE.read_text())
+    members = [
+        tb.Member(
+            tb.load_scenario(r["scenario"]),
+            r["controller"],
+            {} if r["gains"] == "paper" else before["gains"][r["controller"]],
+        )
+        for r in before["rows"]
+    ]
+    res = tb.simulate_batch(members)
+    for i, row in enumerate(before["rows"]):
+        got = res.metrics.iloc[i]
+        for key in tb.METRICS:
+            if key in row:
+                assert float(got[key]).hex() == row[key], (row["scenario"], row["controller"], key)
+        assert [float(v).hex() for v in res.final_state[i][:4]] == row["final_state"]
+
+
+def test_a_batch_run_in_chunks_of_steps_is_bit_for_bit_the_whole_run(short, monkeypatch):
+    """Chunks (so Ctrl-C is answered between them) carry every state: plant, spool, delay line,
+    velocity filter, controller, metrics, trace rows; a member that diverges mid-chunk stops."""
+    from tunebench.sim import batch as simulator
+
+    rig = short("rig-table2", duration=0.6)
+    members = [
+        tb.Member(rig, "abca"),
+        tb.Member(rig, "pid", {"kp": 50.0, "anti_windup": 1.0}),
+        tb.Member(short(duration=0.4), "bsmca"),
+        tb.Member(short(duration=0.5), "abca", {"k3": 1e5}),  # k3 dt = 20: diverges
+    ]
+    whole = tb.simulate_batch(members, trace=True, trace_every=7)
+    monkeypatch.setattr(simulator, "CHUNK_MEMBER_STEPS", 4 * 113)  # 113 steps a chunk
+    parts = tb.simulate_batch(members, trace=True, trace_every=7)
+    assert whole.metrics.diverged.tolist() == [False, False, False, True]
+    assert whole.metrics.equals(parts.metrics)
+    np.testing.assert_array_equal(whole.final_state, parts.final_state)
+    np.testing.assert_array_equal(whole.trace, parts.trace)
+    # when and why: 8 steps in, the chamber pressures left [p_r - dp, p_s + dp]
+    assert whole.metrics.diverged_reason[3] == "chamber pressure out of range"
+    assert whole.metrics.diverged_t[3] == pytest.approx(0.0016, abs=1e-12)
+    assert whole.trace_rows[3] == 2  # rows at steps 0 and 7, then it stopped
+
+
+def test_plants_get_the_scenario_file_checks_and_their_own_pressures(short):
+    with pytest.raises(tb.ScenarioError, match=r"^plants\[1\]: unknown key 'plant.mas'"):
+        tb.simulate(short(), "pid", plants=[{}, {"mas": 90.0}])
+    with pytest.raises(tb.ScenarioError, match=r"^plants\[0\]: key 'plant.mass'"):
+        tb.simulate(short(), "pid", plants=[{"mass": -1.0}])
+    res = tb.simulate(short(), "pid", plants=[{"supply_pressure": 8e6}], trace=True, trace_every=1)
+    assert res.trace_frame(0).p1[0] == 4e6 and res.trace_frame(0).p2[0] == 4e6
