@@ -14,11 +14,12 @@ from typing import Any
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
+from rich.table import Table
 
 from tunebench.controllers.gains import write_atomic
 from tunebench.errors import TuneError
 from tunebench.tuning.storage import open_storage, printable, redact, storage_file
-from tunebench.tuning.workers import ABORTED, CLAIM, RUN_PREFIX
+from tunebench.tuning.workers import ABORTED, CLAIM, RUN_PREFIX, run_records
 
 __all__ = [
     "StudyDetail",
@@ -123,7 +124,7 @@ def show_study(url: str, name: str, csv: str | Path | None = None) -> StudyDetai
     study = optuna.load_study(study_name=name, storage=storage)
     summary, best = _summary(study)
     attrs = study.user_attrs
-    runs = {k.removeprefix(RUN_PREFIX): attrs[k] for k in sorted(attrs) if k.startswith(RUN_PREFIX)}
+    runs = run_records(attrs)
     if csv is not None:
         frame = study.trials_dataframe(
             attrs=("number", "state", "value", "datetime_start", "datetime_complete", "params",
@@ -149,8 +150,6 @@ def _value(value: float | None) -> str:
 
 
 def render_studies(studies: list[StudySummary], url: str, console: Any) -> None:
-    from rich.table import Table
-
     table = Table(title=f"studies in {redact(url)}")
     for column in ("study", "controller", "objective", "complete", "failed", "running", "best",
                    "runs"):  # fmt: skip
@@ -165,8 +164,6 @@ def render_studies(studies: list[StudySummary], url: str, console: Any) -> None:
 
 
 def render_study(detail: StudyDetail, console: Any) -> None:
-    from rich.table import Table
-
     s = detail.summary
     console.print(f"study {s.name!r}: {s.controller or '(not made by tunebench)'}; {s.objective}")
     console.print(

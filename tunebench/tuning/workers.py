@@ -35,6 +35,10 @@ heartbeat covers ``study.optimize`` only, not ask-and-tell, and RDB storages onl
 paper's gains there. It asks for it when the study has no finished paper trial and no running
 paper claim; of racing paper claims the lowest-numbered one keeps it, so the paper's gains are
 evaluated once per study.
+
+**Bulk writes.** Making a batch's claims and finishing them are the two writes of a whole batch;
+each kind of storage does them its own way (:mod:`tunebench.tuning.backends`: an RDB in one
+transaction, a journal in one append), picked once when the worker is made.
 """
 
 from __future__ import annotations
@@ -46,12 +50,16 @@ import os
 import socket
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import optuna
 from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
+
+# trial system attributes of a claim: the claiming worker's token, and whether it is for the
+# paper's gains (defined with the backends, which leave them as they are when finishing)
+from tunebench.tuning.backends import CLAIM, PAPER, backend_for
 
 __all__ = [
     "ABORTED",
@@ -64,10 +72,9 @@ __all__ = [
     "Worker",
     "is_finished",
     "read_view",
+    "run_records",
 ]
 
-CLAIM = "tunebench:claim"  # trial system attribute: token of the worker that claimed the trial
-PAPER = "tunebench:paper"  # trial system attribute: the claim is for the paper's gains
 WORKER_PREFIX = "tunebench:worker:"  # study system attribute per worker: record and heartbeat
 RUN_PREFIX = "run:"  # study user attribute per run: sampler, seed, trials (the history)
 DEFAULT_LEASE = 60.0  # s without a heartbeat after which another host's worker counts as dead
@@ -116,6 +123,12 @@ def read_view(storage: optuna.storages.BaseStorage, study_id: int) -> StudyView:
     return StudyView(trials, workers)
 
 
+def run_records(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """The runs' records among a study's user attributes (``run:<key>``), by key, oldest
+    first (a key starts with the run's start time)."""
+    return {k.removeprefix(RUN_PREFIX): attrs[k] for k in sorted(attrs) if k.startswith(RUN_PREFIX)}
+
+
 def _process_start(pid: int) -> str | None:
     """The kernel's start time of process ``pid`` (Linux), to tell a reused pid apart."""
     try:
@@ -154,6 +167,7 @@ class Worker:
         lease: float = DEFAULT_LEASE,
     ) -> None:
         self.storage = storage
+        self.backend = backend_for(storage)  # how this storage takes a batch's writes
         self.study_id = study_id
         self.budget = budget
         self.lease = lease
@@ -246,12 +260,7 @@ class Worker:
             )
             for i in range(k)
         ]
-        rdb = _rdb(self.storage)
-        if rdb is not None:
-            _create_rdb(rdb, self.study_id, templates)
-        else:
-            for template in templates:
-                self.storage.create_new_trial(self.study_id, template_trial=template)
+        self.backend.create_claims(self.study_id, templates)
         after = read_view(self.storage, self.study_id)
         n_finished = len(after.finished)
         mine = [t for t in after.claims if t.system_attrs[CLAIM] == self.token]
@@ -275,33 +284,9 @@ class Worker:
         return kept, paper, after
 
     def finish(self, claims: Sequence[FrozenTrial], told: Sequence[FrozenTrial]) -> list[bool]:
-        """Write each told trial into its claim; False where the claim was retired meanwhile.
-
-        On an RDB storage the whole batch is one transaction (one commit instead of one per
-        trial); if a claim of it was retired, each trial is then written on its own.
-        """
-        rdb = _rdb(self.storage)
-        if rdb is not None:
-            try:
-                _finish_rdb(rdb, [c._trial_id for c in claims], told)
-                return [True] * len(claims)
-            except UpdateFinishedTrialError:
-                pass
-        elif isinstance(self.storage, optuna.storages.JournalStorage) and hasattr(
-            self.storage, "_backend"
-        ):
-            return _finish_journal(self.storage, [c._trial_id for c in claims], told)
-        done = []
-        for claim, trial in zip(claims, told, strict=True):
-            try:
-                if rdb is not None:
-                    _finish_rdb(rdb, [claim._trial_id], [trial])
-                else:
-                    _finish_generic(self.storage, claim._trial_id, trial)
-                done.append(True)
-            except UpdateFinishedTrialError:
-                done.append(False)
-        return done
+        """Write each told trial into its claim; False where the claim was retired meanwhile
+        (on an RDB storage the whole batch is one transaction, see the backends)."""
+        return self.backend.finish([c._trial_id for c in claims], told)
 
     def release_all(self) -> None:
         """Give back every claim this worker still holds (Ctrl-C): RUNNING -> PRUNED.
@@ -313,193 +298,3 @@ class Worker:
             if trial.system_attrs[CLAIM] == self.token:
                 with contextlib.suppress(UpdateFinishedTrialError):
                     self.storage.set_trial_state_values(trial._trial_id, TrialState.PRUNED)
-
-
-def _finish_generic(storage: optuna.storages.BaseStorage, trial_id: int, told: FrozenTrial) -> None:
-    """Through the public storage API, state last: a kill before it leaves a running claim."""
-    for name, value in told.params.items():
-        dist = told.distributions[name]
-        storage.set_trial_param(trial_id, name, dist.to_internal_repr(value), dist)
-    for key, value in told.user_attrs.items():
-        storage.set_trial_user_attr(trial_id, key, value)
-    for key, value in told.system_attrs.items():
-        if key not in (CLAIM, PAPER):
-            storage.set_trial_system_attr(trial_id, key, value)
-    for step, value in told.intermediate_values.items():  # an early-aborted trial's bound
-        storage.set_trial_intermediate_value(trial_id, step, value)
-    storage.set_trial_state_values(trial_id, told.state, told.values)
-
-
-def _finish_journal(
-    storage: optuna.storages.JournalStorage, trial_ids: Sequence[int], told: Sequence[FrozenTrial]
-) -> list[bool]:
-    """Append every operation of the batch in one write (one line each, in one ``write``), so
-    a killed worker leaves a claim either untouched or finished; then replay and see which
-    claims became our trials (a retired claim rejects our operations on replay)."""
-    from optuna.distributions import distribution_to_json
-    from optuna.storages.journal._storage import JournalOperation as Op
-
-    complete = datetime.datetime.now(datetime.UTC).isoformat(timespec="microseconds")
-    with storage._thread_lock:
-        worker_id = storage._replay_result.worker_id
-        logs: list[dict[str, Any]] = []
-        for trial_id, trial in zip(trial_ids, told, strict=True):
-            for name, value in trial.params.items():
-                dist = trial.distributions[name]
-                logs.append({"op_code": Op.SET_TRIAL_PARAM, "trial_id": trial_id,
-                             "param_name": name, "param_value_internal":
-                             dist.to_internal_repr(value),
-                             "distribution": distribution_to_json(dist)})  # fmt: skip
-            for key, value in trial.user_attrs.items():
-                logs.append({"op_code": Op.SET_TRIAL_USER_ATTR, "trial_id": trial_id,
-                             "user_attr": {key: value}})  # fmt: skip
-            for key, value in trial.system_attrs.items():
-                if key not in (CLAIM, PAPER):
-                    logs.append({"op_code": Op.SET_TRIAL_SYSTEM_ATTR, "trial_id": trial_id,
-                                 "system_attr": {key: value}})  # fmt: skip
-            for step, value in trial.intermediate_values.items():
-                logs.append({"op_code": Op.SET_TRIAL_INTERMEDIATE_VALUE, "trial_id": trial_id,
-                             "step": step, "intermediate_value": value})  # fmt: skip
-            logs.append({"op_code": Op.SET_TRIAL_STATE_VALUES, "trial_id": trial_id,
-                         "state": trial.state, "values": trial.values,
-                         "datetime_complete": complete})  # fmt: skip
-        storage._backend.append_logs([{**log, "worker_id": worker_id} for log in logs])
-        for _ in range(len(logs) + 1):  # each rejected operation of ours raises once
-            try:
-                storage._sync_with_backend()
-                break
-            except UpdateFinishedTrialError:
-                continue
-    return [
-        storage.get_trial(trial_id).state == trial.state
-        and bool(storage.get_trial(trial_id).params)
-        for trial_id, trial in zip(trial_ids, told, strict=True)
-    ]
-
-
-def _rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
-    """The RDB storage under optuna's cache, or None (a journal)."""
-    rdb = getattr(storage, "_backend", storage)
-    return rdb if isinstance(rdb, optuna.storages.RDBStorage) else None
-
-
-# The RDB paths below use Optuna's RDB models and session helper, as its own create_new_trial
-# does: Optuna's public API commits every parameter and attribute on its own (about 50
-# statements and a commit per ABCA trial), which made storage the largest cost of a batch.
-# A batch's rows go in with one bulk INSERT per table, and its claims are read and locked with
-# one SELECT: a handful of statements per batch instead of a few per trial.
-
-
-def _create_rdb(
-    storage: optuna.storages.RDBStorage, study_id: int, templates: Sequence[FrozenTrial]
-) -> None:
-    """Create the claims in one transaction, under the study-row lock that numbers trials.
-
-    The numbers are those of Optuna's ``create_new_trial``: the count of the study's trials
-    with a lower id. The lock keeps other trials of the study out of the batch's range of ids,
-    so a claim's number is the first claim's count plus the rank of its id.
-    """
-    import json
-
-    from optuna.storages._rdb import models
-    from optuna.storages._rdb.storage import _create_scoped_session
-
-    with _create_scoped_session(storage.scoped_session) as session:
-        models.StudyModel.find_or_raise_by_id(study_id, session, for_update=True)
-        rows = [
-            models.TrialModel(
-                study_id=study_id,
-                number=None,
-                state=TrialState.RUNNING,
-                datetime_start=template.datetime_start,
-                datetime_complete=None,
-            )
-            for template in templates
-        ]
-        session.add_all(rows)
-        session.flush()  # the ids
-        ranked = sorted(rows, key=lambda row: row.trial_id)
-        first = ranked[0].count_past_trials(session)
-        for rank, row in enumerate(ranked):
-            row.number = first + rank
-        _insert(
-            session,
-            models.TrialSystemAttributeModel,
-            [
-                {"trial_id": row.trial_id, "key": key, "value_json": json.dumps(value)}
-                for row, template in zip(rows, templates, strict=True)
-                for key, value in template.system_attrs.items()
-            ],
-        )
-
-
-def _insert(session: Any, model: Any, rows: list[dict[str, Any]]) -> None:
-    """One bulk INSERT of ``rows`` into ``model``'s table (an executemany)."""
-    if rows:
-        import sqlalchemy
-
-        session.execute(sqlalchemy.insert(model), rows)
-
-
-def _finish_rdb(
-    storage: optuna.storages.RDBStorage, trial_ids: Sequence[int], told: Sequence[FrozenTrial]
-) -> None:
-    """One transaction: the claims become the finished trials at once, or none does."""
-    import json
-
-    from optuna.distributions import distribution_to_json
-    from optuna.storages._rdb import models
-    from optuna.storages._rdb.storage import _create_scoped_session
-
-    with _create_scoped_session(storage.scoped_session) as session:
-        now = datetime.datetime.now()
-        found = (
-            session.query(models.TrialModel)
-            .filter(models.TrialModel.trial_id.in_(list(trial_ids)))
-            .with_for_update()  # row locks on PostgreSQL; SQLite locks the file at the first write
-            .all()
-        )
-        by_id = {row.trial_id: row for row in found}
-        for trial_id in trial_ids:
-            if trial_id not in by_id:
-                raise KeyError(f"No trial with trial_id {trial_id} exists.")
-            storage.check_trial_is_updatable(trial_id, by_id[trial_id].state)  # retired meanwhile
-        params: list[dict[str, Any]] = []
-        user: list[dict[str, Any]] = []
-        system: list[dict[str, Any]] = []
-        steps: list[dict[str, Any]] = []
-        values: list[dict[str, Any]] = []
-        for trial_id, trial in zip(trial_ids, told, strict=True):
-            for name, value in trial.params.items():
-                dist = trial.distributions[name]
-                params.append({"trial_id": trial_id, "param_name": name,
-                               "param_value": dist.to_internal_repr(value),
-                               "distribution_json": distribution_to_json(dist)})  # fmt: skip
-            user += [
-                {"trial_id": trial_id, "key": k, "value_json": json.dumps(v)}
-                for k, v in trial.user_attrs.items()
-            ]
-            system += [  # the claim's own system attributes are already there
-                {"trial_id": trial_id, "key": k, "value_json": json.dumps(v)}
-                for k, v in trial.system_attrs.items()
-                if k not in (CLAIM, PAPER)
-            ]
-            for step, value in trial.intermediate_values.items():  # an early abort's bound
-                stored, kind = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(
-                    value
-                )
-                steps.append({"trial_id": trial_id, "step": step, "intermediate_value": stored,
-                              "intermediate_value_type": kind})  # fmt: skip
-            for k, value in enumerate(trial.values or ()):  # one per objective of the study
-                stored, kind = models.TrialValueModel.value_to_stored_repr(value)
-                values.append({"trial_id": trial_id, "objective": k, "value": stored,
-                               "value_type": kind})  # fmt: skip
-        _insert(session, models.TrialParamModel, params)
-        _insert(session, models.TrialUserAttributeModel, user)
-        _insert(session, models.TrialSystemAttributeModel, system)
-        _insert(session, models.TrialIntermediateValueModel, steps)
-        _insert(session, models.TrialValueModel, values)
-        for trial_id, trial in zip(trial_ids, told, strict=True):
-            row = by_id[trial_id]
-            row.state = trial.state
-            row.datetime_complete = now
