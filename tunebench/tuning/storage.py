@@ -235,20 +235,15 @@ def open_study(
     Workers starting together race to create the study and record its identity; the losers
     retry and load what the winner made.
     """
-    return _retry_races(lambda: _open_study(storage, name, space, objective, url, early_abort))
+    wanted = _identity(space, objective, early_abort)
+    where = f"study {name!r} in {redact(url) or 'the storage'}"
+    return _retry_races(lambda: _open_study(storage, name, len(objective.metrics), wanted, where))
 
 
 def _open_study(
-    storage: optuna.storages.BaseStorage,
-    name: str,
-    space: SearchSpace,
-    objective: Objective,
-    url: str = "",
-    early_abort: float | None = None,
+    storage: optuna.storages.BaseStorage, name: str, n: int, wanted: dict[str, Any], where: str
 ) -> optuna.Study:
-    wanted = _identity(space, objective, early_abort)
-    where = f"study {name!r} in {redact(url) or 'the storage'}"
-    n = len(objective.metrics)
+    """One attempt of :func:`open_study`: ``n`` objectives, the identity ``wanted``."""
     try:
         study = optuna.load_study(study_name=name, storage=storage)
     except KeyError:
