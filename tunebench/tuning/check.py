@@ -31,9 +31,10 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich.table import Table
 from scipy import stats
 
-from tunebench.controllers import PAPER_CONTROLLERS, get_controller
+from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
 from tunebench.controllers.gains import read_gains_file
 from tunebench.errors import TunebenchError
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
@@ -58,10 +59,11 @@ class CheckError(TunebenchError):
 
 @dataclasses.dataclass(frozen=True)
 class Contender:
-    """One column of the comparison: a controller with its gains (empty = the paper's)."""
+    """One column of the comparison: a controller (resolved once, here) with its gains (empty
+    = the paper's)."""
 
     label: str
-    controller: str
+    controller: type[Controller]
     gains: dict[str, Any]
     path: str = ""  # the gains file, "" for the paper's gains
     provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -89,11 +91,12 @@ class CheckReport:
 
 def _from_file(path: str) -> Contender:
     gs = read_gains_file(path)
-    return Contender(path, gs.controller, gs.gains, gs.path, dict(gs.provenance or {}))
+    ctrl = get_controller(gs.controller)
+    return Contender(path, ctrl, gs.gains, gs.path, dict(gs.provenance or {}))
 
 
 def _paper_baselines() -> list[Contender]:
-    return [Contender(f"{name} paper", name, {}) for name in PAPER_CONTROLLERS]
+    return [Contender(f"{name} paper", get_controller(name), {}) for name in PAPER_CONTROLLERS]
 
 
 def _short_labels(contenders: list[Contender]) -> list[Contender]:
@@ -138,12 +141,7 @@ def check_gains(
         raise CheckError(f"--max-sat-fraction must be in [0, 1], got {max_sat_fraction!r}")
     if not gains_files:
         raise CheckError("no gains file to check")
-    candidates = [_from_file(str(p)) for p in gains_files]
-    baselines: list[Contender] = []
-    for item in against or [PAPER]:
-        baselines += _paper_baselines() if str(item) == PAPER else [_from_file(str(item))]
-    labelled = _short_labels(candidates + baselines)
-    candidates, baselines = labelled[: len(candidates)], labelled[len(candidates) :]
+    candidates, baselines = _contenders(gains_files, against)
     loaded = [load_scenario(s) for s in (scenarios or PAPER_SCENARIOS)]
     names = tuple(sc.name for sc in loaded)
     if len(set(names)) != len(names):
@@ -155,19 +153,50 @@ def check_gains(
         raise CheckError(f"alpha must be in (0, 1), got {alpha!r}")
     draws = [sc.samples(samples, sample_seed) for sc in loaded]
     if any(d.sample >= 0 for ds in draws for d in ds):
-        for cand, sc in ((c, sc) for c in candidates for sc in loaded):
-            seed = sc.draw_seed(sample_seed)
-            tuned = cand.provenance.get("sample_seed")  # one int, or scenario -> seed
-            if (tuned.get(sc.name) if isinstance(tuned, dict) else tuned) == seed:
-                raise CheckError(
-                    f"{cand.path}: tuned on sample seed {seed} (its provenance); the gate needs"
-                    " held-out draws: give another --sample-seed"
-                )
+        _refuse_tuning_draws(candidates, loaded, sample_seed)
         return _paired_gate(
             candidates, baselines, names, draws, metric, aggregate, alpha, u_limit,
             max_sat_fraction,
         )  # fmt: skip
+    return _nominal_gate(candidates, baselines, loaded, metric, u_limit, max_sat_fraction)
 
+
+def _contenders(
+    gains_files: Sequence[str | Path], against: Sequence[str | Path] | None
+) -> tuple[list[Contender], list[Contender]]:
+    """The candidates (the gains files) and the baselines, labelled apart."""
+    candidates = [_from_file(str(p)) for p in gains_files]
+    baselines: list[Contender] = []
+    for item in against or [PAPER]:
+        baselines += _paper_baselines() if str(item) == PAPER else [_from_file(str(item))]
+    labelled = _short_labels(candidates + baselines)
+    return labelled[: len(candidates)], labelled[len(candidates) :]
+
+
+def _refuse_tuning_draws(
+    candidates: list[Contender], loaded: list[Scenario], sample_seed: int | None
+) -> None:
+    """The gate needs held-out draws: refuse the sample seed a gains file was tuned on."""
+    for cand, sc in ((c, sc) for c in candidates for sc in loaded):
+        seed = sc.draw_seed(sample_seed)
+        tuned = cand.provenance.get("sample_seed")  # one int, or scenario -> seed
+        if (tuned.get(sc.name) if isinstance(tuned, dict) else tuned) == seed:
+            raise CheckError(
+                f"{cand.path}: tuned on sample seed {seed} (its provenance); the gate needs"
+                " held-out draws: give another --sample-seed"
+            )
+
+
+def _nominal_gate(
+    candidates: list[Contender],
+    baselines: list[Contender],
+    loaded: list[Scenario],
+    metric: str,
+    u_limit: float,
+    max_sat_fraction: float,
+) -> CheckReport:
+    """The nominal gate: every contender on every scenario, one batch."""
+    names = tuple(sc.name for sc in loaded)
     everyone = candidates + baselines
     members = [Member(sc, c.controller, c.gains, label=c.label) for c in everyone for sc in loaded]
     metrics = simulate_batch(members).metrics
@@ -239,28 +268,7 @@ def _paired_gate(
     for cand in candidates:
         for name in names:
             mine = per[cand.label, name]
-            bad = mine[mine.diverged]
-            if len(bad):
-                failures.append(
-                    f"{cand.label} diverged on {len(bad)} of {len(mine)} samples of {name}"
-                )
-            over = [
-                f"sample {s}: " + v
-                for s, v in zip(
-                    mine["sample"],
-                    (
-                        effort_violations(d, f, u_limit, max_sat_fraction)
-                        for d, f in zip(mine.u_demand_max_abs, mine.sat_fraction, strict=True)
-                    ),
-                    strict=True,
-                )
-                if v
-            ]
-            if over:
-                failures.append(
-                    f"{cand.label} on {name}: over the effort limits in {len(over)} of"
-                    f" {len(mine)} samples ({over[0]})"
-                )
+            failures += _sample_failures(cand, name, mine, u_limit, max_sat_fraction)
             for base in baselines:
                 a = mine[metric].to_numpy(dtype=float)
                 b = per[base.label, name][metric].to_numpy(dtype=float)
@@ -286,6 +294,34 @@ def _paired_gate(
     )  # fmt: skip
 
 
+def _sample_failures(
+    cand: Contender, name: str, mine: pd.DataFrame, u_limit: float, max_sat_fraction: float
+) -> list[str]:
+    """A candidate's samples of one scenario that diverged or went over the effort limits."""
+    failures = []
+    bad = mine[mine.diverged]
+    if len(bad):
+        failures.append(f"{cand.label} diverged on {len(bad)} of {len(mine)} samples of {name}")
+    over = [
+        f"sample {s}: " + v
+        for s, v in zip(
+            mine["sample"],
+            (
+                effort_violations(d, f, u_limit, max_sat_fraction)
+                for d, f in zip(mine.u_demand_max_abs, mine.sat_fraction, strict=True)
+            ),
+            strict=True,
+        )
+        if v
+    ]
+    if over:
+        failures.append(
+            f"{cand.label} on {name}: over the effort limits in {len(over)} of"
+            f" {len(mine)} samples ({over[0]})"
+        )
+    return failures
+
+
 def _wilcoxon_less(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     """One-sided Wilcoxon signed-rank test of a < b on paired samples, and the effect size.
 
@@ -307,13 +343,11 @@ def _wilcoxon_less(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
 
 def render_check(report: CheckReport, console: Any) -> None:
     """The comparison table (candidates first, a cell red where it loses), then the verdict."""
-    from rich.table import Table
-
     over = f" ({report.aggregate} over {report.samples} samples)" if report.samples else ""
     table = Table(title=f"check: {report.metric}{over} per scenario (lower is better)")
     table.add_column("scenario")
     for c in report.candidates:
-        table.add_column(f"[bold]{c.label}[/bold]\n{get_controller(c.controller).name}",
+        table.add_column(f"[bold]{c.label}[/bold]\n{c.controller.name}",
                          justify="right")  # fmt: skip
     for c in report.baselines:
         table.add_column(f"{c.label}\nbaseline", justify="right")
