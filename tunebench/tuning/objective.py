@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from tunebench.controllers import get_controller
+from tunebench.controllers import Controller, get_controller
 from tunebench.errors import TunebenchError, TuneError
 from tunebench.model.scenario import Scenario
 from tunebench.sim import metrics
@@ -136,9 +136,12 @@ class Objective:
     samples``; 0: the nominal scenarios), drawn with ``sample_seed`` (None: each scenario's);
     ``max_fail_rate``: the largest fraction of those loops that may diverge or lose tracking
     (rms above ``lost_fraction`` of the reference amplitude).
+
+    ``controller``: a registered controller, or its name, resolved here once (as
+    :class:`~tunebench.sim.batch.Member` does): the objective carries the controller.
     """
 
-    controller: str
+    controller: type[Controller]
     scenarios: tuple[Scenario, ...]
     metric: str = "rms"
     aggregate: str = "mean"
@@ -154,7 +157,7 @@ class Objective:
     loops: tuple[Scenario, ...] = dataclasses.field(default=(), init=False, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "controller", get_controller(self.controller).name)
+        object.__setattr__(self, "controller", get_controller(self.controller))
         objectives = tuple(self.objectives)
         if len(objectives) == 1:  # one objective is the single-objective study
             object.__setattr__(self, "metric", objectives[0])
@@ -285,7 +288,7 @@ class Objective:
         (checked every ``check_every`` steps, default the simulator's chunk), see
         :class:`EarlyAbort`; such a gain set's Evaluation is ``aborted``, with no value.
         """
-        ctrl = get_controller(self.controller)
+        ctrl = self.controller
         out: list[Evaluation | None] = [None] * len(gain_sets)
         members = []
         valid = []
@@ -298,7 +301,7 @@ class Objective:
                 out[i] = Evaluation(None, (inf,) * len(self.scenarios), inf, inf, str(exc))
                 continue
             valid.append(i)
-            members += [Member(loop, ctrl.name, gains, label=f"set{i}") for loop in self.loops]
+            members += [Member(loop, ctrl, gains, label=f"set{i}") for loop in self.loops]
         if members:
             n = self.n_loops
             n_total = np.array([m.scenario.n_steps for m in members], dtype=np.int64)

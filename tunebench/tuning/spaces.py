@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 from optuna.distributions import FloatDistribution
 
-from tunebench.controllers import get_controller
+from tunebench.controllers import ABCA, BSMCA, PID, Controller, get_controller
+from tunebench.controllers.abca import SIGN_LIMITED
 from tunebench.errors import TuneError
 from tunebench.model.plant import PlantParams
 
-__all__ = ["DECADES", "SPACES", "SearchSpace", "search_space"]
+__all__ = ["DECADES", "SPACES", "SearchSpace", "search_space", "tunable"]
 
 DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
 
@@ -62,12 +63,12 @@ def _around(value: float) -> FloatDistribution:
     return FloatDistribution(value * 10.0**-DECADES, value * 10.0**DECADES, log=True)
 
 
-def _scalar_space(name: str, model: PlantParams) -> SearchSpace:
+def _scalar_space(ctrl: type[Controller], model: PlantParams) -> SearchSpace:
     """Every gain a positive scalar searched around its paper value (BSMCA, PID)."""
-    paper = get_controller(name).defaults(model)
-    names = [g.name for g in get_controller(name).gains if not g.switch]
+    paper = ctrl.defaults(model)
+    names = [g.name for g in ctrl.gains if not g.switch]
     return SearchSpace(
-        controller=name,
+        controller=ctrl.name,
         distributions={n: _around(float(paper[n])) for n in names},
         decode=lambda params: {n: float(params[n]) for n in names},
         encode=lambda gains: {n: float(gains[n]) for n in names},
@@ -76,12 +77,12 @@ def _scalar_space(name: str, model: PlantParams) -> SearchSpace:
 
 def _bsmca_space(model: PlantParams) -> SearchSpace:
     """k1, k2, k3, eta (switching gain, N/s), phi (boundary layer, N)."""
-    return _scalar_space("bsmca", model)
+    return _scalar_space(BSMCA, model)
 
 
 def _pid_space(model: PlantParams) -> SearchSpace:
     """kp, ki, kd."""
-    return _scalar_space("pid", model)
+    return _scalar_space(PID, model)
 
 
 def _abca_space(model: PlantParams) -> SearchSpace:
@@ -95,10 +96,7 @@ def _abca_space(model: PlantParams) -> SearchSpace:
     lower gaps of B, A_f and C_t stop at the nominal itself: theta_min >= 0, their physical
     sign. A gap whose default is 0 (a model without friction, say) is not searched.
     """
-    from tunebench.controllers.abca import SIGN_LIMITED
-
-    ctrl = get_controller("abca")
-    base = ctrl.defaults(model)
+    base = ABCA.defaults(model)
     nominal = tuple(float(v) for v in base["theta0"])
     gap_min = np.asarray(nominal) - np.asarray(base["theta_min"])
     gap_max = np.asarray(base["theta_max"]) - np.asarray(nominal)
@@ -147,9 +145,18 @@ SPACES: dict[str, Callable[[PlantParams], SearchSpace]] = {
 }
 
 
-def search_space(controller: str, model: PlantParams | None = None) -> SearchSpace:
+def tunable(controller: str | type[Controller]) -> type[Controller]:
+    """The registered controller (a name is resolved here), refused unless it has a space."""
+    ctrl = get_controller(controller)
+    if ctrl.name not in SPACES:
+        raise TuneError(
+            f"controller {ctrl.name!r} has no search space (tunable: {', '.join(SPACES)})"
+        )
+    return ctrl
+
+
+def search_space(
+    controller: str | type[Controller], model: PlantParams | None = None
+) -> SearchSpace:
     """The search space of a tunable controller for the believed plant ``model``."""
-    name = get_controller(controller).name
-    if name not in SPACES:
-        raise TuneError(f"controller {name!r} has no search space (tunable: {', '.join(SPACES)})")
-    return SPACES[name](model or PlantParams())
+    return SPACES[tunable(controller).name](model or PlantParams())
