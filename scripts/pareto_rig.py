@@ -29,9 +29,9 @@ import os
 from pathlib import Path
 
 import tunebench as tb
+from tunebench.tuning.fronts import front_report
 from tunebench.tuning.loop import tune_controller
 from tunebench.tuning.objective import DEFAULT_U_LIMIT
-from tunebench.tuning.pareto import front_report
 
 RIG_SCENARIOS = ("rig-table2", "rig-step")
 

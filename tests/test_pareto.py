@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 import tunebench as tb
 from tunebench.cli import app
 from tunebench.controllers.gains import read_gains_file
+from tunebench.tuning import fronts as F
 from tunebench.tuning import pareto as P
 from tunebench.tuning.loop import TuneError, search_space, tune_controller
 from tunebench.tuning.objective import Objective
@@ -192,14 +193,14 @@ def test_hypervolume_simple():
 def _table() -> pd.DataFrame:
     values = np.array([[1e-5, 3000.0], [2e-5 + 1e-21, 800.0], [math.pi * 1e-4, 12.5]])
     gains = [{"k1": 1.0 / 3.0, "gamma": [0.1, 1e-25, 3.0, 4.0]}] * 3
-    return P.front_table("abca", ("rms", "u_tv"), [7, 3, 12], values, gains)
+    return F.front_table("abca", ("rms", "u_tv"), [7, 3, 12], values, gains)
 
 
 def test_front_file_round_trips(tmp_path):
     table = _table()
     path = tmp_path / "abca-pareto.csv"
-    P.write_front(path, table)
-    front = P.read_front(path)
+    F.write_front(path, table)
+    front = F.read_front(path)
     assert front.controller == "abca" and front.objectives == ("rms", "u_tv")
     assert front.gain_columns == ["k1", "gamma[0]", "gamma[1]", "gamma[2]", "gamma[3]"]
     pd.testing.assert_frame_equal(front.table, table, check_exact=True)
@@ -226,12 +227,12 @@ def test_front_file_round_trips(tmp_path):
 def test_bad_front_files_are_one_line_naming_file_and_column(tmp_path, text, message):
     path = tmp_path / "bad.csv"
     path.write_text(text, encoding="utf-8")
-    with pytest.raises(P.FrontFileError) as exc:
-        P.read_front(path)
+    with pytest.raises(F.FrontFileError) as exc:
+        F.read_front(path)
     assert str(exc.value).startswith(f"{path}: ") and message in str(exc.value)
     assert "\n" not in str(exc.value)
-    with pytest.raises(P.FrontFileError, match="no such front file"):
-        P.read_front(tmp_path / "missing.csv")
+    with pytest.raises(F.FrontFileError, match="no such front file"):
+        F.read_front(tmp_path / "missing.csv")
 
 
 # --- the dominance statement on synthetic fronts -----------------------------------------------
@@ -295,7 +296,7 @@ def test_shared_reference_point_and_hypervolume_in_decades():
 def test_plot_fronts_writes_a_png(tmp_path):
     a = _line(1.0, 1.0, np.logspace(1, 3, 5))
     path = tmp_path / "fronts.png"
-    P.plot_fronts(path, [a, a * 2], ["x", "y"], ["rms", "u_tv"], [("paper", 50.0, 0.1)], [2, 0])
+    F.plot_fronts(path, [a, a * 2], ["x", "y"], ["rms", "u_tv"], [("paper", 50.0, 0.1)], [2, 0])
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -384,7 +385,7 @@ def test_two_objectives_write_the_front_and_the_knee(short_files, tmp_path, samp
     values = np.array([t.values for t in feasible])
     mask = _brute_front(values)
     on = sorted(t.number for t, m in zip(feasible, mask, strict=True) if m)
-    front = P.read_front(tmp_path / f"{sampler}-pareto.csv")
+    front = F.read_front(tmp_path / f"{sampler}-pareto.csv")
     assert sorted(front.table["trial"]) == on and front.objectives == ("rms", "u_tv")
     by_number = {t.number: t for t in feasible}
     for _, row in front.table.iterrows():
@@ -415,18 +416,18 @@ def test_a_front_names_scenario_files_under_the_working_directory_relatively(
     path (results/pareto/*.csv named another worktree's files); files elsewhere stay as given."""
     monkeypatch.chdir(tmp_path)
     _tune(short_files, tmp_path, "rel", objectives=["rms", "u_tv"], trials=8)
-    front = P.read_front(tmp_path / "rel-pareto.csv")
+    front = F.read_front(tmp_path / "rel-pareto.csv")
     assert front.meta["scenario_files"] == ["short-sine.toml", "short-step.toml"]
     other = tmp_path / "elsewhere"
     other.mkdir()
     monkeypatch.chdir(other)
     _tune(short_files, tmp_path, "abs", objectives=["rms", "u_tv"], trials=8)
-    assert P.read_front(tmp_path / "abs-pareto.csv").meta["scenario_files"] == short_files
+    assert F.read_front(tmp_path / "abs-pareto.csv").meta["scenario_files"] == short_files
 
 
 def test_pick_is_the_lowest_error_within_the_bound(short_files, tmp_path):
     r = _tune(short_files, tmp_path, "k", objectives=["rms", "u_tv"])
-    front = P.read_front(tmp_path / "k-pareto.csv")
+    front = F.read_front(tmp_path / "k-pareto.csv")
     limit = float(np.median(front.table["u_tv"]))
     p = _tune(short_files, tmp_path, "k", objectives=["rms", "u_tv"], pick=[f"u_tv<={limit}"])
     assert p.new_trials == 0 and p.study == r.study  # the same study, nothing new to run
@@ -454,7 +455,7 @@ def test_studies_lists_a_multi_objective_study(short_files, tmp_path):
 
 def test_three_objectives(short_files, tmp_path):
     r = _tune(short_files, tmp_path, "three", objectives=["max_abs", "u_tv", "u_rms"], trials=16)
-    front = P.read_front(tmp_path / "three-pareto.csv")
+    front = F.read_front(tmp_path / "three-pareto.csv")
     assert front.objectives == ("max_abs", "u_tv", "u_rms") and len(r.best_values) == 3
     assert r.best_number == int(front.table["trial"].iloc[P.knee(front.points)])
 
@@ -499,8 +500,8 @@ def test_bad_multi_objective_input_is_one_line(args, message, tmp_path, monkeypa
 
 def _front_file(path, controller, values, meta=None):
     gains = [{"kp": 1.0, "ki": 2.0, "kd": 3.0}] * len(values)
-    table = P.front_table(controller, ("rms", "u_tv"), range(len(values)), values, gains)
-    P.write_front(path, table, meta)
+    table = F.front_table(controller, ("rms", "u_tv"), range(len(values)), values, gains)
+    F.write_front(path, table, meta)
     return path
 
 
@@ -543,7 +544,7 @@ def test_each_mark_is_simulated_under_its_own_controllers_front(short_files, tmp
     loose = {**where, "objective_args": {"u_limit": 1e6, "max_fail_rate": 1.0}}
     a = _front_file(tmp_path / "abca-pareto.csv", "abca", [[1.0, 2.0]], tight)
     b = _front_file(tmp_path / "pid-pareto.csv", "pid", [[2.0, 1.0]], loose)
-    marks = {m.label.split(" (")[0]: m for m in P.mark_points(P.load_fronts([a, b]), paper=True)}
+    marks = {m.label.split(" (")[0]: m for m in F.mark_points(F.load_fronts([a, b]), paper=True)}
     sc = (tb.load_scenario(short_files[0]),)
     for name, args in (("abca", tight), ("pid", loose)):
         obj = Objective(name, sc, objectives=("rms", "u_tv"), **args["objective_args"])
@@ -575,13 +576,13 @@ def test_front_command_bad_input_is_one_line(tmp_path, make, message):
 
 def test_fronts_of_other_objectives_are_refused(tmp_path):
     a = _front_file(tmp_path / "a.csv", "pid", [[1.0, 2.0]])
-    table = P.front_table("abca", ("rms", "u_rms"), [0], [[1.0, 2.0]], [{"k1": 1.0}])
-    P.write_front(tmp_path / "b.csv", table)
-    with pytest.raises(P.FrontFileError, match="objectives rms, u_rms differ from"):
-        P.load_fronts([a, tmp_path / "b.csv"])
+    table = F.front_table("abca", ("rms", "u_rms"), [0], [[1.0, 2.0]], [{"k1": 1.0}])
+    F.write_front(tmp_path / "b.csv", table)
+    with pytest.raises(F.FrontFileError, match="objectives rms, u_rms differ from"):
+        F.load_fronts([a, tmp_path / "b.csv"])
     # the same controller twice: labelled by file name
     c = _front_file(tmp_path / "c.csv", "pid", [[2.0, 1.0]])
-    assert [f.label for f in P.load_fronts([a, c])] == ["a", "c"]
+    assert [f.label for f in F.load_fronts([a, c])] == ["a", "c"]
 
 
 def test_dominance_of_three_objective_fronts():
@@ -607,12 +608,12 @@ def test_monte_carlo_objectives_and_marks_on_the_same_loops(spread, tmp_path):
         out=tmp_path / "mc.toml",
     )  # fmt: skip
     assert r.objective.n_loops == 2 and "mc2" in r.study
-    front = P.read_front(r.pareto)
+    front = F.read_front(r.pareto)
     obj = Objective("pid", (spread,), aggregate="p90", objectives=("rms", "u_tv"), samples=2)
     gains = read_gains_file(tmp_path / "mc.toml").gains
     assert obj.evaluate([gains])[0].values == tuple(
         front.table.loc[front.table["trial"] == r.best_number, ["rms", "u_tv"]].iloc[0]
     )
-    (mark,) = P.mark_points([front], paper=True)
+    (mark,) = F.mark_points([front], paper=True)
     paper = obj.evaluate([tb.get_controller("pid").defaults(spread.model)])[0]
     assert mark.values == paper.values and mark.label.startswith("pid paper gains")

@@ -514,7 +514,7 @@ def front(
 ) -> None:
     """Compare Pareto fronts: extremes and knees, which front is lowest at which effort,
     which are dominated, hypervolumes; marked points simulated on the first front's scenarios."""
-    from tunebench.tuning.pareto import front_report, render_fronts
+    from tunebench.tuning.fronts import front_report, render_fronts
 
     render_fronts(front_report(csv, gains or (), paper, png), output_console())
 

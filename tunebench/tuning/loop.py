@@ -45,7 +45,8 @@ from tunebench.controllers.gains import read_gains_file
 from tunebench.errors import TunebenchError, TuneError
 from tunebench.model.plant import PlantParams
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
-from tunebench.tuning import pareto as fronts
+from tunebench.tuning import fronts
+from tunebench.tuning import pareto as maths
 from tunebench.tuning.objective import (
     AGGREGATES,
     DEFAULT_MAX_SAT_FRACTION,
@@ -404,7 +405,7 @@ def tune_controller(
         objective.check_early_abort()
     if (pick or pareto is not None) and not multi:
         raise TuneError("--pick and --pareto need two or three --objective")
-    bounds = fronts.parse_pick(pick, objective.metrics) if pick else ()
+    bounds = maths.parse_pick(pick, objective.metrics) if pick else ()
     if multi and sampler == "cmaes":
         raise TuneError(
             "--sampler cmaes minimises one objective; with several --objective use tpe,"
@@ -592,7 +593,7 @@ def _result(
     space: SearchSpace,
     paper_gains: dict[str, Any],
     out: Path,
-    bounds: Sequence[fronts.Bound] = (),
+    bounds: Sequence[maths.Bound] = (),
 ) -> TuneResult:
     everything = [
         t
@@ -658,22 +659,22 @@ def _choose(
     feasible: Sequence[FrozenTrial],
     mirror: Mirror,
     space: SearchSpace,
-    bounds: Sequence[fronts.Bound],
+    bounds: Sequence[maths.Bound],
 ) -> tuple[FrozenTrial, Any, str]:
     """The point of a multi-objective study's front that goes into the gains file: the knee,
     or the lowest first objective within ``bounds``; the front's rows; how it was chosen."""
     values = np.array([t.values for t in feasible], dtype=float)
-    on = np.flatnonzero(fronts.non_dominated(values))
+    on = np.flatnonzero(maths.non_dominated(values))
     points = values[on]
     metrics = objective.metrics
     if bounds:
-        i = fronts.pick(points, metrics, bounds)
+        i = maths.pick(points, metrics, bounds)
         how = (
             f"lowest {metrics[0]} with {', '.join(str(b) for b in bounds)}"
             f" of the {len(on)}-point front"
         )
     else:
-        i = fronts.knee(points)
+        i = maths.knee(points)
         how = (
             f"knee of the {len(on)}-point front (farthest from the"
             f" {'line' if len(metrics) == 2 else 'plane'} through its extremes,"
