@@ -29,7 +29,8 @@ from tunebench.tuning.loop import (
     DEFAULT_STORAGE,
     DEFAULT_U_LIMIT,
     TuneInterrupted,
-    tune_controller,
+    TuneSpec,
+    run_tuning,
 )
 from tunebench.tuning.workers import DEFAULT_LEASE
 from tunebench.version import __version__
@@ -416,7 +417,7 @@ def tune(
 
     Any number of processes, on any number of machines, may tune one study at once."""
     try:
-        tune_controller(
+        spec = TuneSpec.build(
             controller,
             scenarios=scenario or None,
             metric=metric,
@@ -439,10 +440,10 @@ def tune(
             out=out,
             force=force,
             lease=lease,
-            console=output_console(),
             early_abort=early_abort,
             mode=mode,
         )
+        run_tuning(spec, output_console())
     except TuneInterrupted as exc:
         typer.echo(f"interrupted: {exc}", err=True)
         raise typer.Exit(130) from None
