@@ -160,7 +160,7 @@ def test_an_interrupted_tune_still_exits_130(work, monkeypatch):
     def interrupted(*args, **kwargs):
         raise TuneInterrupted("12 trials are stored in journal:j.log")
 
-    monkeypatch.setattr(cli, "tune_controller", interrupted)
+    monkeypatch.setattr(cli, "run_tuning", interrupted)
     result = invoke("tune", "pid")
     assert result.exit_code == 130
     assert result.stderr.splitlines() == ["interrupted: 12 trials are stored in journal:j.log"]
@@ -189,7 +189,7 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, m
 
     from tunebench.tuning import check as gate
 
-    monkeypatch.setattr(cli, "tune_controller", never)
+    monkeypatch.setattr(cli, "run_tuning", never)
     monkeypatch.setattr(gate, "check_gains", never)
     monkeypatch.setattr(bench, "simulate_batch", never)
     before = listing(work)
