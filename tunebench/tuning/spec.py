@@ -21,9 +21,10 @@ checks the rest, which needs several parts: the objective on the target's loops 
 sampler against the objectives, the paper's gains in the search space, the sampler's optional
 dependency, the gains and front files. It fills in what defaults to something of another part
 (the study's name, the gains file, the front file), so a built spec leaves nothing open. Every
-failure is the one-line TuneError the command prints; :meth:`TuneSpec.build` checks in the
-order ``tune`` always has (the controller; the sampler, the budget, the seed; the lease; the
-scenarios; the rest), but that the seed's range now comes before the lease.
+failure is the one-line error the command prints, with the message it always had.
+:meth:`TuneSpec.build` checks in the order ``tune`` always did (the controller; the sampler,
+the budget; the lease; the seed; the scenarios; the rest), but that the seed, being the run's,
+now comes before the lease.
 """
 
 from __future__ import annotations
