@@ -1,16 +1,31 @@
 """The controller registry: name -> controller, and the one compiled dispatch over it.
 
 The CLI, the tuner, the bench and the tests all look controllers up here. To add one: write a
-module like ``pid.py`` (a :class:`~tunebench.controllers.base.Controller` subclass with a fresh
-``ID`` and a compiled ``control``), list it in ``REGISTRY`` and add its branch to
-:func:`control`.
+module like ``pid.py`` (a :class:`~tunebench.controllers.base.Controller` subclass with the next
+``ID`` and its compiled ``law``) and list it in ``REGISTRY``; nothing else names it.
+
+Both kernels (the scalar one, :mod:`tunebench.sim.scalar`, and the lane kernel,
+:mod:`tunebench.sim.lanes`) call a controller's law through :func:`control_lane`, and take the
+controller as :func:`static_id`: a tuple of id + 1 zeros, whose length is part of its numba type.
+So the id is known when a kernel is compiled: the dispatch picks that controller's law then
+(from the registry, here, in Python), the kernel inlines it, and its lane loop has one law, no
+branch on the id, and vectorises. A kernel is compiled once per controller it runs, and a run
+compiles only the controllers it uses (the dispatch never sees the others' laws).
+
+Why not numba's own tools: ``literal_unroll`` versions a loop body per *type* of a tuple's
+items, so over the registry's ids (all int64) it gives one body with a runtime id; numba's
+dead-branch pruning folds ``if cid == k`` only where one side is None, so with the id a
+``numba.literally`` argument every law would still be typed and lowered (LLVM drops the dead
+ones later), and a literal dispatch first runs the kernel's untyped passes (inlining included)
+with an int64 id on a process's first call, cached kernel or not.
 """
 
 from __future__ import annotations
 
-import numba as nb
+from numba import types
+from numba.core.errors import TypingError
+from numba.extending import overload
 
-from tunebench.controllers import abca, bsmca, openloop, pid
 from tunebench.controllers.abca import ABCA
 from tunebench.controllers.base import Controller, Gain, GainError
 from tunebench.controllers.bsmca import BSMCA
@@ -27,15 +42,19 @@ __all__ = [
     "Gain",
     "GainError",
     "OpenLoop",
-    "control",
+    "control_lane",
     "get_controller",
+    "reads_friction_shape",
+    "static_id",
 ]
 
 REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ABCA, BSMCA, PID, OpenLoop)}
 # The three controllers the paper compares, in the order of its Table 2 (bottom to top).
 PAPER_CONTROLLERS: tuple[str, ...] = ("abca", "bsmca", "pid")
+# By id: the compiled dispatch's table.
+_BY_ID: tuple[type[Controller], ...] = tuple(sorted(REGISTRY.values(), key=lambda c: c.id))
 
-assert sorted(c.id for c in REGISTRY.values()) == list(range(len(REGISTRY)))
+assert [c.id for c in _BY_ID] == list(range(len(REGISTRY))), "ids are 0, 1, ... in order"
 
 
 def get_controller(name: str | type[Controller]) -> type[Controller]:
@@ -50,13 +69,47 @@ def get_controller(name: str | type[Controller]) -> type[Controller]:
         ) from None
 
 
-@nb.njit(cache=True)
-def control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """Dispatch on the controller id; every branch has the signature of base.py."""
-    if cid == abca.ID:
-        return abca.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
-    if cid == bsmca.ID:
-        return bsmca.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
-    if cid == pid.ID:
-        return pid.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
-    return openloop.control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max)
+def static_id(cid: int) -> tuple[int, ...]:
+    """Controller ``cid`` as the compiled kernels take it: a tuple of cid + 1 zeros (its
+    length, part of its numba type, makes the id a compile-time constant)."""
+    return (0,) * (cid + 1)
+
+
+def _controller_of(ctrl: types.Type) -> type[Controller]:
+    """The controller a kernel is being compiled for, from the type of its :func:`static_id`."""
+    if not (isinstance(ctrl, types.UniTuple) and 1 <= ctrl.count <= len(_BY_ID)):
+        raise TypingError(f"a controller's static_id expected, got {ctrl}")
+    return _BY_ID[ctrl.count - 1]
+
+
+def control_lane(ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt,
+                 u_max, sf, fast):  # fmt: skip
+    """The demand of controller ``ctrl`` (:func:`static_id`): its ``law``, with the
+    signature of base.py after ``ctrl``. Compiled code only: the kernels inline it."""
+    raise NotImplementedError("compiled code only (tunebench.sim)")
+
+
+def reads_friction_shape(ctrl):
+    """Whether the law of ``ctrl`` reads sf = S_f(y2) of its model (a compile-time constant);
+    a law that does not gets 0."""
+    raise NotImplementedError("compiled code only (tunebench.sim)")
+
+
+@overload(control_lane, inline="always")
+def _control_lane(ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt,
+                  u_max, sf, fast):  # fmt: skip
+    law = _controller_of(ctrl).law
+
+    def dispatch(ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt,
+                 u_max, sf, fast):  # fmt: skip
+        return law(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max,
+                   sf, fast)  # fmt: skip
+
+    return dispatch
+
+
+@overload(reads_friction_shape, inline="always")
+def _reads_friction_shape(ctrl):
+    if _controller_of(ctrl).reads_friction_shape:
+        return lambda ctrl: True
+    return lambda ctrl: False

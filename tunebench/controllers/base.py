@@ -1,34 +1,34 @@
 """What every controller declares: its gains (names, defaults, units) and its compiled law.
 
-A controller is a Python description (this class) plus one compiled function with the common
-signature
+A controller is a Python description (this class) plus one compiled function, its ``law``, with
+the common signature
 
-    control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max) -> u_demand
+    control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf,
+                 fast) -> u_demand
 
-where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its derivatives;
-``g`` the packed gain vector; ``s`` the controller's state (updated in place, one sample later);
-``mp`` the controller's *believed* plant (a :data:`~tunebench.model.plant.PLANT_DTYPE` record);
-``dt`` the control period; ``u_max`` the command limit (V, inf for none), which a controller may use
-against windup. It returns the demand u in V; the simulator clips it to +-u_max, delays it and holds
-it over the period (see :mod:`tunebench.model.actuator`).
+where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its
+derivatives; ``g`` the packed gains and ``s`` the controller's state (updated in place, one
+sample later), laid out structure-of-arrays: gain j of the member at ``g[j * w + gcol]``, state
+j at ``s[j * w + scol]`` (a single member: gcol = scol = 0, w = 1; the lane kernel passes its
+block's one array as both ``g`` and ``s``, so that the compiler sees a single array and no
+aliasing); ``mp`` the controller's *believed* plant (a
+:data:`~tunebench.model.plant.PLANT_DTYPE` record, or a lane's
+:class:`~tunebench.model.plant.PlantLane`); ``dt`` the control period; ``u_max`` the command
+limit (V, inf for none), which a controller may use against windup; ``sf`` the model's friction
+shape S_f(y2), given when the class sets ``reads_friction_shape`` (the lane kernel evaluates it
+in a loop of its own; 0 otherwise); ``fast`` the lane kernel's fast mode. It returns the demand
+u in V; the simulator clips it to +-u_max, delays it and holds it over the period (see
+:mod:`tunebench.model.actuator`).
 
-Each module writes its law once, as
-
-    control_lane(t, y1, ..., xd3, g, s, gcol, scol, w, mp, dt, u_max, sf) -> u_demand
-
-for one member of gains and states laid out structure-of-arrays (gain j at
-``g[j * w + gcol]``, state j at ``s[j * w + scol]``; the lane kernel passes its block's one
-array as both ``g`` and ``s``, so that the compiler sees a single array and no aliasing) with
-the model's friction shape ``sf`` = S_f(y2) given; ``control`` is that law for one member
-(gcol = scol = 0, w = 1), and the lane
-kernel (:mod:`tunebench.sim.lanes`) calls ``control_lane`` for every lane of a block.
+Both kernels reach the law through the registry's one dispatch,
+:func:`tunebench.controllers.control_lane`, which picks it when the kernel is compiled.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -58,11 +58,13 @@ class Controller:
     """Base class: subclasses set the class attributes and implement :meth:`check`."""
 
     name: ClassVar[str]
-    id: ClassVar[int]  # the branch of the compiled dispatch, see controllers/__init__.py
+    id: ClassVar[int]  # 0, 1, ...: its place in the compiled dispatch, controllers/__init__.py
     title: ClassVar[str]
     gains: ClassVar[tuple[Gain, ...]]
     state_size: ClassVar[int] = 0
     traced_state: ClassVar[int] = 0  # leading state entries recorded in traces as theta_hat
+    law: ClassVar[Callable[..., float]]  # the compiled control_lane (signature above)
+    reads_friction_shape: ClassVar[bool] = False  # the law reads sf = S_f(y2) of its model
 
     @classmethod
     def defaults(cls, model: PlantParams) -> dict[str, Any]:

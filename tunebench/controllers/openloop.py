@@ -15,6 +15,16 @@ ID = 3
 OFFSET, AMPLITUDE, FREQUENCY = range(3)
 
 
+@nb.njit(cache=True, inline="always")
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
+):
+    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays)."""
+    offset = g[OFFSET * w + gcol]
+    amplitude = g[AMPLITUDE * w + gcol]
+    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + gcol] * t)
+
+
 class OpenLoop(Controller):
     name = "openloop"
     id = ID
@@ -24,19 +34,4 @@ class OpenLoop(Controller):
         Gain("amplitude", 0.0, "V", "sine amplitude"),
         Gain("frequency", 1.0, "Hz", "sine frequency"),
     )
-
-
-@nb.njit(cache=True, inline="always")
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """The law for one member: :func:`control_lane` with gcol = scol = 0, w = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, 0.0)
-
-
-@nb.njit(cache=True, inline="always")
-def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
-):
-    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays)."""
-    offset = g[OFFSET * w + gcol]
-    amplitude = g[AMPLITUDE * w + gcol]
-    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + gcol] * t)
+    law = staticmethod(control_lane)

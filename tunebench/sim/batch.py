@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -32,149 +31,44 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
-from tunebench.controllers import Controller, GainError, control, get_controller
+from tunebench.controllers import Controller, GainError, get_controller
 from tunebench.model.actuator import largest_stable_bandwidth
-from tunebench.model.integrators import RK4, TABLEAUS, Tableau, rk_step
+from tunebench.model.integrators import RK4, TABLEAUS, Tableau
 from tunebench.model.plant import PLANT_DTYPE, PlantParams
 from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
-from tunebench.model.sensors import N_SLOTS, measure
-from tunebench.model.signals import disturbance, disturbance_table, reference
-from tunebench.model.vecmath import fmax, fmin
-from tunebench.sim import lanes, metrics
+from tunebench.model.sensors import N_SLOTS
+from tunebench.model.signals import disturbance_table
+from tunebench.sim import blocks, metrics, scalar
+from tunebench.sim.common import (
+    ABORTED,
+    DIVERGENCE_REASONS,
+    STATE_SIZE,
+    TRACE_COLUMNS,
+    Packed,
+)
 
 __all__ = [
     "ABORTED",
     "DIVERGENCE_REASONS",
     "MODES",
+    "STATE_SIZE",
     "TRACE_COLUMNS",
     "Abort",
     "Member",
+    "Packed",
     "Result",
+    "pack",
     "simulate",
     "simulate_batch",
 ]
 
-TRACE_COLUMNS: tuple[str, ...] = (
-    "t",
-    "x_d",
-    "x_p",
-    "e",
-    "u",
-    "f",
-    "p1",
-    "p2",
-    "u_demand",
-    "u_applied",
-    "x_v",
-    "v_measured",
-    "theta_hat_1",
-    "theta_hat_2",
-    "theta_hat_3",
-    "theta_hat_4",
-)
-_N_BASE_TRACE = 12
-STATE_SIZE = 6  # x_p, x_p', p1, p2 (Eq. 1), then the spool x_v, x_v' (actuator.py)
-# Why a member stopped (column "diverged_reason" of the metrics table).
-DIVERGENCE_REASONS = (
-    "-",
-    "state not finite",
-    "chamber pressure out of range",
-    "piston left the cylinder",
-)
-_NOT_FINITE, _PRESSURE, _STROKE = 1, 2, 3
-ABORTED = lanes.ABORTED  # stopped early by an Abort (reason code 4; not a divergence)
 # How a batch is stepped (simulate_batch's ``mode``). "exact" (the default): blocks of members
-# in SIMD lanes (tunebench/sim/lanes.py), bit for bit the numbers of "scalar", the member-per-thread
-# kernel below, which stays as the independent reference the lane kernel is tested against.
-# "fast": the lane kernel with its own arctangent and FMA, within 1e-9 relative of "exact" on
-# every metric (not bit for bit: committed results and studies are in exact numbers).
+# in SIMD lanes (tunebench/sim/lanes.py), bit for bit the numbers of "scalar", the
+# member-per-thread kernel (tunebench/sim/scalar.py), which stays as the independent reference
+# the lane kernel is tested against. "fast": the lane kernel with its own arctangent and FMA,
+# within 1e-9 relative of "exact" on every metric (not bit for bit: committed results and
+# studies are in exact numbers).
 MODES = ("exact", "fast", "scalar")
-
-
-@nb.njit(cache=True)
-def _divergence(x, u, lo, hi, x_lo, x_hi):
-    """0 while the member is in the plant's valid region, else the reason's code."""
-    for j in range(x.shape[0]):
-        if not math.isfinite(x[j]):
-            return _NOT_FINITE
-    if not math.isfinite(u):
-        return _NOT_FINITE
-    if not (lo <= x[2] <= hi and lo <= x[3] <= hi):
-        return _PRESSURE
-    if not x_lo < x[0] < x_hi:
-        return _STROKE
-    return 0
-
-
-@nb.njit(cache=True)
-def _run_member(
-    cid, g, s, plant, model, x, ref, dist, dt, n0, n1, act, sensor, seeds,
-    a, b, c, traced_state, trace_every, acc, line, vel, trace_out, rows,
-):  # fmt: skip
-    """Steps n0 .. n1 - 1 of one closed loop, resumable: ``x`` (the rig state), ``s`` (the
-    controller's), ``acc`` (the metrics'), ``line`` (the delay line: commands computed, not
-    yet applied) and ``vel`` (the velocity estimator's) carry it from one call to the next.
-
-    Returns (divergence reason or 0, the step it happened at or -1, trace rows written).
-    """
-    u_max = act[0]
-    delay = int(act[3])
-    lo = plant.return_pressure - (plant.supply_pressure - plant.return_pressure)
-    hi = plant.supply_pressure + (plant.supply_pressure - plant.return_pressure)
-    x_lo = -plant.volume_1 / plant.piston_area
-    x_hi = plant.volume_2 / plant.piston_area
-    for n in range(n0, n1):
-        t = n * dt
-        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
-        y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
-        demand = control(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, model, dt, u_max)
-        u = fmin(fmax(demand, -u_max), u_max)
-        if delay == 0:
-            applied = u
-        else:
-            applied = line[n % delay]  # computed at step n - delay (0 before the first)
-            line[n % delay] = u
-        e = x[0] - xd0
-        metrics.accumulate(acc, e, u, demand, u_max, applied)
-        if trace_every > 0 and n % trace_every == 0 and rows < trace_out.shape[0]:
-            row = trace_out[rows]
-            row[0] = t
-            row[1] = xd0
-            row[2] = x[0]
-            row[3] = e
-            row[4] = u
-            row[5] = disturbance(t, dist)
-            row[6] = x[2]
-            row[7] = x[3]
-            row[8] = demand
-            row[9] = applied
-            row[10] = applied if act[1] == 0.0 else x[4]
-            row[11] = y2
-            for j in range(traced_state):
-                row[_N_BASE_TRACE + j] = s[j]
-            rows += 1
-        rk_step(t, x, applied, dt, a, b, c, dist, plant, act)
-        reason = _divergence(x, u, lo, hi, x_lo, x_hi)
-        if reason:
-            return reason, n, rows
-    return 0, -1, rows
-
-
-@nb.njit(cache=True, parallel=True)
-def _run_batch(
-    cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
-    a, b, c, traced_state, trace_every, acc, line, vel, trace_out, reason, step, rows, n0, n1,
-):  # fmt: skip
-    """Steps n0 .. n1 - 1 of every member still running (a member stops at its n_steps or
-    when it diverges); the per-member arrays carry each loop between calls."""
-    for i in nb.prange(cid.shape[0]):
-        end = min(n1, n_steps[i])
-        if reason[i] == 0 and n0 < end:
-            reason[i], step[i], rows[i] = _run_member(
-                cid[i], gains[i], cstate[i], plant[i], model[i], state[i], ref[i], dist[i],
-                dt[i], n0, end, act[i], sensor[i], seeds[i], a, b, c, traced_state[i],
-                trace_every, acc[i], line[i], vel[i], trace_out[i], rows[i],
-            )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -187,14 +81,6 @@ def _finish(acc, dt, reason, metrics_out):
             metrics_out[i, :] = np.inf
         else:
             metrics.finalize(acc[i], dt[i], metrics_out[i])
-
-
-@nb.njit(cache=True)
-def _new_accumulators(batch):
-    acc = np.zeros((batch, metrics.new_accumulator().shape[0]))
-    for i in range(batch):
-        acc[i] = metrics.new_accumulator()
-    return acc
 
 
 # Member-steps per compiled call: a long batch runs in chunks of steps so that Ctrl-C is
@@ -282,6 +168,65 @@ def _check_spool(sc: Scenario, tableau: Tableau) -> None:
         )
 
 
+def pack(members: Sequence[Member], tableau: Tableau = RK4) -> Packed:
+    """The members' per-member arrays for the kernels (gains resolved and checked, spools
+    checked against ``tableau``). What a scenario or a plant gives is packed once per distinct
+    object, not once per member (a tuning batch is many gain sets on a few scenarios)."""
+    batch = len(members)
+    ctrls = [m.controller for m in members]
+    values = [c.resolve(m.gains, m.scenario.model) for c, m in zip(ctrls, members, strict=True)]
+    n_dist = max(1, *(len(m.scenario.disturbances) for m in members))
+    p = Packed(
+        cid=np.array([c.id for c in ctrls], dtype=np.int64),
+        gains=np.zeros((batch, max(c.width() for c in ctrls))),
+        cstate=np.zeros((batch, max(1, *(c.state_size for c in ctrls)))),
+        traced=np.array([c.traced_state for c in ctrls], dtype=np.int64),
+        plant=np.zeros(batch, dtype=PLANT_DTYPE),
+        model=np.zeros(batch, dtype=PLANT_DTYPE),
+        x0=np.zeros((batch, STATE_SIZE)),
+        ref=np.zeros((batch, 3)),
+        dist=np.zeros((batch, n_dist, 5)),
+        dt=np.array([m.scenario.dt for m in members], dtype=float),
+        n_steps=np.array([m.scenario.n_steps for m in members], dtype=np.int64),
+        act=np.zeros((batch, 4)),
+        sensor=np.zeros((batch, N_SLOTS)),
+        seeds=np.zeros((batch, 3), dtype=np.uint64),
+    )
+    # ``members`` keeps the scenarios and plants alive while their ids key these
+    scenario_rows: dict[int, tuple] = {}
+    plant_rows: dict[tuple[int, int], tuple] = {}
+    for i, (m, ctrl, v) in enumerate(zip(members, ctrls, values, strict=True)):
+        sc = m.scenario
+        vec = ctrl.pack(v)
+        p.gains[i, : vec.size] = vec
+        st = ctrl.initial_state(v)
+        p.cstate[i, : st.size] = st
+        if id(sc) not in scenario_rows:
+            scenario_rows[id(sc)] = _scenario_rows(sc, tableau, n_dist)
+        p.model[i], p.ref[i], p.dist[i], p.act[i], p.sensor[i], p.seeds[i] = scenario_rows[id(sc)]
+        true_plant = true_plant_of(m, i)
+        key = id(true_plant), id(sc)
+        if key not in plant_rows:
+            plant_rows[key] = (true_plant, true_plant.to_record(), sc.initial_state(true_plant))
+        p.plant[i], p.x0[i] = plant_rows[key][1:]
+    return p
+
+
+def _scenario_rows(sc: Scenario, tableau: Tableau, n_dist: int) -> tuple:
+    """What a scenario gives every member of it: (model, reference, disturbances, actuator,
+    sensor, noise seeds), its spool checked against ``tableau``."""
+    if not sc.actuator.instant:
+        _check_spool(sc, tableau)
+    return (
+        sc.model.to_record(),
+        sc.reference.as_array(),
+        disturbance_table(sc.disturbances, n_dist),
+        sc.actuator.as_array(),
+        sc.sensor.as_array(sc.dt),
+        sc.sensor.stream_seeds(),
+    )
+
+
 def simulate_batch(
     members: Sequence[Member],
     *,
@@ -303,104 +248,58 @@ def simulate_batch(
         raise ValueError(f"unknown mode {mode!r} (modes: {', '.join(MODES)})")
     if not members:
         raise ValueError("empty batch")
-    batch = len(members)
-    resolved = []
-    for m in members:
-        ctrl = m.controller
-        resolved.append((ctrl, ctrl.resolve(m.gains, m.scenario.model)))
-    width = max(ctrl.width() for ctrl, _ in resolved)
-    state_size = max(1, *(ctrl.state_size for ctrl, _ in resolved))
-    n_dist = max(1, *(len(m.scenario.disturbances) for m in members))
-
-    cid = np.array([ctrl.id for ctrl, _ in resolved], dtype=np.int64)
-    gains = np.zeros((batch, width))
-    cstate = np.zeros((batch, state_size))
-    traced = np.zeros(batch, dtype=np.int64)
-    plant = np.zeros(batch, dtype=PLANT_DTYPE)
-    model = np.zeros(batch, dtype=PLANT_DTYPE)
-    x0 = np.zeros((batch, STATE_SIZE))
-    ref = np.zeros((batch, 3))
-    dist = np.zeros((batch, n_dist, 5))
-    dt = np.zeros(batch)
-    n_steps = np.zeros(batch, dtype=np.int64)
-    act = np.zeros((batch, 4))
-    sensor = np.zeros((batch, N_SLOTS))
-    seeds = np.zeros((batch, 3), dtype=np.uint64)
-    # what a scenario or a plant gives is packed once per distinct object, not once per member
-    # (a tuning batch is many gain sets on a few scenarios); ``members`` keeps them alive
-    scenario_rows: dict[int, tuple] = {}
-    plant_rows: dict[tuple[int, int], tuple] = {}
-    for i, (m, (ctrl, values)) in enumerate(zip(members, resolved, strict=True)):
-        sc = m.scenario
-        vec = ctrl.pack(values)
-        gains[i, : vec.size] = vec
-        st = ctrl.initial_state(values)
-        cstate[i, : st.size] = st
-        traced[i] = ctrl.traced_state
-        rows = scenario_rows.get(id(sc))
-        if rows is None:
-            if not sc.actuator.instant:
-                _check_spool(sc, tableau)
-            rows = scenario_rows[id(sc)] = (
-                sc.model.to_record(),
-                sc.reference.as_array(),
-                disturbance_table(sc.disturbances, n_dist),
-                sc.actuator.as_array(),
-                sc.sensor.as_array(sc.dt),
-                sc.sensor.stream_seeds(),
-            )
-        model[i], ref[i], dist[i], act[i], sensor[i], seeds[i] = rows
-        dt[i] = sc.dt
-        n_steps[i] = sc.n_steps
-        true_plant = true_plant_of(m, i)
-        key = id(true_plant), id(sc)
-        if key not in plant_rows:
-            plant_rows[key] = (true_plant, true_plant.to_record(), sc.initial_state(true_plant))
-        plant[i], x0[i] = plant_rows[key][1:]
-
-    if trace:
-        if trace_every < 1:
-            raise ValueError("trace_every must be >= 1")
-        n_rows = int(max(-(-n // trace_every) for n in n_steps))
-        trace_out = np.full((batch, n_rows, len(TRACE_COLUMNS)), np.nan)
+    packed = pack(members, tableau)
+    trace_out = _trace_array(packed.n_steps, trace, trace_every)
+    chunk = _chunk(len(members), abort)
+    stop = None if abort is None else abort.stop
+    every = trace_every if trace else 0
+    if mode == "scalar":
+        acc, final, reason, step, rows = scalar.run(packed, tableau, every, trace_out, chunk, stop)
     else:
-        trace_out = np.zeros((batch, 0, len(TRACE_COLUMNS)))
-    metrics_out = np.zeros((batch, len(metrics.METRICS)))
-    n_delay = max(1, int(act[:, 3].max()))
+
+        def narrow(i: np.ndarray) -> scalar.ScalarRun:
+            """Members on their own: the scalar kernel (exact mode's numbers, bit for bit)."""
+            return scalar.ScalarRun(packed.take(i), tableau, every, trace_out[i], members=i)
+
+        acc, final, reason, step, rows = blocks.run(
+            packed, tableau, every, trace_out, chunk, fast=mode == "fast",
+            narrow=None if mode == "fast" else narrow, abort=stop,
+        )  # fmt: skip
+    metrics_out = np.zeros((len(members), len(metrics.METRICS)))
+    _finish(acc, packed.dt, reason, metrics_out)
+    return Result(
+        members=list(members),
+        metrics=_table(members, metrics_out, reason, step, packed.dt, abort is not None),
+        final_state=final,
+        trace=trace_out if trace else None,
+        trace_rows=rows,
+    )
+
+
+def _trace_array(n_steps: np.ndarray, trace: bool, trace_every: int) -> np.ndarray:
+    """The trace every member fills: NaN rows enough for the longest member (none without
+    ``trace``)."""
+    batch = n_steps.shape[0]
+    if not trace:
+        return np.zeros((batch, 0, len(TRACE_COLUMNS)))
+    if trace_every < 1:
+        raise ValueError("trace_every must be >= 1")
+    n_rows = int(max(-(-n // trace_every) for n in n_steps))
+    return np.full((batch, n_rows, len(TRACE_COLUMNS)), np.nan)
+
+
+def _chunk(batch: int, abort: Abort | None) -> int:
+    """Steps per compiled call: CHUNK_MEMBER_STEPS a call, at most ``abort.every``."""
     chunk = max(1, CHUNK_MEMBER_STEPS // batch)
     if abort is not None and abort.every is not None:
         if isinstance(abort.every, bool) or not int(abort.every) >= 1:
             raise ValueError(f"abort.every must be >= 1 step, got {abort.every!r}")
         chunk = min(chunk, int(abort.every))
-    stop = None if abort is None else abort.stop
-    args = (cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds)
-    every = trace_every if trace else 0
-    if mode == "scalar":
-        acc, final_out, reason, step, rows = _scalar(
-            *args, traced, tableau, every, trace_out, n_delay, chunk, stop
-        )
-    else:
+    return chunk
 
-        def narrow(i: np.ndarray) -> _ScalarRun:
-            """Members on their own: the scalar kernel (exact mode's numbers, bit for bit)."""
-            return _ScalarRun(*(a[i] for a in args), traced[i], tableau, every, trace_out[i],
-                              n_delay, members=i)  # fmt: skip
 
-        acc, final_out, reason, step, rows = lanes.run(
-            *args,
-            traced,
-            tableau,
-            every,
-            trace_out,
-            n_delay,
-            chunk,
-            _new_accumulators(batch),
-            fast=mode == "fast",
-            narrow=None if mode == "fast" else narrow,
-            abort=stop,
-        )
-    _finish(acc, dt, reason, metrics_out)
-
+def _table(members, metrics_out, reason, step, dt, aborts: bool) -> pd.DataFrame:
+    """The metrics table: identification, METRICS, divergence (and abort) columns, sample."""
     table = pd.DataFrame(
         {
             "scenario": [m.scenario.name for m in members],
@@ -416,96 +315,12 @@ def simulate_batch(
     table["diverged_t"] = np.where(diverged, (step + 1) * dt, np.nan)
     table["diverged_reason"] = [DIVERGENCE_REASONS[r] if d else "-" for r, d in zip(
         reason, diverged, strict=True)]  # fmt: skip
-    if abort is not None:  # the columns exist only when asked for: other tables stay as they were
+    if aborts:  # the columns exist only when asked for: other tables stay as they were
         table["aborted"] = aborted
         table["aborted_step"] = np.where(aborted, step, -1)
         table["aborted_t"] = np.where(aborted, step * dt, np.nan)
     table["sample"] = [m.scenario.sample for m in members]
-    return Result(
-        members=list(members),
-        metrics=table,
-        final_state=final_out,
-        trace=trace_out if trace else None,
-        trace_rows=rows,
-    )
-
-
-def _scalar(
-    cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-    traced, tableau, trace_every, trace_out, n_delay, chunk, abort=None,
-):  # fmt: skip
-    """The member-per-thread kernel: (accumulators, final state, reason, step, trace rows)."""
-    runner = _ScalarRun(
-        cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-        traced, tableau, trace_every, trace_out, n_delay,
-    )  # fmt: skip
-    lanes.drive([runner], n_steps, chunk, abort)
-    return runner.results()[:5]
-
-
-class _ScalarRun:
-    """The member-per-thread kernel over ``members`` (default 0..batch-1), resumable chunk by
-    chunk (:func:`tunebench.sim.lanes.drive`); members stopped early drop out of the kernel's
-    batch, so that the threads share the survivors (the same numbers bit for bit: every
-    member is its own loop)."""
-
-    def __init__(
-        self, cid, gains, cstate, plant, model, x0, ref, dist, dt, n_steps, act, sensor, seeds,
-        traced, tableau, trace_every, trace_out, n_delay, members=None,
-    ):  # fmt: skip
-        batch = cid.shape[0]
-        self.members = np.arange(batch) if members is None else members
-        self.inputs = [cid, gains, cstate, plant, model]
-        self.signals = [ref, dist, dt, n_steps, act, sensor, seeds]
-        self.n_steps = n_steps
-        self.tableau, self.traced, self.trace_every = tableau, traced, trace_every
-        self.state = x0.copy()  # the rig state of every member, carried from chunk to chunk
-        self.acc = _new_accumulators(batch)
-        self.line = np.zeros((batch, n_delay))
-        self.vel = np.zeros((batch, 2))
-        self.trace = trace_out  # filled in place
-        self.reason = np.zeros(batch, dtype=np.int64)
-        self.step = np.full(batch, -1, dtype=np.int64)
-        self.rows = np.zeros(batch, dtype=np.int64)
-        self.live: np.ndarray | None = None  # the members still in the kernel; None: all
-
-    def _mutable(self) -> list[np.ndarray]:
-        # cstate (the controllers' state) is carried too: the kernel updates it in place
-        return [self.inputs[2], self.state, self.acc, self.line, self.vel, self.trace,
-                self.reason, self.step, self.rows]  # fmt: skip
-
-    def advance(self, n0, n1) -> None:
-        if self.live is not None and self.live.size == 0:
-            return
-        pick = (lambda a: a) if self.live is None else (lambda a: a[self.live])
-        cid, gains, cstate, plant, model = (pick(a) for a in self.inputs)
-        ref, dist, dt, n_steps, act, sensor, seeds = (pick(a) for a in self.signals)
-        _, state, acc, line, vel, trace, reason, step, rows = (pick(a) for a in self._mutable())
-        tab = self.tableau
-        _run_batch(
-            cid, gains, cstate, plant, model, state, ref, dist, dt, n_steps, act, sensor, seeds,
-            tab.a, tab.b, tab.c, pick(self.traced), self.trace_every,
-            acc, line, vel, trace, reason, step, rows, n0, n1,
-        )  # fmt: skip
-        if self.live is not None:  # copies in, copies out
-            parts = (cstate, state, acc, line, vel, trace, reason, step, rows)
-            for whole, part in zip(self._mutable(), parts, strict=True):
-                whole[self.live] = part
-
-    def status(self, n1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(accumulators, steps done, divergence code) after step n1 - 1."""
-        return self.acc, lanes._done(self.reason, self.step, n1, self.n_steps), self.reason
-
-    def stop(self, stop: np.ndarray, n1) -> None:
-        """Stop the members ``stop`` (a mask) after step n1 - 1."""
-        done = lanes._done(self.reason, self.step, n1, self.n_steps)
-        self.reason[stop] = ABORTED
-        self.step[stop] = done[stop]
-        self.live = np.flatnonzero((self.reason == 0) & (done < self.n_steps))
-
-    def results(self) -> tuple:
-        """(accumulators, final state, reason, step, trace rows, trace)."""
-        return self.acc, self.state, self.reason, self.step, self.rows, self.trace
+    return table
 
 
 def simulate(

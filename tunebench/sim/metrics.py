@@ -102,6 +102,11 @@ def new_accumulator():
     return acc
 
 
+def new_accumulators(batch: int) -> np.ndarray:
+    """(batch, N_ACC): a fresh accumulator per member."""
+    return np.tile(new_accumulator(), (batch, 1))
+
+
 @nb.njit(cache=True)
 def accumulate(acc, e, u, u_demand, u_max, u_applied):
     """Add one sample; Welford's update keeps std accurate when |mean| >> std."""
