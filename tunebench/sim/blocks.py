@@ -55,7 +55,8 @@ def run(
     arctangent, FMA), else exact. ``narrow(members)``: how to run the members that would get a
     block of one lane each: a runner (:mod:`tunebench.sim.driver`) for those members; exact
     mode passes the scalar kernel, which gives the same numbers bit for bit, so that small
-    batches never compile the one-lane kernel (a minute cold).
+    batches never compile the one-lane kernel (minutes cold). Without it (fast mode) they run
+    in padded blocks of the batch's width, which is then the one width compiled.
 
     ``abort(acc, done, reason)``, consulted after every chunk of steps with every member's
     accumulators, steps done and divergence code (see ``batch.Abort``), returns which members
@@ -68,9 +69,10 @@ def run(
     true_state = np.array([reads_true_state(row) for row in packed.sensor], dtype=np.bool_)
     inputs = LaneInputs(packed, block_keys(packed, true_state), true_state, _rows_in(packed))
     runners = []
-    for width, layout in block_layout(inputs.keys, W_FAST if fast else W_EXACT):
+    lanes_wide = W_FAST if fast else W_EXACT
+    for width, layout in block_layout(inputs.keys, lanes_wide, narrow=narrow is not None):
         first = [block[0] for block in layout]  # a block's lane 0 is a real member
-        if width == 1 and narrow is not None:
+        if width == 1 and narrow is not None:  # members alone: the scalar kernel
             runners.append(narrow(np.array(first, dtype=np.int64)))
             continue
         controllers = packed.cid[first]

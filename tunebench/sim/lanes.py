@@ -88,28 +88,30 @@ W_EXACT = 8  # lanes per block in exact mode: 8 doubles are two 256-bit vectors
 W_FAST = 16
 
 
-def block_layout(keys: list, width: int) -> list[tuple[int, list[list[int]]]]:
+def block_layout(keys: list, width: int, narrow: bool = True) -> list[tuple[int, list[list[int]]]]:
     """Group members by ``keys`` (equal keys may share a block) into blocks of lanes.
 
     Returns [(block width, [[member index per lane] per block])] for widths ``width`` and 1:
     each group fills blocks of ``width`` lanes; what is left, r members, runs in one more
-    block of ``width`` lanes (the spare lanes -1, padding) if r > width / 2, else in r blocks
-    of one lane, so that a small batch costs what a single run costs.
+    block of ``width`` lanes (the spare lanes -1, padding) if r > width / 2 or not
+    ``narrow``, else in r blocks of one lane, so that a small batch costs what a single run
+    costs (exact mode runs those on the scalar kernel; fast mode pads them, so that it
+    compiles one width, W_FAST, and a single run goes through the batch's code).
     """
     groups: dict = {}
     for i, key in enumerate(keys):
         groups.setdefault(key, []).append(i)
     wide: list[list[int]] = []
-    narrow: list[list[int]] = []
+    lone: list[list[int]] = []
     for members in groups.values():
         full = len(members) // width * width
         wide.extend(members[j : j + width] for j in range(0, full, width))
         rest = members[full:]
-        if 2 * len(rest) > width:
+        if rest and (2 * len(rest) > width or not narrow):
             wide.append(rest + [-1] * (width - len(rest)))
         else:
-            narrow.extend([m] for m in rest)
-    return [(w, blocks) for w, blocks in ((width, wide), (1, narrow)) if blocks]
+            lone.extend([m] for m in rest)
+    return [(w, blocks) for w, blocks in ((width, wide), (1, lone)) if blocks]
 
 
 # Columns of the signal table: what every block of one scenario shares at a step, computed once
