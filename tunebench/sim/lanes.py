@@ -505,7 +505,10 @@ def run_blocks_exact(lanes, ctrl, blocks, tables, noise, a, b, c, trace_every, n
     for k in nb.prange(blocks.B.shape[0]):
         if n0 < blocks.n_steps[k]:
             sig = tables[blocks.table_of[k]]
-            _run_block_exact(lanes, ctrl, blocks, k, sig, noise, a, b, c, trace_every, n0, n1)
+            # an int64, as numba types k before the parfor (the loop's k is unsigned): one
+            # compiled block, not two
+            blk = np.int64(k)
+            _run_block_exact(lanes, ctrl, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1)
 
 
 @nb.njit(cache=True, parallel=True)
@@ -514,4 +517,5 @@ def run_blocks_fast(lanes, ctrl, blocks, tables, noise, a, b, c, trace_every, n0
     for k in nb.prange(blocks.B.shape[0]):
         if n0 < blocks.n_steps[k]:
             sig = tables[blocks.table_of[k]]
-            _run_block_fast(lanes, ctrl, blocks, k, sig, noise, a, b, c, trace_every, n0, n1)
+            blk = np.int64(k)  # see run_blocks_exact
+            _run_block_fast(lanes, ctrl, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1)

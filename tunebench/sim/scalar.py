@@ -132,8 +132,10 @@ def _run_batch(ctrl, p, carry, a, b, c, trace_every, n0, n1):
     for i in nb.prange(p.cid.shape[0]):
         end = min(n1, p.n_steps[i])
         if reason[i] == 0 and n0 < end:
+            # i as an int64: numba types the call before the parfor with an int64 i and in
+            # it with an unsigned one, and would compile _run_member twice
             reason[i], step[i], rows[i] = _run_member(
-                ctrl, p, carry, i, a, b, c, trace_every, n0, end
+                ctrl, p, carry, np.int64(i), a, b, c, trace_every, n0, end
             )
 
 
