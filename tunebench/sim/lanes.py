@@ -41,7 +41,8 @@ so it vectorises, and a run compiles only the controllers it uses), per width an
   only), within 1e-9 relative of exact.
 
 In both, member i of a batch is the single run i bit for bit: a block of lanes and a run of
-one lane do the same operations on each member.
+one lane do the same operations on each member. (The kernel alone, a little over 500 lines:
+the row layout and the steps that index it read best in one file.)
 """
 
 from __future__ import annotations
