@@ -2,7 +2,8 @@
 
 The CLI, the tuner, the bench and the tests all look controllers up here. To add one: write a
 module like ``pid.py`` (a :class:`~tunebench.controllers.base.Controller` subclass with the next
-``ID`` and its compiled ``law``) and list it in ``REGISTRY``; nothing else names it.
+``ID``, and its compiled law, ``control_lane``) and list it in ``REGISTRY``; nothing else names
+it.
 
 Both kernels (the scalar one, :mod:`tunebench.sim.scalar`, and the lane kernel,
 :mod:`tunebench.sim.lanes`) call a controller's law through :func:`control_lane`, and take the

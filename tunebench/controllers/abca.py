@@ -65,71 +65,6 @@ K1, K2, K3, GAMMA, THETA_MIN, THETA_MAX, THETA0, CROSS, DIFF = 0, 1, 2, 3, 7, 11
 PREV_X3D = 4  # controller state: theta_hat (0..3), then x3d of the previous sample
 
 
-@nb.njit(cache=True, inline="always")
-def _project(s, scol, j, w, rate, g, gcol, dt):
-    """theta_hat_j += dt rate, clipped to [theta_min_j, theta_max_j] (projection)."""
-    s[j * w + scol] = fmin(
-        fmax(s[j * w + scol] + dt * rate, g[(THETA_MIN + j) * w + gcol]),
-        g[(THETA_MAX + j) * w + gcol],
-    )
-
-
-@nb.njit(cache=True, inline="always")
-def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
-):
-    """Eq. (20) with the adaptation law Eq. (24) (signature: base.py); updates theta_hat
-    (the member's state) in place. ``sf`` is the friction shape S_f(y2) of the model;
-    ``fast``: the lane kernel's fast mode (the divisions by the shared m and dt as products
-    with their reciprocals, computed once per block; 1/V1, 1/V2 from one division)."""
-    k1 = g[K1 * w + gcol]
-    k2 = g[K2 * w + gcol]
-    k3 = g[K3 * w + gcol]
-    cross = g[CROSS * w + gcol]
-    m = mp.mass
-    inv_m = 1.0 / m  # loop-invariant: the lane kernel computes it once (fast mode)
-    inv_dt = 1.0 / dt
-    th1, th2, th3, th4 = s[scol], s[w + scol], s[2 * w + scol], s[3 * w + scol]
-
-    x3 = mp.piston_area * (y3 - y4)
-    # Step 2 needs x2', here from the model with the current estimates, Eq. (9)
-    dx2 = (x3 - th1 * y2 - th2 * sf - th3) * inv_m if fast else (x3 - th1 * y2 - th2 * sf - th3) / m
-    e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)
-    x3d = m * dx2d + th1 * y2 + th2 * sf + th3 - k2 * e2 - cross * k1 * k1 * e1
-    e3 = x3 - x3d
-
-    # Eq. (24): theta_hat' = Gamma (phi2 e2 + phi3 e3), phi2 = -[x2, S_f, 1, 0], phi3 = -[0,0,0,f_u]
-    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp, fast)
-    _project(s, scol, 0, w, -g[(GAMMA + 0) * w + gcol] * y2 * e2, g, gcol, dt)
-    _project(s, scol, 1, w, -g[(GAMMA + 1) * w + gcol] * sf * e2, g, gcol, dt)
-    _project(s, scol, 2, w, -g[(GAMMA + 2) * w + gcol] * e2, g, gcol, dt)
-    _project(s, scol, 3, w, -g[(GAMMA + 3) * w + gcol] * fu * e3, g, gcol, dt)
-    # the rate the projection let through, for x3d'
-    r1 = (s[scol] - th1) * inv_dt if fast else (s[scol] - th1) / dt
-    r2 = (s[w + scol] - th2) * inv_dt if fast else (s[w + scol] - th2) / dt
-    r3 = (s[2 * w + scol] - th3) * inv_dt if fast else (s[2 * w + scol] - th3) / dt
-
-    de2 = dx2 - dx2d
-    dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
-    dx3d = (
-        m * ddx2d
-        + r1 * y2
-        + th1 * dx2
-        + r2 * sf
-        + th2 * dsf
-        + r3
-        - k2 * de2
-        - cross * k1 * k1 * de1
-    )
-    # x3d_derivative = 1: the backward difference, once there is a previous x3d (selects)
-    difference = g[DIFF * w + gcol] == 1.0
-    prev = s[PREV_X3D * w + scol]
-    step = (x3d - prev) * inv_dt if fast else (x3d - prev) / dt
-    dx3d = step if difference & (not math.isnan(prev)) else dx3d
-    s[PREV_X3D * w + scol] = x3d if difference else prev
-    return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp, fast)  # Eq. (20)
-
-
 class ABCA(Controller):
     name = "abca"
     id = ID
@@ -159,7 +94,6 @@ class ABCA(Controller):
     )
     state_size = 5
     traced_state = 4
-    law = staticmethod(control_lane)
     reads_friction_shape = True
 
     @classmethod
@@ -212,3 +146,69 @@ def model_bounds(nominal: tuple[float, ...], paper: tuple[float, ...]) -> tuple[
         moved = bound if ref == 0.0 else bound * (value / ref)
         out.append(max(moved, 0.0) if SIGN_LIMITED[j] else moved)
     return tuple(out)
+
+
+@nb.njit(cache=True, inline="always")
+def _project(s, scol, j, w, rate, g, gcol, dt):
+    """theta_hat_j += dt rate, clipped to [theta_min_j, theta_max_j] (projection)."""
+    s[j * w + scol] = fmin(
+        fmax(s[j * w + scol] + dt * rate, g[(THETA_MIN + j) * w + gcol]),
+        g[(THETA_MAX + j) * w + gcol],
+    )
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
+):
+    """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (the member's state) in
+    place. Gain j at ``g[j * w + gcol]``, state j at ``s[j * w + scol]``; ``sf`` is
+    the friction shape S_f(y2) of the model (the lane kernel evaluates it in its own loop);
+    ``fast``: the lane kernel's fast mode (the divisions by the shared m and dt as products
+    with their reciprocals, computed once per block; 1/V1, 1/V2 from one division)."""
+    k1 = g[K1 * w + gcol]
+    k2 = g[K2 * w + gcol]
+    k3 = g[K3 * w + gcol]
+    cross = g[CROSS * w + gcol]
+    m = mp.mass
+    inv_m = 1.0 / m  # loop-invariant: the lane kernel computes it once (fast mode)
+    inv_dt = 1.0 / dt
+    th1, th2, th3, th4 = s[scol], s[w + scol], s[2 * w + scol], s[3 * w + scol]
+
+    x3 = mp.piston_area * (y3 - y4)
+    # Step 2 needs x2', here from the model with the current estimates, Eq. (9)
+    dx2 = (x3 - th1 * y2 - th2 * sf - th3) * inv_m if fast else (x3 - th1 * y2 - th2 * sf - th3) / m
+    e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)
+    x3d = m * dx2d + th1 * y2 + th2 * sf + th3 - k2 * e2 - cross * k1 * k1 * e1
+    e3 = x3 - x3d
+
+    # Eq. (24): theta_hat' = Gamma (phi2 e2 + phi3 e3), phi2 = -[x2, S_f, 1, 0], phi3 = -[0,0,0,f_u]
+    fc, fu = reduced_model_drift(y1, y2, y3, y4, mp, fast)
+    _project(s, scol, 0, w, -g[(GAMMA + 0) * w + gcol] * y2 * e2, g, gcol, dt)
+    _project(s, scol, 1, w, -g[(GAMMA + 1) * w + gcol] * sf * e2, g, gcol, dt)
+    _project(s, scol, 2, w, -g[(GAMMA + 2) * w + gcol] * e2, g, gcol, dt)
+    _project(s, scol, 3, w, -g[(GAMMA + 3) * w + gcol] * fu * e3, g, gcol, dt)
+    # the rate the projection let through, for x3d'
+    r1 = (s[scol] - th1) * inv_dt if fast else (s[scol] - th1) / dt
+    r2 = (s[w + scol] - th2) * inv_dt if fast else (s[w + scol] - th2) / dt
+    r3 = (s[2 * w + scol] - th3) * inv_dt if fast else (s[2 * w + scol] - th3) / dt
+
+    de2 = dx2 - dx2d
+    dsf = friction_shape_slope(y2, mp.friction_slope) * dx2
+    dx3d = (
+        m * ddx2d
+        + r1 * y2
+        + th1 * dx2
+        + r2 * sf
+        + th2 * dsf
+        + r3
+        - k2 * de2
+        - cross * k1 * k1 * de1
+    )
+    # x3d_derivative = 1: the backward difference, once there is a previous x3d (selects)
+    difference = g[DIFF * w + gcol] == 1.0
+    prev = s[PREV_X3D * w + scol]
+    step = (x3d - prev) * inv_dt if fast else (x3d - prev) / dt
+    dx3d = step if difference & (not math.isnan(prev)) else dx3d
+    s[PREV_X3D * w + scol] = x3d if difference else prev
+    return invert_valve(fc + th4 * fu + dx3d - k3 * e3, y1, y3, y4, mp, fast)  # Eq. (20)

@@ -1,7 +1,7 @@
 """What every controller declares: its gains (names, defaults, units) and its compiled law.
 
-A controller is a Python description (this class) plus one compiled function, its ``law``, with
-the common signature
+A controller is a Python description (this class) plus one compiled function in its module,
+its ``law``, with the common signature
 
     control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf,
                  fast) -> u_demand
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
@@ -54,6 +55,14 @@ class Gain:
         return len(self.default) if isinstance(self.default, tuple) else 1
 
 
+class _ModuleLaw:
+    """``Controller.law``: the ``control_lane`` its class's module defines (each controller
+    module writes its law once, under that name, below the class that describes it)."""
+
+    def __get__(self, obj: object, owner: type) -> Callable[..., float]:
+        return sys.modules[owner.__module__].control_lane
+
+
 class Controller:
     """Base class: subclasses set the class attributes and implement :meth:`check`."""
 
@@ -63,7 +72,7 @@ class Controller:
     gains: ClassVar[tuple[Gain, ...]]
     state_size: ClassVar[int] = 0
     traced_state: ClassVar[int] = 0  # leading state entries recorded in traces as theta_hat
-    law: ClassVar[Callable[..., float]]  # the compiled control_lane (signature above)
+    law: ClassVar[Callable[..., float]] = _ModuleLaw()  # its module's compiled control_lane
     reads_friction_shape: ClassVar[bool] = False  # the law reads sf = S_f(y2) of its model
 
     @classmethod

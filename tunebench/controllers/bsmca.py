@@ -38,12 +38,32 @@ ID = 1
 K1, K2, K3, ETA, PHI = range(5)
 
 
+class BSMCA(Controller):
+    name = "bsmca"
+    id = ID
+    title = "backstepping sliding mode (standard design)"
+    gains = (
+        Gain("k1", 30.0, "1/s", "position error gain"),
+        Gain("k2", 100.0, "N s/m", "velocity error gain"),
+        Gain("k3", 1000.0, "1/s", "sliding-surface gain"),
+        Gain("eta", 1000.0, "N/s", "switching gain"),
+        Gain("phi", 1.0, "N", "boundary-layer width"),
+    )
+    reads_friction_shape = True
+
+    @classmethod
+    def check(cls, values: Mapping[str, Any]) -> None:
+        require_positive(cls, values, "k1", "k2", "k3", "phi")
+        if values["eta"] < 0.0:
+            raise GainError(f"gain 'eta' of bsmca must be >= 0, got {values['eta']!r}")
+
+
 @nb.njit(cache=True, inline="always")
 def control_lane(
     t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
 ):
-    """The law above (signature: base.py); no state. ``sf`` is the friction shape S_f(y2) of
-    the model; ``fast``: see abca.control_lane."""
+    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays); no state. ``sf``
+    is the friction shape S_f(y2) of the model; ``fast``: see abca.control_lane."""
     k1 = g[K1 * w + gcol]
     k2 = g[K2 * w + gcol]
     m = mp.mass
@@ -64,24 +84,3 @@ def control_lane(
     switch = min(max(sigma / g[PHI * w + gcol], -1.0), 1.0)
     num = fc + mp.leakage * fu + dx3d - e2 - g[K3 * w + gcol] * sigma - g[ETA * w + gcol] * switch
     return invert_valve(num, y1, y3, y4, mp, fast)
-
-
-class BSMCA(Controller):
-    name = "bsmca"
-    id = ID
-    title = "backstepping sliding mode (standard design)"
-    gains = (
-        Gain("k1", 30.0, "1/s", "position error gain"),
-        Gain("k2", 100.0, "N s/m", "velocity error gain"),
-        Gain("k3", 1000.0, "1/s", "sliding-surface gain"),
-        Gain("eta", 1000.0, "N/s", "switching gain"),
-        Gain("phi", 1.0, "N", "boundary-layer width"),
-    )
-    law = staticmethod(control_lane)
-    reads_friction_shape = True
-
-    @classmethod
-    def check(cls, values: Mapping[str, Any]) -> None:
-        require_positive(cls, values, "k1", "k2", "k3", "phi")
-        if values["eta"] < 0.0:
-            raise GainError(f"gain 'eta' of bsmca must be >= 0, got {values['eta']!r}")

@@ -15,16 +15,6 @@ ID = 3
 OFFSET, AMPLITUDE, FREQUENCY = range(3)
 
 
-@nb.njit(cache=True, inline="always")
-def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
-):
-    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays)."""
-    offset = g[OFFSET * w + gcol]
-    amplitude = g[AMPLITUDE * w + gcol]
-    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + gcol] * t)
-
-
 class OpenLoop(Controller):
     name = "openloop"
     id = ID
@@ -34,4 +24,13 @@ class OpenLoop(Controller):
         Gain("amplitude", 0.0, "V", "sine amplitude"),
         Gain("frequency", 1.0, "Hz", "sine frequency"),
     )
-    law = staticmethod(control_lane)
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
+):
+    """Gain j of the member is at ``g[j * w + gcol]`` (structure of arrays)."""
+    offset = g[OFFSET * w + gcol]
+    amplitude = g[AMPLITUDE * w + gcol]
+    return offset + amplitude * math.sin(2.0 * math.pi * g[FREQUENCY * w + gcol] * t)

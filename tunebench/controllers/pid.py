@@ -21,19 +21,6 @@ ID = 2
 KP, KI, KD, ANTI_WINDUP = range(4)
 
 
-@nb.njit(cache=True, inline="always")
-def control_lane(
-    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
-):
-    """Gain j and state j of the member are at ``g[j * w + gcol]``, ``s[j * w + scol]``."""
-    e = xd0 - y1
-    integral = s[scol]
-    u = g[KP * w + gcol] * e + g[KI * w + gcol] * integral + g[KD * w + gcol] * (xd1 - y2)
-    hold = (g[ANTI_WINDUP * w + gcol] == 1.0) & (abs(u) >= u_max) & (u * e > 0.0)
-    s[scol] = integral if hold else integral + dt * e
-    return u
-
-
 class PID(Controller):
     name = "pid"
     id = ID
@@ -51,7 +38,6 @@ class PID(Controller):
         ),
     )
     state_size = 1  # the integral of e, m s
-    law = staticmethod(control_lane)
 
     @classmethod
     def check(cls, values: Mapping[str, Any]) -> None:
@@ -60,3 +46,16 @@ class PID(Controller):
                 raise GainError(f"gain {name!r} of pid must be >= 0, got {values[name]!r}")
         if values["anti_windup"] not in (0.0, 1.0):
             raise GainError("gain 'anti_windup' of pid must be 0 or 1")
+
+
+@nb.njit(cache=True, inline="always")
+def control_lane(
+    t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
+):
+    """Gain j and state j of the member are at ``g[j * w + gcol]``, ``s[j * w + scol]``."""
+    e = xd0 - y1
+    integral = s[scol]
+    u = g[KP * w + gcol] * e + g[KI * w + gcol] * integral + g[KD * w + gcol] * (xd1 - y2)
+    hold = (g[ANTI_WINDUP * w + gcol] == 1.0) & (abs(u) >= u_max) & (u * e > 0.0)
+    s[scol] = integral if hold else integral + dt * e
+    return u
