@@ -28,9 +28,11 @@ arctangent is a call no loop around it vectorises past, so in exact mode the fri
 S_f gets loops of its own (``loop_rhs_given_friction``, the laws' ``sf``); fast mode's
 arctangent is straight-line code and runs in the stage's loop.
 
-One body (:func:`_block`) gives a kernel per controller (``ctrl``,
+One body (:func:`_block_of`) gives a kernel per controller (``ctrl``,
 :func:`tunebench.controllers.static_id`: the control loop, written once, holds that law alone,
-so it vectorises, and a run compiles only the controllers it uses), per width and per mode:
+so it vectorises, and a run compiles only the controllers it uses), per width and per mode;
+the Runge-Kutta stages, which no controller changes, are compiled once per width and mode and
+shared (:func:`_runge_kutta_exact`, :func:`_runge_kutta_fast`). The modes:
 
 - exact: the arithmetic as written, in the scalar kernel's order, libm's functions: every
   member's numbers are bit for bit those of ``simulate_batch(..., mode="scalar")``, the
@@ -375,9 +377,10 @@ def _same_friction(ctrl, B, W, true_state, mp):
 
 
 @nb.njit(cache=True, inline="always")
-def _runge_kutta(B, W, sig, k, h_a, h_b, fast, same_friction):
+def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction):
     """The step's Runge-Kutta stages (row k of the signal table: f at their nodes), their
     states formed as integrators.rk_step forms them; the new state into rows R_OUT."""
+    W = len(lanes)
     ns = h_b.shape[0]
     if same_friction:  # two copies of the stage, each with its literal
         _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, True)
@@ -404,6 +407,18 @@ def _runge_kutta(B, W, sig, k, h_a, h_b, fast, same_friction):
             xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
             _put6(B, R_XI, lane, W, xi)
         _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast, False)
+
+
+# The stages do not depend on the controller: compiled once per width and mode (with the
+# kernel's flags, below), not once per controller's kernel
+@nb.njit(cache=True, error_model="numpy")
+def _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction):
+    _runge_kutta(lanes, B, sig, k, h_a, h_b, False, same_friction)
+
+
+@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction):
+    _runge_kutta(lanes, B, sig, k, h_a, h_b, True, same_friction)
 
 
 @nb.njit(cache=True, inline="always")
@@ -439,62 +454,66 @@ def _take_step(B, W, n):
     return running
 
 
-@nb.njit(cache=True, inline="always")
-def _block(lanes, ctrl, fast, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1):
-    """Steps n0 .. n1 - 1 of block ``blk`` of ``blocks`` (:class:`BlockArrays`; resumable, like
-    the scalar kernel; a stopped member's state stays as it was when it stopped). ``lanes``
-    is a tuple of W zeros and ``ctrl`` the controller's static_id: their lengths, part of
-    their types, make W and the controller compile-time constants. ``sig``: the block's
-    :func:`signal_table` rows for steps n0 .. n1 - 1; lane j's noise samples are
-    ``noise[noise_of[j]]`` (:func:`noise_table`, steps n0 .. n1 - 1)."""
-    W = len(lanes)
-    B, trace, rows = blocks.B[blk], blocks.trace[blk], blocks.rows[blk]
-    dt, n_steps, delay = blocks.dt[blk], blocks.n_steps[blk], blocks.delay[blk]
-    true_state, traced = blocks.true_state[blk], blocks.traced[blk]
-    noise_of = blocks.noise_of[blk]
-    mp = lane_plant(blocks.model[blk], 0, 1)  # the believed plant as a value (no loads in loops)
-    h_a = dt * a
-    h_b = dt * b
-    running = 0
-    for lane in range(W):
-        running += 1 if B[R_REASON * W + lane] == 0.0 else 0
-    if running == 0:
-        return
-    # the block's members share which noise is on (blocks.block_keys); lane 0 is a real member
-    position_noise = B[(R_SEN + NOISE_STD) * W] > 0.0
-    pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
-    same_friction = _same_friction(ctrl, B, W, true_state, mp)
-    for n in range(n0, min(n1, n_steps)):
-        t = n * dt
-        k = n - n0  # the row of this step in the call's tables (index them whole: a row view
-        # would cost a reference count in and out at every step)
-        xd0, xd1, xd2, xd3 = (
-            sig[k, SIG_XD],
-            sig[k, SIG_XD + 1],
-            sig[k, SIG_XD + 2],
-            sig[k, SIG_XD + 3],
-        )
-        _measure(B, W, n, k, dt, true_state, position_noise, pressure_noise, noise, noise_of)
-        _control(ctrl, B, W, t, xd0, xd1, xd2, xd3, mp, dt, fast)
-        _delay_and_accumulate(B, W, n % delay if delay > 0 else 0, delay, xd0)
-        if trace_every > 0 and n % trace_every == 0:
-            _trace(B, W, trace, rows, traced, t, xd0, sig[k, SIG_F])
-        _runge_kutta(B, W, sig, k, h_a, h_b, fast, same_friction)
-        if _take_step(B, W, n) == 0:
-            break
+def _block_of(fast):
+    """The block kernel of one mode (``fast``, a constant of the function returned)."""
+
+    def block(lanes, ctrl, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1):
+        """Steps n0 .. n1 - 1 of block ``blk`` of ``blocks`` (:class:`BlockArrays`; resumable, like
+        the scalar kernel; a stopped member's state stays as it was when it stopped). ``lanes``
+        is a tuple of W zeros and ``ctrl`` the controller's static_id: their lengths, part of
+        their types, make W and the controller compile-time constants. ``sig``: the block's
+        :func:`signal_table` rows for steps n0 .. n1 - 1; lane j's noise samples are
+        ``noise[noise_of[j]]`` (:func:`noise_table`, steps n0 .. n1 - 1)."""
+        W = len(lanes)
+        B, trace, rows = blocks.B[blk], blocks.trace[blk], blocks.rows[blk]
+        dt, n_steps, delay = blocks.dt[blk], blocks.n_steps[blk], blocks.delay[blk]
+        true_state, traced = blocks.true_state[blk], blocks.traced[blk]
+        noise_of = blocks.noise_of[blk]
+        # the believed plant as a value (no loads in the loops)
+        mp = lane_plant(blocks.model[blk], 0, 1)
+        h_a = dt * a
+        h_b = dt * b
+        running = 0
+        for lane in range(W):
+            running += 1 if B[R_REASON * W + lane] == 0.0 else 0
+        if running == 0:
+            return
+        # the block's members share which noise is on (blocks.block_keys); lane 0 is a real member
+        position_noise = B[(R_SEN + NOISE_STD) * W] > 0.0
+        pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
+        same_friction = _same_friction(ctrl, B, W, true_state, mp)
+        for n in range(n0, min(n1, n_steps)):
+            t = n * dt
+            k = n - n0  # the row of this step in the call's tables (index them whole: a row view
+            # would cost a reference count in and out at every step)
+            xd0, xd1, xd2, xd3 = (
+                sig[k, SIG_XD],
+                sig[k, SIG_XD + 1],
+                sig[k, SIG_XD + 2],
+                sig[k, SIG_XD + 3],
+            )
+            _measure(B, W, n, k, dt, true_state, position_noise, pressure_noise, noise, noise_of)
+            _control(ctrl, B, W, t, xd0, xd1, xd2, xd3, mp, dt, fast)
+            _delay_and_accumulate(B, W, n % delay if delay > 0 else 0, delay, xd0)
+            if trace_every > 0 and n % trace_every == 0:
+                _trace(B, W, trace, rows, traced, t, xd0, sig[k, SIG_F])
+            if fast:
+                _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction)
+            else:
+                _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction)
+            if _take_step(B, W, n) == 0:
+                break
+
+    return block
 
 
 # The two modes are two compiled kernels from the one body above: ``fast`` is a constant in
 # each, so the compiler drops the other arithmetic; fast mode also lets it fuse a * b + c into
-# one FMA (fastmath "contract", nothing else of fastmath).
-@nb.njit(cache=True, error_model="numpy")
-def _run_block_exact(lanes, ctrl, blocks, k, sig, noise, a, b, c, trace_every, n0, n1):
-    _block(lanes, ctrl, False, blocks, k, sig, noise, a, b, c, trace_every, n0, n1)
-
-
-@nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _run_block_fast(lanes, ctrl, blocks, k, sig, noise, a, b, c, trace_every, n0, n1):
-    _block(lanes, ctrl, True, blocks, k, sig, noise, a, b, c, trace_every, n0, n1)
+# one FMA (fastmath "contract", nothing else of fastmath). Compiled on their own, not inlined
+# into the parallel loops below: numba copies an inlined function's IR, whole, at every level
+# it is inlined into, and this one is the largest.
+_run_block_exact = nb.njit(cache=True, error_model="numpy")(_block_of(False))
+_run_block_fast = nb.njit(cache=True, error_model="numpy", fastmath={"contract"})(_block_of(True))
 
 
 @nb.njit(cache=True, parallel=True)
