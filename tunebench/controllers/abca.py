@@ -50,12 +50,7 @@ import numpy as np
 
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.model.plant import (
-    PlantParams,
-    friction_shape,
-    friction_shape_slope,
-    reduced_model_drift,
-)
+from tunebench.model.plant import PlantParams, friction_shape_slope, reduced_model_drift
 from tunebench.model.vecmath import fmax, fmin
 
 ID = 0
@@ -99,6 +94,7 @@ class ABCA(Controller):
     )
     state_size = 5
     traced_state = 4
+    reads_friction_shape = True
 
     @classmethod
     def defaults(cls, model: PlantParams) -> dict[str, Any]:
@@ -153,13 +149,6 @@ def model_bounds(nominal: tuple[float, ...], paper: tuple[float, ...]) -> tuple[
 
 
 @nb.njit(cache=True, inline="always")
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (``s``) in place."""
-    sf = friction_shape(y2, mp.friction_slope)
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, sf)
-
-
-@nb.njit(cache=True, inline="always")
 def _project(s, scol, j, w, rate, g, gcol, dt):
     """theta_hat_j += dt rate, clipped to [theta_min_j, theta_max_j] (projection)."""
     s[j * w + scol] = fmin(
@@ -172,8 +161,8 @@ def _project(s, scol, j, w, rate, g, gcol, dt):
 def control_lane(
     t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
 ):
-    """:func:`control` for one member: gain j at ``g[j * w + gcol]``, state j at
-    ``s[j * w + scol]``; ``sf`` is
+    """Eq. (20) with the adaptation law Eq. (24); updates theta_hat (the member's state) in
+    place. Gain j at ``g[j * w + gcol]``, state j at ``s[j * w + scol]``; ``sf`` is
     the friction shape S_f(y2) of the model (the lane kernel evaluates it in its own loop);
     ``fast``: the lane kernel's fast mode (the divisions by the shared m and dt as products
     with their reciprocals, computed once per block; 1/V1, 1/V2 from one division)."""

@@ -32,7 +32,7 @@ import numba as nb
 
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.model.plant import friction_shape, friction_shape_slope, reduced_model_drift
+from tunebench.model.plant import friction_shape_slope, reduced_model_drift
 
 ID = 1
 K1, K2, K3, ETA, PHI = range(5)
@@ -49,19 +49,13 @@ class BSMCA(Controller):
         Gain("eta", 1000.0, "N/s", "switching gain"),
         Gain("phi", 1.0, "N", "boundary-layer width"),
     )
+    reads_friction_shape = True
 
     @classmethod
     def check(cls, values: Mapping[str, Any]) -> None:
         require_positive(cls, values, "k1", "k2", "k3", "phi")
         if values["eta"] < 0.0:
             raise GainError(f"gain 'eta' of bsmca must be >= 0, got {values['eta']!r}")
-
-
-@nb.njit(cache=True, inline="always")
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """The law for one member: :func:`control_lane` with gcol = scol = 0, w = 1."""
-    sf = friction_shape(y2, mp.friction_slope)
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, sf)
 
 
 @nb.njit(cache=True, inline="always")

@@ -27,12 +27,6 @@ class OpenLoop(Controller):
 
 
 @nb.njit(cache=True, inline="always")
-def control(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, mp, dt, u_max):
-    """The law for one member: :func:`control_lane` with gcol = scol = 0, w = 1."""
-    return control_lane(t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, mp, dt, u_max, 0.0)
-
-
-@nb.njit(cache=True, inline="always")
 def control_lane(
     t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast=False
 ):
