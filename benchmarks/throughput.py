@@ -90,7 +90,7 @@ def kernels_table(
                 if samples and batch < samples:
                     continue
                 gains = perturbed(name, sc.model, batch // max(samples, 1)) if batch > 1 else [{}]
-                for mode in modes:  # warm-up: compile or load the cache, 8 lanes and 1 lane
+                for mode in modes:  # warm-up: compile or load the cache, a block and a lone member
                     tb.simulate(sc, name, [{}] * 16, samples=0, mode=mode)
                     tb.simulate(sc, name, [{}], samples=0, mode=mode)
                 best = dict.fromkeys(modes, math.inf)

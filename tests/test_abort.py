@@ -69,8 +69,8 @@ def every_other(acc, done, reason):
 @pytest.mark.parametrize("mode", ["exact", "fast", "scalar"])
 def test_survivors_are_bit_for_bit_the_full_run(short, mode):
     """14 ABCA members of one scenario (a block of 8 and one of 6, padded) and
-    3 PID members of another (narrow: the scalar kernel in exact mode, one-lane blocks in
-    fast mode), two of them diverging; the odd members stop after 500 steps, the survivors
+    3 PID members of another (narrow: the scalar kernel in exact mode, a padded block of 16
+    in fast mode), two of them diverging; the odd members stop after 500 steps, the survivors
     regroup; traced, so that the trace rows move with their lanes too."""
     sc = short(duration=0.4)
     pulse = short("paper-fig3-pulse", duration=0.3)
