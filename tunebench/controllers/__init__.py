@@ -5,13 +5,14 @@ module like ``pid.py`` (a :class:`~tunebench.controllers.base.Controller` subcla
 ``ID``, and its compiled law, ``control_lane``) and list it in ``REGISTRY``; nothing else names
 it.
 
-Both kernels (the scalar one, :mod:`tunebench.sim.scalar`, and the lane kernel,
-:mod:`tunebench.sim.lanes`) call a controller's law through :func:`control_lane`, and take the
-controller as :func:`static_id`: a tuple of id + 1 zeros, whose length is part of its numba type.
-So the id is known when a kernel is compiled: the dispatch picks that controller's law then
-(from the registry, here, in Python), the kernel inlines it, and its lane loop has one law, no
+The lane kernel (:mod:`tunebench.sim.lanes`) calls a controller's law through :func:`control_lane`,
+and takes the controller as :func:`static_id`: a tuple of id + 1 zeros, whose length is part of its
+numba type. So the id is known when a kernel is compiled: the dispatch picks that controller's law
+then (from the registry, here, in Python), the kernel inlines it, and its lane loop has one law, no
 branch on the id, and vectorises. A kernel is compiled once per controller it runs, and a run
-compiles only the controllers it uses (the dispatch never sees the others' laws).
+compiles only the controllers it uses (the dispatch never sees the others' laws). The scalar kernel
+(:mod:`tunebench.sim.scalar`) needs no vector loop: it calls :func:`control_by_id` with a run-time
+id, one branch per law, so one kernel holds every law and compiles once.
 
 Why not numba's own tools: ``literal_unroll`` versions a loop body per *type* of a tuple's
 items, so over the registry's ids (all int64) it gives one body with a runtime id; numba's
@@ -43,6 +44,7 @@ __all__ = [
     "Gain",
     "GainError",
     "OpenLoop",
+    "control_by_id",
     "control_lane",
     "get_controller",
     "reads_friction_shape",
@@ -83,6 +85,27 @@ def _controller_of(ctrl: types.Type) -> type[Controller]:
     return _BY_ID[ctrl.count - 1]
 
 
+_ARGS = "t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt, u_max, sf, fast"
+
+
+def _runtime_dispatch():
+    """The dispatch over every registered law for a controller id known only at run time (the
+    scalar kernel, which needs no vector loop): one branch per registry entry, generated from
+    the registry, each law inlined."""
+    lines = [f"def dispatch(cid, {_ARGS}):"]
+    for c in _BY_ID[:-1]:
+        lines.append(f"    if cid == {c.id}:")
+        lines.append(f"        return law_{c.id}({_ARGS})")
+    lines.append(f"    return law_{_BY_ID[-1].id}({_ARGS})")
+    namespace = {f"law_{c.id}": c.law for c in _BY_ID}
+    exec("\n".join(lines), namespace)  # the registry is fixed when the module is imported
+    return namespace["dispatch"]
+
+
+# reads_friction_shape of each id, for a controller id known only at run time
+_READS_FRICTION_SHAPE = tuple(bool(c.reads_friction_shape) for c in _BY_ID)
+
+
 def control_lane(ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt,
                  u_max, sf, fast):  # fmt: skip
     """The demand of controller ``ctrl`` (:func:`static_id`): its ``law``, with the
@@ -109,8 +132,28 @@ def _control_lane(ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol,
     return dispatch
 
 
+def control_by_id(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt,
+                  u_max, sf, fast):  # fmt: skip
+    """:func:`control_lane` for a controller id ``cid`` known only at run time (the scalar
+    kernel's members each have their own): every registered law, one branch each, generated
+    from the same table. Compiled once, as a function of its own that the kernel calls (not
+    inlined into it: numba copies an inlined function's IR at every level, and this one holds
+    every law). Compiled code only."""
+    raise NotImplementedError("compiled code only (tunebench.sim)")
+
+
+@overload(control_by_id)
+def _control_by_id(cid, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, gcol, scol, w, mp, dt,
+                   u_max, sf, fast):  # fmt: skip
+    if not isinstance(cid, types.Integer):
+        raise TypingError(f"a controller id (an integer) expected, got {cid}")
+    return _runtime_dispatch()
+
+
 @overload(reads_friction_shape, inline="always")
 def _reads_friction_shape(ctrl):
+    if isinstance(ctrl, types.Integer):
+        return lambda ctrl: _READS_FRICTION_SHAPE[ctrl]
     if _controller_of(ctrl).reads_friction_shape:
         return lambda ctrl: True
     return lambda ctrl: False

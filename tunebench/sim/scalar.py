@@ -3,9 +3,10 @@ in parallel over the cores.
 
 It is the independent reference the lane kernel is tested against (exact mode gives its
 numbers bit for bit, tests/test_lanes.py), and exact mode runs the members that would get a
-block of one lane through it (:func:`tunebench.sim.blocks.run`'s ``narrow``). Like the lane
-kernel it is compiled per controller (:func:`tunebench.controllers.static_id`), so that a run
-compiles only the controllers it uses; :class:`ScalarRun` calls it once per controller.
+block of one lane through it (:func:`tunebench.sim.blocks.run`'s ``narrow``). Unlike the lane
+kernel it takes the controller as a run-time id, each member its own (the dispatch then holds
+every law, one branch each): it needs no vector loop, and one kernel with every law compiles in
+less than one per controller does, so a bench of three controllers compiles it once.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from tunebench.controllers import control_lane, reads_friction_shape, static_id
+from tunebench.controllers import control_by_id, reads_friction_shape
 from tunebench.model.integrators import Tableau, rk_step
 from tunebench.model.plant import friction_shape
 from tunebench.model.sensors import measure
@@ -96,7 +97,7 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
         y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
         sf = friction_shape(y2, model.friction_slope) if reads_friction_shape(ctrl) else 0.0
-        demand = control_lane(
+        demand = control_by_id(
             ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, model, dt, u_max, sf,
             False,
         )  # fmt: skip
@@ -121,10 +122,10 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
 
 
 @nb.njit(cache=True, parallel=True)
-def _run_batch(ctrl, p, carry, a, b, c, trace_every, n0, n1):
+def _run_batch(p, carry, a, b, c, trace_every, n0, n1):
     """Steps n0 .. n1 - 1 of every member of ``p`` still running (a member stops at its
-    n_steps or when it diverges), all of controller ``ctrl``; ``carry`` carries each loop
-    between calls."""
+    n_steps or when it diverges), each with its controller ``p.cid[i]``; ``carry`` carries
+    each loop between calls."""
     # the arrays it writes as variables of their own: numba's parfors drop a write to
     # ``carry.reason[i]`` inside the prange loop (measured: the array keeps its
     # old values, numba 0.68); _run_member, not parallel, writes through ``carry`` as it should
@@ -135,7 +136,7 @@ def _run_batch(ctrl, p, carry, a, b, c, trace_every, n0, n1):
             # i as an int64: numba types the call before the parfor with an int64 i and in
             # it with an unsigned one, and would compile _run_member twice
             reason[i], step[i], rows[i] = _run_member(
-                ctrl, p, carry, np.int64(i), a, b, c, trace_every, n0, end
+                p.cid[i], p, carry, np.int64(i), a, b, c, trace_every, n0, end
             )
 
 
@@ -172,26 +173,17 @@ class ScalarRun:
         )
         self.live: np.ndarray | None = None  # the members still in the kernel; None: all
 
-    def _groups(self):
-        """(controller id, its members still in the kernel, or None for all of the batch)."""
-        cid = self.packed.cid
-        live = np.arange(cid.shape[0]) if self.live is None else self.live
-        if live.size == 0:
-            return []
-        if self.live is None and (cid == cid[0]).all():
-            return [(int(cid[0]), None)]
-        return [(int(k), live[cid[live] == k]) for k in np.unique(cid[live])]
-
     def advance(self, n0, n1) -> None:
-        tab = self.tableau
-        for cid, which in self._groups():
-            if which is None:
-                p, carry = self.packed, self.carry
-            else:  # copies in, copies out
-                p, carry = self.packed.take(which), self.carry.take(which)
-            _run_batch(static_id(cid), p, carry, tab.a, tab.b, tab.c, self.trace_every, n0, n1)
-            if which is not None:
-                self.carry.put(which, carry)
+        tab, which = self.tableau, self.live
+        if which is not None and which.size == 0:
+            return
+        if which is None:
+            p, carry = self.packed, self.carry
+        else:  # copies in, copies out
+            p, carry = self.packed.take(which), self.carry.take(which)
+        _run_batch(p, carry, tab.a, tab.b, tab.c, self.trace_every, n0, n1)
+        if which is not None:
+            self.carry.put(which, carry)
 
     def status(self, n1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(accumulators, steps done, divergence code) after step n1 - 1."""
