@@ -218,22 +218,36 @@ def _worker(
     return subprocess.Popen(cmd, env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT)
 
 
-def _finished_count(url: str) -> int:
-    try:
-        study = optuna.load_study(study_name="many", storage=open_storage(url))
-    except KeyError:
-        return 0
-    return len(study.get_trials(deepcopy=False, states=FINISHED))
+class _Watch:
+    """The study as the workers write it, read through one storage opened once (opening one per
+    look takes a good part of a second on PostgreSQL: longer than three workers take to finish
+    the budget on a warm cache, which would kill a worker that has already finished)."""
 
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.storage: optuna.storages.BaseStorage | None = None
 
-def _streams_count(url: str) -> int:
-    """Runs that have claimed trials (a run records its sampler stream at its first claim)."""
-    try:
-        study = optuna.load_study(study_name="many", storage=open_storage(url))
-    except KeyError:
-        return 0
-    runs = [v for k, v in study.user_attrs.items() if k.startswith("run:")]
-    return sum("sampler_seed" in r for r in runs)
+    def _study_id(self) -> int | None:
+        if self.storage is None:
+            self.storage = open_storage(self.url)
+        try:
+            return self.storage.get_study_id_from_name("many")
+        except KeyError:
+            return None
+
+    def finished(self) -> int:
+        sid = self._study_id()
+        if sid is None:
+            return 0
+        return len(self.storage.get_all_trials(sid, deepcopy=False, states=FINISHED))
+
+    def streams(self) -> int:
+        """Runs that have claimed trials (a run records its sampler stream at its first claim)."""
+        sid = self._study_id()
+        if sid is None:
+            return 0
+        attrs = self.storage.get_study_user_attrs(sid)
+        return sum("sampler_seed" in v for k, v in attrs.items() if k.startswith("run:"))
 
 
 def _six_seconds(short_files: list[str], tmp_path: Path) -> Path:
@@ -245,20 +259,23 @@ def _six_seconds(short_files: list[str], tmp_path: Path) -> Path:
     return scenario
 
 
-def _run_many(url: str, short_files: list[str], tmp_path: Path, trials: int = 45) -> None:
+def _run_many(url: str, short_files: list[str], tmp_path: Path, trials: int = 90) -> None:
     """Three workers started together on a fresh storage; one killed mid-run and restarted."""
     logs = [tmp_path / f"w{i}.log" for i in range(4)]
     scenario = _six_seconds(short_files, tmp_path)
     procs = [_worker(url, str(scenario), tmp_path / "g.toml", trials, logs[i]) for i in range(3)]
     deadline = time.monotonic() + 300
+    watch = _Watch(url)
     # kill mid-run: once 9 trials are stored and all three workers have claimed trials (a
     # worker still starting up when the others reach 9 would otherwise die before it began)
-    while _finished_count(url) < 9 or _streams_count(url) < 3:
+    while watch.finished() < 9 or watch.streams() < 3:
         assert all(p.poll() is None for p in procs), [log.read_text() for log in logs]
         assert time.monotonic() < deadline, "the workers stored no trials"
-        time.sleep(0.1)
+        time.sleep(0.02)
+    at_kill = watch.finished()
     procs[1].send_signal(signal.SIGKILL)
-    procs[1].wait()
+    # a kill mid-run, not of a worker that had already run out of work
+    assert procs[1].wait() == -signal.SIGKILL and at_kill < trials, logs[1].read_text()
     procs.append(_worker(url, str(scenario), tmp_path / "g.toml", trials, logs[3]))
     for i, proc in enumerate(procs):
         if i != 1:
