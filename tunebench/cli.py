@@ -6,6 +6,11 @@ mistyped command line (a mistyped option, ``--trials abc``, a number out of rang
 other exception, which is a bug and says so; ``--debug`` or ``TUNEBENCH_DEBUG=1`` adds its
 traceback. ``check`` exits 1 only for "gains worse"; an interrupted ``tune`` exits 130.
 Warnings are one ``warning: ...`` line each.
+
+Longer than 500 lines on purpose: 54 of its option declarations are the help a user reads
+(``tune`` alone is 127 lines, nearly all options), and a command's options stay beside the one
+call they feed. What a command does lives in the library: :mod:`tunebench.tuning` and
+:mod:`tunebench.reports`.
 """
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ TUNE_MODES: tuple[str, ...] = ("exact", "fast")
 # At most 1 % of the control steps with the demand at the command limit: a loop that tracks
 # within its actuator saturates only in short transients (the paper's ABCA on rig-table2:
 # 0.0008 %), while the best ABCA a search finds with neither effort bound sits at the limit in
-# 53 % of the steps (README "A realistic rig").
+# 53 % of the steps (docs/rig-and-robustness.md, "A realistic rig").
 DEFAULT_MAX_SAT_FRACTION = 0.01
 
 
