@@ -4,6 +4,7 @@ files (:func:`short_toml`, :func:`write_short`, ``short_files``), the Monte Carl
 directory ``work``, :func:`one_error_line`)."""
 
 import dataclasses
+import fcntl
 import os
 import subprocess
 import sys
@@ -14,6 +15,42 @@ from typer.testing import CliRunner
 
 import tunebench as tb
 from tunebench import cli
+
+# --- one compile per session, over both cores ---------------------------------------------------
+
+# The kernels the default run uses, in two sets of about equal compile time (CPU seconds cold,
+# docs/architecture.md): the exact lane kernels of the four controllers with their shared
+# stages, and the fast ones of the paper's three with the scalar kernel.
+KERNEL_SETS = (
+    ("--mode", "exact", "abca", "pid", "bsmca", "openloop"),
+    ("--mode", "scalar", "--mode", "fast", "abca", "bsmca", "pid"),
+)
+BROAD_RUN = 100  # tests selected: below this (a file, a test) each compiles what it needs
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels(request, tmp_path_factory):
+    """A broad run compiles every kernel first, the sets in parallel processes, into numba's
+    cache: tests then load them (about a second each) instead of compiling them one after
+    another inside the first test that needs each. Under pytest-xdist the first worker here
+    compiles while the others wait (a lock beside the session's temporary folders); a warm
+    cache costs the two processes' start-up, a few seconds."""
+    if len(request.session.items) < BROAD_RUN:
+        return
+    root = tmp_path_factory.getbasetemp()
+    if hasattr(request.config, "workerinput"):  # an xdist worker: the run's folder, above its own
+        root = root.parent
+    with open(root / "kernels.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / "kernels.done"
+        if not done.exists():
+            procs = [
+                subprocess.Popen([sys.executable, "-m", "tunebench.sim.warmup", *args])
+                for args in KERNEL_SETS
+            ]
+            codes = [proc.wait() for proc in procs]
+            assert codes == [0, 0], f"compiling the kernels failed: exit codes {codes}"
+            done.touch()
 
 
 @pytest.fixture
