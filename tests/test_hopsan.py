@@ -20,24 +20,28 @@ def _hopsan(name: str) -> np.ndarray:
     return np.genfromtxt(DATA / name, delimiter=",", names=True, skip_header=1)  # line 1: source
 
 
-def _open_loop(dt: float) -> tb.Scenario:
+def _open_loop(dt: float, **plant: float) -> tb.Scenario:
     """The circuit both tools express: tunebench's default plant without Coulomb friction (the
-    model has none), a 100 Hz / zeta 0.7 spool, constant 6 MPa supply, open loop."""
+    model has none), a 100 Hz / zeta 0.7 spool, constant 6 MPa supply, open loop; ``plant``:
+    more [plant] keys."""
     data = {
         "duration": 2.0,
         "dt": dt,
-        "plant": {"coulomb_friction": 0.0},
+        "plant": {"coulomb_friction": 0.0, **plant},
         "actuator": {"bandwidth": 100.0, "damping": 0.7},
     }
     return parse_scenario(data, "hopsan-openloop.toml", "hopsan-openloop")
 
 
-def _residuals(dt: float) -> dict[str, tuple[float, float]]:
+def _residuals(
+    dt: float, name: str = "hopsan_cli_openloop_1V_1Hz.csv", **plant: float
+) -> dict[str, tuple[float, float]]:
     """(max |tunebench - Hopsan|, swing) of x_p, p1, p2 over the 2 s, on Hopsan's 1 ms grid."""
-    ref = _hopsan("hopsan_cli_openloop_1V_1Hz.csv")
+    ref = _hopsan(name)
     every = round(1e-3 / dt)
     gains = {"amplitude": 1.0, "frequency": 1.0}  # 1 V, 1 Hz: Hopsan's 4e-5 m spool demand
-    trace = tb.simulate(_open_loop(dt), "openloop", gains, trace=True, trace_every=every)
+    scenario = _open_loop(dt, **plant)
+    trace = tb.simulate(scenario, "openloop", gains, trace=True, trace_every=every)
     frame = trace.trace_frame(0)
     k = np.rint(frame["t"].to_numpy() / 1e-3).astype(int)
     out = {}
@@ -60,5 +64,24 @@ def test_the_open_loop_residual_is_the_held_input_and_halves_with_dt():
     v_max = np.abs(_hopsan("hopsan_cli_openloop_1V_1Hz.csv")["v_load_ms"]).max()
     coarse, fine = _residuals(2.0e-4), _residuals(1.0e-4)
     assert coarse["x_p"][0] == pytest.approx(v_max * 2.0e-4 / 2, rel=0.2)
+    for name in coarse:
+        assert coarse[name][0] / fine[name][0] == pytest.approx(2.0, rel=0.1), name
+
+
+SINGLE_ROD = "hopsan_cli_singlerod_openloop_1V_1Hz.csv"  # A2 = A1 / 2 (scripts/hopsan_cases.py)
+
+
+def test_a_single_rod_cylinder_agrees_with_hopsan_within_0p05_percent_of_the_swing():
+    """The same circuit with a 2:1 single-rod cylinder, from rest (A1 p1 = A2 p2, p1 + p2 = p_s:
+    2 and 4 MPa, Hopsan's start too). The tolerance is the symmetric case's, for the same
+    reason: the held input (the test below)."""
+    for name, (residual, swing) in _residuals(2.0e-4, SINGLE_ROD, area_ratio=0.5).items():
+        assert residual <= 5e-4 * swing, f"{name}: {residual:.3g} of a {swing:.3g} swing"
+
+
+def test_the_single_rod_residual_is_first_order_in_dt_too():
+    """Were the single-rod terms wrong, the residual would stay as dt shrinks; it halves."""
+    coarse = _residuals(2.0e-4, SINGLE_ROD, area_ratio=0.5)
+    fine = _residuals(1.0e-4, SINGLE_ROD, area_ratio=0.5)
     for name in coarse:
         assert coarse[name][0] / fine[name][0] == pytest.approx(2.0, rel=0.1), name

@@ -50,7 +50,12 @@ import numpy as np
 
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.model.plant import PlantParams, friction_shape_slope, reduced_model_drift
+from tunebench.model.plant import (
+    PlantParams,
+    friction_shape_slope,
+    load_force,
+    reduced_model_drift,
+)
 from tunebench.model.vecmath import fmax, fmin
 
 ID = 0
@@ -175,7 +180,7 @@ def control_lane(
     inv_dt = 1.0 / dt
     th1, th2, th3, th4 = s[scol], s[w + scol], s[2 * w + scol], s[3 * w + scol]
 
-    x3 = mp.piston_area * (y3 - y4)
+    x3 = load_force(y3, y4, mp)
     # Step 2 needs x2', here from the model with the current estimates, Eq. (9)
     dx2 = (x3 - th1 * y2 - th2 * sf - th3) * inv_m if fast else (x3 - th1 * y2 - th2 * sf - th3) / m
     e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)

@@ -32,7 +32,7 @@ import numba as nb
 
 from tunebench.controllers.backstepping import invert_valve, step1
 from tunebench.controllers.base import Controller, Gain, GainError, require_positive
-from tunebench.model.plant import friction_shape_slope, reduced_model_drift
+from tunebench.model.plant import friction_shape_slope, load_force, reduced_model_drift
 
 ID = 1
 K1, K2, K3, ETA, PHI = range(5)
@@ -70,7 +70,7 @@ def control_lane(
     b = mp.viscous_damping
     af = mp.coulomb_friction
 
-    x3 = mp.piston_area * (y3 - y4)
+    x3 = load_force(y3, y4, mp)
     force = x3 - b * y2 - af * sf
     dx2 = force * (1.0 / m) if fast else force / m  # nominal model, disturbance unknown
     e1, de1, e2, dx2d, ddx2d = step1(k1, y1, y2, xd0, xd1, xd2, xd3, dx2)

@@ -1,4 +1,9 @@
-"""The ESSVSC plant: a servo valve driving a symmetrical cylinder with an inertial load.
+"""The ESSVSC plant: a servo valve driving a cylinder with an inertial load.
+
+The paper's cylinder is symmetrical (A1 = A2 = A). A single-rod (differential) cylinder is the
+same equations with A2 = alpha A1 on the rod side (``area_ratio`` alpha, default 1: the
+paper's), written so that alpha = 1 gives the symmetric expressions bit for bit
+(docs/modelling.md, "The single-rod cylinder").
 
 Every equation of the plant lives here, once, as a pure compiled function of
 ``(state, input, params)``. The simulator integrates :func:`plant_rhs`; the model-based
@@ -23,7 +28,8 @@ B          viscous damping                              N s/m
 A_f        Coulomb friction amplitude                   N
 S_f        Coulomb friction shape, (2/pi) atan(c x2)    1
 V01, V02   chamber volumes at x_p = 0                   m^3
-A          piston area                                  m^2
+A = A1     piston area, chamber 1 (cap side)               m^2
+alpha      A2 / A1, A2 the annulus area of chamber 2    1
 C_t        cylinder leakage coefficient                 m^5/(N s)
 C_d        orifice discharge coefficient                1
 K_i        valve gain (spool stroke per volt)           m/V
@@ -59,6 +65,7 @@ __all__ = [
     "friction_shape",
     "friction_shape_slope",
     "lane_plant",
+    "load_force",
     "orifice_roots",
     "plant_rhs",
     "plant_rhs_given_friction",
@@ -81,11 +88,12 @@ class PlantParams:
     volume_2: float = 2.0e-3  # V02, m^3
     leakage: float = 9.0e-12  # C_t, m^5/(N s)
     discharge_coefficient: float = 0.6  # C_d
-    piston_area: float = 2.0e-4  # A, m^2
+    piston_area: float = 2.0e-4  # A = A1, m^2 (chamber 1, the cap side)
     orifice_gradient: float = 0.025  # omega, m
     oil_density: float = 850.0  # rho, kg/m^3 (not in the paper)
     coulomb_friction: float = 10.0  # A_f, N
     friction_slope: float = 1000.0  # c in S_f = (2/pi) atan(c x2), s/m
+    area_ratio: float = 1.0  # alpha = A2 / A1 (chamber 2, the rod side); 1 = symmetrical
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -94,7 +102,7 @@ class PlantParams:
                 raise ValueError(f"{field.name} must be finite, got {value!r}")
         positive = (
             "bulk_modulus mass valve_gain volume_1 volume_2 discharge_coefficient "
-            "piston_area orifice_gradient oil_density"
+            "piston_area orifice_gradient oil_density area_ratio"
         ).split()
         for name in positive:
             if getattr(self, name) <= 0.0:
@@ -113,6 +121,19 @@ class PlantParams:
             * self.discharge_coefficient
             * (self.orifice_gradient * self.valve_gain)
         )
+
+    @property
+    def annulus_area(self) -> float:
+        """A2 = alpha A1, m^2: the piston area of chamber 2 (the rod side)."""
+        return self.piston_area * self.area_ratio
+
+    def rest_pressures(self) -> tuple[float, float]:
+        """(p1, p2) at rest with no load: A1 p1 = A2 p2 and p1 + p2 = p_s, so p_s / 2 each for
+        the symmetrical cylinder, exactly (the scenario's default; the return pressure is left
+        out of the sum, as that default always did)."""
+        alpha = self.area_ratio
+        p_s = self.supply_pressure
+        return p_s * (alpha / (1.0 + alpha)), p_s * (1.0 / (1.0 + alpha))
 
     def replace(self, **changes: float) -> PlantParams:
         return dataclasses.replace(self, **changes)
@@ -137,7 +158,7 @@ _jit = nb.njit(cache=True, inline="always")
 # the block's structure-of-arrays; the functions below take either (they read attributes).
 PlantLane = collections.namedtuple("PlantLane", PLANT_DTYPE.names)
 N_PLANT = len(PLANT_DTYPE.names)
-assert N_PLANT == 16, "lane_plant lists the fields one by one"
+assert N_PLANT == 17, "lane_plant lists the fields one by one"
 
 
 @_jit
@@ -160,7 +181,17 @@ def lane_plant(soa, col, stride):
         soa[13 * stride + col],
         soa[14 * stride + col],
         soa[15 * stride + col],
+        soa[16 * stride + col],
     )
+
+
+@_jit
+def load_force(p1, p2, p):
+    """x3 = A1 p1 - A2 p2, N: the hydraulic force on the piston (Eq. 5's state, the paper's
+    A (p1 - p2)). Written A1 (p1 - p2) + (A1 - A2) p2, which is the paper's product bit for bit
+    when A2 = A1."""
+    a = p.piston_area
+    return a * (p1 - p2) + (a - a * p.area_ratio) * p2
 
 
 @_jit
@@ -219,13 +250,15 @@ def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False):
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
     q1 = p.flow_gain * r11 * u  # Eq. (4)
     q2 = p.flow_gain * r22 * u
-    v1 = p.volume_1 + p.piston_area * x1
-    v2 = p.volume_2 - p.piston_area * x1
+    a1 = p.piston_area
+    a2 = a1 * p.area_ratio
+    v1 = p.volume_1 + a1 * x1
+    v2 = p.volume_2 - a2 * x1
     dp = p1 - p2
     leak = p.leakage * dp
-    force = p.piston_area * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f
-    flow1 = -p.piston_area * x2 - leak + q1
-    flow2 = p.piston_area * x2 + leak - q2
+    force = load_force(p1, p2, p) - p.viscous_damping * x2 - p.coulomb_friction * sf - f
+    flow1 = -a1 * x2 - leak + q1
+    flow2 = a2 * x2 + leak - q2
     if fast:
         inv = 1.0 / (p.mass * v1 * v2)
         return (
@@ -239,27 +272,37 @@ def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False):
 
 @_jit
 def reduced_model_drift(x1, x2, p1, p2, p, fast=False):
-    """f_c and f_u of the reduced model Eq. (5), with x3 = A (p1 - p2) the load force.
+    """f_c and f_u of the reduced model Eq. (5), with x3 = A1 p1 - A2 p2 the load force.
 
-    x3' = g3 u - f_c - C_t f_u. Returns (f_c in N/s, f_u in N/(s m^5/(N s))). ``fast``:
-    1/V1 and 1/V2 from the one division 1 / (V1 V2) (the lane kernel's fast mode; the same
-    expression in :func:`valve_input_gain`, so the compiler divides once for both).
+    x3' = g3 u - f_c - C_t f_u, with (docs/modelling.md, "The single-rod cylinder")
+
+        f_c = beta x2 (A1^2 / V1 + A2^2 / V2),   f_u = beta (p1 - p2) (A1 / V1 + A2 / V2),
+
+    the paper's A^2 (1/V1 + 1/V2) and A (1/V1 + 1/V2) when A2 = A1. Returns (f_c in N/s, f_u
+    in N/(s m^5/(N s))). ``fast``: 1/V1 and 1/V2 from the one division 1 / (V1 V2) (the lane
+    kernel's fast mode; the same expression in :func:`valve_input_gain`, so the compiler
+    divides once for both); the single-rod terms are added to the symmetric ones, so that
+    they vanish exactly when A2 = A1.
     """
     a = p.piston_area
+    a2 = a * p.area_ratio
     v1 = p.volume_1 + a * x1
-    v2 = p.volume_2 - a * x1
+    v2 = p.volume_2 - a2 * x1
     if fast:
         inv = 1.0 / (v1 * v2)
         s = (v1 + v2) * inv  # 1/V1 + 1/V2
-        return a * a * s * p.bulk_modulus * x2, a * s * (p1 - p2) * p.bulk_modulus
-    fc = (a * a / v1 + a * a / v2) * p.bulk_modulus * x2
-    fu = (a / v1 + a / v2) * (p1 - p2) * p.bulk_modulus
+        w2 = v1 * inv  # 1/V2
+        fc = (a * a * s + (a2 * a2 - a * a) * w2) * p.bulk_modulus * x2
+        return fc, (a * s + (a2 - a) * w2) * (p1 - p2) * p.bulk_modulus
+    fc = (a * a / v1 + a2 * a2 / v2) * p.bulk_modulus * x2
+    fu = (a / v1 + a2 / v2) * (p1 - p2) * p.bulk_modulus
     return fc, fu
 
 
 @_jit
 def valve_input_gain(u_positive, x1, p1, p2, p, fast=False):
-    """g3 of Eq. (5), N/(s V): how fast the valve input moves the load force.
+    """g3 of Eq. (5), N/(s V): how fast the valve input moves the load force,
+    g3 = beta g (A1 R11 / V1 + A2 R22 / V2) (the paper's A when A2 = A1).
 
     A controller inverts g3, so it uses the orifice roots clipped at zero: a valve cannot push
     flow against a reversed pressure drop. The floor keeps the inversion finite when a
@@ -267,8 +310,9 @@ def valve_input_gain(u_positive, x1, p1, p2, p, fast=False):
     :func:`reduced_model_drift`.
     """
     a = p.piston_area
+    a2 = a * p.area_ratio
     v1 = p.volume_1 + a * x1
-    v2 = p.volume_2 - a * x1
+    v2 = p.volume_2 - a2 * x1
     d1 = p.supply_pressure - p1 if u_positive else p1 - p.return_pressure
     d2 = p2 - p.return_pressure if u_positive else p.supply_pressure - p2
     # the builtins, not vecmath.fmax (see its note): where a select would let another loop
@@ -279,9 +323,9 @@ def valve_input_gain(u_positive, x1, p1, p2, p, fast=False):
     r22 = math.sqrt(max(d2, 0.0))
     if fast:
         inv = 1.0 / (v1 * v2)
-        g3 = a * (r11 * v2 + r22 * v1) * inv * p.flow_gain * p.bulk_modulus
+        g3 = (a * (r11 * v2 + r22 * v1) + (a2 - a) * r22 * v1) * inv * p.flow_gain * p.bulk_modulus
     else:
-        g3 = (a * r11 / v1 + a * r22 / v2) * p.flow_gain * p.bulk_modulus
+        g3 = (a * r11 / v1 + a2 * r22 / v2) * p.flow_gain * p.bulk_modulus
     floor = (
         1e-3
         * (a / p.volume_1)

@@ -16,7 +16,10 @@ Keys (SI units; a missing key takes its default)::
     frequency = 2.0                # Hz (sine, cosine)
     start = 0.0                    # s (step, ramp, pulse)
     width = 0.5                    # s (pulse)
-    [plant]                        # the true plant: any field of PlantParams
+    [plant]                        # the true plant: any field of PlantParams, and
+    bore_diameter = 0.063          # m: piston_area = pi D^2 / 4 (instead of piston_area)
+    rod_diameter = 0.036           # m, rod on the chamber-2 side: area_ratio = 1 - (d/D)^2
+    annulus_area = 2.1e-3          # m^2, A2 (instead of area_ratio = A2 / A1; default 1)
     [model]                        # the controllers' believed plant: overrides on top of [plant]
     [actuator]                     # all optional; absent = the paper's ideal actuator
     u_max = 10.0                   # V, command limit (absent = none)
@@ -32,7 +35,7 @@ Keys (SI units; a missing key takes its default)::
     pressure_noise_std = 5.0e3     # Pa, on p1 and p2 (independent streams)
     pressure_resolution = 1.0e3    # Pa
     [initial]                      # position (m), velocity (m/s), pressure_1, pressure_2 (Pa;
-                                   # default p_s / 2 each)
+                                   # default at rest: A1 p1 = A2 p2, p1 + p2 = p_s)
 
 Shipped scenarios live in the repository's ``scenarios/`` folder (packaged into the wheel);
 files in ``./scenarios/`` of the working directory can be named too and take precedence (a
@@ -119,11 +122,12 @@ class Scenario:
     def initial_state(self, plant: PlantParams | None = None) -> np.ndarray:
         """(x_p, x_p', p1, p2, x_v, x_v') at t = 0 for the true ``plant`` (default the file's).
 
-        Pressures default to p_s / 2 of that plant (at rest, balanced); the spool starts at 0.
+        Pressures default to that plant's :meth:`~PlantParams.rest_pressures` (at rest, no
+        load: p_s / 2 each for the symmetrical cylinder); the spool starts at 0.
         """
         x_p, v, p1, p2 = self.initial
-        half = 0.5 * (plant or self.plant).supply_pressure
-        return np.array([x_p, v, half if p1 is None else p1, half if p2 is None else p2, 0, 0])
+        rest1, rest2 = (plant or self.plant).rest_pressures()
+        return np.array([x_p, v, rest1 if p1 is None else p1, rest2 if p2 is None else p2, 0, 0])
 
     def draw(self, index: int, seed: int | None = None) -> Scenario:
         """Monte Carlo sample ``index`` (draw seed ``seed``, default the file's): the true
@@ -174,14 +178,16 @@ _SENSOR = {
     "pressure_noise_std": float,
     "pressure_resolution": float,
 }
+# A cylinder as a catalogue gives it, converted to PlantParams' piston_area and area_ratio
+GEOMETRY_KEYS = ("bore_diameter", "rod_diameter", "annulus_area")
 _TOP = {"name": str, "description": str, "duration": float, "dt": float}
 _TABLES = {
     "reference": {"amplitude": float, "omega": float, "ramp": float},
     "actuator": _ACTUATOR,
     "sensor": _SENSOR,
     "initial": {"position": float, "velocity": float, "pressure_1": float, "pressure_2": float},
-    "plant": dict.fromkeys(PLANT_FIELDS, float),
-    "model": dict.fromkeys(PLANT_FIELDS, float),
+    "plant": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS), float),
+    "model": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS), float),
 }
 _DISTURBANCE = {
     "kind": str,
@@ -218,7 +224,41 @@ def _table(source: str, prefix: str, raw: Any, schema: Mapping[str, type]) -> di
     return out
 
 
+def _geometry(source: str, prefix: str, base: PlantParams, values: dict[str, float]) -> None:
+    """Replace a table's catalogue keys in ``values`` by piston_area and area_ratio: the bore
+    D sets A1 = pi D^2 / 4, a rod d on the chamber-2 side alpha = 1 - (d / D)^2, an annulus
+    area A2 alpha = A2 / A1; each may be given one way only."""
+    given = [k for k in GEOMETRY_KEYS if k in values]
+    if not given:
+        return
+
+    def refuse(message: str) -> None:
+        raise ScenarioError(f"{source}: key '{prefix}.{given[0]}' {message}")
+
+    for key in given:
+        if values[key] <= 0.0:
+            raise ScenarioError(f"{source}: key '{prefix}.{key}' must be > 0, got {values[key]!r}")
+    bore = values.pop("bore_diameter", None)
+    rod = values.pop("rod_diameter", None)
+    annulus = values.pop("annulus_area", None)
+    if bore is not None:
+        if "piston_area" in values:
+            refuse("and 'piston_area' give the same area: give one")
+        values["piston_area"] = math.pi / 4.0 * bore * bore
+    if rod is not None:
+        if bore is None:
+            refuse("needs 'bore_diameter' in the same table")
+        if rod >= bore:
+            refuse(f"= {rod!r} m must be smaller than bore_diameter = {bore!r} m")
+    if rod is not None or annulus is not None:
+        if "area_ratio" in values or (rod is not None and annulus is not None):
+            refuse("and 'area_ratio' or 'annulus_area' give the same area: give one")
+        a1 = values.get("piston_area", base.piston_area)
+        values["area_ratio"] = 1.0 - (rod / bore) ** 2 if rod is not None else annulus / a1
+
+
 def _params(source: str, prefix: str, base: PlantParams, values: dict[str, float]) -> PlantParams:
+    _geometry(source, prefix, base, values)
     try:
         return base.replace(**values)
     except ValueError as exc:
@@ -260,12 +300,12 @@ def _initial_state(
     (both chamber volumes > 0, else the first step divides by zero) and each given pressure
     in [p_r, p_s], the only pressures the valve can make."""
     x_lo = -plant.volume_1 / plant.piston_area  # m, chamber 1 empty
-    x_hi = plant.volume_2 / plant.piston_area  # m, chamber 2 empty
+    x_hi = plant.volume_2 / plant.annulus_area  # m, chamber 2 empty
     position = ini.get("position", 0.0)
     if not x_lo < position < x_hi:
         raise ScenarioError(
             f"{source}: key 'initial.position' must be inside the cylinder,"
-            f" {x_lo:g} < position < {x_hi:g} m (-volume_1/piston_area, volume_2/piston_area),"
+            f" {x_lo:g} < position < {x_hi:g} m (-volume_1/A1, volume_2/A2),"
             f" got {position!r}"
         )
     p_r, p_s = plant.return_pressure, plant.supply_pressure

@@ -171,8 +171,12 @@ def estimates(sc: Scenario) -> Estimates:
     # x_p' ~ k_p K_v e, so e ~ x_d' / (k_p K_v).
     k_v = p.flow_gain * math.sqrt(0.5 * (p.supply_pressure - p.return_pressure)) / p.piston_area
     peak_speed = sc.reference.amplitude * sc.reference.omega
-    # Hydraulic natural frequency at mid-stroke: K_h = beta_e A^2 (1/V01 + 1/V02).
-    k_h = p.bulk_modulus * p.piston_area**2 * (1.0 / p.volume_1 + 1.0 / p.volume_2)
+    # Hydraulic natural frequency at x_p = 0: K_h = beta_e (A1^2 / V01 + A2^2 / V02), the
+    # paper's beta_e A^2 (1/V01 + 1/V02) when A2 = A1 (the rod side's term added to it, so
+    # that it is that product bit for bit then). K_v above is the symmetrical cylinder's.
+    a1, a2 = p.piston_area, p.annulus_area
+    k_h = p.bulk_modulus * a1**2 * (1.0 / p.volume_1 + 1.0 / p.volume_2)
+    k_h += p.bulk_modulus * (a2**2 - a1**2) / p.volume_2
     return Estimates(
         kp=kp,
         k_v=k_v,

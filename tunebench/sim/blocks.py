@@ -143,7 +143,7 @@ def _rows_in(packed: Packed) -> dict[int, np.ndarray]:
     batch = plant.shape[0]
     limits = valid_region(
         plant["supply_pressure"], plant["return_pressure"], plant["volume_1"],
-        plant["volume_2"], plant["piston_area"],
+        plant["volume_2"], plant["piston_area"], plant["piston_area"] * plant["area_ratio"],
     )  # fmt: skip
     return {
         R_X: packed.x0,

@@ -83,11 +83,11 @@ class Packed(NamedTuple):
         return max(1, int(self.act[:, 3].max()))
 
 
-def valid_region(supply, ret, volume_1, volume_2, area):
+def valid_region(supply, ret, volume_1, volume_2, area_1, area_2):
     """(lo, hi, x_lo, x_hi) of a plant (floats, or arrays of the members'): the chamber
     pressures in [lo, hi] = [p_r - (p_s - p_r), p_s + (p_s - p_r)], the piston in
-    (x_lo, x_hi) = (-V01 / A, V02 / A), where a chamber volume is > 0."""
-    return ret - (supply - ret), supply + (supply - ret), -volume_1 / area, volume_2 / area
+    (x_lo, x_hi) = (-V01 / A1, V02 / A2), where a chamber volume is > 0."""
+    return ret - (supply - ret), supply + (supply - ret), -volume_1 / area_1, volume_2 / area_2
 
 
 valid_region_compiled = nb.njit(cache=True, inline="always")(valid_region)

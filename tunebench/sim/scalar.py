@@ -90,7 +90,7 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
     delay = int(act[3])
     lo, hi, x_lo, x_hi = valid_region_compiled(
         plant.supply_pressure, plant.return_pressure, plant.volume_1, plant.volume_2,
-        plant.piston_area,
+        plant.piston_area, plant.piston_area * plant.area_ratio,
     )  # fmt: skip
     for n in range(n0, n1):
         t = n * dt

@@ -1,0 +1,183 @@
+"""Make the HopsanCLI reference traces of tests/data/ (tests/test_hopsan.py).
+
+    python scripts/hopsan_cases.py "PATH/TO/Models/Example Models/Position Servo.hmf" \
+        PATH/TO/hopsancli PATH/TO/libdefaultcomponentlibrary.so [--case NAME ...]
+
+HopsanCLI is built without Qt by the script that ../shared/hopsan/scripts/build_hopsancli.sh
+names (Hopsan/hopsan at 0c3995ee4eaae95adae1e76642bcedc87c886322). Each case is Hopsan's
+"Position Servo" example cut down so that every element has a tunebench counterpart: the pump,
+relief valve and supply volume become a pressure source at p_s, the PI controller a sine on the
+spool demand (tunebench's "openloop" controller, u = 1 V sin(2 pi t), times K_i), the load
+spring is removed, the valve is zero-lapped with an inactive spool limit, and the parameters
+are tunebench's defaults (PlantParams) without Coulomb friction (Hopsan's mass has none) and a
+100 Hz / 0.7 spool. Hopsan's stroke runs 0..s_l with the piston at x0 = s_l / 2 at t = 0
+(tunebench's x_p = 0), so Hopsan's dead volumes are V_1 = V01 - A1 x0, V_2 = V02 - A2 (s_l - x0).
+
+Cases: ``openloop`` (the symmetrical cylinder; its file predates this script, which makes it again
+with every number equal, only printed in another format) and ``singlerod-openloop`` (A2 = A1 / 2,
+the pressures at rest A1 p1 = A2 p2, p1 + p2 = p_s, tunebench's default for that cylinder). Hopsan
+runs at 10 us and logs every 1 ms (node values: no sensor lag but in x_sensor_m, v_sensor_ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import subprocess
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
+COMMIT = "0c3995ee4eaae95adae1e76642bcedc87c886322"
+
+# tunebench's PlantParams defaults (tunebench/model/plant.py)
+P_S, P_R = 6.0e6, 0.0
+BETA, MASS, DAMPING = 1.5e8, 80.0, 80.0
+K_I, V01, V02, C_T = 4.0e-5, 2.0e-3, 2.0e-3, 9.0e-12
+C_D, A1, GRADIENT, RHO = 0.6, 2.0e-4, 0.025, 850.0
+SPOOL_HZ, SPOOL_ZETA = 100.0, 0.7
+STROKE, X0 = 2.0, 1.0
+
+CASES = {"openloop": 1.0, "singlerod-openloop": 0.5}  # name -> area ratio A2 / A1
+FILES = {
+    "openloop": "hopsan_cli_openloop_1V_1Hz.csv",
+    "singlerod-openloop": "hopsan_cli_singlerod_openloop_1V_1Hz.csv",
+}
+COLUMNS = {  # ours -> HopsanCLI's full-CSV column
+    "time_s": "Time",
+    "x_load_m": "Mass#P2#Position",
+    "v_load_ms": "Mass#P2#Velocity",
+    "xv_cmd_m": "4_3_Servo_Valve#in#Value",
+    "xv_m": "4_3_Servo_Valve#xv#Value",
+    "p_A_Pa": "4_3_Servo_Valve#PA#Pressure",
+    "p_B_Pa": "4_3_Servo_Valve#PB#Pressure",
+    "p_P_Pa": "4_3_Servo_Valve#PP#Pressure",
+    "p_T_Pa": "4_3_Servo_Valve#PT#Pressure",
+    "q_A_m3s": "4_3_Servo_Valve#PA#Flow",
+    "q_B_m3s": "4_3_Servo_Valve#PB#Flow",
+    "q_leak_m3s": "Cylinder_C#q_leak#Value",
+    "f_cyl_N": "Cylinder_C#P3#Force",
+    "x_sensor_m": "Position_Sensor#out#Value",
+    "v_sensor_ms": "Velocity_Sensor#out#Value",
+}
+DROP = {
+    "Q_type_Fixed_Displacement_Pump_1", "Tank_C_2", "Pressure_Relief_Valve", "Tank_C_1",
+    "Hydraulic_Volume_Multi_Port", "Step", "Subtract", "GainP", "GainI", "Integrator", "Add",
+    "Translational_Spring", "Fixed_Position_Attachment", "Sink", "Scope",
+}  # fmt: skip
+
+
+def model(source: Path, ratio: float) -> ET.ElementTree:
+    """Position Servo cut down to the open loop, with A2 = ratio A1."""
+    a2 = ratio * A1
+    p1, p2 = P_S * (ratio / (1.0 + ratio)), P_S * (1.0 / (1.0 + ratio))
+    tree = ET.parse(source)
+    system = tree.getroot().find("system")
+    objects, conns = system.find("objects"), system.find("connections")
+    system.set("name", "TunebenchOpenLoop")
+    for comp in list(objects):
+        if comp.get("name") in DROP:
+            objects.remove(comp)
+    for c in list(conns):
+        if c.get("startcomponent") in DROP or c.get("endcomponent") in DROP:
+            conns.remove(c)
+
+    def setp(name: str, **values: float) -> None:
+        params = next(c for c in objects if c.get("name") == name).find("parameters")
+        for key, value in values.items():
+            key = key.replace("__", "#")
+            hit = [p for p in params if p.get("name") == key]
+            if hit:
+                hit[0].set("value", repr(float(value)))
+            else:
+                ET.SubElement(
+                    params, "parameter", name=key, value=repr(float(value)), type="double", unit=""
+                )
+
+    def add(typename: str, name: str, **values: float) -> None:
+        comp = ET.SubElement(objects, "component", typename=typename, name=name)
+        ET.SubElement(comp, "parameters")
+        setp(name, **values)
+
+    def connect(c1: str, port1: str, c2: str, port2: str) -> None:
+        ET.SubElement(
+            conns, "connect", startcomponent=c1, startport=port1, endcomponent=c2, endport=port2
+        )
+
+    setp(
+        "4_3_Servo_Valve", C_q__Value=C_D, rho__Value=RHO, d__Value=GRADIENT / math.pi,
+        x_pa__Value=0.0, x_pb__Value=0.0, x_at__Value=0.0, x_bt__Value=0.0, x_vmax__Value=1.0,
+        omega_h=2 * math.pi * SPOOL_HZ, delta_h=SPOOL_ZETA,
+    )  # fmt: skip
+    setp(
+        "Cylinder_C", A_1__Value=A1, A_2__Value=a2, s_l__Value=STROKE, V_1__Value=V01 - A1 * X0,
+        V_2__Value=V02 - a2 * (STROKE - X0), B_p__Value=0.0, Beta_e__Value=BETA,
+        c_leak__Value=C_T, P1__Pressure=p1, P1__WaveVariable=p1, P2__Pressure=p2,
+        P2__WaveVariable=p2, P3__Position=-X0, P3__Velocity=0.0,
+    )  # fmt: skip
+    setp("Mass", m=MASS, B__Value=DAMPING, k__Value=0.0, x_min__Value=-10.0, x_max__Value=10.0)
+    setp("Tank_C", p=P_R)
+    add("HydraulicPressureSourceC", "Supply", p__Value=P_S, P1__WaveVariable=P_S)
+    add(
+        "SignalSineWave", "Spool_Demand", f__Value=1.0, y_A__Value=K_I * 1.0,
+        y_offset__Value=0.0, t_start__Value=0.0,
+    )  # fmt: skip
+    add("MechanicForceTransformer", "Zero_Force", F__Value=0.0, P1__Position=X0, P1__Velocity=0.0)
+    add("MechanicSpeedSensor", "Velocity_Sensor")
+    connect("Supply", "P1", "4_3_Servo_Valve", "PP")
+    connect("Spool_Demand", "out", "4_3_Servo_Valve", "in")
+    connect("Zero_Force", "P1", "Mass", "P2")
+    connect("Velocity_Sensor", "P1", "Mass", "P2")
+    times = system.find("simulationtime")
+    times.set("start", "0")
+    times.set("stop", "2")
+    times.set("timestep", "1e-5")
+    return tree
+
+
+def run(case: str, source: Path, cli: Path, library: Path) -> Path:
+    with tempfile.TemporaryDirectory() as tmp:
+        hmf, full = Path(tmp) / f"{case}.hmf", Path(tmp) / "full.csv"
+        model(source, CASES[case]).write(hmf, encoding="UTF-8", xml_declaration=True)
+        subprocess.run(
+            [str(cli), "-e", str(library), "-m", str(hmf), "-s", "hmf", "-l", "2001",
+             "--resultsFullCSV", str(full), "--resultsCSVSort", "cols"],
+            check=True, capture_output=True,
+        )  # fmt: skip
+        with full.open() as f:
+            rows = list(csv.reader(f))
+    header, data = rows[0], [r for r in rows[3:] if r]  # rows 1, 2: aliases and units
+    index = [header.index(COLUMNS[k]) for k in COLUMNS]
+    ratio = CASES[case]
+    what = (
+        "tunebench's default plant" if ratio == 1.0 else f"tunebench's plant with A2 = {ratio:g} A1"
+    )
+    out = DATA / FILES[case]
+    with out.open("w", newline="") as f:
+        f.write(
+            f"# source: HopsanCLI (built from Hopsan/hopsan at {COMMIT} without Qt) running"
+            f" scripts/hopsan_cases.py's {case!r} (derived from 'Models/Example Models/Position"
+            f" Servo.hmf'): {what}, open loop, 1 V 1 Hz; node values every 1 ms\n"
+        )
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(COLUMNS)
+        for row in data:
+            writer.writerow([repr(float(row[i])) for i in index])
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("source", type=Path, help="Hopsan's 'Position Servo.hmf'")
+    parser.add_argument("cli", type=Path, help="the hopsancli binary")
+    parser.add_argument("library", type=Path, help="libdefaultcomponentlibrary.so")
+    parser.add_argument("--case", action="append", choices=sorted(CASES))
+    args = parser.parse_args()
+    for case in args.case or sorted(CASES):
+        print("wrote", run(case, args.source, args.cli, args.library))
+
+
+if __name__ == "__main__":
+    main()
