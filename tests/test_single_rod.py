@@ -3,6 +3,8 @@ single-rod cylinder"). HopsanCLI's check of it is in tests/test_hopsan.py."""
 
 import dataclasses
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from scipy.integrate import solve_ivp
 import tunebench as tb
 from tunebench.model.plant import load_force, plant_rhs, reduced_model_drift, valve_input_gain
 from tunebench.model.scenario import ScenarioError, parse_scenario
+from tunebench.tuning.objective import Objective
 
 ALPHA = 0.5  # a 2:1 cylinder
 SCALE = np.array([1e-2, 1e-2, 1e6, 1e6])  # 1 cm, 1 cm/s, 1 MPa
@@ -155,3 +158,14 @@ def test_the_area_ratio_can_be_uncertain(tmp_path):
     ratios = [sc.draw(i).plant.area_ratio for i in range(4)]
     assert all(0.45 <= r <= 0.55 for r in ratios) and len(set(ratios)) == 4
     assert all(sc.draw(i).model.area_ratio == 0.5 for i in range(4))  # the model is not drawn
+
+
+@pytest.mark.parametrize("gains", ["abca.toml", "rig/abca.toml"])
+def test_the_committed_studies_keep_their_identity(gains):
+    """The fields added for the user's machine leave a plant that does not use them as it was:
+    the scenario digest in the committed gains files' objective identity (written when they
+    were tuned) is what the objective gives today, so their studies resume."""
+    path = Path(__file__).parent.parent / "results" / "gains" / gains
+    recorded = tomllib.loads(path.read_text())["provenance"]["objective_id"]
+    scenarios = tuple(tb.load_scenario(name) for name in recorded["scenarios"])
+    assert Objective("abca", scenarios).describe()["scenario_digest"] == recorded["scenario_digest"]

@@ -56,16 +56,19 @@ import math
 
 import numba as nb
 import numpy as np
+from numba.extending import overload
 
 from tunebench.model import vecmath
 
 __all__ = [
     "PLANT_DTYPE",
     "PlantParams",
+    "cavitation_factor",
     "friction_shape",
     "friction_shape_slope",
     "lane_plant",
     "load_force",
+    "machine_load",
     "orifice_roots",
     "plant_rhs",
     "plant_rhs_given_friction",
@@ -94,11 +97,24 @@ class PlantParams:
     coulomb_friction: float = 10.0  # A_f, N
     friction_slope: float = 1000.0  # c in S_f = (2/pi) atan(c x2), s/m
     area_ratio: float = 1.0  # alpha = A2 / A1 (chamber 2, the rod side); 1 = symmetrical
+    # The machine around the cylinder (docs/modelling.md, "The machine's loads"); every default
+    # is the paper's plant, which has none of them. Infinite positions: no stop, no contact.
+    stop_min: float = -math.inf  # x_p of the lower end stop, m
+    stop_max: float = math.inf  # x_p of the upper end stop, m
+    stop_stiffness: float = 1.0e8  # N/m, contact stiffness of both stops
+    stop_damping: float = 0.0  # N s/m, contact damping of both stops
+    contact_position: float = math.inf  # x_p where a one-sided load (a press-fit) begins, m
+    contact_stiffness: float = 0.0  # N/m, its stiffness beyond the contact
+    contact_preload: float = 0.0  # N, its force at first contact
+    spring_stiffness: float = 0.0  # N/m, a spring to ground, relaxed at x_p = 0
+    vapour_pressure: float = -math.inf  # Pa, the chamber pressures' floor (cavitation; -inf: none)
+    cavitation_band: float = 1.0e5  # Pa, above the floor, over which the floor takes hold
 
     def __post_init__(self) -> None:
+        unbounded = ("stop_min", "stop_max", "contact_position", "vapour_pressure")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if not math.isfinite(value):
+            if math.isnan(value) or (math.isinf(value) and field.name not in unbounded):
                 raise ValueError(f"{field.name} must be finite, got {value!r}")
         positive = (
             "bulk_modulus mass valve_gain volume_1 volume_2 discharge_coefficient "
@@ -107,11 +123,30 @@ class PlantParams:
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("viscous_damping", "leakage", "coulomb_friction", "friction_slope"):
+        if self.stop_min >= self.stop_max:
+            raise ValueError(f"stop_min must be < stop_max, got {self.stop_min!r}")
+        if self.cavitation_band <= 0.0:
+            raise ValueError(f"cavitation_band must be > 0, got {self.cavitation_band!r}")
+        non_negative = (
+            "viscous_damping leakage coulomb_friction friction_slope stop_stiffness stop_damping "
+            "contact_stiffness contact_preload spring_stiffness"
+        ).split()
+        for name in non_negative:
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.supply_pressure <= self.return_pressure:
             raise ValueError("supply_pressure must exceed return_pressure")
+
+    def __repr__(self) -> str:
+        """The fields, but those of :data:`LATER_FIELDS` only where they are not their default:
+        a study's identity digests its scenarios' repr, so a plant that does not use them
+        keeps the identity its studies (and committed gains files) were made with."""
+        shown = [
+            f"{f.name}={getattr(self, f.name)!r}"
+            for f in dataclasses.fields(self)
+            if f.name not in LATER_FIELDS or getattr(self, f.name) != f.default
+        ]
+        return f"PlantParams({', '.join(shown)})"
 
     @property
     def flow_gain(self) -> float:
@@ -144,12 +179,20 @@ class PlantParams:
         for name in PLANT_FIELDS:
             rec[name] = getattr(self, name)
         rec["flow_gain"] = self.flow_gain
+        rec["cavitation_scale"] = 1.0 / self.cavitation_band
         return rec[()]
 
 
 PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantParams))
-# The compiled code reads parameters by name from a record; flow_gain is derived once here.
-PLANT_DTYPE = np.dtype([(name, np.float64) for name in (*PLANT_FIELDS, "flow_gain")], align=True)
+# The fields added after the paper's plant (the single-rod cylinder, the machine's loads,
+# cavitation), which PlantParams' repr shows only when set
+LATER_FIELDS: tuple[str, ...] = PLANT_FIELDS[PLANT_FIELDS.index("area_ratio") :]
+# The compiled code reads parameters by name from a record; flow_gain and cavitation_scale
+# (1 / cavitation_band: a multiplication in the kernels, not a division) are derived once here.
+DERIVED_FIELDS = ("flow_gain", "cavitation_scale")
+PLANT_DTYPE = np.dtype(
+    [(name, np.float64) for name in (*PLANT_FIELDS, *DERIVED_FIELDS)], align=True
+)
 
 # Inlined into every caller (numba IR): the lane kernel calls these per lane, and only inlined
 # code takes the caller's error model and vectorises with it (see tunebench/sim/lanes.py).
@@ -158,31 +201,21 @@ _jit = nb.njit(cache=True, inline="always")
 # the block's structure-of-arrays; the functions below take either (they read attributes).
 PlantLane = collections.namedtuple("PlantLane", PLANT_DTYPE.names)
 N_PLANT = len(PLANT_DTYPE.names)
-assert N_PLANT == 17, "lane_plant lists the fields one by one"
 
 
-@_jit
 def lane_plant(soa, col, stride):
-    """Member ``col``'s plant from a flat (N_PLANT x stride) array of PLANT_DTYPE fields."""
-    return PlantLane(
-        soa[0 * stride + col],
-        soa[1 * stride + col],
-        soa[2 * stride + col],
-        soa[3 * stride + col],
-        soa[4 * stride + col],
-        soa[5 * stride + col],
-        soa[6 * stride + col],
-        soa[7 * stride + col],
-        soa[8 * stride + col],
-        soa[9 * stride + col],
-        soa[10 * stride + col],
-        soa[11 * stride + col],
-        soa[12 * stride + col],
-        soa[13 * stride + col],
-        soa[14 * stride + col],
-        soa[15 * stride + col],
-        soa[16 * stride + col],
-    )
+    """Member ``col``'s plant (a PlantLane) from a flat (N_PLANT x stride) array of PLANT_DTYPE
+    fields, row i field i. Compiled code only: generated from PLANT_DTYPE below, so a new
+    field needs nothing here."""
+    raise NotImplementedError("compiled code only (tunebench.sim)")
+
+
+@overload(lane_plant, inline="always")
+def _lane_plant(soa, col, stride):
+    rows = ", ".join(f"soa[{i} * stride + col]" for i in range(N_PLANT))
+    namespace = {"PlantLane": PlantLane}
+    exec(f"def lane(soa, col, stride):\n    return PlantLane({rows})", namespace)
+    return namespace["lane"]
 
 
 @_jit
@@ -192,6 +225,37 @@ def load_force(p1, p2, p):
     when A2 = A1."""
     a = p.piston_area
     return a * (p1 - p2) + (a - a * p.area_ratio) * p2
+
+
+@_jit
+def machine_load(x1, x2, p):
+    """The machine's own forces on the piston, N, positive along +x_p (docs/modelling.md, "The
+    machine's loads"): the end stops, a one-sided contact load, a spring to ground.
+
+    An end stop is a spring-damper that pushes only: beyond stop_max it pushes back with
+    max(k d + c x2, 0), d the penetration (never pulling the piston back in as it leaves),
+    and likewise below stop_min. The contact load (a press-fit's) is
+    k_c (x_p - x_c) + F_0 beyond x_c, nothing before it. Each term is a select, an exact zero
+    where it does not act: the paper's plant, with none of them, gets 0.
+    """
+    over = x1 - p.stop_max
+    under = p.stop_min - x1
+    upper = -max(p.stop_stiffness * over + p.stop_damping * x2, 0.0) if over > 0.0 else 0.0
+    lower = max(p.stop_stiffness * under - p.stop_damping * x2, 0.0) if under > 0.0 else 0.0
+    depth = x1 - p.contact_position
+    contact = -(p.contact_stiffness * depth + p.contact_preload) if depth > 0.0 else 0.0
+    return (upper + lower) + contact - p.spring_stiffness * x1
+
+
+@_jit
+def cavitation_factor(pressure, p):
+    """s in [0, 1], scaling a chamber's outflow as its pressure nears the vapour pressure p_v
+    (docs/modelling.md, "Cavitation"): s = 3 z^2 - 2 z^3 with z = (p - p_v) / band clipped to
+    [0, 1], so 1 a band above p_v and beyond, 0 at p_v, smooth in between: the pressure
+    approaches p_v and never crosses it. Exactly 1 for p_v = -inf (no cavitation)."""
+    z = (pressure - p.vapour_pressure) * p.cavitation_scale
+    z = max(z, 0.0)
+    return z * z * (3.0 - 2.0 * z) if z < 1.0 else 1.0
 
 
 @_jit
@@ -257,8 +321,12 @@ def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False):
     dp = p1 - p2
     leak = p.leakage * dp
     force = load_force(p1, p2, p) - p.viscous_damping * x2 - p.coulomb_friction * sf - f
+    force = force + machine_load(x1, x2, p)
     flow1 = -a1 * x2 - leak + q1
     flow2 = a2 * x2 + leak - q2
+    # cavitation: a chamber's pressure cannot fall below the vapour pressure
+    flow1 = flow1 * cavitation_factor(p1, p) if flow1 < 0.0 else flow1
+    flow2 = flow2 * cavitation_factor(p2, p) if flow2 < 0.0 else flow2
     if fast:
         inv = 1.0 / (p.mass * v1 * v2)
         return (

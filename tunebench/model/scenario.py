@@ -20,6 +20,8 @@ Keys (SI units; a missing key takes its default)::
     bore_diameter = 0.063          # m: piston_area = pi D^2 / 4 (instead of piston_area)
     rod_diameter = 0.036           # m, rod on the chamber-2 side: area_ratio = 1 - (d/D)^2
     annulus_area = 2.1e-3          # m^2, A2 (instead of area_ratio = A2 / A1; default 1)
+    stop_max = 0.1                 # m, end stops, a press-fit contact, a spring, cavitation:
+                                   # the fields of PlantParams (docs/modelling.md)
     [model]                        # the controllers' believed plant: overrides on top of [plant]
     [actuator]                     # all optional; absent = the paper's ideal actuator
     u_max = 10.0                   # V, command limit (absent = none)
@@ -286,6 +288,44 @@ def _check_spool(source: str, actuator: Actuator, dt: float) -> None:
         )
 
 
+def _check_machine(source: str, plant: PlantParams, dt: float) -> None:
+    """The end stops inside the cylinder, and every contact stiff or damped no more than RK4
+    resolves at the control period: sqrt(k/m) dt <= 2 and (c/m) dt <= 2 (RK4 is stable to
+    2.83 on the imaginary axis and 2.79 on the real one; 2 keeps a margin)."""
+    x_lo = -plant.volume_1 / plant.piston_area
+    x_hi = plant.volume_2 / plant.annulus_area
+    if math.isfinite(plant.stop_min) and not x_lo < plant.stop_min:
+        raise ScenarioError(
+            f"{source}: key 'plant.stop_min' = {plant.stop_min!r} m must be inside the cylinder,"
+            f" above -volume_1/A1 = {x_lo:g} m"
+        )
+    if math.isfinite(plant.stop_max) and not plant.stop_max < x_hi:
+        raise ScenarioError(
+            f"{source}: key 'plant.stop_max' = {plant.stop_max!r} m must be inside the cylinder,"
+            f" below volume_2/A2 = {x_hi:g} m"
+        )
+    stops = math.isfinite(plant.stop_min) or math.isfinite(plant.stop_max)
+    contacts = [("stop_stiffness", "stop_damping")] if stops else []
+    if math.isfinite(plant.contact_position):
+        contacts.append(("contact_stiffness", ""))
+    contacts.append(("spring_stiffness", ""))
+    for stiffness, damping in contacts:
+        k, k_max = getattr(plant, stiffness), 4.0 * plant.mass / dt**2
+        if k > k_max:
+            raise ScenarioError(
+                f"{source}: key 'plant.{stiffness}' = {k:g} N/m is too stiff for RK4 at"
+                f" dt = {dt:g} s with mass {plant.mass:g} kg (at most {k_max:.3g} N/m):"
+                " lower it or the dt"
+            )
+        c = getattr(plant, damping) if damping else 0.0
+        if c / plant.mass * dt > 2.0:
+            raise ScenarioError(
+                f"{source}: key 'plant.{damping}' = {c:g} N s/m is too strong for RK4 at"
+                f" dt = {dt:g} s with mass {plant.mass:g} kg (at most {2.0 * plant.mass / dt:.3g}"
+                " N s/m): lower it or the dt"
+            )
+
+
 def plant_overrides(base: PlantParams, changes: Mapping[str, Any], source: str) -> PlantParams:
     """``base`` with ``changes`` (plant field -> value) applied, validated as a ``[plant]``
     table is: an unknown key or an impossible value is a one-line error naming ``source``."""
@@ -302,6 +342,11 @@ def _initial_state(
     x_lo = -plant.volume_1 / plant.piston_area  # m, chamber 1 empty
     x_hi = plant.volume_2 / plant.annulus_area  # m, chamber 2 empty
     position = ini.get("position", 0.0)
+    if not plant.stop_min <= position <= plant.stop_max:
+        raise ScenarioError(
+            f"{source}: key 'initial.position' = {position!r} m must be between the end stops,"
+            f" [{plant.stop_min:g}, {plant.stop_max:g}] m"
+        )
     if not x_lo < position < x_hi:
         raise ScenarioError(
             f"{source}: key 'initial.position' must be inside the cylinder,"
@@ -373,6 +418,7 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
     if not actuator.instant:
         _check_spool(source, actuator, dt)
     sensor = _record(source, "sensor", Sensor, tables["sensor"])
+    _check_machine(source, plant, dt)
     initial = _initial_state(source, plant, tables["initial"])
     return Scenario(
         name=top.get("name", default_name),
