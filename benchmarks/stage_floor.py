@@ -25,7 +25,6 @@ import numpy as np
 import tunebench as tb
 from tunebench.model.actuator import loop_rhs_given_friction
 from tunebench.model.integrators import RK4, _shift
-from tunebench.model.plant import lane_plant
 from tunebench.sim import lanes as L
 
 
@@ -34,13 +33,13 @@ def make_kernel(no_atan: bool):
     def stage(B, W, i, xi_row, f, h_b):
         """lanes._stage in fast mode; ``no_atan``: a clip for the arctangent."""
         if not no_atan:
-            L._stage(B, W, i, xi_row, f, h_b, True, False)
+            L._stage(B, W, i, xi_row, f, h_b, True, False, False)
             return
         base = L.R_X if i == 0 else L.R_OUT
         h = h_b[i]
         for lane in range(W):
             xi = L._get6(B, xi_row, lane, W)
-            p = lane_plant(B, L.R_P * W + lane, W)
+            p = L._plant(B, W, lane)
             sf = min(max(xi[1] * p.friction_slope, -1.0), 1.0)
             k = loop_rhs_given_friction(
                 xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(L.R_DEM + 2) * W + lane], f, p,

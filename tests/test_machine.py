@@ -117,15 +117,34 @@ def test_the_start_must_be_between_the_stops(work):
     assert "'initial.position'" in line and "between the end stops" in line, line
 
 
-def test_both_kernels_give_the_scalar_kernels_numbers_against_a_stop():
+def test_the_lane_kernel_gives_the_scalar_kernels_numbers_against_a_stop():
     """A batch of 8 pushed into a stop, a contact and the vapour floor: exact lanes bit for bit
-    the scalar kernel, fast mode within 1e-9."""
-    sc = scenario(0.5, stop_max=0.01, stop_stiffness=1e7, stop_damping=1e4, vapour_pressure=0.0,
-                  contact_position=0.005, contact_stiffness=1e5)  # fmt: skip
-    gains = [{"kp": 200.0 * (1 + 0.1 * i)} for i in range(8)]
-    runs = {m: tb.simulate(sc, "pid", gains, mode=m).metrics for m in ("scalar", "exact", "fast")}
-    cols = ["rms", "max_abs", "u_rms"]
-    np.testing.assert_array_equal(runs["exact"][cols].to_numpy(), runs["scalar"][cols].to_numpy())
-    np.testing.assert_allclose(runs["fast"][cols].to_numpy(), runs["scalar"][cols].to_numpy(),
-                               rtol=1e-9)  # fmt: skip
+    the scalar kernel."""
+    runs = {
+        m: tb.simulate(_everything(), "pid", EIGHT, mode=m).metrics for m in ("scalar", "exact")
+    }
+    np.testing.assert_array_equal(runs["exact"][COLS].to_numpy(), runs["scalar"][COLS].to_numpy())
     assert math.isfinite(runs["scalar"]["rms"].max())
+
+
+@pytest.mark.slow
+def test_fast_mode_is_within_1e9_of_the_scalar_kernel_beyond_the_papers_plant():
+    """Fast mode with everything the paper's plant lacks (a single-rod cylinder, an overlapped
+    valve with a stroke limit, a stop, a contact, the vapour floor): within 1e-9 relative of
+    the scalar kernel. Slow: it compiles the fast kernel with that code (the default run
+    compiles the exact one only)."""
+    fast = tb.simulate(_everything(), "pid", EIGHT, mode="fast").metrics
+    scalar = tb.simulate(_everything(), "pid", EIGHT, mode="scalar").metrics
+    np.testing.assert_allclose(fast[COLS].to_numpy(), scalar[COLS].to_numpy(), rtol=1e-9)
+
+
+EIGHT = [{"kp": 200.0 * (1 + 0.1 * i)} for i in range(8)]
+COLS = ["rms", "max_abs", "u_rms"]
+
+
+def _everything() -> tb.Scenario:
+    return scenario(
+        0.5, stop_max=0.01, stop_stiffness=1e7, stop_damping=1e4, vapour_pressure=0.0,
+        contact_position=0.005, contact_stiffness=1e5, area_ratio=0.6, lap_pa=2e-6,
+        lap_bt=1e-6, spool_limit=3e-4,
+    )  # fmt: skip

@@ -92,16 +92,15 @@ def test_the_controllers_reduced_model_is_the_derivative_of_the_load_force():
     assert load_force(p1, p2, rec) == pytest.approx(p.piston_area * p1 - p.annulus_area * p2)
 
 
-def test_both_kernels_give_the_scalar_kernels_numbers():
-    """Exact lanes: the scalar kernel's numbers bit for bit; fast mode within 1e-9 relative."""
+def test_the_lane_kernel_gives_the_scalar_kernels_numbers():
+    """Exact lanes: the scalar kernel's numbers bit for bit (fast mode: tests/test_machine.py,
+    slow)."""
     sc = single_rod(duration=0.5)
-    gains = [{"k1": 500.0 * (1 + 0.05 * i), "k3": 50.0 * (1 - 0.03 * i)} for i in range(8)]
-    scalar = tb.simulate(sc, "abca", gains, mode="scalar").metrics
-    exact = tb.simulate(sc, "abca", gains, mode="exact").metrics
-    fast = tb.simulate(sc, "abca", gains, mode="fast").metrics
+    gains = [{"kp": 200.0 * (1 + 0.1 * i)} for i in range(8)]
+    scalar = tb.simulate(sc, "pid", gains, mode="scalar").metrics
+    exact = tb.simulate(sc, "pid", gains, mode="exact").metrics
     columns = ["rms", "max_abs", "u_rms"]
     np.testing.assert_array_equal(exact[columns].to_numpy(), scalar[columns].to_numpy())
-    np.testing.assert_allclose(fast[columns].to_numpy(), scalar[columns].to_numpy(), rtol=1e-9)
 
 
 @pytest.mark.parametrize("controller", ["abca", "bsmca"])

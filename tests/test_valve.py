@@ -13,7 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import invoke, one_error_line
 
+import tunebench as tb
+from tunebench.model.plant import plant_rhs
+from tunebench.model.scenario import parse_scenario
 from tunebench.model.valve import edge_root, flow_gain_from_rating, valve_flows
 
 DATA = Path(__file__).parent / "data"
@@ -111,3 +115,78 @@ def test_a_data_sheet_rating_gives_the_flow_gain():
         flow_gain_from_rating(q_n, 70e5, 10.0, "both")
     with pytest.raises(ValueError, match="rated_flow must be > 0"):
         flow_gain_from_rating(0.0, 70e5, 10.0)
+
+
+# --- the valve in the plant -----------------------------------------------------------------
+
+
+def _plant_flows(u, p1, p2, p):
+    """(q1, q2) the plant's valve delivers at spool position u: the plant's chamber equations
+    with the piston still and no leakage, so that the flows are the valve's alone."""
+    rec = p.replace(leakage=0.0).to_record()
+    d = plant_rhs(0.0, 0.0, p1, p2, u, 0.0, rec)
+    return d[2] * p.volume_1 / p.bulk_modulus, -d[3] * p.volume_2 / p.bulk_modulus
+
+
+def test_the_plants_valve_is_the_edge_law_with_overlaps():
+    """The plant's flows are valve_flows' (the edge-by-edge law checked against Hopsan above)
+    for overlapped edges and a stroke limit, at random spools and pressures."""
+    p = tb.PlantParams(lap_pa=2e-6, lap_pb=1e-6, lap_at=3e-6, lap_bt=0.5e-6, spool_limit=3e-4)
+    k_i, g = p.valve_gain, p.flow_gain
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        u = rng.uniform(-10.0, 10.0) * rng.choice([1.0, 0.01])  # near centre too
+        p1, p2 = rng.uniform(0.0, 6.0e6, size=2)
+        v = min(max(u, -p.spool_limit / k_i), p.spool_limit / k_i)
+        laps = [lap / k_i for lap in (p.lap_pa, p.lap_pb, p.lap_at, p.lap_bt)]
+        q_a, q_b, _, _ = valve_flows(v, p.supply_pressure, p.return_pressure, p1, p2, g, *laps, 0.0)
+        q1, q2 = _plant_flows(u, p1, p2, p)
+        assert q1 == pytest.approx(q_a, rel=1e-12, abs=1e-18)
+        assert q2 == pytest.approx(-q_b, rel=1e-12, abs=1e-18)  # q2: out of chamber 2
+
+
+def test_a_data_sheet_valve_passes_its_rated_flow():
+    """40 L/min at 35 bar per land (70 bar total) at 10 V: the plant's valve, at 10 V across
+    one land at 35 bar, passes 40 L/min; quoted in total, the same valve."""
+    rated = {"rated_flow": 40.0, "rated_pressure_drop_land": 35.0, "rated_input": 10.0}
+    land = parse_scenario({"plant": rated}, "s", "s").plant
+    total = parse_scenario(
+        {"plant": {"rated_flow": 40.0, "rated_pressure_drop_total": 70.0}}, "s", "s"
+    ).plant
+    assert total.flow_gain == pytest.approx(land.flow_gain, rel=1e-15)
+    p1 = land.supply_pressure - 35e5
+    q1, _ = _plant_flows(10.0, p1, 0.0, land)
+    assert q1 * 60000.0 == pytest.approx(40.0, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "plant, key, words",
+    [
+        ({"lap_pa": -1e-6}, "plant.lap_pa", "underlapped edges are not modelled"),
+        ({"lap_at": 1e-3, "spool_limit": 5e-4}, "plant.lap_at", "never open"),
+        ({"spool_limit": 0.0}, "plant.spool_limit", "> 0"),
+        ({"rated_flow": 40.0}, "plant.rated_flow", "needs rated_flow and one of"),
+        ({"rated_flow": 40.0, "rated_pressure_drop_land": 35.0, "orifice_gradient": 0.02},
+         "plant.rated_flow", "give one"),
+        ({"rated_flow": -1.0, "rated_pressure_drop_land": 35.0}, "plant.rated_flow", "> 0"),
+    ],
+)  # fmt: skip
+def test_an_impossible_valve_is_one_line_naming_the_file_and_the_key(work, plant, key, words):
+    lines = ["[plant]"] + [f"{k} = {v!r}" for k, v in plant.items()]
+    (work / "bad.toml").write_text("duration = 0.5\n" + "\n".join(lines) + "\n")
+    result = invoke("simulate", "pid", "-s", "bad.toml")
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert "bad.toml" in line and f"'{key}'" in line and words in line, line
+
+
+def test_the_lane_kernel_gives_the_scalar_kernels_numbers_with_an_overlapped_valve():
+    plant = {"lap_pa": 4e-6, "lap_pb": 4e-6, "lap_at": 4e-6, "lap_bt": 4e-6, "spool_limit": 2e-4}
+    sc = parse_scenario({"duration": 0.5, "plant": plant}, "s", "s")
+    gains = [{"kp": 200.0 * (1 + 0.1 * i)} for i in range(8)]
+    runs = {m: tb.simulate(sc, "pid", gains, mode=m).metrics for m in ("scalar", "exact")}
+    cols = ["rms", "max_abs", "u_rms"]
+    np.testing.assert_array_equal(runs["exact"][cols].to_numpy(), runs["scalar"][cols].to_numpy())
+    # the overlap is a dead band: the loop tracks worse than with the paper's valve
+    paper = tb.simulate(parse_scenario({"duration": 0.5}, "s", "s"), "pid", gains[0]).metrics
+    assert runs["scalar"]["rms"].iloc[0] > paper["rms"].iloc[0]

@@ -133,11 +133,15 @@ def loop_rhs(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta):
 
 
 @nb.njit(cache=True, inline="always")
-def loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf, fast=False):
+def loop_rhs_given_friction(
+    x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf, fast=False, machine=None
+):
     """:func:`loop_rhs` with the friction shape S_f(x2) given (see plant_rhs_given_friction,
-    also for ``fast``). Written with selects, not branches, so that a lane loop over members
-    vectorises."""
+    also for ``fast`` and ``machine``). Written with selects, not branches, so that a lane loop
+    over members vectorises."""
     instant = omega == 0.0
-    d1, d2, d3, d4 = plant_rhs_given_friction(x1, x2, p1, p2, u if instant else xv, f, p, sf, fast)
+    d1, d2, d3, d4 = plant_rhs_given_friction(
+        x1, x2, p1, p2, u if instant else xv, f, p, sf, fast, machine
+    )
     d5, d6 = spool_rhs(xv, vv, u, omega, zeta)
     return d1, d2, d3, d4, 0.0 if instant else d5, 0.0 if instant else d6

@@ -64,6 +64,7 @@ __all__ = [
     "PLANT_DTYPE",
     "PlantParams",
     "cavitation_factor",
+    "edge_openings",
     "friction_shape",
     "friction_shape_slope",
     "lane_plant",
@@ -109,9 +110,16 @@ class PlantParams:
     spring_stiffness: float = 0.0  # N/m, a spring to ground, relaxed at x_p = 0
     vapour_pressure: float = -math.inf  # Pa, the chamber pressures' floor (cavitation; -inf: none)
     cavitation_band: float = 1.0e5  # Pa, above the floor, over which the floor takes hold
+    # The valve's control edges (docs/modelling.md, "The valve"): laps in m of spool travel
+    # (Hopsan's x_pa ... x_bt; positive = overlap), the spool's stroke limit in m
+    lap_pa: float = 0.0
+    lap_pb: float = 0.0
+    lap_at: float = 0.0
+    lap_bt: float = 0.0
+    spool_limit: float = math.inf
 
     def __post_init__(self) -> None:
-        unbounded = ("stop_min", "stop_max", "contact_position", "vapour_pressure")
+        unbounded = ("stop_min", "stop_max", "contact_position", "vapour_pressure", "spool_limit")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if math.isnan(value) or (math.isinf(value) and field.name not in unbounded):
@@ -125,6 +133,20 @@ class PlantParams:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.stop_min >= self.stop_max:
             raise ValueError(f"stop_min must be < stop_max, got {self.stop_min!r}")
+        if self.spool_limit <= 0.0:
+            raise ValueError(f"spool_limit must be > 0, got {self.spool_limit!r}")
+        for name in ("lap_pa", "lap_pb", "lap_at", "lap_bt"):
+            lap = getattr(self, name)
+            if lap < 0.0:
+                raise ValueError(
+                    f"{name} must be >= 0 (an overlap or none), got {lap!r}: underlapped edges"
+                    " are not modelled in the kernels yet"
+                )
+            if math.isfinite(self.spool_limit) and lap >= self.spool_limit:
+                raise ValueError(
+                    f"{name} = {lap!r} m must be smaller than spool_limit = {self.spool_limit!r} m"
+                    " (the edge would never open)"
+                )
         if self.cavitation_band <= 0.0:
             raise ValueError(f"cavitation_band must be > 0, got {self.cavitation_band!r}")
         non_negative = (
@@ -180,7 +202,17 @@ class PlantParams:
             rec[name] = getattr(self, name)
         rec["flow_gain"] = self.flow_gain
         rec["cavitation_scale"] = 1.0 / self.cavitation_band
+        for name in ("lap_pa", "lap_pb", "lap_at", "lap_bt", "spool_limit"):  # in V of input
+            rec[f"{name}_input"] = getattr(self, name) / self.valve_gain
+        rec["machine"] = float(self.has_machine)
         return rec[()]
+
+    @property
+    def has_machine(self) -> bool:
+        """Whether the plant goes beyond the paper's: a single-rod cylinder, the machine's
+        loads, cavitation or the valve's edges (any of :data:`MACHINE_FIELDS` set)."""
+        unset = PlantParams()
+        return any(getattr(self, name) != getattr(unset, name) for name in MACHINE_FIELDS)
 
 
 PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantParams))
@@ -189,10 +221,24 @@ PLANT_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(PlantPa
 LATER_FIELDS: tuple[str, ...] = PLANT_FIELDS[PLANT_FIELDS.index("area_ratio") :]
 # The compiled code reads parameters by name from a record; flow_gain and cavitation_scale
 # (1 / cavitation_band: a multiplication in the kernels, not a division) are derived once here.
-DERIVED_FIELDS = ("flow_gain", "cavitation_scale")
+# The laps and the stroke limit also in the valve input's unit (V), as the spool position is.
+DERIVED_FIELDS = (
+    "flow_gain", "cavitation_scale", "lap_pa_input", "lap_pb_input", "lap_at_input",
+    "lap_bt_input", "spool_limit_input", "machine",
+)  # fmt: skip
+# The record's order: the paper's plant and its flow gain first (N_PAPER fields: the lane
+# kernel keeps them where its block rows always had them), then the rest.
+N_PAPER = PLANT_FIELDS.index("area_ratio") + 1
 PLANT_DTYPE = np.dtype(
-    [(name, np.float64) for name in (*PLANT_FIELDS, *DERIVED_FIELDS)], align=True
+    [
+        (name, np.float64)
+        for name in (*PLANT_FIELDS[: N_PAPER - 1], "flow_gain", *LATER_FIELDS, *DERIVED_FIELDS[1:])
+    ],
+    align=True,
 )
+# The fields plant_rhs evaluates only where one is set (the record's "machine" flag): all
+# that the paper's plant does not have
+MACHINE_FIELDS: tuple[str, ...] = LATER_FIELDS
 
 # Inlined into every caller (numba IR): the lane kernel calls these per lane, and only inlined
 # code takes the caller's error model and vectorises with it (see tunebench/sim/lanes.py).
@@ -203,18 +249,23 @@ PlantLane = collections.namedtuple("PlantLane", PLANT_DTYPE.names)
 N_PLANT = len(PLANT_DTYPE.names)
 
 
-def lane_plant(soa, col, stride):
-    """Member ``col``'s plant (a PlantLane) from a flat (N_PLANT x stride) array of PLANT_DTYPE
-    fields, row i field i. Compiled code only: generated from PLANT_DTYPE below, so a new
-    field needs nothing here."""
+def lane_plant(soa, col, stride, col_rest):
+    """Member ``col``'s plant (a PlantLane) from a flat array of PLANT_DTYPE fields with row
+    stride ``stride``: field i < N_PAPER at soa[i * stride + col], the rest at
+    soa[(i - N_PAPER) * stride + col_rest] (the lane kernel keeps the paper's fields where its
+    block's rows always had them and the rest after its other rows; a contiguous record array
+    passes col_rest = N_PAPER). Compiled code only, generated from PLANT_DTYPE: a new field
+    needs nothing here."""
     raise NotImplementedError("compiled code only (tunebench.sim)")
 
 
 @overload(lane_plant, inline="always")
-def _lane_plant(soa, col, stride):
-    rows = ", ".join(f"soa[{i} * stride + col]" for i in range(N_PLANT))
+def _lane_plant(soa, col, stride, col_rest):
+    rows = [f"soa[{i} * stride + col]" for i in range(N_PAPER)]
+    rows += [f"soa[{i} * stride + col_rest]" for i in range(N_PLANT - N_PAPER)]
     namespace = {"PlantLane": PlantLane}
-    exec(f"def lane(soa, col, stride):\n    return PlantLane({rows})", namespace)
+    source = f"def lane(soa, col, stride, col_rest):\n    return PlantLane({', '.join(rows)})"
+    exec(source, namespace)
     return namespace["lane"]
 
 
@@ -295,6 +346,19 @@ def orifice_roots(u_positive, p1, p2, p):
 
 
 @_jit
+def edge_openings(u, p):
+    """(o1, o2): the openings, in the input's unit, of the edge that feeds chamber 1 and of
+    the edge that drains chamber 2 at spool position ``u`` (negative: the other two edges,
+    as Eq. 3's s(u) switches them), after the spool's stroke limit and each edge's overlap
+    (tunebench/model/valve.py has the law edge by edge). With no overlap and no limit both are
+    u exactly: the paper's valve."""
+    v = min(max(u, -p.spool_limit_input), p.spool_limit_input)
+    o1 = max(v - p.lap_pa_input, 0.0) if u >= 0.0 else -max(-v - p.lap_at_input, 0.0)
+    o2 = max(v - p.lap_bt_input, 0.0) if u >= 0.0 else -max(-v - p.lap_pb_input, 0.0)
+    return o1, o2
+
+
+@_jit
 def plant_rhs(x1, x2, p1, p2, u, f, p):
     """Eq. (1) with the valve flows of Eq. (2)-(4): time derivative of (x1, x2, p1, p2).
 
@@ -304,29 +368,38 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
 
 
 @_jit
-def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False):
+def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
     """:func:`plant_rhs` with the friction shape S_f(x2) given: the lane kernel evaluates
     the arctangent in a loop of its own, so that the rest vectorises.
 
     ``fast``: the three divisions (by m, V1, V2) as one, 1 / (m V1 V2), and products (the
     lane kernel's fast mode: a division costs a vector lane ten multiplications).
+    ``machine``: whether to evaluate what the paper's plant does not have (the single-rod
+    terms, the machine's loads, cavitation, the valve's edges; default: the plant's own
+    ``machine`` flag, :attr:`PlantParams.has_machine`). Unset they give the paper's numbers bit
+    for bit, so False is only a shortcut: the lane kernel compiles its block's flag in as a
+    constant, so that the paper's plant runs the arithmetic it always ran.
     """
+    on = p.machine != 0.0 if machine is None else machine
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
-    q1 = p.flow_gain * r11 * u  # Eq. (4)
-    q2 = p.flow_gain * r22 * u
+    o1, o2 = edge_openings(u, p) if on else (u, u)
+    q1 = p.flow_gain * r11 * o1  # Eq. (4), o1 = o2 = u for the paper's valve
+    q2 = p.flow_gain * r22 * o2
     a1 = p.piston_area
-    a2 = a1 * p.area_ratio
+    a2 = a1 * p.area_ratio if on else a1
     v1 = p.volume_1 + a1 * x1
     v2 = p.volume_2 - a2 * x1
     dp = p1 - p2
     leak = p.leakage * dp
-    force = load_force(p1, p2, p) - p.viscous_damping * x2 - p.coulomb_friction * sf - f
-    force = force + machine_load(x1, x2, p)
+    x3 = load_force(p1, p2, p) if on else a1 * dp
+    force = x3 - p.viscous_damping * x2 - p.coulomb_friction * sf - f
     flow1 = -a1 * x2 - leak + q1
     flow2 = a2 * x2 + leak - q2
-    # cavitation: a chamber's pressure cannot fall below the vapour pressure
-    flow1 = flow1 * cavitation_factor(p1, p) if flow1 < 0.0 else flow1
-    flow2 = flow2 * cavitation_factor(p2, p) if flow2 < 0.0 else flow2
+    if on:
+        force = force + machine_load(x1, x2, p)
+        # cavitation: a chamber's pressure cannot fall below the vapour pressure
+        flow1 = flow1 * cavitation_factor(p1, p) if flow1 < 0.0 else flow1
+        flow2 = flow2 * cavitation_factor(p2, p) if flow2 < 0.0 else flow2
     if fast:
         inv = 1.0 / (p.mass * v1 * v2)
         return (

@@ -20,8 +20,11 @@ Keys (SI units; a missing key takes its default)::
     bore_diameter = 0.063          # m: piston_area = pi D^2 / 4 (instead of piston_area)
     rod_diameter = 0.036           # m, rod on the chamber-2 side: area_ratio = 1 - (d/D)^2
     annulus_area = 2.1e-3          # m^2, A2 (instead of area_ratio = A2 / A1; default 1)
-    stop_max = 0.1                 # m, end stops, a press-fit contact, a spring, cavitation:
-                                   # the fields of PlantParams (docs/modelling.md)
+    stop_max = 0.1                 # m, end stops, a press-fit contact, a spring, cavitation,
+                                   # valve laps: the fields of PlantParams (docs/modelling.md)
+    rated_flow = 40.0              # L/min, a valve from its data sheet (instead of
+    rated_pressure_drop_land = 35.0  # orifice_gradient): bar per land (or _total), at
+    rated_input = 10.0             # V (default 10)
     [model]                        # the controllers' believed plant: overrides on top of [plant]
     [actuator]                     # all optional; absent = the paper's ideal actuator
     u_max = 10.0                   # V, command limit (absent = none)
@@ -65,6 +68,7 @@ from tunebench.model.plant import PLANT_FIELDS, PlantParams
 from tunebench.model.sensors import Sensor
 from tunebench.model.signals import DISTURBANCE_KINDS, Disturbance, Reference
 from tunebench.model.uncertainty import Uncertainty, parse_uncertainty, sample_seed
+from tunebench.model.valve import flow_gain_from_rating
 
 __all__ = [
     "Actuator",
@@ -182,14 +186,18 @@ _SENSOR = {
 }
 # A cylinder as a catalogue gives it, converted to PlantParams' piston_area and area_ratio
 GEOMETRY_KEYS = ("bore_diameter", "rod_diameter", "annulus_area")
+# A valve as its data sheet gives it, converted to PlantParams' orifice_gradient
+RATING_KEYS = (
+    "rated_flow", "rated_pressure_drop_land", "rated_pressure_drop_total", "rated_input"
+)  # fmt: skip
 _TOP = {"name": str, "description": str, "duration": float, "dt": float}
 _TABLES = {
     "reference": {"amplitude": float, "omega": float, "ramp": float},
     "actuator": _ACTUATOR,
     "sensor": _SENSOR,
     "initial": {"position": float, "velocity": float, "pressure_1": float, "pressure_2": float},
-    "plant": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS), float),
-    "model": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS), float),
+    "plant": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS, *RATING_KEYS), float),
+    "model": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS, *RATING_KEYS), float),
 }
 _DISTURBANCE = {
     "kind": str,
@@ -259,8 +267,42 @@ def _geometry(source: str, prefix: str, base: PlantParams, values: dict[str, flo
         values["area_ratio"] = 1.0 - (rod / bore) ** 2 if rod is not None else annulus / a1
 
 
+def _rating(source: str, prefix: str, base: PlantParams, values: dict[str, float]) -> None:
+    """Replace a table's data-sheet keys in ``values`` by orifice_gradient: rated flow Q_n
+    (L/min) at a rated pressure drop (bar) per land or in total at the rated input u_n (V,
+    default 10) gives g = Q_n / (u_n sqrt(dp per land)) (tunebench/model/valve.py), and so
+    omega = g / (sqrt(2 / rho) C_d K_i) with the table's (or the base's) rho, C_d and K_i."""
+    given = [k for k in RATING_KEYS if k in values]
+    if not given:
+        return
+    for key in given:
+        if values[key] <= 0.0:
+            raise ScenarioError(f"{source}: key '{prefix}.{key}' must be > 0, got {values[key]!r}")
+    drops = [k for k in ("rated_pressure_drop_land", "rated_pressure_drop_total") if k in values]
+    if "rated_flow" not in values or len(drops) != 1:
+        raise ScenarioError(
+            f"{source}: key '{prefix}.{given[0]}': a valve rating needs rated_flow and one of"
+            " rated_pressure_drop_land, rated_pressure_drop_total (and optionally rated_input)"
+        )
+    if "orifice_gradient" in values:
+        raise ScenarioError(
+            f"{source}: key '{prefix}.rated_flow' and 'orifice_gradient' give the same valve:"
+            " give one"
+        )
+    quoted = drops[0].removeprefix("rated_pressure_drop_")
+    g = flow_gain_from_rating(
+        values.pop("rated_flow") / 60000.0, values.pop(drops[0]) * 1e5,
+        values.pop("rated_input", 10.0), quoted,
+    )  # fmt: skip
+    rho = values.get("oil_density", base.oil_density)
+    c_d = values.get("discharge_coefficient", base.discharge_coefficient)
+    k_i = values.get("valve_gain", base.valve_gain)
+    values["orifice_gradient"] = g / (math.sqrt(2.0 / rho) * c_d * k_i)
+
+
 def _params(source: str, prefix: str, base: PlantParams, values: dict[str, float]) -> PlantParams:
     _geometry(source, prefix, base, values)
+    _rating(source, prefix, base, values)
     try:
         return base.replace(**values)
     except ValueError as exc:

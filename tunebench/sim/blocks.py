@@ -15,6 +15,7 @@ import numpy as np
 
 from tunebench.controllers import static_id
 from tunebench.model.integrators import Tableau
+from tunebench.model.plant import N_PAPER
 from tunebench.model.sensors import NOISE_STD, P_NOISE_STD, VELOCITY, reads_true_state
 from tunebench.sim import lanes, metrics
 from tunebench.sim.common import ABORTED, STATE_SIZE, Packed, valid_region
@@ -28,6 +29,7 @@ from tunebench.sim.lanes import (
     R_LINE,
     R_P,
     R_REASON,
+    R_REST,
     R_S,
     R_SEN,
     R_X,
@@ -75,11 +77,12 @@ def run(
         if width == 1 and narrow is not None:  # members alone: the scalar kernel
             runners.append(narrow(np.array(first, dtype=np.int64)))
             continue
-        controllers = packed.cid[first]
-        for cid in np.unique(controllers):  # one kernel per controller
-            of_cid = [block for block, c in zip(layout, controllers, strict=True) if c == cid]
+        # one kernel per controller, with or without the machine's code (its blocks share it)
+        kinds = [(int(packed.cid[i]), bool(packed.plant[i]["machine"])) for i in first]
+        for kind in sorted(set(kinds)):
+            of_kind = [block for block, k in zip(layout, kinds, strict=True) if k == kind]
             runners.append(
-                Blocks(width, int(cid), of_cid, inputs, trace_out, trace_every, tableau, fast)
+                Blocks(width, kind, of_kind, inputs, trace_out, trace_every, tableau, fast)
             )
     drive(runners, packed.n_steps, chunk, abort)
     return collect(runners, packed.cid.shape[0], trace_out, trace_every)
@@ -88,7 +91,8 @@ def run(
 def block_keys(packed: Packed, true_state: np.ndarray) -> list[tuple]:
     """What a block's members must share: the controller, the signals, dt, the number of
     steps, the believed model, the delay and the loop's branches (instant valve or spool,
-    velocity estimate, position and pressure noise on, sensors that read the true state)."""
+    velocity estimate, position and pressure noise on, sensors that read the true state, the
+    machine's code)."""
     p = packed
     return [
         (
@@ -104,6 +108,7 @@ def block_keys(packed: Packed, true_state: np.ndarray) -> list[tuple]:
             p.sensor[i, NOISE_STD] > 0.0,
             p.sensor[i, P_NOISE_STD] > 0.0,
             true_state[i],
+            p.plant[i]["machine"] != 0.0,
         )
         for i in range(p.cid.shape[0])
     ]
@@ -149,7 +154,8 @@ def _rows_in(packed: Packed) -> dict[int, np.ndarray]:
         R_X: packed.x0,
         R_S: packed.cstate,
         R_G: packed.gains,
-        R_P: np.stack([plant[name] for name in plant.dtype.names], axis=1),
+        R_P: np.stack([plant[name] for name in plant.dtype.names[:N_PAPER]], axis=1),
+        R_REST: np.stack([plant[name] for name in plant.dtype.names[N_PAPER:]], axis=1),
         R_ACT: packed.act,
         R_SEN: packed.sensor,
         R_ACC: metrics.new_accumulators(batch),
@@ -178,9 +184,12 @@ class Blocks:
     batch members of these blocks, the order of :meth:`status` and :meth:`results`.
     """
 
-    def __init__(self, width, cid, layout, inputs, trace_out, trace_every, tableau, fast):
+    def __init__(self, width, kind, layout, inputs, trace_out, trace_every, tableau, fast):
+        """``kind``: (controller id, whether its blocks have the machine's code)."""
         p = inputs.packed
+        cid, machine = kind
         self.width, self.ctrl, self.keys = width, static_id(cid), inputs.keys
+        self.feature = lanes.MACHINE_ON if machine else lanes.MACHINE_OFF
         self.n_rows = R_LINE + p.n_delay
         self.trace_every, self.tableau, self.fast = trace_every, tableau, fast
         self.packed, self.true_state = p, inputs.true_state
@@ -265,7 +274,7 @@ class Blocks:
             if len(self.noise):
                 lanes.noise_table(*self.streams, w0, self.fast, self.noise)
             kernel(
-                shape, self.ctrl, blocks, self.tables, self.noise, t.a, t.b, t.c,
+                shape, self.ctrl, self.feature, blocks, self.tables, self.noise, t.a, t.b, t.c,
                 self.trace_every, w0, min(w0 + window, n1),
             )  # fmt: skip
 

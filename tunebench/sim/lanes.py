@@ -57,7 +57,7 @@ import numpy as np
 from tunebench.controllers import REGISTRY, control_lane, reads_friction_shape
 from tunebench.model.actuator import loop_rhs_given_friction
 from tunebench.model.integrators import _shift
-from tunebench.model.plant import N_PLANT, friction_shape, lane_plant
+from tunebench.model.plant import N_PAPER, N_PLANT, friction_shape, lane_plant
 from tunebench.model.sensors import (
     N_SLOTS,
     NOISE_STD,
@@ -73,6 +73,8 @@ from tunebench.sim import metrics
 from tunebench.sim.common import N_BASE_TRACE, STATE_SIZE, divergence
 
 __all__ = [
+    "MACHINE_OFF",
+    "MACHINE_ON",
     "W_EXACT",
     "W_FAST",
     "BlockArrays",
@@ -82,6 +84,12 @@ __all__ = [
     "run_blocks_fast",
     "signal_table",
 ]
+
+# Whether a block's kernel has what the paper's plant does not (the single-rod terms, the
+# machine's loads, cavitation, the valve's edges: PlantParams.has_machine) compiled in: a
+# tuple whose length the kernels see as a constant, like static_id's
+MACHINE_OFF: tuple[int, ...] = ()
+MACHINE_ON: tuple[int, ...] = (0,)
 
 W_EXACT = 8  # lanes per block in exact mode: 8 doubles are two 256-bit vectors
 # Fast mode's blocks are twice as wide: a block's step is a chain of dependent divisions and
@@ -184,8 +192,8 @@ S_ROWS = max(1, *(c.state_size for c in REGISTRY.values()))
 R_X = 0  # x_p, x_p', p1, p2, x_v, x_v'
 R_S = R_X + STATE_SIZE  # the controller's state
 R_G = R_S + S_ROWS  # the gains
-R_P = R_G + G_ROWS  # the true plant, PLANT_DTYPE fields
-R_ACT = R_P + N_PLANT  # u_max, omega, zeta, delay
+R_P = R_G + G_ROWS  # the true plant: its first N_PAPER PLANT_DTYPE fields (the rest: N_REST)
+R_ACT = R_P + N_PAPER  # u_max, omega, zeta, delay
 R_SEN = R_ACT + 4  # the sensor row
 R_VEL = R_SEN + N_SLOTS  # the velocity estimator's state
 R_ACC = R_VEL + 2  # the metrics' accumulators
@@ -199,7 +207,18 @@ R_SF = R_XI + STATE_SIZE  # the friction shape S_f at the stage's velocity
 R_SFY = R_SF + 1  # the model's S_f at the measured velocity (ABCA, BSMCA)
 R_NOISE = R_SFY + 1  # the step's standard normal samples: position, p1, p2
 R_REASON = R_NOISE + 3  # why the member stopped (0: running), and at which step
-R_LINE = R_REASON + 2  # the delay line, as many rows as the longest delay (at least one)
+# The true plant's other fields, N_REST rows, here: what the paper's plant needs keeps the
+# offsets it was measured with (one more row in the middle cost exact PID 15 %), and their
+# offset is a constant (a run-time one, after the delay line, cost 1.7x: alias checks)
+N_REST = N_PLANT - N_PAPER
+R_REST = R_REASON + 2
+R_LINE = R_REST + N_REST  # the delay line, as many rows as the longest delay (at least one)
+
+
+@nb.njit(cache=True, inline="always")
+def _plant(B, W, lane):
+    """Lane ``lane``'s true plant (a PlantLane) from its block's rows."""
+    return lane_plant(B, R_P * W + lane, W, R_REST * W + lane)
 
 
 class BlockArrays(NamedTuple):
@@ -330,31 +349,34 @@ def _trace(B, W, trace, rows, traced, t, xd0, f_t):
 
 
 @nb.njit(cache=True, inline="always")
-def _stage(B, W, i, xi_row, f, h_b, fast, given_sf):
+def _stage(B, W, i, xi_row, f, h_b, fast, given_sf, machine):
     """Stage i of the step from the stage state (row ``xi_row``: R_X for stage 0, else
     R_XI): the friction shape in a loop of its own (the arctangent is a libm call), then the
     derivatives, added into the step's sum (row R_OUT) with weight h_b[i] as
     integrators.rk_step does. In fast mode the arctangent vectorises: one loop.
 
     ``given_sf`` (a literal): the friction shape at the stage's velocity is already in row
-    R_SFY, and is read from there instead of computed again (see :func:`_same_friction`)."""
+    R_SFY, and is read from there instead of computed again (see :func:`_same_friction`).
+    ``machine`` (a constant): whether the block's lanes go beyond the paper's plant (they share
+    it: blocks.block_keys); without, none of that code is compiled in, and the paper's plant
+    runs the loop it always ran."""
     if not fast and not given_sf:
         for lane in range(W):
-            p = lane_plant(B, R_P * W + lane, W)
+            p = _plant(B, W, lane)
             B[R_SF * W + lane] = friction_shape(B[(xi_row + 1) * W + lane], p.friction_slope)
     sf_row = R_SFY if given_sf else R_SF
     base = R_X if i == 0 else R_OUT
     h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
     for lane in range(W):
         xi = _get6(B, xi_row, lane, W)
-        p = lane_plant(B, R_P * W + lane, W)
+        p = _plant(B, W, lane)
         if fast and not given_sf:
             sf = friction_shape(xi[1], p.friction_slope, True)
         else:
             sf = B[sf_row * W + lane]
         k = loop_rhs_given_friction(
             xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f, p,
-            B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, fast,
+            B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, fast, machine,
         )  # fmt: skip
         _put6(B, R_K + 6 * i, lane, W, k)
         _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
@@ -372,33 +394,36 @@ def _same_friction(ctrl, B, W, true_state, mp):
         return False
     same = True
     for lane in range(W):
-        same = same & (lane_plant(B, R_P * W + lane, W).friction_slope == mp.friction_slope)
+        same = same & (_plant(B, W, lane).friction_slope == mp.friction_slope)
     return same
 
 
 @nb.njit(cache=True, inline="always")
-def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction):
+def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction, feature):
     """The step's Runge-Kutta stages (row k of the signal table: f at their nodes), their
-    states formed as integrators.rk_step forms them; the new state into rows R_OUT."""
+    states formed as integrators.rk_step forms them; the new state into rows R_OUT.
+    ``feature``: :data:`MACHINE_ON` or :data:`MACHINE_OFF`, whose length is a compile-time
+    constant: a kernel with the machine's code and one without (the paper's)."""
     W = len(lanes)
+    machine = len(feature) > 0
     ns = h_b.shape[0]
     if same_friction:  # two copies of the stage, each with its literal
-        _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, True)
+        _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, True, machine)
     else:
-        _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, False)
+        _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, False, machine)
     if ns > 1:
         h10 = h_a[1, 0]
         for lane in range(W):
             x = _get6(B, R_X, lane, W)
             _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
-        _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, fast, False)
+        _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, fast, False, machine)
     if ns > 2:
         h20, h21 = h_a[2, 0], h_a[2, 1]
         for lane in range(W):
             xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
             xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
             _put6(B, R_XI, lane, W, xi)
-        _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, fast, False)
+        _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, fast, False, machine)
     if ns > 3:
         h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
         for lane in range(W):
@@ -406,19 +431,19 @@ def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction):
             xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
             xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
             _put6(B, R_XI, lane, W, xi)
-        _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast, False)
+        _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast, False, machine)
 
 
 # The stages do not depend on the controller: compiled once per width and mode (with the
 # kernel's flags, below), not once per controller's kernel
 @nb.njit(cache=True, error_model="numpy")
-def _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction):
-    _runge_kutta(lanes, B, sig, k, h_a, h_b, False, same_friction)
+def _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction, feature):
+    _runge_kutta(lanes, B, sig, k, h_a, h_b, False, same_friction, feature)
 
 
 @nb.njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction):
-    _runge_kutta(lanes, B, sig, k, h_a, h_b, True, same_friction)
+def _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction, feature):
+    _runge_kutta(lanes, B, sig, k, h_a, h_b, True, same_friction, feature)
 
 
 @nb.njit(cache=True, inline="always")
@@ -457,7 +482,7 @@ def _take_step(B, W, n):
 def _block_of(fast):
     """The block kernel of one mode (``fast``, a constant of the function returned)."""
 
-    def block(lanes, ctrl, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1):
+    def block(lanes, ctrl, feature, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1):
         """Steps n0 .. n1 - 1 of block ``blk`` of ``blocks`` (:class:`BlockArrays`; resumable, like
         the scalar kernel; a stopped member's state stays as it was when it stopped). ``lanes``
         is a tuple of W zeros and ``ctrl`` the controller's static_id: their lengths, part of
@@ -470,7 +495,7 @@ def _block_of(fast):
         true_state, traced = blocks.true_state[blk], blocks.traced[blk]
         noise_of = blocks.noise_of[blk]
         # the believed plant as a value (no loads in the loops)
-        mp = lane_plant(blocks.model[blk], 0, 1)
+        mp = lane_plant(blocks.model[blk], 0, 1, N_PAPER)
         h_a = dt * a
         h_b = dt * b
         running = 0
@@ -498,9 +523,9 @@ def _block_of(fast):
             if trace_every > 0 and n % trace_every == 0:
                 _trace(B, W, trace, rows, traced, t, xd0, sig[k, SIG_F])
             if fast:
-                _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction)
+                _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction, feature)
             else:
-                _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction)
+                _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction, feature)
             if _take_step(B, W, n) == 0:
                 break
 
@@ -517,7 +542,7 @@ _run_block_fast = nb.njit(cache=True, error_model="numpy", fastmath={"contract"}
 
 
 @nb.njit(cache=True, parallel=True)
-def run_blocks_exact(lanes, ctrl, blocks, tables, noise, a, b, c, trace_every, n0, n1):
+def run_blocks_exact(lanes, ctrl, feature, blocks, tables, noise, a, b, c, trace_every, n0, n1):
     """Steps n0 .. n1 - 1 of every block of ``blocks`` (:class:`BlockArrays`, width
     W = len(lanes), controller ``ctrl``), the blocks in parallel over the cores; block k
     reads the signal table ``tables[table_of[k]]`` (steps n0 .. n1 - 1), lane j of block k
@@ -528,14 +553,18 @@ def run_blocks_exact(lanes, ctrl, blocks, tables, noise, a, b, c, trace_every, n
             # an int64, as numba types k before the parfor (the loop's k is unsigned): one
             # compiled block, not two
             blk = np.int64(k)
-            _run_block_exact(lanes, ctrl, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1)
+            _run_block_exact(
+                lanes, ctrl, feature, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1
+            )
 
 
 @nb.njit(cache=True, parallel=True)
-def run_blocks_fast(lanes, ctrl, blocks, tables, noise, a, b, c, trace_every, n0, n1):
+def run_blocks_fast(lanes, ctrl, feature, blocks, tables, noise, a, b, c, trace_every, n0, n1):
     """:func:`run_blocks_exact` in fast mode."""
     for k in nb.prange(blocks.B.shape[0]):
         if n0 < blocks.n_steps[k]:
             sig = tables[blocks.table_of[k]]
             blk = np.int64(k)  # see run_blocks_exact
-            _run_block_fast(lanes, ctrl, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1)
+            _run_block_fast(
+                lanes, ctrl, feature, blocks, blk, sig, noise, a, b, c, trace_every, n0, n1
+            )

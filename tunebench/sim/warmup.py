@@ -22,15 +22,21 @@ from tunebench.sim.lanes import W_EXACT, W_FAST
 __all__ = ["compile_kernels"]
 
 
-def compile_kernels(controllers: Sequence[str], modes: Sequence[str] = ("exact",)) -> None:
+def compile_kernels(
+    controllers: Sequence[str], modes: Sequence[str] = ("exact",), machine: bool = False
+) -> None:
     """Compile (or load from the cache) the kernel of each controller in each mode.
 
     ``modes``: "exact" and "fast" are the lane kernels (a full block of lanes), "scalar" the
     member-per-thread kernel, which holds every controller's law (one kernel, whatever the
-    controllers). Each batch is a few steps of the paper's scenario.
+    controllers). ``machine``: the lane kernels with the code for plants beyond the paper's
+    (sim/lanes.py, MACHINE_ON), not those without. Each batch is a few steps of the paper's
+    scenario (with an end stop it never reaches, for ``machine``).
     """
     base = load_scenario("paper-table2")
     scenario = dataclasses.replace(base, duration=5 * base.dt)
+    if machine:
+        scenario = dataclasses.replace(scenario, plant=scenario.plant.replace(stop_max=9.0))
     for mode in modes:
         for name in controllers if mode != "scalar" else controllers[:1]:
             controller = get_controller(name)
@@ -41,9 +47,10 @@ def compile_kernels(controllers: Sequence[str], modes: Sequence[str] = ("exact",
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=compile_kernels.__doc__)
     parser.add_argument("--mode", action="append", required=True)
+    parser.add_argument("--machine", action="store_true")
     parser.add_argument("controllers", nargs="+")
     args = parser.parse_args(argv)
-    compile_kernels(args.controllers, args.mode)
+    compile_kernels(args.controllers, args.mode, args.machine)
 
 
 if __name__ == "__main__":
