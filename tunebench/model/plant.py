@@ -56,6 +56,7 @@ import math
 
 import numba as nb
 import numpy as np
+from numba import types
 from numba.extending import overload
 
 from tunebench.model import vecmath
@@ -367,39 +368,87 @@ def plant_rhs(x1, x2, p1, p2, u, f, p):
     return plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, friction_shape(x2, p.friction_slope))
 
 
-@_jit
 def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
     """:func:`plant_rhs` with the friction shape S_f(x2) given: the lane kernel evaluates
     the arctangent in a loop of its own, so that the rest vectorises.
 
     ``fast``: the three divisions (by m, V1, V2) as one, 1 / (m V1 V2), and products (the
     lane kernel's fast mode: a division costs a vector lane ten multiplications).
-    ``machine``: whether to evaluate what the paper's plant does not have (the single-rod
-    terms, the machine's loads, cavitation, the valve's edges; default: the plant's own
-    ``machine`` flag, :attr:`PlantParams.has_machine`). Unset they give the paper's numbers bit
-    for bit, so False is only a shortcut: the lane kernel compiles its block's flag in as a
-    constant, so that the paper's plant runs the arithmetic it always ran.
+    ``machine``: what to evaluate of what the paper's plant does not have (the single-rod
+    terms, the machine's loads, cavitation, the valve's edges). Omitted: at run time, where
+    the plant has any (its ``machine`` flag, :attr:`PlantParams.has_machine`); the lane
+    kernel passes its block's sim.lanes.MACHINE_ON or MACHINE_OFF, and is compiled with that
+    code or without it (without, the paper's arithmetic and nothing else, also for the
+    compiler: its compile time is the paper plant's). Unset, they give the paper's numbers bit
+    for bit. Compiled code only.
     """
-    on = p.machine != 0.0 if machine is None else machine
+    raise NotImplementedError("compiled code only (tunebench.sim)")
+
+
+@overload(plant_rhs_given_friction, inline="always")
+def _plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
+    if isinstance(machine, types.BaseTuple):  # the lane kernel's compile-time choice
+        body = _beyond_paper_rhs if len(machine.types) else _paper_rhs
+    else:
+        body = _either_rhs
+
+    def rhs(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
+        return body(x1, x2, p1, p2, u, f, p, sf, fast)
+
+    return rhs
+
+
+@_jit
+def _either_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
+    if p.machine != 0.0:
+        return _beyond_paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast)
+    return _paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast)
+
+
+@_jit
+def _paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
+    """Eq. (1)-(4): the paper's plant, and only it."""
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
-    o1, o2 = edge_openings(u, p) if on else (u, u)
+    q1 = p.flow_gain * r11 * u  # Eq. (4)
+    q2 = p.flow_gain * r22 * u
+    a = p.piston_area
+    v1 = p.volume_1 + a * x1
+    v2 = p.volume_2 - a * x1
+    dp = p1 - p2
+    leak = p.leakage * dp
+    force = a * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f
+    flow1 = -a * x2 - leak + q1
+    flow2 = a * x2 + leak - q2
+    return _derivatives(x2, v1, v2, force, flow1, flow2, p, fast)
+
+
+@_jit
+def _beyond_paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
+    """Eq. (1)-(4) with a single-rod cylinder, the valve's edges, the machine's loads and
+    cavitation (docs/modelling.md); the paper's numbers bit for bit where none is set."""
+    r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
+    o1, o2 = edge_openings(u, p)
     q1 = p.flow_gain * r11 * o1  # Eq. (4), o1 = o2 = u for the paper's valve
     q2 = p.flow_gain * r22 * o2
     a1 = p.piston_area
-    a2 = a1 * p.area_ratio if on else a1
+    a2 = a1 * p.area_ratio
     v1 = p.volume_1 + a1 * x1
     v2 = p.volume_2 - a2 * x1
     dp = p1 - p2
     leak = p.leakage * dp
-    x3 = load_force(p1, p2, p) if on else a1 * dp
-    force = x3 - p.viscous_damping * x2 - p.coulomb_friction * sf - f
+    force = load_force(p1, p2, p) - p.viscous_damping * x2 - p.coulomb_friction * sf - f
+    force = force + machine_load(x1, x2, p)
     flow1 = -a1 * x2 - leak + q1
     flow2 = a2 * x2 + leak - q2
-    if on:
-        force = force + machine_load(x1, x2, p)
-        # cavitation: a chamber's pressure cannot fall below the vapour pressure
-        flow1 = flow1 * cavitation_factor(p1, p) if flow1 < 0.0 else flow1
-        flow2 = flow2 * cavitation_factor(p2, p) if flow2 < 0.0 else flow2
+    # cavitation: a chamber's pressure cannot fall below the vapour pressure
+    flow1 = flow1 * cavitation_factor(p1, p) if flow1 < 0.0 else flow1
+    flow2 = flow2 * cavitation_factor(p2, p) if flow2 < 0.0 else flow2
+    return _derivatives(x2, v1, v2, force, flow1, flow2, p, fast)
+
+
+@_jit
+def _derivatives(x2, v1, v2, force, flow1, flow2, p, fast):
+    """(x1', x2', p1', p2') from the force on the load and the chambers' net inflows."""
     if fast:
         inv = 1.0 / (p.mass * v1 * v2)
         return (

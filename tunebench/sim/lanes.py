@@ -357,9 +357,10 @@ def _stage(B, W, i, xi_row, f, h_b, fast, given_sf, machine):
 
     ``given_sf`` (a literal): the friction shape at the stage's velocity is already in row
     R_SFY, and is read from there instead of computed again (see :func:`_same_friction`).
-    ``machine`` (a constant): whether the block's lanes go beyond the paper's plant (they share
-    it: blocks.block_keys); without, none of that code is compiled in, and the paper's plant
-    runs the loop it always ran."""
+    ``machine``: :data:`MACHINE_ON` where the block's lanes go beyond the paper's plant (they
+    share it: blocks.block_keys), else :data:`MACHINE_OFF`, with which none of that code is
+    compiled in (model.plant.plant_rhs_given_friction): the paper's plant runs the loop it
+    always ran."""
     if not fast and not given_sf:
         for lane in range(W):
             p = _plant(B, W, lane)
@@ -405,7 +406,7 @@ def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction, feature):
     ``feature``: :data:`MACHINE_ON` or :data:`MACHINE_OFF`, whose length is a compile-time
     constant: a kernel with the machine's code and one without (the paper's)."""
     W = len(lanes)
-    machine = len(feature) > 0
+    machine = feature
     ns = h_b.shape[0]
     if same_friction:  # two copies of the stage, each with its literal
         _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, True, machine)
