@@ -25,8 +25,6 @@ KERNEL_SETS = (
     ("--mode", "exact", "abca", "pid", "bsmca", "openloop"),
     ("--mode", "scalar", "--mode", "fast", "abca", "bsmca", "pid"),
 )
-# ... and, after them, PID's exact kernel with the code for plants beyond the paper's
-MACHINE_SET = ("--mode", "exact", "--machine", "pid")
 BROAD_RUN = 100  # tests selected: below this (a file, a test) each compiles what it needs
 
 
@@ -50,10 +48,8 @@ def compiled_kernels(request, tmp_path_factory):
                 subprocess.Popen([sys.executable, "-m", "tunebench.sim.warmup", *args])
                 for args in KERNEL_SETS
             ]
-            codes = [procs[1].wait()]  # the shorter set; then the machine's kernel beside the other
-            extra = subprocess.Popen([sys.executable, "-m", "tunebench.sim.warmup", *MACHINE_SET])
-            codes += [procs[0].wait(), extra.wait()]
-            assert codes == [0, 0, 0], f"compiling the kernels failed: exit codes {codes}"
+            codes = [proc.wait() for proc in procs]
+            assert codes == [0, 0], f"compiling the kernels failed: exit codes {codes}"
             done.touch()
 
 

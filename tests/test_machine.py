@@ -117,6 +117,7 @@ def test_the_start_must_be_between_the_stops(work):
     assert "'initial.position'" in line and "between the end stops" in line, line
 
 
+@pytest.mark.slow  # compiles the lane kernel with the machine's code (about 60 s cold)
 def test_the_lane_kernel_gives_the_scalar_kernels_numbers_against_a_stop():
     """A batch of 8 pushed into a stop, a contact and the vapour floor: exact lanes bit for bit
     the scalar kernel."""
@@ -131,8 +132,8 @@ def test_the_lane_kernel_gives_the_scalar_kernels_numbers_against_a_stop():
 def test_fast_mode_is_within_1e9_of_the_scalar_kernel_beyond_the_papers_plant():
     """Fast mode with everything the paper's plant lacks (a single-rod cylinder, an overlapped
     valve with a stroke limit, a stop, a contact, the vapour floor): within 1e-9 relative of
-    the scalar kernel. Slow: it compiles the fast kernel with that code (the default run
-    compiles the exact one only)."""
+    the scalar kernel. Slow: it compiles the fast kernel with that code (the default run compiles
+    no kernel with it)."""
     fast = tb.simulate(_everything(), "pid", EIGHT, mode="fast").metrics
     scalar = tb.simulate(_everything(), "pid", EIGHT, mode="scalar").metrics
     np.testing.assert_allclose(fast[COLS].to_numpy(), scalar[COLS].to_numpy(), rtol=1e-9)

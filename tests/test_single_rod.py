@@ -92,6 +92,7 @@ def test_the_controllers_reduced_model_is_the_derivative_of_the_load_force():
     assert load_force(p1, p2, rec) == pytest.approx(p.piston_area * p1 - p.annulus_area * p2)
 
 
+@pytest.mark.slow  # compiles the lane kernel with the machine's code (about 60 s cold)
 def test_the_lane_kernel_gives_the_scalar_kernels_numbers():
     """Exact lanes: the scalar kernel's numbers bit for bit (fast mode: tests/test_machine.py,
     slow)."""

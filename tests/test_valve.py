@@ -180,6 +180,7 @@ def test_an_impossible_valve_is_one_line_naming_the_file_and_the_key(work, plant
     assert "bad.toml" in line and f"'{key}'" in line and words in line, line
 
 
+@pytest.mark.slow  # compiles the lane kernel with the machine's code (about 60 s cold)
 def test_the_lane_kernel_gives_the_scalar_kernels_numbers_with_an_overlapped_valve():
     plant = {"lap_pa": 4e-6, "lap_pb": 4e-6, "lap_at": 4e-6, "lap_bt": 4e-6, "spool_limit": 2e-4}
     sc = parse_scenario({"duration": 0.5, "plant": plant}, "s", "s")
