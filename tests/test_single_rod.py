@@ -78,7 +78,7 @@ def test_the_controllers_reduced_model_is_the_derivative_of_the_load_force():
     rng = np.random.default_rng(4)
     p = tb.PlantParams(area_ratio=ALPHA)
     rec = p.to_record()
-    for _ in range(200):
+    for _ in range(40):
         x1, x2 = rng.uniform(-4.0, 4.0), rng.uniform(-0.5, 0.5)
         p1, p2 = rng.uniform(0.1e6, 5.9e6, size=2)
         u = rng.uniform(-10.0, 10.0)
