@@ -161,6 +161,16 @@ def one_error_line(result_stderr: str) -> str:
     return lines[0]
 
 
+def bad_plant_error(folder: Path, plant: dict) -> str:
+    """``tunebench simulate pid`` on ``folder/bad.toml``, a 0.5 s scenario whose [plant] is
+    ``plant``: it must exit 2; its one error line."""
+    lines = ["[plant]"] + [f"{k} = {v!r}" for k, v in plant.items()]
+    (folder / "bad.toml").write_text("duration = 0.5\n" + "\n".join(lines) + "\n")
+    result = invoke("simulate", "pid", "-s", "bad.toml")
+    assert result.exit_code == 2, result.stderr
+    return one_error_line(result.stderr)
+
+
 def listing(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir())
 

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import invoke, one_error_line
+from conftest import bad_plant_error, invoke, one_error_line
 
 import tunebench as tb
 from tunebench.model.plant import load_force, machine_load
@@ -101,11 +101,7 @@ def test_cavitation_holds_a_chamber_at_the_vapour_pressure():
     ],
 )  # fmt: skip
 def test_an_impossible_machine_is_one_line_naming_the_file_and_the_key(work, plant, key, words):
-    lines = ["[plant]"] + [f"{k} = {v!r}" for k, v in plant.items()]
-    (work / "bad.toml").write_text("duration = 0.5\n" + "\n".join(lines) + "\n")
-    result = invoke("simulate", "pid", "-s", "bad.toml")
-    assert result.exit_code == 2
-    line = one_error_line(result.stderr)
+    line = bad_plant_error(work, plant)
     assert "bad.toml" in line and f"'{key}'" in line and words in line, line
 
 

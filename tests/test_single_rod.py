@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import invoke, one_error_line
+from conftest import bad_plant_error
 from scipy.integrate import solve_ivp
 
 import tunebench as tb
@@ -140,11 +140,7 @@ def test_catalogue_keys_give_the_areas():
     ],
 )
 def test_an_impossible_cylinder_is_one_line_naming_the_file_and_the_key(work, plant, key):
-    lines = ["[plant]"] + [f"{k} = {v!r}" for k, v in plant.items()]
-    (work / "bad.toml").write_text("duration = 0.5\n" + "\n".join(lines) + "\n")
-    result = invoke("simulate", "pid", "-s", "bad.toml")
-    assert result.exit_code == 2
-    line = one_error_line(result.stderr)
+    line = bad_plant_error(work, plant)
     assert "bad.toml" in line and f"'{key}'" in line, line
 
 

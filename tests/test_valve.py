@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import invoke, one_error_line
+from conftest import bad_plant_error
 
 import tunebench as tb
 from tunebench.model.plant import plant_rhs
@@ -172,11 +172,7 @@ def test_a_data_sheet_valve_passes_its_rated_flow():
     ],
 )  # fmt: skip
 def test_an_impossible_valve_is_one_line_naming_the_file_and_the_key(work, plant, key, words):
-    lines = ["[plant]"] + [f"{k} = {v!r}" for k, v in plant.items()]
-    (work / "bad.toml").write_text("duration = 0.5\n" + "\n".join(lines) + "\n")
-    result = invoke("simulate", "pid", "-s", "bad.toml")
-    assert result.exit_code == 2
-    line = one_error_line(result.stderr)
+    line = bad_plant_error(work, plant)
     assert "bad.toml" in line and f"'{key}'" in line and words in line, line
 
 
