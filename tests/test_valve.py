@@ -162,7 +162,7 @@ def test_a_data_sheet_valve_passes_its_rated_flow():
 @pytest.mark.parametrize(
     "plant, key, words",
     [
-        ({"lap_pa": -1e-6}, "plant.lap_pa", "underlapped edges are not modelled"),
+        ({"lap_pa": -1e-3, "spool_limit": 5e-4}, "plant.lap_pa", "never close"),
         ({"lap_at": 1e-3, "spool_limit": 5e-4}, "plant.lap_at", "never open"),
         ({"spool_limit": 0.0}, "plant.spool_limit", "> 0"),
         ({"rated_flow": 40.0}, "plant.rated_flow", "needs rated_flow and one of"),

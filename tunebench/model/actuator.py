@@ -122,26 +122,27 @@ def spool_rhs(xv, vv, u, omega, zeta):
 
 
 @nb.njit(cache=True, inline="always")
-def loop_rhs(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta):
-    """Time derivative of the rig state (x_p, x_p', p1, p2, x_v, x_v').
+def loop_rhs(x1, x2, p1, p2, xv, vv, ps, u, f, p, omega, zeta):
+    """Time derivative of the rig state (x_p, x_p', p1, p2, x_v, x_v', p_s).
 
     ``u`` is the applied valve input (V), ``f`` the disturbance (N), ``p`` the true plant;
-    ``omega = 0`` is the instant valve (Eq. 2-4 read u, the spool states do not move).
+    ``omega = 0`` is the instant valve (Eq. 2-4 read u, the spool states do not move); p_s is
+    the supply pressure (a state where the plant has a pump and a supply volume, else constant).
     """
     sf = friction_shape(x2, p.friction_slope)
-    return loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf)
+    return loop_rhs_given_friction(x1, x2, p1, p2, xv, vv, ps, u, f, p, omega, zeta, sf)
 
 
 @nb.njit(cache=True, inline="always")
 def loop_rhs_given_friction(
-    x1, x2, p1, p2, xv, vv, u, f, p, omega, zeta, sf, fast=False, machine=None
+    x1, x2, p1, p2, xv, vv, ps, u, f, p, omega, zeta, sf, fast=False, machine=None
 ):
     """:func:`loop_rhs` with the friction shape S_f(x2) given (see plant_rhs_given_friction,
     also for ``fast`` and ``machine``). Written with selects, not branches, so that a lane loop
     over members vectorises."""
     instant = omega == 0.0
-    d1, d2, d3, d4 = plant_rhs_given_friction(
-        x1, x2, p1, p2, u if instant else xv, f, p, sf, fast, machine
+    d1, d2, d3, d4, d7 = plant_rhs_given_friction(
+        x1, x2, p1, p2, ps, u if instant else xv, f, p, sf, fast, machine
     )
     d5, d6 = spool_rhs(xv, vv, u, omega, zeta)
-    return d1, d2, d3, d4, 0.0 if instant else d5, 0.0 if instant else d6
+    return d1, d2, d3, d4, 0.0 if instant else d5, 0.0 if instant else d6, d7

@@ -52,8 +52,8 @@ TABLEAUS = {t.name: t for t in (EULER, HEUN, RK4)}
 
 
 @nb.njit(cache=True)
-def _shift(x, k, h):
-    """x + h k for 6-tuples."""
+def shift6(x, k, h):
+    """x + h k for the first six states (the plant and the spool: the lane kernel's rows)."""
     return (
         x[0] + h * k[0],
         x[1] + h * k[1],
@@ -65,23 +65,29 @@ def _shift(x, k, h):
 
 
 @nb.njit(cache=True)
+def _shift(x, k, h):
+    """x + h k for the rig state's 7-tuples."""
+    return shift6(x, k, h) + (x[6] + h * k[6],)
+
+
+@nb.njit(cache=True)
 def _rhs(x, u, f, p, act):
-    return loop_rhs(x[0], x[1], x[2], x[3], x[4], x[5], u, f, p, act[1], act[2])
+    return loop_rhs(x[0], x[1], x[2], x[3], x[4], x[5], x[6], u, f, p, act[1], act[2])
 
 
 @nb.njit(cache=True)
 def rk_step(t, x, u, dt, a, b, c, dist, p, act):
-    """Advance the rig state ``x`` (6,) in place by one step of the tableau (a, b, c).
+    """Advance the rig state ``x`` (7,) in place by one step of the tableau (a, b, c).
 
-    The state is (x_p, x_p', p1, p2, x_v, x_v'): the plant of Eq. (1) and the valve spool
-    (see :mod:`tunebench.model.actuator`; ``act`` = (u_max, omega, zeta, delay), omega = 0 for the
+    The state is (x_p, x_p', p1, p2, x_v, x_v', p_s): the plant of Eq. (1), the valve spool
+    and the supply pressure (see :mod:`tunebench.model.actuator`; ``act`` = (u_max, omega, zeta, delay), omega = 0 for the
     paper's instant valve). Any explicit tableau of up to four stages. The stages live in
     registers (tuples), not in a work array, and the disturbance is evaluated once per distinct
     node c_i: this keeps the generic step within a few percent of a hand-unrolled RK4.
     ``dist`` is the disturbance table, ``p`` the true plant, ``u`` the applied valve input.
     """
     n = b.shape[0]
-    x0 = (x[0], x[1], x[2], x[3], x[4], x[5])
+    x0 = (x[0], x[1], x[2], x[3], x[4], x[5], x[6])
     f = disturbance(t + c[0] * dt, dist)
     k1 = _rhs(x0, u, f, p, act)
     out = _shift(x0, k1, dt * b[0])
@@ -101,4 +107,4 @@ def rk_step(t, x, u, dt, a, b, c, dist, p, act):
                 f = f if c[3] == c[2] else disturbance(t + c[3] * dt, dist)
                 k4 = _rhs(xi, u, f, p, act)
                 out = _shift(out, k4, dt * b[3])
-    x[0], x[1], x[2], x[3], x[4], x[5] = out
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6] = out

@@ -65,7 +65,7 @@ __all__ = [
     "PLANT_DTYPE",
     "PlantParams",
     "cavitation_factor",
-    "edge_openings",
+    "edge_flows",
     "friction_shape",
     "friction_shape_slope",
     "lane_plant",
@@ -75,6 +75,7 @@ __all__ = [
     "plant_rhs",
     "plant_rhs_given_friction",
     "reduced_model_drift",
+    "supply_rhs",
     "valve_input_gain",
 ]
 
@@ -118,16 +119,29 @@ class PlantParams:
     lap_at: float = 0.0
     lap_bt: float = 0.0
     spool_limit: float = math.inf
+    # The supply (docs/modelling.md, "The supply"): the paper's ideal source at
+    # supply_pressure, or a fixed-displacement pump with a relief valve into a supply volume
+    # (hoses and accumulator), whose pressure p_s is then a state that starts at
+    # supply_pressure. An infinite volume is the ideal source.
+    pump_flow: float = 0.0  # Q_pump, m^3/s
+    relief_pressure: float = math.inf  # p_cr, Pa: the relief valve's cracking pressure
+    relief_gradient: float = 1.0e-9  # G_r, m^3/(s Pa): its flow per Pa above cracking
+    supply_volume: float = math.inf  # V_s, m^3
+    supply_bulk_modulus: float = 1.5e8  # beta_s, Pa: of the oil and hoses in V_s
 
     def __post_init__(self) -> None:
-        unbounded = ("stop_min", "stop_max", "contact_position", "vapour_pressure", "spool_limit")
+        unbounded = (
+            "stop_min stop_max contact_position vapour_pressure spool_limit relief_pressure "
+            "supply_volume"
+        ).split()
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if math.isnan(value) or (math.isinf(value) and field.name not in unbounded):
                 raise ValueError(f"{field.name} must be finite, got {value!r}")
         positive = (
             "bulk_modulus mass valve_gain volume_1 volume_2 discharge_coefficient "
-            "piston_area orifice_gradient oil_density area_ratio"
+            "piston_area orifice_gradient oil_density area_ratio relief_gradient supply_volume "
+            "supply_bulk_modulus"
         ).split()
         for name in positive:
             if getattr(self, name) <= 0.0:
@@ -138,15 +152,11 @@ class PlantParams:
             raise ValueError(f"spool_limit must be > 0, got {self.spool_limit!r}")
         for name in ("lap_pa", "lap_pb", "lap_at", "lap_bt"):
             lap = getattr(self, name)
-            if lap < 0.0:
+            if math.isfinite(self.spool_limit) and abs(lap) >= self.spool_limit:
                 raise ValueError(
-                    f"{name} must be >= 0 (an overlap or none), got {lap!r}: underlapped edges"
-                    " are not modelled in the kernels yet"
-                )
-            if math.isfinite(self.spool_limit) and lap >= self.spool_limit:
-                raise ValueError(
-                    f"{name} = {lap!r} m must be smaller than spool_limit = {self.spool_limit!r} m"
-                    " (the edge would never open)"
+                    f"{name} = {lap!r} m must be smaller in size than spool_limit ="
+                    f" {self.spool_limit!r} m, half the spool's stroke (an overlap: the edge"
+                    " would never open; an underlap: it would never close)"
                 )
         if self.cavitation_band <= 0.0:
             raise ValueError(f"cavitation_band must be > 0, got {self.cavitation_band!r}")
@@ -159,6 +169,21 @@ class PlantParams:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.supply_pressure <= self.return_pressure:
             raise ValueError("supply_pressure must exceed return_pressure")
+        if self.pump_flow < 0.0:
+            raise ValueError(f"pump_flow must be >= 0, got {self.pump_flow!r}")
+        if self.relief_pressure <= self.return_pressure:
+            raise ValueError(
+                f"relief_pressure must exceed return_pressure, got {self.relief_pressure!r}"
+            )
+        if self.pump_flow > 0.0 and math.isinf(self.supply_volume):
+            raise ValueError(
+                "pump_flow needs a supply_volume to feed (an infinite one is the ideal source)"
+            )
+        if self.pump_flow > 0.0 and math.isinf(self.relief_pressure):
+            raise ValueError(
+                "pump_flow needs a relief_pressure: a fixed-displacement pump into a closed"
+                " volume has nowhere to go when the valve closes"
+            )
 
     def __repr__(self) -> str:
         """The fields, but those of :data:`LATER_FIELDS` only where they are not their default:
@@ -193,6 +218,14 @@ class PlantParams:
         p_s = self.supply_pressure
         return p_s * (alpha / (1.0 + alpha)), p_s * (1.0 / (1.0 + alpha))
 
+    @property
+    def supply_peak(self) -> float:
+        """The highest pressure the supply holds, Pa: the relief valve's cracking pressure
+        where it is above supply_pressure, else supply_pressure (the valid region's scale)."""
+        if math.isfinite(self.relief_pressure) and math.isfinite(self.supply_volume):
+            return max(self.supply_pressure, self.relief_pressure)
+        return self.supply_pressure
+
     def replace(self, **changes: float) -> PlantParams:
         return dataclasses.replace(self, **changes)
 
@@ -205,6 +238,8 @@ class PlantParams:
         rec["cavitation_scale"] = 1.0 / self.cavitation_band
         for name in ("lap_pa", "lap_pb", "lap_at", "lap_bt", "spool_limit"):  # in V of input
             rec[f"{name}_input"] = getattr(self, name) / self.valve_gain
+        rec["supply_stiffness"] = self.supply_bulk_modulus / self.supply_volume  # 0 if ideal
+        rec["supply_peak"] = self.supply_peak
         rec["machine"] = float(self.has_machine)
         return rec[()]
 
@@ -225,7 +260,7 @@ LATER_FIELDS: tuple[str, ...] = PLANT_FIELDS[PLANT_FIELDS.index("area_ratio") :]
 # The laps and the stroke limit also in the valve input's unit (V), as the spool position is.
 DERIVED_FIELDS = (
     "flow_gain", "cavitation_scale", "lap_pa_input", "lap_pb_input", "lap_at_input",
-    "lap_bt_input", "spool_limit_input", "machine",
+    "lap_bt_input", "spool_limit_input", "supply_stiffness", "supply_peak", "machine",
 )  # fmt: skip
 # The record's order: the paper's plant and its flow gain first (N_PAPER fields: the lane
 # kernel keeps them where its block rows always had them), then the rest.
@@ -347,67 +382,88 @@ def orifice_roots(u_positive, p1, p2, p):
 
 
 @_jit
-def edge_openings(u, p):
-    """(o1, o2): the openings, in the input's unit, of the edge that feeds chamber 1 and of
-    the edge that drains chamber 2 at spool position ``u`` (negative: the other two edges,
-    as Eq. 3's s(u) switches them), after the spool's stroke limit and each edge's overlap
-    (tunebench/model/valve.py has the law edge by edge). With no overlap and no limit both are
-    u exactly: the paper's valve."""
+def edge_flows(u, p1, p2, ps, p):
+    """(q_pa, q_at, q_bt, q_pb): the flows through the valve's four control edges, m^3/s,
+    each positive along its name (P->A, A->T, B->T, P->B), at spool position ``u`` (V) and
+    supply pressure ``ps``: Eq. (2)-(4) edge by edge (tunebench/model/valve.py has the law),
+    after the spool's stroke limit and each edge's lap (negative: an underlap, open at
+    centre). With zero laps and no limit one edge of each chamber is open, by |u|: the
+    paper's valve, whose flows these are bit for bit (q1 = q_pa - q_at, the closed edge's
+    term an exact zero)."""
     v = min(max(u, -p.spool_limit_input), p.spool_limit_input)
-    o1 = max(v - p.lap_pa_input, 0.0) if u >= 0.0 else -max(-v - p.lap_at_input, 0.0)
-    o2 = max(v - p.lap_bt_input, 0.0) if u >= 0.0 else -max(-v - p.lap_pb_input, 0.0)
-    return o1, o2
+    g = p.flow_gain
+    q_pa = g * _signed_sqrt(ps - p1) * max(v - p.lap_pa_input, 0.0)
+    q_at = g * _signed_sqrt(p1 - p.return_pressure) * max(-v - p.lap_at_input, 0.0)
+    q_bt = g * _signed_sqrt(p2 - p.return_pressure) * max(v - p.lap_bt_input, 0.0)
+    q_pb = g * _signed_sqrt(ps - p2) * max(-v - p.lap_pb_input, 0.0)
+    return q_pa, q_at, q_bt, q_pb
+
+
+@_jit
+def supply_rhs(ps, q_valve, p):
+    """dp_s/dt of the supply volume, Pa/s (docs/modelling.md, "The supply"):
+
+        V_s / beta_s dp_s/dt = Q_pump - G_r max(p_s - p_cr, 0) - q_valve,
+
+    ``q_valve`` the flow the valve draws from P. Exactly 0 for the ideal source (V_s = inf:
+    supply_stiffness beta_s / V_s = 0)."""
+    relief = p.relief_gradient * max(ps - p.relief_pressure, 0.0)
+    return p.supply_stiffness * (p.pump_flow - relief - q_valve)
 
 
 @_jit
 def plant_rhs(x1, x2, p1, p2, u, f, p):
-    """Eq. (1) with the valve flows of Eq. (2)-(4): time derivative of (x1, x2, p1, p2).
+    """Eq. (1) with the valve flows of Eq. (2)-(4): time derivative of (x1, x2, p1, p2) at
+    the supply pressure ``p.supply_pressure``.
 
     ``u`` is the valve input in V, ``f`` the external disturbance in N at this instant.
     """
-    return plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, friction_shape(x2, p.friction_slope))
+    sf = friction_shape(x2, p.friction_slope)
+    d = plant_rhs_given_friction(x1, x2, p1, p2, p.supply_pressure, u, f, p, sf)
+    return d[0], d[1], d[2], d[3]
 
 
-def plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
-    """:func:`plant_rhs` with the friction shape S_f(x2) given: the lane kernel evaluates
-    the arctangent in a loop of its own, so that the rest vectorises.
+def plant_rhs_given_friction(x1, x2, p1, p2, ps, u, f, p, sf, fast=False, machine=None):
+    """:func:`plant_rhs` with the supply pressure ``ps`` (Pa) a state and the friction shape
+    S_f(x2) given (the lane kernel evaluates the arctangent in a loop of its own, so that the
+    rest vectorises): (x1', x2', p1', p2', p_s').
 
     ``fast``: the three divisions (by m, V1, V2) as one, 1 / (m V1 V2), and products (the
     lane kernel's fast mode: a division costs a vector lane ten multiplications).
     ``machine``: what to evaluate of what the paper's plant does not have (the single-rod
-    terms, the machine's loads, cavitation, the valve's edges). Omitted: at run time, where
-    the plant has any (its ``machine`` flag, :attr:`PlantParams.has_machine`); the lane
-    kernel passes its block's sim.lanes.MACHINE_ON or MACHINE_OFF, and is compiled with that
-    code or without it (without, the paper's arithmetic and nothing else, also for the
-    compiler: its compile time is the paper plant's). Unset, they give the paper's numbers bit
-    for bit. Compiled code only.
+    terms, the machine's loads, cavitation, the valve's edges, the supply). Omitted: at run
+    time, where the plant has any (its ``machine`` flag, :attr:`PlantParams.has_machine`); the
+    lane kernel passes its block's sim.lanes.MACHINE_ON or MACHINE_OFF, and is compiled with
+    that code or without it (without, the paper's arithmetic and nothing else, also for the
+    compiler: its compile time is the paper plant's; p_s' is then 0). Unset, they give the
+    paper's numbers bit for bit. Compiled code only.
     """
     raise NotImplementedError("compiled code only (tunebench.sim)")
 
 
 @overload(plant_rhs_given_friction, inline="always")
-def _plant_rhs_given_friction(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
+def _plant_rhs_given_friction(x1, x2, p1, p2, ps, u, f, p, sf, fast=False, machine=None):
     if isinstance(machine, types.BaseTuple):  # the lane kernel's compile-time choice
         body = _beyond_paper_rhs if len(machine.types) else _paper_rhs
     else:
         body = _either_rhs
 
-    def rhs(x1, x2, p1, p2, u, f, p, sf, fast=False, machine=None):
-        return body(x1, x2, p1, p2, u, f, p, sf, fast)
+    def rhs(x1, x2, p1, p2, ps, u, f, p, sf, fast=False, machine=None):
+        return body(x1, x2, p1, p2, ps, u, f, p, sf, fast)
 
     return rhs
 
 
 @_jit
-def _either_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
+def _either_rhs(x1, x2, p1, p2, ps, u, f, p, sf, fast):
     if p.machine != 0.0:
-        return _beyond_paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast)
-    return _paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast)
+        return _beyond_paper_rhs(x1, x2, p1, p2, ps, u, f, p, sf, fast)
+    return _paper_rhs(x1, x2, p1, p2, ps, u, f, p, sf, fast)
 
 
 @_jit
-def _paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
-    """Eq. (1)-(4): the paper's plant, and only it."""
+def _paper_rhs(x1, x2, p1, p2, ps, u, f, p, sf, fast):
+    """Eq. (1)-(4): the paper's plant, and only it (its supply is p.supply_pressure)."""
     r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
     q1 = p.flow_gain * r11 * u  # Eq. (4)
     q2 = p.flow_gain * r22 * u
@@ -419,17 +475,18 @@ def _paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
     force = a * dp - p.viscous_damping * x2 - p.coulomb_friction * sf - f
     flow1 = -a * x2 - leak + q1
     flow2 = a * x2 + leak - q2
-    return _derivatives(x2, v1, v2, force, flow1, flow2, p, fast)
+    d1, d2, d3, d4 = _derivatives(x2, v1, v2, force, flow1, flow2, p, fast)
+    return d1, d2, d3, d4, 0.0
 
 
 @_jit
-def _beyond_paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
-    """Eq. (1)-(4) with a single-rod cylinder, the valve's edges, the machine's loads and
-    cavitation (docs/modelling.md); the paper's numbers bit for bit where none is set."""
-    r11, r22 = orifice_roots(u >= 0.0, p1, p2, p)
-    o1, o2 = edge_openings(u, p)
-    q1 = p.flow_gain * r11 * o1  # Eq. (4), o1 = o2 = u for the paper's valve
-    q2 = p.flow_gain * r22 * o2
+def _beyond_paper_rhs(x1, x2, p1, p2, ps, u, f, p, sf, fast):
+    """Eq. (1)-(4) with a single-rod cylinder, the valve's edges, the machine's loads,
+    cavitation and the supply (docs/modelling.md); the paper's numbers bit for bit where none
+    is set."""
+    q_pa, q_at, q_bt, q_pb = edge_flows(u, p1, p2, ps, p)
+    q1 = q_pa - q_at  # Eq. (4) edge by edge: into chamber 1
+    q2 = q_bt - q_pb  # out of chamber 2
     a1 = p.piston_area
     a2 = a1 * p.area_ratio
     v1 = p.volume_1 + a1 * x1
@@ -443,7 +500,8 @@ def _beyond_paper_rhs(x1, x2, p1, p2, u, f, p, sf, fast):
     # cavitation: a chamber's pressure cannot fall below the vapour pressure
     flow1 = flow1 * cavitation_factor(p1, p) if flow1 < 0.0 else flow1
     flow2 = flow2 * cavitation_factor(p2, p) if flow2 < 0.0 else flow2
-    return _derivatives(x2, v1, v2, force, flow1, flow2, p, fast)
+    d1, d2, d3, d4 = _derivatives(x2, v1, v2, force, flow1, flow2, p, fast)
+    return d1, d2, d3, d4, supply_rhs(ps, q_pa + q_pb, p)
 
 
 @_jit

@@ -64,7 +64,7 @@ from tunebench.display import text as display_text
 from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.actuator import Actuator, largest_stable_bandwidth
 from tunebench.model.integrators import RK4
-from tunebench.model.plant import PLANT_FIELDS, PlantParams
+from tunebench.model.plant import PLANT_FIELDS, PlantParams, machine_load
 from tunebench.model.sensors import Sensor
 from tunebench.model.signals import DISTURBANCE_KINDS, Disturbance, Reference
 from tunebench.model.uncertainty import Uncertainty, parse_uncertainty, sample_seed
@@ -126,14 +126,19 @@ class Scenario:
         return self.actuator.u_max
 
     def initial_state(self, plant: PlantParams | None = None) -> np.ndarray:
-        """(x_p, x_p', p1, p2, x_v, x_v') at t = 0 for the true ``plant`` (default the file's).
+        """(x_p, x_p', p1, p2, x_v, x_v', p_s) at t = 0 for the true ``plant`` (default the
+        file's).
 
         Pressures default to that plant's :meth:`~PlantParams.rest_pressures` (at rest, no
-        load: p_s / 2 each for the symmetrical cylinder); the spool starts at 0.
+        load: p_s / 2 each for the symmetrical cylinder); the spool starts at 0, the supply
+        at supply_pressure (where it is a state, a pump's: docs/modelling.md, "The supply").
         """
         x_p, v, p1, p2 = self.initial
-        rest1, rest2 = (plant or self.plant).rest_pressures()
-        return np.array([x_p, v, rest1 if p1 is None else p1, rest2 if p2 is None else p2, 0, 0])
+        plant = plant or self.plant
+        rest1, rest2 = plant.rest_pressures()
+        p1 = rest1 if p1 is None else p1
+        p2 = rest2 if p2 is None else p2
+        return np.array([x_p, v, p1, p2, 0, 0, plant.supply_pressure])
 
     def draw(self, index: int, seed: int | None = None) -> Scenario:
         """Monte Carlo sample ``index`` (draw seed ``seed``, default the file's): the true
@@ -366,6 +371,36 @@ def _check_machine(source: str, plant: PlantParams, dt: float) -> None:
                 f" dt = {dt:g} s with mass {plant.mass:g} kg (at most {2.0 * plant.mass / dt:.3g}"
                 " N s/m): lower it or the dt"
             )
+    _check_supply(source, plant, dt)
+
+
+def _check_supply(source: str, plant: PlantParams, dt: float) -> None:
+    """A pump's supply (docs/modelling.md, "The supply"): the relief valve's pressure-flow
+    gradient no stiffer than RK4 resolves with the supply volume, (beta_s / V_s) G_r dt <= 2,
+    and its cracking pressure above what the machine's static load needs at the stroke's ends
+    (the spring and the press-fit contact against the cap side's area)."""
+    if not math.isfinite(plant.supply_volume):
+        return
+    rate = plant.supply_bulk_modulus / plant.supply_volume * plant.relief_gradient * dt
+    if rate > 2.0:
+        most = 2.0 * plant.supply_volume / (plant.supply_bulk_modulus * dt)
+        raise ScenarioError(
+            f"{source}: key 'plant.relief_gradient' = {plant.relief_gradient:g} m^3/(s Pa) is"
+            f" too steep for RK4 at dt = {dt:g} s with supply_volume {plant.supply_volume:g} m^3"
+            f" (at most {most:.3g}): lower it, or raise the volume or lower the dt"
+        )
+    if not math.isfinite(plant.relief_pressure):
+        return
+    ends = [x for x in (plant.stop_min, plant.stop_max) if math.isfinite(x)]
+    pushes = [-float(machine_load(x, 0.0, plant.to_record())) for x in ends]
+    push = max([0.0, *pushes])  # N, the largest static load the cap side must push against
+    need = plant.return_pressure * plant.area_ratio + push / plant.piston_area
+    if plant.relief_pressure < need:
+        raise ScenarioError(
+            f"{source}: key 'plant.relief_pressure' = {plant.relief_pressure:g} Pa is below the"
+            f" load's need: the machine pushes back with {push:g} N at the end of the stroke,"
+            f" which takes {need:g} Pa on A1 = {plant.piston_area:g} m^2"
+        )
 
 
 def plant_overrides(base: PlantParams, changes: Mapping[str, Any], source: str) -> PlantParams:

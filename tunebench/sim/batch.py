@@ -130,7 +130,7 @@ class Result:
 
     members: list[Member]
     metrics: pd.DataFrame  # identification, METRICS, diverged, diverged_t, diverged_reason
-    final_state: np.ndarray  # (batch, 6): x_p, x_p', p1, p2, x_v, x_v' at the end/divergence
+    final_state: np.ndarray  # (batch, 7): x_p, x_p', p1, p2, x_v, x_v', p_s at the end/divergence
     trace: np.ndarray | None  # (batch, rows, len(TRACE_COLUMNS)), NaN past each member's rows
     trace_rows: np.ndarray  # (batch,) rows written per member
 

@@ -22,6 +22,7 @@ from tunebench.sim.common import ABORTED, STATE_SIZE, Packed, valid_region
 from tunebench.sim.driver import collect, drive, steps_done
 from tunebench.sim.lanes import (
     N_SIG,
+    N_X,
     R_ACC,
     R_ACT,
     R_G,
@@ -32,6 +33,7 @@ from tunebench.sim.lanes import (
     R_REST,
     R_S,
     R_SEN,
+    R_SUP,
     R_X,
     SIGNAL_WINDOW,
     W_EXACT,
@@ -147,11 +149,12 @@ def _rows_in(packed: Packed) -> dict[int, np.ndarray]:
     plant = packed.plant
     batch = plant.shape[0]
     limits = valid_region(
-        plant["supply_pressure"], plant["return_pressure"], plant["volume_1"],
+        plant["supply_peak"], plant["return_pressure"], plant["volume_1"],
         plant["volume_2"], plant["piston_area"], plant["piston_area"] * plant["area_ratio"],
     )  # fmt: skip
     return {
-        R_X: packed.x0,
+        R_X: packed.x0[:, :N_X],
+        R_SUP: packed.x0[:, N_X:],  # p_s (lanes.R_SUP)
         R_S: packed.cstate,
         R_G: packed.gains,
         R_P: np.stack([plant[name] for name in plant.dtype.names[:N_PAPER]], axis=1),
@@ -283,7 +286,8 @@ class Blocks:
         lanes_now = self._lanes()[which]
         pos = self.lane_pos[which]
         self.acc[pos] = lanes_now[:, R_ACC : R_ACC + metrics.N_ACC]
-        self.state[pos] = lanes_now[:, R_X : R_X + STATE_SIZE]
+        self.state[pos, :N_X] = lanes_now[:, R_X : R_X + N_X]
+        self.state[pos, N_X:] = lanes_now[:, R_SUP : R_SUP + STATE_SIZE - N_X]
         keep = self.reason[pos] != ABORTED  # an aborted member keeps its reason and step
         self.reason[pos[keep]] = lanes_now[keep, R_REASON].astype(np.int64)
         self.step[pos[keep]] = lanes_now[keep, R_REASON + 1].astype(np.int64)

@@ -17,12 +17,14 @@ __all__ = [
     "N_BASE_TRACE",
     "STATE_SIZE",
     "TRACE_COLUMNS",
+    "TRACE_SUPPLY",
     "Packed",
     "divergence",
     "valid_region",
 ]
 
-STATE_SIZE = 6  # x_p, x_p', p1, p2 (Eq. 1), then the spool x_v, x_v' (model/actuator.py)
+# x_p, x_p', p1, p2 (Eq. 1), the spool x_v, x_v' (model/actuator.py), the supply pressure p_s
+STATE_SIZE = 7
 TRACE_COLUMNS: tuple[str, ...] = (
     "t",
     "x_d",
@@ -40,8 +42,10 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "theta_hat_2",
     "theta_hat_3",
     "theta_hat_4",
+    "p_s",
 )
 N_BASE_TRACE = 12  # the columns before the controller's traced state (theta_hat_*)
+TRACE_SUPPLY = N_BASE_TRACE + 4  # the supply pressure's column, after them
 # Why a member stopped (column "diverged_reason" of the metrics table), by code.
 DIVERGENCE_REASONS = (
     "-",
@@ -85,7 +89,8 @@ class Packed(NamedTuple):
 
 def valid_region(supply, ret, volume_1, volume_2, area_1, area_2):
     """(lo, hi, x_lo, x_hi) of a plant (floats, or arrays of the members'): the chamber
-    pressures in [lo, hi] = [p_r - (p_s - p_r), p_s + (p_s - p_r)], the piston in
+    pressures in [lo, hi] = [p_r - (p_s - p_r), p_s + (p_s - p_r)] (``supply``: the plant's
+    PlantParams.supply_peak, its relief pressure where a pump has one), the piston in
     (x_lo, x_hi) = (-V01 / A1, V02 / A2), where a chamber volume is > 0."""
     return ret - (supply - ret), supply + (supply - ret), -volume_1 / area_1, volume_2 / area_2
 
@@ -94,11 +99,12 @@ valid_region_compiled = nb.njit(cache=True, inline="always")(valid_region)
 
 
 @nb.njit(cache=True, inline="always")
-def divergence(x0, x1, x2, x3, x4, x5, u, lo, hi, x_lo, x_hi):
-    """0 while a member (state x0..x5 after the step, command u) is in the plant's valid
-    region, else the first reason that holds: not finite, a chamber pressure outside
-    [lo, hi], the piston outside (x_lo, x_hi). Selects, not branches: the lane kernel's
-    loops over members vectorise with it."""
+def divergence(x0, x1, x2, x3, x4, x5, x6, u, lo, hi, x_lo, x_hi):
+    """0 while a member (state x0..x6 after the step, command u) is in the plant's valid
+    region, else the first reason that holds: not finite, a chamber or the supply pressure
+    outside [lo, hi], the piston outside (x_lo, x_hi). Selects, not branches: the lane
+    kernel's loops over members vectorise with it (its paper kernel, with no supply state,
+    passes p1 for x6: a test it makes anyway)."""
     finite = (
         math.isfinite(x0)
         & math.isfinite(x1)
@@ -106,9 +112,10 @@ def divergence(x0, x1, x2, x3, x4, x5, u, lo, hi, x_lo, x_hi):
         & math.isfinite(x3)
         & math.isfinite(x4)
         & math.isfinite(x5)
+        & math.isfinite(x6)
         & math.isfinite(u)
     )
-    pressure = (lo <= x2) & (x2 <= hi) & (lo <= x3) & (x3 <= hi)
+    pressure = (lo <= x2) & (x2 <= hi) & (lo <= x3) & (x3 <= hi) & (lo <= x6) & (x6 <= hi)
     stroke = (x_lo < x0) & (x0 < x_hi)
     return (
         0

@@ -56,7 +56,7 @@ import numpy as np
 
 from tunebench.controllers import REGISTRY, control_lane, reads_friction_shape
 from tunebench.model.actuator import loop_rhs_given_friction
-from tunebench.model.integrators import _shift
+from tunebench.model.integrators import shift6 as _shift
 from tunebench.model.plant import N_PAPER, N_PLANT, friction_shape, lane_plant
 from tunebench.model.sensors import (
     N_SLOTS,
@@ -70,7 +70,7 @@ from tunebench.model.sensors import (
 from tunebench.model.signals import disturbance, gaussian, gaussian_fast, reference
 from tunebench.model.vecmath import fmax, fmin
 from tunebench.sim import metrics
-from tunebench.sim.common import N_BASE_TRACE, STATE_SIZE, divergence
+from tunebench.sim.common import N_BASE_TRACE, TRACE_SUPPLY, divergence
 
 __all__ = [
     "MACHINE_OFF",
@@ -189,8 +189,9 @@ def noise_table(seeds, on, n0, fast, out):
 # between rows (W is a compile-time constant) and needs no alias checks to vectorise.
 G_ROWS = max(c.width() for c in REGISTRY.values())
 S_ROWS = max(1, *(c.state_size for c in REGISTRY.values()))
+N_X = 6  # the rig state's rows at R_X: all but the supply pressure (its rows: R_SUP)
 R_X = 0  # x_p, x_p', p1, p2, x_v, x_v'
-R_S = R_X + STATE_SIZE  # the controller's state
+R_S = R_X + N_X  # the controller's state
 R_G = R_S + S_ROWS  # the gains
 R_P = R_G + G_ROWS  # the true plant: its first N_PAPER PLANT_DTYPE fields (the rest: N_REST)
 R_ACT = R_P + N_PAPER  # u_max, omega, zeta, delay
@@ -199,11 +200,11 @@ R_VEL = R_SEN + N_SLOTS  # the velocity estimator's state
 R_ACC = R_VEL + 2  # the metrics' accumulators
 R_K = R_ACC + metrics.N_ACC  # the Runge-Kutta stages' derivatives, 6 rows per stage
 R_OUT = R_K + 6 * 4  # the state after the step
-R_Y = R_OUT + STATE_SIZE  # y1 .. y4 measured
+R_Y = R_OUT + N_X  # y1 .. y4 measured
 R_DEM = R_Y + 4  # the demand, the command (clipped), the applied input
 R_LIM = R_DEM + 3  # lo, hi (chamber pressures), x_lo, x_hi (stroke)
 R_XI = R_LIM + 4  # a stage's state
-R_SF = R_XI + STATE_SIZE  # the friction shape S_f at the stage's velocity
+R_SF = R_XI + N_X  # the friction shape S_f at the stage's velocity
 R_SFY = R_SF + 1  # the model's S_f at the measured velocity (ABCA, BSMCA)
 R_NOISE = R_SFY + 1  # the step's standard normal samples: position, p1, p2
 R_REASON = R_NOISE + 3  # why the member stopped (0: running), and at which step
@@ -212,7 +213,12 @@ R_REASON = R_NOISE + 3  # why the member stopped (0: running), and at which step
 # offset is a constant (a run-time one, after the delay line, cost 1.7x: alias checks)
 N_REST = N_PLANT - N_PAPER
 R_REST = R_REASON + 2
-R_LINE = R_REST + N_REST  # the delay line, as many rows as the longest delay (at least one)
+# The supply pressure p_s, the rig's 7th state, which only a kernel with the machine's code
+# integrates (MACHINE_ON; the paper's plant has an ideal source): the state, a stage's state,
+# the state after the step, the four stages' derivatives (the R_X, R_XI, R_OUT, R_K of p_s)
+R_SUP = R_REST + N_REST
+SUP_XI, SUP_OUT, SUP_K = 1, 2, 3
+R_LINE = R_SUP + SUP_K + 4  # the delay line, as many rows as the longest delay (at least one)
 
 
 @nb.njit(cache=True, inline="always")
@@ -345,6 +351,7 @@ def _trace(B, W, trace, rows, traced, t, xd0, f_t):
             row[11] = B[(R_Y + 1) * W + lane]
             for j in range(traced):
                 row[N_BASE_TRACE + j] = B[(R_S + j) * W + lane]
+            row[TRACE_SUPPLY] = B[R_SUP * W + lane]
             rows[lane] += 1
 
 
@@ -367,6 +374,9 @@ def _stage(B, W, i, xi_row, f, h_b, fast, given_sf, machine):
             B[R_SF * W + lane] = friction_shape(B[(xi_row + 1) * W + lane], p.friction_slope)
     sf_row = R_SFY if given_sf else R_SF
     base = R_X if i == 0 else R_OUT
+    # the supply pressure's rows (read and written only with the machine's code)
+    sup_xi = R_SUP if i == 0 else R_SUP + SUP_XI
+    sup_base = R_SUP if i == 0 else R_SUP + SUP_OUT
     h = h_b[i]  # a scalar: a load from another array in the loop would need alias checks
     for lane in range(W):
         xi = _get6(B, xi_row, lane, W)
@@ -375,12 +385,16 @@ def _stage(B, W, i, xi_row, f, h_b, fast, given_sf, machine):
             sf = friction_shape(xi[1], p.friction_slope, True)
         else:
             sf = B[sf_row * W + lane]
+        ps = B[sup_xi * W + lane] if len(machine) else p.supply_pressure
         k = loop_rhs_given_friction(
-            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], B[(R_DEM + 2) * W + lane], f, p,
+            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], ps, B[(R_DEM + 2) * W + lane], f, p,
             B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, fast, machine,
         )  # fmt: skip
         _put6(B, R_K + 6 * i, lane, W, k)
         _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
+        if len(machine):
+            B[(R_SUP + SUP_K + i) * W + lane] = k[6]
+            B[(R_SUP + SUP_OUT) * W + lane] = B[sup_base * W + lane] + h * k[6]
 
 
 @nb.njit(cache=True, inline="always")
@@ -417,6 +431,8 @@ def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction, feature):
         for lane in range(W):
             x = _get6(B, R_X, lane, W)
             _put6(B, R_XI, lane, W, _shift(x, _get6(B, R_K, lane, W), h10))
+        if len(machine):
+            _supply_stage_state(B, W, h10, 0.0, 0.0, 1)
         _stage(B, W, 1, R_XI, sig[k, SIG_F_STAGE + 1], h_b, fast, False, machine)
     if ns > 2:
         h20, h21 = h_a[2, 0], h_a[2, 1]
@@ -424,6 +440,8 @@ def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction, feature):
             xi = _shift(_get6(B, R_X, lane, W), _get6(B, R_K, lane, W), h20)
             xi = _shift(xi, _get6(B, R_K + 6, lane, W), h21)
             _put6(B, R_XI, lane, W, xi)
+        if len(machine):
+            _supply_stage_state(B, W, h20, h21, 0.0, 2)
         _stage(B, W, 2, R_XI, sig[k, SIG_F_STAGE + 2], h_b, fast, False, machine)
     if ns > 3:
         h30, h31, h32 = h_a[3, 0], h_a[3, 1], h_a[3, 2]
@@ -432,7 +450,22 @@ def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction, feature):
             xi = _shift(xi, _get6(B, R_K + 6, lane, W), h31)
             xi = _shift(xi, _get6(B, R_K + 12, lane, W), h32)
             _put6(B, R_XI, lane, W, xi)
+        if len(machine):
+            _supply_stage_state(B, W, h30, h31, h32, 3)
         _stage(B, W, 3, R_XI, sig[k, SIG_F_STAGE + 3], h_b, fast, False, machine)
+
+
+@nb.njit(cache=True, inline="always")
+def _supply_stage_state(B, W, h0, h1, h2, stages):
+    """The supply pressure's stage state (row R_SUP + SUP_XI) from the ``stages`` stages
+    before it, formed as integrators.rk_step forms it (((x + h0 k1) + h1 k2) + h2 k3)."""
+    for lane in range(W):
+        x = B[R_SUP * W + lane] + h0 * B[(R_SUP + SUP_K) * W + lane]
+        if stages > 1:
+            x = x + h1 * B[(R_SUP + SUP_K + 1) * W + lane]
+        if stages > 2:
+            x = x + h2 * B[(R_SUP + SUP_K + 2) * W + lane]
+        B[(R_SUP + SUP_XI) * W + lane] = x
 
 
 # The stages do not depend on the controller: compiled once per width and mode (with the
@@ -448,19 +481,22 @@ def _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction, feature):
 
 
 @nb.njit(cache=True, inline="always")
-def _take_step(B, W, n):
-    """Every running lane takes the step (rows R_OUT into R_X), or stops where it is if the
-    new state leaves the valid region (its reason and step n in rows R_REASON). Returns the
-    lanes still running."""
+def _take_step(B, W, n, machine):
+    """Every running lane takes the step (rows R_OUT into R_X, and with the machine's code
+    the supply's), or stops where it is if the new state leaves the valid region (its reason
+    and step n in rows R_REASON). Returns the lanes still running."""
     running = 0
     for lane in range(W):
         active = B[R_REASON * W + lane] == 0.0
         xn = _get6(B, R_OUT, lane, W)
         lim = R_LIM * W + lane
+        ps = B[(R_SUP + SUP_OUT) * W + lane] if len(machine) else xn[2]
         reason = divergence(
-            xn[0], xn[1], xn[2], xn[3], xn[4], xn[5], B[(R_DEM + 1) * W + lane],
+            xn[0], xn[1], xn[2], xn[3], xn[4], xn[5], ps, B[(R_DEM + 1) * W + lane],
             B[lim], B[lim + W], B[lim + 2 * W], B[lim + 3 * W],
         )  # fmt: skip
+        if len(machine):
+            B[R_SUP * W + lane] = ps if active else B[R_SUP * W + lane]
         x = _get6(B, R_X, lane, W)
         _put6(
             B, R_X, lane, W,
@@ -527,7 +563,7 @@ def _block_of(fast):
                 _runge_kutta_fast(lanes, B, sig, k, h_a, h_b, same_friction, feature)
             else:
                 _runge_kutta_exact(lanes, B, sig, k, h_a, h_b, same_friction, feature)
-            if _take_step(B, W, n) == 0:
+            if _take_step(B, W, n, feature) == 0:
                 break
 
     return block

@@ -26,6 +26,7 @@ from tunebench.sim import metrics
 from tunebench.sim.common import (
     ABORTED,
     N_BASE_TRACE,
+    TRACE_SUPPLY,
     Packed,
     divergence,
     valid_region_compiled,
@@ -73,6 +74,7 @@ def _trace_row(row, t, xd0, x, e, u, f, demand, applied, act, y2, s, traced):
     row[11] = y2
     for j in range(traced):
         row[N_BASE_TRACE + j] = s[j]
+    row[TRACE_SUPPLY] = x[6]
 
 
 @nb.njit(cache=True)
@@ -89,7 +91,7 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
     u_max = act[0]
     delay = int(act[3])
     lo, hi, x_lo, x_hi = valid_region_compiled(
-        plant.supply_pressure, plant.return_pressure, plant.volume_1, plant.volume_2,
+        plant.supply_peak, plant.return_pressure, plant.volume_1, plant.volume_2,
         plant.piston_area, plant.piston_area * plant.area_ratio,
     )  # fmt: skip
     for n in range(n0, n1):
@@ -115,7 +117,7 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
                        p.traced[i])  # fmt: skip
             rows += 1
         rk_step(t, x, applied, dt, a, b, c, dist, plant, act)
-        reason = divergence(x[0], x[1], x[2], x[3], x[4], x[5], u, lo, hi, x_lo, x_hi)
+        reason = divergence(x[0], x[1], x[2], x[3], x[4], x[5], x[6], u, lo, hi, x_lo, x_hi)
         if reason:
             return reason, n, rows
     return 0, -1, rows
