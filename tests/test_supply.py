@@ -108,7 +108,7 @@ def test_a_cylinder_on_the_pump_matches_solve_ivp():
 def test_underlapped_edges_are_the_valves_four_edge_law():
     """With every lap negative all four edges pass flow at centre: the plant's edge flows
     are valve.valve_flows (tests/test_valve.py holds that against Hopsan's trace)."""
-    lap = -0.1e-3 * 0.04  # m of spool travel (0.1 mm on a 4e-5 m/V valve ... as V: 0.1 V)
+    lap = -4e-6  # m of spool travel: 0.1 V of input on the 4e-5 m/V valve
     p = tb.PlantParams(lap_pa=lap, lap_pb=lap, lap_at=lap, lap_bt=lap, valve_gain=4e-5)
     rec = p.to_record()
     g = rec["flow_gain"]
@@ -116,7 +116,9 @@ def test_underlapped_edges_are_the_valves_four_edge_law():
     for u in (-0.3, -0.1, -0.05, 0.0, 0.02, 0.1, 0.5):
         for p1, p2 in ((2e6, 4e6), (5.9e6, 0.1e6), (3e6, 3e6)):
             q_pa, q_at, q_bt, q_pb = edge_flows(u, p1, p2, 6e6, rec)
-            q_a, q_b, q_p, q_t = valve_flows(u, 6e6, 0.0, p1, p2, g, lap_v, lap_v, lap_v, lap_v, 0.0)
+            q_a, q_b, q_p, q_t = valve_flows(
+                u, 6e6, 0.0, p1, p2, g, lap_v, lap_v, lap_v, lap_v, 0.0
+            )
             np.testing.assert_allclose([q_pa - q_at, q_pb - q_bt, q_pa + q_pb, q_at + q_bt],
                                        [q_a, q_b, q_p, q_t], rtol=1e-14, atol=1e-20)  # fmt: skip
     assert all(q > 0 for q in edge_flows(0.0, 3e6, 3e6, 6e6, rec))  # open at centre
@@ -131,10 +133,16 @@ def test_underlapped_edges_are_the_valves_four_edge_law():
         ({"supply_volume": 0.0}, "plant.supply_volume", "> 0"),
         ({**PUMP, "relief_gradient": 1e-6}, "plant.relief_gradient", "too steep for RK4"),
         (
-            {**PUMP, "stop_max": 0.1, "contact_position": 0.05, "contact_stiffness": 1e5,
-             "contact_preload": 2e3},
-            "plant.relief_pressure", "below the load's need",
-        ),  # fmt: skip
+            {
+                **PUMP,
+                "stop_max": 0.1,
+                "contact_position": 0.05,
+                "contact_stiffness": 1e5,
+                "contact_preload": 2e3,
+            },
+            "plant.relief_pressure",
+            "below the load's need",
+        ),
         ({"lap_pa": -2e-4, "spool_limit": 1e-4}, "plant.lap_pa", "never close"),
     ],
 )

@@ -67,7 +67,7 @@ def shift6(x, k, h):
 @nb.njit(cache=True)
 def _shift(x, k, h):
     """x + h k for the rig state's 7-tuples."""
-    return shift6(x, k, h) + (x[6] + h * k[6],)
+    return shift6(x, k, h) + (x[6] + h * k[6],)  # noqa: RUF005 (numba's tuple concatenation)
 
 
 @nb.njit(cache=True)
@@ -80,10 +80,11 @@ def rk_step(t, x, u, dt, a, b, c, dist, p, act):
     """Advance the rig state ``x`` (7,) in place by one step of the tableau (a, b, c).
 
     The state is (x_p, x_p', p1, p2, x_v, x_v', p_s): the plant of Eq. (1), the valve spool
-    and the supply pressure (see :mod:`tunebench.model.actuator`; ``act`` = (u_max, omega, zeta, delay), omega = 0 for the
-    paper's instant valve). Any explicit tableau of up to four stages. The stages live in
-    registers (tuples), not in a work array, and the disturbance is evaluated once per distinct
-    node c_i: this keeps the generic step within a few percent of a hand-unrolled RK4.
+    and the supply pressure (see :mod:`tunebench.model.actuator`; ``act`` = (u_max, omega,
+    zeta, delay), omega = 0 for the paper's instant valve). Any explicit tableau of up to four
+    stages. The stages live in registers (tuples), not in a work array, and the disturbance is
+    evaluated once per distinct node c_i: this keeps the generic step within a few percent of a
+    hand-unrolled RK4.
     ``dist`` is the disturbance table, ``p`` the true plant, ``u`` the applied valve input.
     """
     n = b.shape[0]

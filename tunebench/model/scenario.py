@@ -25,6 +25,9 @@ Keys (SI units; a missing key takes its default)::
     rated_flow = 40.0              # L/min, a valve from its data sheet (instead of
     rated_pressure_drop_land = 35.0  # orifice_gradient): bar per land (or _total), at
     rated_input = 10.0             # V (default 10)
+    pump_flow = 1.33e-4            # m^3/s, a pump + relief valve into supply_volume (m^3):
+    relief_pressure = 16.0e6       # Pa; relief_gradient, supply_bulk_modulus (docs/modelling.md)
+    supply_volume = 2.0e-3         # p_s is then a state that starts at supply_pressure
     [model]                        # the controllers' believed plant: overrides on top of [plant]
     [actuator]                     # all optional; absent = the paper's ideal actuator
     u_max = 10.0                   # V, command limit (absent = none)
