@@ -37,7 +37,7 @@ def test_defaults_and_model_overrides(tmp_path):
     assert sc.plant.mass == 90.0 and sc.model.mass == 90.0  # model starts from the true plant
     assert sc.model.leakage == 1e-11 and sc.plant.leakage == 9e-12
     assert sc.u_max == 5.0 and math.isinf(load_scenario("paper-table2").u_max)
-    assert list(sc.initial_state()) == [0.0, 0.0, 3e6, 3e6, 0.0, 0.0]
+    assert list(sc.initial_state()) == [0.0, 0.0, 3e6, 3e6, 0.0, 0.0, 6e6]  # p_s: the supply
 
 
 BAD = {

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import bad_plant_error
+from conftest import bad_plant_error, invoke, one_error_line
 from scipy.integrate import solve_ivp
 
 import tunebench as tb
@@ -167,3 +167,27 @@ def test_the_lane_kernel_gives_the_scalar_kernels_numbers_on_the_pump():
     np.testing.assert_array_equal(runs["exact"].final_state, scalar.final_state)
     np.testing.assert_allclose(runs["fast"].final_state, scalar.final_state, rtol=1e-9)
     assert np.all(scalar.final_state[:, 6] != PUMP["supply_pressure"])  # p_s moved
+
+
+def test_the_supply_starts_where_initial_says_and_the_pump_leaks():
+    """[initial] supply_pressure starts p_s (a system switched on at tank pressure); with the
+    valve closed the pump's leakage C_lp (p_s - p_r) lowers the charging rate exactly."""
+    data = {
+        "duration": 0.001, "dt": 1e-5,
+        "plant": {**PUMP, "pump_leakage": 1e-12, "return_pressure": 1e5},
+        "initial": {"supply_pressure": 1e5},
+    }  # fmt: skip
+    sc = parse_scenario(data, "start.toml", "start")
+    assert sc.initial_state()[6] == 1e5
+    out = tb.simulate(sc, "openloop", {"offset": 0.0}).final_state[0]
+    k = PUMP["supply_bulk_modulus"] / PUMP["supply_volume"]
+    c = k * 1e-12  # p_s' = k (Q - C (p_s - p_r)): p_s - p_r = (Q/C)(1 - e^(-c t))
+    exact = 1e5 + PUMP["pump_flow"] / 1e-12 * (1.0 - math.exp(-c * 0.001))
+    assert out[6] == pytest.approx(exact, rel=1e-9)
+
+
+def test_an_initial_supply_needs_a_supply_state(work):
+    (work / "bad.toml").write_text("duration = 0.5\n[initial]\nsupply_pressure = 1e5\n")
+    result = invoke("simulate", "pid", "-s", "bad.toml")
+    line = one_error_line(result.stderr)
+    assert result.exit_code == 2 and "'initial.supply_pressure'" in line, line

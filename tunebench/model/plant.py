@@ -123,16 +123,23 @@ class PlantParams:
     # supply_pressure, or a fixed-displacement pump with a relief valve into a supply volume
     # (hoses and accumulator), whose pressure p_s is then a state that starts at
     # supply_pressure. An infinite volume is the ideal source.
-    pump_flow: float = 0.0  # Q_pump, m^3/s
+    pump_flow: float = 0.0  # Q_pump, m^3/s (displacement x speed)
+    pump_leakage: float = 0.0  # C_lp, m^3/(s Pa): the pump's internal leakage, C_lp (p_s - p_r)
     relief_pressure: float = math.inf  # p_cr, Pa: the relief valve's cracking pressure
     relief_gradient: float = 1.0e-9  # G_r, m^3/(s Pa): its flow per Pa above cracking
     supply_volume: float = math.inf  # V_s, m^3
     supply_bulk_modulus: float = 1.5e8  # beta_s, Pa: of the oil and hoses in V_s
+    supply_start: float = math.inf  # Pa, where p_s starts ([initial] supply_pressure; inf: at
+    # supply_pressure, which is also the supply the controllers' model believes)
+    # The chambers' pressure limit, Pa: above it a member has diverged. inf: the default rule,
+    # p_s + (p_s - p_r) (sim.common.valid_region); a machine whose load's inertia drives the
+    # chamber pressures higher (Hopsan's Position Servo peaks at 87 MPa on 20) sets it
+    pressure_limit: float = math.inf
 
     def __post_init__(self) -> None:
         unbounded = (
             "stop_min stop_max contact_position vapour_pressure spool_limit relief_pressure "
-            "supply_volume"
+            "supply_volume supply_start pressure_limit"
         ).split()
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
@@ -169,8 +176,21 @@ class PlantParams:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.supply_pressure <= self.return_pressure:
             raise ValueError("supply_pressure must exceed return_pressure")
-        if self.pump_flow < 0.0:
-            raise ValueError(f"pump_flow must be >= 0, got {self.pump_flow!r}")
+        for name in ("pump_flow", "pump_leakage"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if math.isfinite(self.supply_start) and not (
+            self.return_pressure <= self.supply_start <= self.supply_peak
+        ):
+            raise ValueError(
+                f"supply_start must be in [return_pressure, {self.supply_peak:g}] Pa (the"
+                f" supply's highest), got {self.supply_start!r}"
+            )
+        if self.pressure_limit <= self.supply_peak:
+            raise ValueError(
+                f"pressure_limit must exceed the supply's {self.supply_peak:g} Pa, got"
+                f" {self.pressure_limit!r}"
+            )
         if self.relief_pressure <= self.return_pressure:
             raise ValueError(
                 f"relief_pressure must exceed return_pressure, got {self.relief_pressure!r}"
@@ -403,12 +423,13 @@ def edge_flows(u, p1, p2, ps, p):
 def supply_rhs(ps, q_valve, p):
     """dp_s/dt of the supply volume, Pa/s (docs/modelling.md, "The supply"):
 
-        V_s / beta_s dp_s/dt = Q_pump - G_r max(p_s - p_cr, 0) - q_valve,
+        V_s / beta_s dp_s/dt = Q_pump - C_lp (p_s - p_r) - G_r max(p_s - p_cr, 0) - q_valve,
 
     ``q_valve`` the flow the valve draws from P. Exactly 0 for the ideal source (V_s = inf:
     supply_stiffness beta_s / V_s = 0)."""
     relief = p.relief_gradient * max(ps - p.relief_pressure, 0.0)
-    return p.supply_stiffness * (p.pump_flow - relief - q_valve)
+    pump = p.pump_flow - p.pump_leakage * (ps - p.return_pressure)
+    return p.supply_stiffness * (pump - relief - q_valve)
 
 
 @_jit

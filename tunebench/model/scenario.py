@@ -43,7 +43,8 @@ Keys (SI units; a missing key takes its default)::
     pressure_noise_std = 5.0e3     # Pa, on p1 and p2 (independent streams)
     pressure_resolution = 1.0e3    # Pa
     [initial]                      # position (m), velocity (m/s), pressure_1, pressure_2 (Pa;
-                                   # default at rest: A1 p1 = A2 p2, p1 + p2 = p_s)
+                                   # default at rest: A1 p1 = A2 p2, p1 + p2 = p_s),
+                                   # supply_pressure (Pa, a pump's; default supply_pressure)
 
 Shipped scenarios live in the repository's ``scenarios/`` folder (packaged into the wheel);
 files in ``./scenarios/`` of the working directory can be named too and take precedence (a
@@ -141,7 +142,8 @@ class Scenario:
         rest1, rest2 = plant.rest_pressures()
         p1 = rest1 if p1 is None else p1
         p2 = rest2 if p2 is None else p2
-        return np.array([x_p, v, p1, p2, 0, 0, plant.supply_pressure])
+        p_s = plant.supply_start if math.isfinite(plant.supply_start) else plant.supply_pressure
+        return np.array([x_p, v, p1, p2, 0, 0, p_s])
 
     def draw(self, index: int, seed: int | None = None) -> Scenario:
         """Monte Carlo sample ``index`` (draw seed ``seed``, default the file's): the true
@@ -199,13 +201,21 @@ RATING_KEYS = (
     "rated_flow", "rated_pressure_drop_land", "rated_pressure_drop_total", "rated_input"
 )  # fmt: skip
 _TOP = {"name": str, "description": str, "duration": float, "dt": float}
+# [plant] and [model] take PlantParams' fields, but where the supply starts is [initial]'s
+PLANT_KEYS = tuple(name for name in PLANT_FIELDS if name != "supply_start")
 _TABLES = {
     "reference": {"amplitude": float, "omega": float, "ramp": float},
     "actuator": _ACTUATOR,
     "sensor": _SENSOR,
-    "initial": {"position": float, "velocity": float, "pressure_1": float, "pressure_2": float},
-    "plant": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS, *RATING_KEYS), float),
-    "model": dict.fromkeys((*PLANT_FIELDS, *GEOMETRY_KEYS, *RATING_KEYS), float),
+    "initial": {
+        "position": float,
+        "velocity": float,
+        "pressure_1": float,
+        "pressure_2": float,
+        "supply_pressure": float,
+    },
+    "plant": dict.fromkeys((*PLANT_KEYS, *GEOMETRY_KEYS, *RATING_KEYS), float),
+    "model": dict.fromkeys((*PLANT_KEYS, *GEOMETRY_KEYS, *RATING_KEYS), float),
 }
 _DISTURBANCE = {
     "kind": str,
@@ -493,6 +503,17 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
 
     plant = _params(source, "plant", PlantParams(), tables["plant"])
     model = _params(source, "model", plant, tables["model"])
+    if "supply_pressure" in tables["initial"]:  # where a pump's supply starts
+        start = tables["initial"]["supply_pressure"]
+        if not math.isfinite(plant.supply_volume):
+            raise ScenarioError(
+                f"{source}: key 'initial.supply_pressure' needs a supply that is a state"
+                ' ([plant] supply_volume and a pump: docs/modelling.md, "The supply")'
+            )
+        try:
+            plant = plant.replace(supply_start=start)
+        except ValueError as exc:
+            raise ScenarioError(f"{source}: key 'initial.supply_pressure': {exc}") from None
 
     actuator = _record(source, "actuator", Actuator, tables["actuator"])
     if not actuator.instant:

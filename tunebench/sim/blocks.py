@@ -152,6 +152,8 @@ def _rows_in(packed: Packed) -> dict[int, np.ndarray]:
         plant["supply_peak"], plant["return_pressure"], plant["volume_1"],
         plant["volume_2"], plant["piston_area"], plant["piston_area"] * plant["area_ratio"],
     )  # fmt: skip
+    ceiling = plant["pressure_limit"]  # the machine's own (PlantParams.pressure_limit)
+    limits = (limits[0], np.where(np.isfinite(ceiling), ceiling, limits[1]), *limits[2:])
     return {
         R_X: packed.x0[:, :N_X],
         R_SUP: packed.x0[:, N_X:],  # p_s (lanes.R_SUP)

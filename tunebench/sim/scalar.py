@@ -11,6 +11,7 @@ less than one per controller does, so a bench of three controllers compiles it o
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numba as nb
@@ -94,6 +95,8 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
         plant.supply_peak, plant.return_pressure, plant.volume_1, plant.volume_2,
         plant.piston_area, plant.piston_area * plant.area_ratio,
     )  # fmt: skip
+    if math.isfinite(plant.pressure_limit):  # the machine's own (PlantParams.pressure_limit)
+        hi = plant.pressure_limit
     for n in range(n0, n1):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
