@@ -65,6 +65,7 @@ from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.actuator import Actuator, largest_stable_bandwidth
 from tunebench.model.integrators import RK4
 from tunebench.model.plant import PLANT_FIELDS, PlantParams
+from tunebench.model.references import CsvReference, Move, Profile, Steps, read_samples
 from tunebench.model.sensors import Sensor
 from tunebench.model.signals import DISTURBANCE_KINDS, Disturbance, Reference
 from tunebench.model.uncertainty import Uncertainty, parse_uncertainty, sample_seed
@@ -99,13 +100,17 @@ class ScenarioShadowWarning(TunebenchWarning):
     """A scenario name resolved to ./scenarios/<name>.toml, not the shipped file it hides."""
 
 
+# x_d: the analytic sine, or one of the tabulated kinds (tunebench/model/references.py)
+AnyReference = Reference | Steps | Profile | CsvReference
+
+
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     name: str
     description: str = ""
     duration: float = 25.0  # s
     dt: float = 2.0e-4  # s
-    reference: Reference = Reference()
+    reference: AnyReference = Reference()
     disturbances: tuple[Disturbance, ...] = ()
     plant: PlantParams = PlantParams()
     model: PlantParams = PlantParams()
@@ -174,6 +179,7 @@ class Scenario:
 
 
 _SCALAR_TYPES = {float: (int, float), int: (int,), str: (str,)}
+# a key of type list is a TOML array of numbers, read as a tuple of floats
 _ACTUATOR = {"u_max": float, "bandwidth": float, "damping": float, "delay": int}
 _SENSOR = {
     "noise_std": float,
@@ -191,8 +197,21 @@ RATING_KEYS = (
     "rated_flow", "rated_pressure_drop_land", "rated_pressure_drop_total", "rated_input"
 )  # fmt: skip
 _TOP = {"name": str, "description": str, "duration": float, "dt": float}
+# [reference]: the keys of each kind (``move``: the [[reference.move]] tables, _MOVE)
+_PREFILTER = {"prefilter_order": int, "prefilter_omega": float}
+_REFERENCE = {
+    "sine": {"kind": str, "amplitude": float, "omega": float, "ramp": float},
+    "steps": {"kind": str, "initial": float, "times": list, "levels": list, **_PREFILTER},
+    "profile": {"kind": str, "initial": float, "start": float, "move": list},
+    "csv": {"kind": str, "file": str, **_PREFILTER},
+}
+_REQUIRED = {
+    "steps": ("times", "levels", "prefilter_omega"),
+    "profile": ("move",),
+    "csv": ("file", "prefilter_omega"),
+}
+_MOVE = {"target": float, "speed": float, "acceleration": float, "jerk": float, "dwell": float}
 _TABLES = {
-    "reference": {"amplitude": float, "omega": float, "ramp": float},
     "actuator": _ACTUATOR,
     "sensor": _SENSOR,
     "initial": {"position": float, "velocity": float, "pressure_1": float, "pressure_2": float},
@@ -209,6 +228,10 @@ _DISTURBANCE = {
 
 
 def _typed(source: str, key: str, value: Any, kind: type) -> Any:
+    if kind is list:
+        if not isinstance(value, list):
+            raise ScenarioError(f"{source}: key '{key}' must be an array of numbers, got {value!r}")
+        return tuple(_typed(source, f"{key}[{i}]", v, float) for i, v in enumerate(value))
     if isinstance(value, bool) or not isinstance(value, _SCALAR_TYPES[kind]):
         raise ScenarioError(
             f"{source}: key '{key}' must be {'a number' if kind is float else kind.__name__},"
@@ -319,6 +342,74 @@ def _record(source: str, prefix: str, cls: type, values: dict[str, Any]) -> Any:
         raise ScenarioError(f"{source}: key '{prefix}.{field}' {rest}") from None
 
 
+def _reference(source: str, raw: Any, duration: float) -> AnyReference:
+    """``[reference]``: the sine (default), a prefiltered staircase, a motion profile (its
+    ``[[reference.move]]`` tables) or a recording (a CSV file beside the scenario file)."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{source}: key 'reference' must be a table")
+    kind = _typed(source, "reference.kind", raw.get("kind", "sine"), str)
+    if kind not in _REFERENCE:
+        raise ScenarioError(
+            f"{source}: key 'reference.kind' must be one of {', '.join(_REFERENCE)}, got {kind!r}"
+        )
+    schema = _REFERENCE[kind]
+    for key in raw:
+        if key not in schema:
+            raise ScenarioError(
+                f"{source}: unknown key 'reference.{key}' for kind {kind!r}"
+                f" (allowed: {', '.join(schema)})"
+            )
+    for key in _REQUIRED.get(kind, ()):
+        if key not in raw:
+            raise ScenarioError(f"{source}: key 'reference.{key}' is needed by kind {kind!r}")
+    values = {k: v for k, v in raw.items() if k not in ("kind", "move")}
+    values = _table(source, "reference", values, schema)
+    if kind == "sine":
+        return _record(source, "reference", Reference, values)
+    if kind == "steps":
+        return _record(source, "reference", Steps, values)
+    if kind == "csv":
+        return _recording(source, values)
+    moves = raw["move"]
+    if not isinstance(moves, list) or not moves:
+        raise ScenarioError(
+            f"{source}: key 'reference.move' must be one or more [[reference.move]] tables"
+        )
+    parsed = []
+    for i, table in enumerate(moves):
+        prefix = f"reference.move[{i}]"
+        move = _table(source, prefix, table, _MOVE)
+        for key in ("target", "speed", "acceleration"):
+            if key not in move:
+                raise ScenarioError(f"{source}: key '{prefix}.{key}' is needed by every move")
+        parsed.append(_record(source, prefix, Move, move))
+    profile = _record(source, "reference", Profile, {**values, "moves": tuple(parsed)})
+    for i, arrival in enumerate(profile.arrivals()):
+        if arrival > duration:
+            raise ScenarioError(
+                f"{source}: key 'reference.move[{i}].target': the profile cannot reach its"
+                f" target in its time: it arrives at {arrival:.6g} s, after the scenario's"
+                f" duration {duration:g} s"
+            )
+    return profile
+
+
+def _recording(source: str, values: dict[str, Any]) -> CsvReference:
+    """``kind = "csv"``: the samples of ``file`` (relative to the scenario file's folder)."""
+    path = Path(values.pop("file"))
+    if not path.is_absolute():
+        path = Path(source).parent / path
+    try:
+        times, positions = read_samples(path)
+    except ValueError as exc:
+        where = f"{source}: key 'reference.file': {display_text(path)}"
+        raise ScenarioError(f"{where}: {exc}") from None
+    return _record(
+        source, "reference", CsvReference,
+        {**values, "file": str(path), "times": times, "positions": positions},
+    )  # fmt: skip
+
+
 def _check_spool(source: str, actuator: Actuator, dt: float) -> None:
     """Refuse a spool the default integrator (RK4) cannot resolve at the control period."""
     limit = largest_stable_bandwidth(actuator.damping, dt, RK4.a, RK4.b)
@@ -407,9 +498,10 @@ def _initial_state(
 
 def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
     """Build a Scenario from parsed TOML; every error names ``source`` and the key."""
+    sections = ("reference", "disturbance", "uncertainty")
     for key in data:
-        if key not in _TOP and key not in _TABLES and key not in ("disturbance", "uncertainty"):
-            allowed = ", ".join([*_TOP, *_TABLES, "disturbance", "uncertainty"])
+        if key not in _TOP and key not in _TABLES and key not in sections:
+            allowed = ", ".join([*_TOP, "reference", *_TABLES, "disturbance", "uncertainty"])
             raise ScenarioError(f"{source}: unknown key '{key}' (allowed: {allowed})")
     top = {k: _typed(source, k, data[k], t) for k, t in _TOP.items() if k in data}
     tables = {k: _table(source, k, data.get(k, {}), s) for k, s in _TABLES.items()}
@@ -429,10 +521,7 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
     if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
         raise ScenarioError(f"{source}: key 'dt' ({dt!r}) must divide 'duration' ({duration!r})")
 
-    try:
-        reference = Reference(**tables["reference"])
-    except ValueError as exc:
-        raise ScenarioError(f"{source}: key 'reference.ramp': {exc}") from None
+    reference = _reference(source, data.get("reference", {}), duration)
 
     raw_terms = data.get("disturbance", [])
     if not isinstance(raw_terms, list):

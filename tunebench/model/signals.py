@@ -10,7 +10,9 @@ f          disturbance, a sum of sine/cosine/step/ramp/pulse   N
 
 The paper (Sec. 5) uses a = 0.2 m, w = 2 rad/s, r = 0.01 1/s^3, and f = 20 sin(4 pi t) N.
 The reference's derivatives up to third order are analytic, because the backstepping
-controllers differentiate x_d three times.
+controllers differentiate x_d three times. The other kinds of reference (steps, a motion
+profile, a recording: :mod:`tunebench.model.references`) are tables on the simulation grid,
+which :func:`reference_at` reads where the sine is evaluated.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ __all__ = [
     "gaussian",
     "gaussian_fast",
     "reference",
+    "reference_at",
     "stream_seed",
 ]
 
@@ -42,15 +45,25 @@ NO_DISTURBANCE = -1
 
 @dataclasses.dataclass(frozen=True)
 class Reference:
-    """x_d = amplitude sin(omega t) (1 - exp(-ramp t^3)); SI units."""
+    """x_d = amplitude sin(omega t) (1 - exp(-ramp t^3)); SI units.
+
+    Like every kind of reference (:mod:`tunebench.model.references`) it has a ``kind``, an
+    ``amplitude`` (half the range of x_d: here a) and a ``peak_speed`` (here a omega)."""
 
     amplitude: float = 0.2  # m
     omega: float = 2.0  # rad/s
     ramp: float = 0.01  # 1/s^3
 
+    kind = "sine"
+
     def __post_init__(self) -> None:
         if self.ramp < 0.0:
             raise ValueError(f"ramp must be >= 0, got {self.ramp!r}")
+
+    @property
+    def peak_speed(self) -> float:
+        """m/s, the largest |x_d'| once ramped in: a omega."""
+        return self.amplitude * self.omega
 
     def as_array(self) -> np.ndarray:
         return np.array([self.amplitude, self.omega, self.ramp])
@@ -116,6 +129,18 @@ def reference(t, amplitude, omega, ramp):
         g2 * h0 + 2.0 * g1 * h1 + g0 * h2,
         g3 * h0 + 3.0 * g2 * h1 + 3.0 * g1 * h2 + g0 * h3,
     )
+
+
+@nb.njit(cache=True, inline="always")
+def reference_at(n, t, ref, tables):
+    """x_d and its first three derivatives at step n, t = n dt, of a packed reference row
+    ``ref`` (a, w, r, table): the sine of :func:`reference` for table -1, else row n of
+    ``tables[table]`` (references.reference_table; a row past its end reads its last)."""
+    k = int(ref[3])
+    if k < 0:
+        return reference(t, ref[0], ref[1], ref[2])
+    row = min(n, tables.shape[1] - 1)
+    return tables[k, row, 0], tables[k, row, 1], tables[k, row, 2], tables[k, row, 3]
 
 
 @nb.njit(cache=True, inline="always")
