@@ -258,9 +258,9 @@ def test_a_lone_member_builds_signal_tables_only_up_to_its_last_step(monkeypatch
     calls = []
     real = lanes.signal_table
 
-    def counted(ref, dist, dt, c, n0, out):
+    def counted(ref, ref_table, dist, dt, c, n0, out):
         calls.append(n0)
-        real(ref, dist, dt, c, n0, out)
+        real(ref, ref_table, dist, dt, c, n0, out)
 
     monkeypatch.setattr(lanes, "signal_table", counted)
     sc = dataclasses.replace(tb.load_scenario("paper-table2"), duration=2.0)  # 10,000 steps

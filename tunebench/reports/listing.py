@@ -2,7 +2,8 @@
 
 :func:`scenario_overview` reads every shipped scenario and every ``./scenarios/*.toml`` (see
 :func:`tunebench.model.scenario.available_scenarios`) into one row each: duration, step, the
-disturbance (:func:`disturbance_text`) and what departs from the paper's ideal set-up
+reference (:func:`reference_text`), the disturbance (:func:`disturbance_text`) and what
+departs from the paper's ideal set-up
 (:func:`realism_text`); :func:`list_scenarios` prints the rows as a table or JSON. It simulates
 nothing, so it is apart from the bench; the reproduction report names its Fig. 3 disturbances
 with :func:`disturbance_text`.
@@ -31,7 +32,37 @@ from tunebench.model.scenario import (
 )
 from tunebench.reports.preflight import BenchError
 
-__all__ = ["disturbance_text", "list_scenarios", "realism_text", "scenario_overview"]
+__all__ = [
+    "disturbance_text",
+    "list_scenarios",
+    "realism_text",
+    "reference_text",
+    "scenario_overview",
+]
+
+
+def _values(values: tuple[float, ...], unit: str, most: int = 4) -> str:
+    shown = ", ".join(f"{v:g}" for v in values[:most])
+    return f"{shown}{', ...' if len(values) > most else ''} {unit}"
+
+
+def reference_text(sc: Scenario) -> str:
+    """The scenario's reference x_d in a few words, e.g. ``sine 0.2 m 2 rad/s``, ``steps to
+    0.1, 0 m at 1, 3 s (prefilter 4 x 20 rad/s)``."""
+    ref = sc.reference
+    if ref.kind == "sine":
+        return f"sine {ref.amplitude:g} m {ref.omega:g} rad/s, ramp {ref.ramp:g} /s^3"
+    if ref.kind == "profile":
+        targets = tuple(m.target for m in ref.moves)
+        limit = "jerk-limited" if all(math.isfinite(m.jerk) for m in ref.moves) else "trapezoid"
+        return (
+            f"profile {len(targets)} moves ({limit}) from {ref.initial:g} to"
+            f" {_values(targets, 'm')}, at most {ref.peak_speed:g} m/s"
+        )
+    prefilter = f"prefilter {ref.prefilter_order} x {ref.prefilter_omega:g} rad/s"
+    if ref.kind == "steps":
+        return f"steps to {_values(ref.levels, 'm')} at {_values(ref.times, 's')} ({prefilter})"
+    return f"csv {Path(ref.file).name}, {len(ref.times)} samples ({prefilter})"
 
 
 def disturbance_text(sc: Scenario) -> str:
@@ -67,7 +98,7 @@ def realism_text(sc: Scenario) -> str:
         parts.append("plant " + ", ".join(changed))
     if changed := _changed(sc.model, sc.plant):
         parts.append("model " + ", ".join(changed))
-    if changed := _changed(sc.reference, Reference()):
+    if sc.reference.kind == "sine" and (changed := _changed(sc.reference, Reference())):
         parts.append("reference " + ", ".join(changed))
     if math.isfinite(sc.u_max):
         parts.append(f"u_max {sc.u_max:g} V")
@@ -109,6 +140,7 @@ def scenario_overview() -> list[dict[str, Any]]:
             "name": name,
             "duration": None,
             "dt": None,
+            "reference": None,
             "disturbance": None,
             "realism": None,
             "source": "./scenarios" if path.resolve().parent == local else "shipped",
@@ -125,6 +157,7 @@ def scenario_overview() -> list[dict[str, Any]]:
             row |= {
                 "duration": sc.duration,
                 "dt": sc.dt,
+                "reference": reference_text(sc),
                 "disturbance": disturbance_text(sc),
                 "realism": realism_text(sc),
                 "description": sc.description,
@@ -143,19 +176,22 @@ def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[d
         console.file.write(json.dumps(rows, indent=2) + "\n")
         return rows
     table = Table(box=box.SIMPLE_HEAD, title="Scenarios (name them with --scenario)")
-    for title in ("Name", "Duration (s)", "dt (s)", "Disturbance f", "Realism", "Source"):
+    columns = ("Name", "Duration (s)", "dt (s)", "Reference x_d", "Disturbance f", "Realism")
+    for title in (*columns, "Source"):
         table.add_column(title, overflow="fold")
     for row in rows:
         source = row["source"] + (", shadows the shipped file" if row["shadows"] else "")
         if row["error"]:
             table.add_row(
-                row["name"], "-", "-", f"BROKEN: {escape(row['error'])}", "", source, style="red"
-            )
+                row["name"], "-", "-", "", f"BROKEN: {escape(row['error'])}", "", source,
+                style="red",
+            )  # fmt: skip
             continue
         table.add_row(
             row["name"],
             f"{row['duration']:g}",
             f"{row['dt']:g}",
+            row["reference"],
             row["disturbance"],
             row["realism"],
             source,

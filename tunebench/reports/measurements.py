@@ -170,7 +170,7 @@ def estimates(sc: Scenario) -> Estimates:
     # The valve's no-load velocity gain K_v = g sqrt((p_s - p_r)/2) / A turns u = k_p e into
     # x_p' ~ k_p K_v e, so e ~ x_d' / (k_p K_v).
     k_v = p.flow_gain * math.sqrt(0.5 * (p.supply_pressure - p.return_pressure)) / p.piston_area
-    peak_speed = sc.reference.amplitude * sc.reference.omega
+    peak_speed = sc.reference.peak_speed
     # Hydraulic natural frequency at x_p = 0: K_h = beta_e (A1^2 / V01 + A2^2 / V02), the
     # paper's beta_e A^2 (1/V01 + 1/V02) when A2 = A1 (the rod side's term added to it, so
     # that it is that product bit for bit then). K_v above is the symmetrical cylinder's.

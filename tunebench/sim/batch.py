@@ -35,6 +35,7 @@ from tunebench.controllers import Controller, GainError, get_controller
 from tunebench.model.actuator import largest_stable_bandwidth
 from tunebench.model.integrators import RK4, TABLEAUS, Tableau
 from tunebench.model.plant import PLANT_DTYPE, PlantParams
+from tunebench.model.references import reference_table
 from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
 from tunebench.model.sensors import N_SLOTS
 from tunebench.model.signals import disturbance_table
@@ -184,7 +185,8 @@ def pack(members: Sequence[Member], tableau: Tableau = RK4) -> Packed:
         plant=np.zeros(batch, dtype=PLANT_DTYPE),
         model=np.zeros(batch, dtype=PLANT_DTYPE),
         x0=np.zeros((batch, STATE_SIZE)),
-        ref=np.zeros((batch, 3)),
+        ref=np.zeros((batch, 4)),
+        ref_table=np.zeros((0, 1, 4)),  # filled below, if a scenario has a tabulated reference
         dist=np.zeros((batch, n_dist, 5)),
         dt=np.array([m.scenario.dt for m in members], dtype=float),
         n_steps=np.array([m.scenario.n_steps for m in members], dtype=np.int64),
@@ -195,6 +197,7 @@ def pack(members: Sequence[Member], tableau: Tableau = RK4) -> Packed:
     # ``members`` keeps the scenarios and plants alive while their ids key these
     scenario_rows: dict[int, tuple] = {}
     plant_rows: dict[tuple[int, int], tuple] = {}
+    tables: dict[tuple, int] = {}  # (reference, dt, n_steps) -> its table in ref_table
     for i, (m, ctrl, v) in enumerate(zip(members, ctrls, values, strict=True)):
         sc = m.scenario
         vec = ctrl.pack(v)
@@ -202,24 +205,46 @@ def pack(members: Sequence[Member], tableau: Tableau = RK4) -> Packed:
         st = ctrl.initial_state(v)
         p.cstate[i, : st.size] = st
         if id(sc) not in scenario_rows:
-            scenario_rows[id(sc)] = _scenario_rows(sc, tableau, n_dist)
+            scenario_rows[id(sc)] = _scenario_rows(sc, tableau, n_dist, tables)
         p.model[i], p.ref[i], p.dist[i], p.act[i], p.sensor[i], p.seeds[i] = scenario_rows[id(sc)]
         true_plant = true_plant_of(m, i)
         key = id(true_plant), id(sc)
         if key not in plant_rows:
             plant_rows[key] = (true_plant, true_plant.to_record(), sc.initial_state(true_plant))
         p.plant[i], p.x0[i] = plant_rows[key][1:]
+    if tables:
+        p = p._replace(ref_table=_stack_tables(list(tables)))
     return p
 
 
-def _scenario_rows(sc: Scenario, tableau: Tableau, n_dist: int) -> tuple:
+def _stack_tables(keys: list[tuple]) -> np.ndarray:
+    """The tabulated references (reference, dt, n_steps) as one array (tables, rows, 4), each
+    padded with its last row to the longest."""
+    parts = [reference_table(*key) for key in keys]
+    rows = max(part.shape[0] for part in parts)
+    out = np.empty((len(parts), rows, 4))
+    for k, part in enumerate(parts):
+        out[k, : part.shape[0]] = part
+        out[k, part.shape[0] :] = part[-1]
+    return out
+
+
+def _scenario_rows(sc: Scenario, tableau: Tableau, n_dist: int, tables: dict) -> tuple:
     """What a scenario gives every member of it: (model, reference, disturbances, actuator,
-    sensor, noise seeds), its spool checked against ``tableau``."""
+    sensor, noise seeds), its spool checked against ``tableau``. The reference row is the
+    sine's (a, w, r, -1), or (0, 0, 0, k) for table k, which a tabulated reference gets in
+    ``tables`` (one per distinct reference and grid, however many members share it)."""
     if not sc.actuator.instant:
         _check_spool(sc, tableau)
+    ref = sc.reference
+    if ref.kind == "sine":
+        ref_row = np.array([*ref.as_array(), -1.0])
+    else:
+        key = (ref, sc.dt, sc.n_steps)
+        ref_row = np.array([0.0, 0.0, 0.0, tables.setdefault(key, len(tables))])
     return (
         sc.model.to_record(),
-        sc.reference.as_array(),
+        ref_row,
         disturbance_table(sc.disturbances, n_dist),
         sc.actuator.as_array(),
         sc.sensor.as_array(sc.dt),

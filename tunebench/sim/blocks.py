@@ -270,7 +270,7 @@ class Blocks:
         t, shape = self.tableau, (0,) * self.width
         for w0 in range(n0, n1, window):
             for table, (r, d, h) in zip(self.tables, self.signals, strict=True):
-                lanes.signal_table(r, d, h, t.c, w0, table)
+                lanes.signal_table(r, self.packed.ref_table, d, h, t.c, w0, table)
             if len(self.noise):
                 lanes.noise_table(*self.streams, w0, self.fast, self.noise)
             kernel(

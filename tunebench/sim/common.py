@@ -65,7 +65,8 @@ class Packed(NamedTuple):
     plant: np.ndarray  # (batch,) PLANT_DTYPE: the true plant
     model: np.ndarray  # (batch,) PLANT_DTYPE: the controller's believed plant
     x0: np.ndarray  # (batch, STATE_SIZE): the initial rig state
-    ref: np.ndarray  # (batch, 3): the reference (signals.Reference.as_array)
+    ref: np.ndarray  # (batch, 4): the reference: a, w, r of the sine, and its table or -1
+    ref_table: np.ndarray  # (tables, rows, 4): tabulated references (shared, not per member)
     dist: np.ndarray  # (batch, disturbances, 5): signals.disturbance_table
     dt: np.ndarray  # (batch,): the control period, s
     n_steps: np.ndarray  # (batch,) int64
@@ -74,8 +75,10 @@ class Packed(NamedTuple):
     seeds: np.ndarray  # (batch, 3) uint64: the noise streams: position, p1, p2
 
     def take(self, index: np.ndarray) -> Packed:
-        """The members ``index`` (indices or a mask), as a Packed of their own."""
-        return Packed(*(a[index] for a in self))
+        """The members ``index`` (indices or a mask), as a Packed of their own (the tables
+        of references, which members point into, whole)."""
+        fields = zip(self._fields, self, strict=True)
+        return Packed(*(a if name == "ref_table" else a[index] for name, a in fields))
 
     @property
     def n_delay(self) -> int:

@@ -67,7 +67,7 @@ from tunebench.model.sensors import (
     PRESSURE_2,
     measure_given_noise,
 )
-from tunebench.model.signals import disturbance, gaussian, gaussian_fast, reference
+from tunebench.model.signals import disturbance, gaussian, gaussian_fast, reference_at
 from tunebench.model.vecmath import fmax, fmin
 from tunebench.sim import metrics
 from tunebench.sim.common import N_BASE_TRACE, STATE_SIZE, divergence
@@ -136,14 +136,15 @@ SIGNAL_WINDOW = 4096  # steps per table (the tables of a call: scenarios x windo
 
 
 @nb.njit(cache=True)
-def signal_table(ref, dist, dt, c, n0, out):
+def signal_table(ref, ref_table, dist, dt, c, n0, out):
     """Fill ``out`` (steps, N_SIG) with the shared signals of steps n0, n0 + 1, ...: the same
-    calls, in the same order, as the scalar kernel makes (reference, and the disturbance once
-    per distinct node, as integrators.rk_step), so the numbers are the same bit for bit."""
+    calls, in the same order, as the scalar kernel makes (the reference, or its row of
+    ``ref_table``, and the disturbance once per distinct node, as integrators.rk_step), so
+    the numbers are the same bit for bit."""
     ns = c.shape[0]
     for j in range(out.shape[0]):
         t = (n0 + j) * dt
-        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
+        xd0, xd1, xd2, xd3 = reference_at(n0 + j, t, ref, ref_table)
         out[j, SIG_XD] = xd0
         out[j, SIG_XD + 1] = xd1
         out[j, SIG_XD + 2] = xd2

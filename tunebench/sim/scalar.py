@@ -20,7 +20,7 @@ from tunebench.controllers import control_by_id, reads_friction_shape
 from tunebench.model.integrators import Tableau, rk_step
 from tunebench.model.plant import friction_shape
 from tunebench.model.sensors import measure
-from tunebench.model.signals import disturbance, reference
+from tunebench.model.signals import disturbance, reference_at
 from tunebench.model.vecmath import fmax, fmin
 from tunebench.sim import metrics
 from tunebench.sim.common import (
@@ -94,7 +94,7 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
     )  # fmt: skip
     for n in range(n0, n1):
         t = n * dt
-        xd0, xd1, xd2, xd3 = reference(t, ref[0], ref[1], ref[2])
+        xd0, xd1, xd2, xd3 = reference_at(n, t, ref, p.ref_table)
         y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
         sf = friction_shape(y2, model.friction_slope) if reads_friction_shape(ctrl) else 0.0
         demand = control_by_id(
