@@ -7,6 +7,7 @@ module             holds
 ``actuator``       the command limit, the delay and the valve spool between controller and plant
 ``sensors``        what the controller measures: noise, resolution, the velocity estimate
 ``signals``        references x_d(t) and disturbances f(t), the counter-based noise
+``references``     references beyond the sine (steps, motion profile, CSV), tabulated on the grid
 ``integrators``    explicit Runge-Kutta steppers, their coefficients as data
 ``uncertainty``    the ``[uncertainty]`` section: distributions of plant and rig parameters
 ``scenario``       scenario files: parsing, checking, the shipped scenarios

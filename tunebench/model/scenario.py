@@ -6,10 +6,26 @@ Keys (SI units; a missing key takes its default)::
     description = "..."
     duration = 25.0                # s
     dt = 2.0e-4                    # s, control period = integration step; must divide duration
-    [reference]                    # x_d = amplitude sin(omega t) (1 - exp(-ramp t^3))
+    [reference]                    # x_d; kind = "sine" (default), "steps", "profile", "csv"
+    kind = "sine"                  # x_d = amplitude sin(omega t) (1 - exp(-ramp t^3))
     amplitude = 0.2                # m
     omega = 2.0                    # rad/s
     ramp = 0.01                    # 1/s^3
+    # kind = "steps": a staircase through the prefilter F(s) = (w_f / (s + w_f))^n
+    initial = 0.0                  # m, the level before the first step (default 0)
+    times = [0.5, 2.0]             # s, strictly increasing, >= 0
+    levels = [0.05, 0.0]           # m, the level from each time on (one per time)
+    prefilter_order = 4            # n, 3..8 (default 4: x_d''' continuous; 3: it jumps)
+    prefilter_omega = 20.0         # rad/s, w_f (needed by steps and csv)
+    # kind = "profile": rest-to-rest moves from initial (m, default 0), from start (s, 0)
+    [[reference.move]]             # one table a move, in order
+    target = 0.08                  # m
+    speed = 0.2                    # m/s, v_max
+    acceleration = 2.0             # m/s^2, a_max
+    jerk = 50.0                    # m/s^3, j_max (absent: a trapezoid, x_d'' jumps)
+    dwell = 0.5                    # s held at the target after arrival (default 0)
+    # kind = "csv": file = "motion.csv" (beside this file; columns time and position, or
+    # "time [s]" and "position [m]"), linearly interpolated, through the prefilter above
     [[disturbance]]                # f(t) in N; several tables are summed
     kind = "sine"                  # sine | cosine | step | ramp | pulse
     amplitude = 20.0               # N (ramp: N/s)
