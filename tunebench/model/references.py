@@ -192,7 +192,7 @@ def move_segments(x0: float, move: Move) -> list[tuple[float, float]]:
         return [(t_a, sign * a), (cruise, 0.0), (t_a, -sign * a)]
     t_j = min(a / j, math.sqrt(v_p / j))
     a_p = j * t_j
-    t_c = v_p / a_p - t_j
+    t_c = max(v_p / a_p - t_j, 0.0)  # 0 when a is not reached (up to rounding)
     return [
         (t_j, sign * j), (t_c, 0.0), (t_j, -sign * j), (cruise, 0.0),
         (t_j, -sign * j), (t_c, 0.0), (t_j, sign * j),

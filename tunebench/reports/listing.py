@@ -54,7 +54,8 @@ def reference_text(sc: Scenario) -> str:
         return f"sine {ref.amplitude:g} m {ref.omega:g} rad/s, ramp {ref.ramp:g} /s^3"
     if ref.kind == "profile":
         targets = tuple(m.target for m in ref.moves)
-        limit = "jerk-limited" if all(math.isfinite(m.jerk) for m in ref.moves) else "trapezoid"
+        shapes = {"jerk-limited" if math.isfinite(m.jerk) else "trapezoid" for m in ref.moves}
+        limit = " and ".join(sorted(shapes))
         return (
             f"profile {len(targets)} moves ({limit}) from {ref.initial:g} to"
             f" {_values(targets, 'm')}, at most {ref.peak_speed:g} m/s"
