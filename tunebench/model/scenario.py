@@ -455,7 +455,7 @@ def _check_spool(source: str, actuator: Actuator, dt: float) -> None:
         )
 
 
-def _check_machine(source: str, plant: PlantParams, dt: float) -> None:
+def _check_machine(source: str, plant: PlantParams, dt: float, reference: AnyReference) -> None:
     """The end stops inside the cylinder, and every contact stiff or damped no more than RK4
     resolves at the control period: sqrt(k/m) dt <= 2 and (c/m) dt <= 2 (RK4 is stable to
     2.83 on the imaginary axis and 2.79 on the real one; 2 keeps a margin)."""
@@ -491,14 +491,28 @@ def _check_machine(source: str, plant: PlantParams, dt: float) -> None:
                 f" dt = {dt:g} s with mass {plant.mass:g} kg (at most {2.0 * plant.mass / dt:.3g}"
                 " N s/m): lower it or the dt"
             )
-    _check_supply(source, plant, dt)
+    _check_supply(source, plant, dt, reference)
 
 
-def _check_supply(source: str, plant: PlantParams, dt: float) -> None:
+def reference_range(reference: AnyReference) -> tuple[float, float]:
+    """(lowest, highest) position of x_d, m: the levels, targets or samples it visits (the
+    prefilter and the S-curve never leave their range), +-a for the sine."""
+    if isinstance(reference, Steps):
+        values = (reference.initial, *reference.levels)
+    elif isinstance(reference, Profile):
+        values = (reference.initial, *(m.target for m in reference.moves))
+    elif isinstance(reference, CsvReference):
+        values = reference.positions
+    else:
+        values = (-abs(reference.amplitude), abs(reference.amplitude))
+    return min(values), max(values)
+
+
+def _check_supply(source: str, plant: PlantParams, dt: float, reference: AnyReference) -> None:
     """A pump's supply (docs/modelling.md, "The supply"): the relief valve's pressure-flow
     gradient no stiffer than RK4 resolves with the supply volume, (beta_s / V_s) G_r dt <= 2,
-    and its cracking pressure above what the machine's static load needs at the stroke's ends
-    (the spring and the press-fit contact against the cap side's area)."""
+    and its cracking pressure above what the machine's static load needs where the reference
+    goes (the spring and the press-fit contact against the cap side's area)."""
     if not math.isfinite(plant.supply_volume):
         return
     rate = plant.supply_bulk_modulus / plant.supply_volume * plant.relief_gradient * dt
@@ -511,15 +525,16 @@ def _check_supply(source: str, plant: PlantParams, dt: float) -> None:
         )
     if not math.isfinite(plant.relief_pressure):
         return
-    ends = [x for x in (plant.stop_min, plant.stop_max) if math.isfinite(x)]
-    pushes = [-float(machine_load(x, 0.0, plant.to_record())) for x in ends]
-    push = max([0.0, *pushes])  # N, the largest static load the cap side must push against
+    low, high = reference_range(reference)
+    ends = [min(max(x, plant.stop_min), plant.stop_max) for x in (low, high)]
+    record = plant.to_record()
+    push = max(0.0, *(-float(machine_load(x, 0.0, record)) for x in ends))  # N, on the cap side
     need = plant.return_pressure * plant.area_ratio + push / plant.piston_area
     if plant.relief_pressure < need:
         raise ScenarioError(
             f"{source}: key 'plant.relief_pressure' = {plant.relief_pressure:g} Pa is below the"
-            f" load's need: the machine pushes back with {push:g} N at the end of the stroke,"
-            f" which takes {need:g} Pa on A1 = {plant.piston_area:g} m^2"
+            f" load's need: the machine pushes back with {push:g} N where the reference goes"
+            f" (x_d up to {high:g} m), which takes {need:g} Pa on A1 = {plant.piston_area:g} m^2"
         )
 
 
@@ -624,7 +639,7 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
     if not actuator.instant:
         _check_spool(source, actuator, dt)
     sensor = _record(source, "sensor", Sensor, tables["sensor"])
-    _check_machine(source, plant, dt)
+    _check_machine(source, plant, dt, reference)
     initial = _initial_state(source, plant, tables["initial"])
     return Scenario(
         name=top.get("name", default_name),
