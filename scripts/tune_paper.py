@@ -43,8 +43,10 @@ def arguments(
     aggregate: str = "mean",
     u_limit: float = DEFAULT_U_LIMIT,
     fail_rate: list[str] | None = None,
+    extra: Any = None,
 ) -> tuple[argparse.Namespace, Path, str]:
-    """The options both tuning scripts take; (args, results folder, storage URL)."""
+    """The options the tuning scripts take (``extra``: a function adding a script's own to the
+    parser); (args, results folder, storage URL)."""
     parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--trials", type=int, default=trials)
     parser.add_argument("--batch", type=int, default=64)
@@ -60,6 +62,8 @@ def arguments(
     parser.add_argument(
         "--fresh", action="store_true", help="delete the three studies first (else: top up)"
     )
+    if extra is not None:
+        extra(parser)
     args = parser.parse_args()
     args.fail_rate = args.fail_rate if args.fail_rate is not None else list(fail_rate or [])
     results = Path(args.results)
