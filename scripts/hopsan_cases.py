@@ -13,6 +13,7 @@ are tunebench's defaults (PlantParams) without Coulomb friction (Hopsan's mass h
 100 Hz / 0.7 spool. Hopsan's stroke runs 0..s_l with the piston at x0 = s_l / 2 at t = 0
 (tunebench's x_p = 0), so Hopsan's dead volumes are V_1 = V01 - A1 x0, V_2 = V02 - A2 (s_l - x0).
 
+Cases ``position-servo-dt1e-4`` and ``-dt1e-5``: the Position Servo itself at two time steps.
 Cases: ``openloop`` (the symmetrical cylinder; its file predates this script, which makes it again
 with every number equal, only printed in another format) and ``singlerod-openloop`` (A2 = A1 / 2,
 the pressures at rest A1 p1 = A2 p2, p1 + p2 = p_s, tunebench's default for that cylinder). Hopsan
@@ -168,15 +169,53 @@ def run(case: str, source: Path, cli: Path, library: Path) -> Path:
     return out
 
 
+# Hopsan's Position Servo itself, unchanged but for its time step: tests/test_hopsan.py compares
+# tunebench's hopsan-position-servo scenario with it, and estimates Hopsan's own numerical error
+# from the two steps (its solver is first order in dt)
+SERVO_CASES = {"position-servo-dt1e-4": 1e-4, "position-servo-dt1e-5": 1e-5}
+SERVO_COLUMNS = ("time_s", "x_load_m", "xv_m", "p_A_Pa", "p_B_Pa", "p_P_Pa")
+
+
+def run_servo(case: str, source: Path, cli: Path, library: Path) -> Path:
+    """The unchanged Position Servo at the case's time step, logged every 1 ms for 3 s."""
+    tree = ET.parse(source)
+    tree.getroot().find("system").find("simulationtime").set("timestep", repr(SERVO_CASES[case]))
+    with tempfile.TemporaryDirectory() as tmp:
+        hmf, full = Path(tmp) / f"{case}.hmf", Path(tmp) / "full.csv"
+        tree.write(hmf, encoding="UTF-8", xml_declaration=True)
+        subprocess.run(
+            [str(cli), "-e", str(library), "-m", str(hmf), "-s", "hmf", "-l", "3001",
+             "--resultsFullCSV", str(full), "--resultsCSVSort", "cols"],
+            check=True, capture_output=True,
+        )  # fmt: skip
+        with full.open() as f:
+            rows = list(csv.reader(f))
+    header, data = rows[0], [r for r in rows[3:] if r]
+    index = [header.index(COLUMNS[k]) for k in SERVO_COLUMNS]
+    out = DATA / f"hopsan_cli_PositionServo_{case.removeprefix('position-servo-')}.csv"
+    with out.open("w", newline="") as f:
+        f.write(
+            f"# source: HopsanCLI (built from Hopsan/hopsan at {COMMIT} without Qt) running"
+            " 'Models/Example Models/Position Servo.hmf' unchanged but for its time step,"
+            f" {SERVO_CASES[case]:g} s (scripts/hopsan_cases.py {case!r}); node values every 1 ms\n"
+        )
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(SERVO_COLUMNS)
+        for row in data:
+            writer.writerow([f"{float(row[i]):.9g}" for i in index])
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("source", type=Path, help="Hopsan's 'Position Servo.hmf'")
     parser.add_argument("cli", type=Path, help="the hopsancli binary")
     parser.add_argument("library", type=Path, help="libdefaultcomponentlibrary.so")
-    parser.add_argument("--case", action="append", choices=sorted(CASES))
+    parser.add_argument("--case", action="append", choices=sorted([*CASES, *SERVO_CASES]))
     args = parser.parse_args()
-    for case in args.case or sorted(CASES):
-        print("wrote", run(case, args.source, args.cli, args.library))
+    for case in args.case or sorted([*CASES, *SERVO_CASES]):
+        runner = run_servo if case in SERVO_CASES else run
+        print("wrote", runner(case, args.source, args.cli, args.library))
 
 
 if __name__ == "__main__":

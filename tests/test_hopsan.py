@@ -5,6 +5,7 @@ step; tunebench with RK4 at the control period, its valve input held over each p
 traces in ``tests/data/`` came out of HopsanCLI (each file's first line names its source).
 """
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -85,3 +86,45 @@ def test_the_single_rod_residual_is_first_order_in_dt_too():
     fine = _residuals(1.0e-4, SINGLE_ROD, area_ratio=0.5)
     for name in coarse:
         assert coarse[name][0] / fine[name][0] == pytest.approx(2.0, rel=0.1), name
+
+
+# Hopsan's Position Servo (tunebench/scenarios/hopsan-position-servo.toml): its PI gains, from
+# GainP = 0.0264249 m/m and GainI = 6.72426e-4 m/(m s) of spool demand, per mm (1 V) of spool
+SERVO_GAINS = {"kp": 26.4249, "ki": 0.672426, "kd": 0.0}
+
+
+def _servo_overshoot(dt: float) -> tuple[float, float]:
+    """(x_p, t) of tunebench's first overshoot (before the step at 1 s), traced every 0.1 ms."""
+    sc = dataclasses.replace(tb.load_scenario("hopsan-position-servo"), duration=0.5, dt=dt)
+    frame = tb.simulate(
+        sc, "pid", SERVO_GAINS, trace=True, trace_every=round(1e-4 / dt)
+    ).trace_frame(0)
+    i = int(frame["x_p"].to_numpy().argmax())
+    return float(frame["x_p"].iloc[i]), float(frame["t"].iloc[i])
+
+
+def _hopsan_overshoot(name: str) -> tuple[float, float]:
+    ref = _hopsan(name)
+    before = ref["time_s"] < 1.0
+    i = int(ref["x_load_m"][before].argmax())
+    return float(ref["x_load_m"][before][i]), float(ref["time_s"][before][i])
+
+
+def test_the_position_servos_first_overshoot_agrees_with_hopsan_within_both_solvers_error():
+    """Hopsan's example "Position Servo" (pump + relief supply, overlapped valve, spring, PI)
+    run unchanged by HopsanCLI at its 0.1 ms and at 10 us, against tunebench at 10 us. The
+    tolerance is the two solvers' own error at 10 us, each from its convergence in dt: both
+    are first order here (Hopsan's transmission lines and bilinear transforms at a step that
+    the pressure spikes do not resolve; tunebench's input held over each step), so Hopsan's
+    error at 10 us is about |x(100 us) - x(10 us)| / 9 and tunebench's |x(10 us) - x(2 us)|
+    x 5/4; the time to within Hopsan's 1 ms log. The first overshoot (0.29 m, at 71 ms, from
+    the 0.2 m set point) is the loop's transient before the supply is drawn down; what
+    happens after it is docs/scenarios.md's finding ("hopsan-position-servo")."""
+    h4, _ = _hopsan_overshoot("hopsan_cli_PositionServo_dt1e-4.csv")
+    h5, t_h5 = _hopsan_overshoot("hopsan_cli_PositionServo_dt1e-5.csv")
+    o5, t_o5 = _servo_overshoot(1e-5)
+    o1, _ = _servo_overshoot(2e-6)
+    bound = abs(h4 - h5) / 9.0 + abs(o5 - o1) * 5.0 / 4.0
+    assert 0.28 < h5 < 0.30 and bound < 5e-4  # the overshoot, and a bound that means something
+    assert abs(o5 - h5) <= bound, f"{o5:.6f} against Hopsan's {h5:.6f}: bound {bound:.3g} m"
+    assert abs(t_o5 - t_h5) <= 0.5e-3 + 1e-4, f"at {t_o5:.4f} s against Hopsan's {t_h5:.4f} s"
