@@ -11,6 +11,12 @@ from tunebench.model.scenario import Sensor
 from tunebench.sim import lanes
 
 SCENARIOS = sorted(p.stem for p in (Path(tb.__file__).parents[1] / "scenarios").glob("*.toml"))
+# the shipped machines beyond the paper's plant compile the lane kernels with the machine's code
+# (about 60 s a controller, cold): in the slow run
+SHIPPED = [
+    pytest.param(n, marks=pytest.mark.slow) if tb.load_scenario(n).plant.has_machine else n
+    for n in SCENARIOS
+]
 # a perturbed gain set per controller, so that a block holds members with different gains
 OTHER = {"abca": {"k1": 350.0, "k3": 70.0}, "bsmca": {"k1": 45.0}, "pid": {"kp": 35.0, "ki": 9.0}}
 # Not conftest.SPREAD (the Monte Carlo tests' scenario): for the lanes, a 1.5 V limit (the
@@ -75,7 +81,7 @@ def gain_sets(ctrl: str) -> list[dict]:
     return [{}, OTHER[ctrl], *({name: value * f} for f in (0.8, 0.9, 1.1, 1.2))]
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("name", SHIPPED)
 def test_exact_mode_is_the_scalar_kernel_bit_for_bit_on_every_shipped_scenario(name):
     """Full-length shipped scenarios, every controller, six gain sets each (one block of 8
     lanes, 2 spare), and an open loop (a block of one lane), in one batch."""
@@ -167,7 +173,7 @@ def fast_gain_sets(ctrl: str, n: int) -> list[dict]:
     return [*gain_sets(ctrl), *({name: value * f} for f in more)][:n]
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("name", SHIPPED)
 def test_fast_mode_is_within_1e9_relative_of_exact_on_every_metric(name):
     """A full block of W_FAST lanes per controller, and one member alone (one lane). The mean
     error cancels (BSMCA on rig-table2: 2e-7 m from errors of 7e-6 m), so it is held to 1e-9 of
