@@ -22,7 +22,7 @@ def test_contract_every_controller(short, name):
     scenarios = [short(duration=0.5), short("paper-fig3-step", duration=0.5)]
     res = tb.simulate(scenarios, name, [{}, scaled], trace=True, trace_every=50)
     assert res.metrics.shape[0] == 4
-    assert res.final_state.shape == (4, 6)
+    assert res.final_state.shape == (4, 7)  # x_p, x_p', p1, p2, x_v, x_v', p_s
     assert res.trace.shape == (4, 50, len(tb.TRACE_COLUMNS))
     assert list(res.metrics.columns[3 : 3 + len(tb.METRICS)]) == list(tb.METRICS)
     assert np.all(np.isfinite(res.final_state))

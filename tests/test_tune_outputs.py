@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 import tunebench as tb
 from tunebench.cli import app
-from tunebench.controllers.gains import read_gains_file
+from tunebench.controllers.base import GainError
+from tunebench.controllers.gains import read_gains_file, write_gains_file
 from tunebench.tuning.storage import open_storage, storage_note
 
 runner = CliRunner()
@@ -136,3 +137,17 @@ def test_a_non_utf8_journal_path_is_used_and_named_with_escapes(short_files, tmp
     prov = read_gains_file(tmp_path / "g.toml").provenance
     assert prov["storage"] == f"journal:{tmp_path}/x-\\xff/s.log"
     assert len(open_storage(url).get_all_trials(0)) == 2
+
+
+def test_abca_gains_tuned_on_a_machine_are_checked_against_its_model(tmp_path):
+    """ABCA's theta0 defaults to the controllers' model's [B, A_f, 0, C_t]: bounds tuned around
+    press-fit's B = 2000 N s/m hold its theta0, not the paper's 80. The file is checked against
+    the model it was tuned for (it once was against the paper's, and a press-fit tune failed
+    when it wrote its gains)."""
+    model = tb.load_scenario("press-fit").model
+    gains = {"theta_min": [1900.0, 250.0, -40.0, 4e-12], "theta_max": [2100.0, 350.0, 40.0, 1e-11]}
+    path = tmp_path / "abca.toml"
+    write_gains_file(path, "abca", gains, {"objective": 1.0}, models=(model,))
+    assert read_gains_file(path, "abca").gains["theta_min"][0] == 1900.0
+    with pytest.raises(GainError, match="theta0"):
+        write_gains_file(tmp_path / "paper.toml", "abca", gains, {}, models=(tb.PlantParams(),))

@@ -132,6 +132,20 @@ class ABCA(Controller):
             raise GainError("gain 'x3d_derivative' of abca must be 0 or 1")
 
     @classmethod
+    def check_alone(cls, gains: Mapping[str, Any]) -> None:
+        """As the base, but theta0, which defaults to the model's, is taken inside the given
+        bounds when the gains do not set it: bounds tuned around another machine's model
+        (press-fit's B = 2000 N s/m) are checked there, against its model."""
+        given = dict(gains)
+        if "theta0" not in given:
+            paper = cls.defaults(PlantParams())
+            lo = np.asarray(given.get("theta_min", paper["theta_min"]), float)
+            hi = np.asarray(given.get("theta_max", paper["theta_max"]), float)
+            if lo.shape == hi.shape == (4,):
+                given["theta0"] = tuple(np.clip(paper["theta0"], lo, np.maximum(lo, hi)))
+        super().check_alone(given)
+
+    @classmethod
     def initial_state(cls, values: Mapping[str, Any]) -> np.ndarray:
         return np.append(np.asarray(values["theta0"], float), np.nan)  # no x3d yet
 

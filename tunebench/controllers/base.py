@@ -109,6 +109,14 @@ class Controller:
         return values
 
     @classmethod
+    def check_alone(cls, gains: Mapping[str, Any]) -> None:
+        """Validate a gain set without the model it is for (a gains file read on its own):
+        names, sizes, numbers and ranges, against the paper's model; a controller whose
+        defaults follow the model relaxes what depends on it (ABCA). Its use resolves it
+        against its scenario's model (:meth:`resolve`), which checks everything."""
+        cls.resolve(gains, PlantParams())
+
+    @classmethod
     def pack(cls, values: Mapping[str, Any]) -> np.ndarray:
         """Flatten resolved gains into the vector the compiled law reads."""
         flat: list[float] = []

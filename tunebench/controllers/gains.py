@@ -14,7 +14,7 @@ import dataclasses
 import os
 import tempfile
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +76,7 @@ def read_gains_file(path: str | Path, controller: str | None = None) -> GainSet:
     if not isinstance(provenance, dict):
         raise GainsFileError(f"{source}: key 'provenance' must be a table")
     try:
-        ctrl.resolve(gains, PlantParams())
+        ctrl.check_alone(gains)
     except TunebenchError as exc:
         raise GainsFileError(f"{source}: key 'gains': {exc}") from None
     # The label reaches tables, figures and JSON: printable text even for a non-UTF-8 name.
@@ -109,10 +109,14 @@ def write_gains_file(
     controller: str,
     gains: Mapping[str, Any],
     provenance: Mapping[str, Any] | None = None,
+    models: Sequence[PlantParams] = (PlantParams(),),
 ) -> None:
-    """Write a gains file atomically; the gains are validated first."""
+    """Write a gains file atomically; the gains are validated first, against each of the
+    controllers' ``models`` they were made for (a default may follow the model: ABCA's theta0
+    is the model's [B, A_f, 0, C_t], which the tuned bounds around it must hold)."""
     ctrl = get_controller(controller)
-    ctrl.resolve(gains, PlantParams())
+    for model in models:
+        ctrl.resolve(gains, model)
     plain = {k: list(v) if isinstance(v, (tuple, list)) else float(v) for k, v in gains.items()}
     doc = {"controller": ctrl.name, "gains": plain, "provenance": dict(provenance or {})}
     write_atomic(path, tomli_w.dumps(doc).encode())

@@ -15,12 +15,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from tunebench.controllers.gains import read_gains_file, write_gains_file
 from tunebench.errors import TunebenchError, TuneError
+from tunebench.model.plant import PlantParams
 from tunebench.tuning.storage import printable
 
 __all__ = ["Placed", "candidate_path", "check_writable", "place_gains"]
@@ -75,8 +76,11 @@ def place_gains(
     gains: Mapping[str, Any],
     provenance: Mapping[str, Any],
     force: bool = False,
+    models: Sequence[PlantParams] = (PlantParams(),),
 ) -> Placed:
-    """Write the gains to ``out``, or beside it when ``out`` holds better ones (see above)."""
+    """Write the gains to ``out``, or beside it when ``out`` holds better ones (see above);
+    ``models``: the controllers' models of the scenarios they were tuned on (validated on
+    each, :func:`~tunebench.controllers.gains.write_gains_file`)."""
     out = Path(out)
     why = ""
     if out.exists() and not force:
@@ -94,7 +98,7 @@ def place_gains(
                 why = "it records no objective value"
     if why:
         target = candidate_path(out)
-        write_gains_file(target, controller, gains, provenance)
+        write_gains_file(target, controller, gains, provenance, models)
         return Placed(target, kept=out, why=why)
-    write_gains_file(out, controller, gains, provenance)
+    write_gains_file(out, controller, gains, provenance, models)
     return Placed(out)

@@ -205,7 +205,10 @@ def place(result: TuneResult, spec: TuneSpec) -> Placed:
         # the file of the same study is replaced, whatever its first objective
         same = _recorded_objective_id(out, result.controller) == result.objective.describe()
         force = force or same
-    return place_gains(out, result.controller, result.best_gains, _provenance(result), force)
+    models = tuple(sc.model for sc in result.objective.scenarios)
+    return place_gains(
+        out, result.controller, result.best_gains, _provenance(result), force, models
+    )
 
 
 def _recorded_objective_id(out: Path, controller: str) -> Any:
