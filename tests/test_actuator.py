@@ -118,7 +118,7 @@ def test_delay_equals_the_undelayed_plant_driven_by_the_shifted_input(short, val
             return [*out, 0.0, 0.0]
         return [*out, x[5], w * w * (u - x[4]) - 2 * zeta * w * x[5]]
 
-    x = sc.initial_state()
+    x = sc.initial_state()[:6]  # the plant and the spool (the ideal supply's p_s is constant)
     for k in range(sc.n_steps):
         u = u_cmd[k - d] if k >= d else 0.0
         sol = solve_ivp(
