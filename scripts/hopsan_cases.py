@@ -138,18 +138,23 @@ def model(source: Path, ratio: float) -> ET.ElementTree:
     return tree
 
 
-def run(case: str, source: Path, cli: Path, library: Path) -> Path:
+def simulate(tree: ET.ElementTree, cli: Path, library: Path, samples: int) -> tuple[list, list]:
+    """HopsanCLI on the model ``tree``, ``samples`` logged rows: (header, rows) of its full CSV."""
     with tempfile.TemporaryDirectory() as tmp:
-        hmf, full = Path(tmp) / f"{case}.hmf", Path(tmp) / "full.csv"
-        model(source, CASES[case]).write(hmf, encoding="UTF-8", xml_declaration=True)
+        hmf, full = Path(tmp) / "case.hmf", Path(tmp) / "full.csv"
+        tree.write(hmf, encoding="UTF-8", xml_declaration=True)
         subprocess.run(
-            [str(cli), "-e", str(library), "-m", str(hmf), "-s", "hmf", "-l", "2001",
+            [str(cli), "-e", str(library), "-m", str(hmf), "-s", "hmf", "-l", str(samples),
              "--resultsFullCSV", str(full), "--resultsCSVSort", "cols"],
             check=True, capture_output=True,
         )  # fmt: skip
         with full.open() as f:
             rows = list(csv.reader(f))
-    header, data = rows[0], [r for r in rows[3:] if r]  # rows 1, 2: aliases and units
+    return rows[0], [r for r in rows[3:] if r]  # rows 1, 2: aliases and units
+
+
+def run(case: str, source: Path, cli: Path, library: Path) -> Path:
+    header, data = simulate(model(source, CASES[case]), cli, library, 2001)
     index = [header.index(COLUMNS[k]) for k in COLUMNS]
     ratio = CASES[case]
     what = (
@@ -180,17 +185,7 @@ def run_servo(case: str, source: Path, cli: Path, library: Path) -> Path:
     """The unchanged Position Servo at the case's time step, logged every 1 ms for 3 s."""
     tree = ET.parse(source)
     tree.getroot().find("system").find("simulationtime").set("timestep", repr(SERVO_CASES[case]))
-    with tempfile.TemporaryDirectory() as tmp:
-        hmf, full = Path(tmp) / f"{case}.hmf", Path(tmp) / "full.csv"
-        tree.write(hmf, encoding="UTF-8", xml_declaration=True)
-        subprocess.run(
-            [str(cli), "-e", str(library), "-m", str(hmf), "-s", "hmf", "-l", "3001",
-             "--resultsFullCSV", str(full), "--resultsCSVSort", "cols"],
-            check=True, capture_output=True,
-        )  # fmt: skip
-        with full.open() as f:
-            rows = list(csv.reader(f))
-    header, data = rows[0], [r for r in rows[3:] if r]
+    header, data = simulate(tree, cli, library, 3001)
     index = [header.index(COLUMNS[k]) for k in SERVO_COLUMNS]
     out = DATA / f"hopsan_cli_PositionServo_{case.removeprefix('position-servo-')}.csv"
     with out.open("w", newline="") as f:

@@ -28,14 +28,13 @@ import time
 
 import numpy as np
 from scipy.stats import wilcoxon
-from tune_paper import arguments, delete_studies  # scripts/ is on the path
-from tune_rig import _report
+from tune_paper import arguments  # scripts/ is on the path
+from tune_rig import _report, tune_three
 
 import tunebench as tb
 from tunebench.controllers.gains import GainSet, read_gains_file
 from tunebench.reports import plots
 from tunebench.reports.bench import run_monte_carlo
-from tunebench.tuning.loop import tune_controller
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 
 SCENARIO = "press-fit"
@@ -46,31 +45,7 @@ def main() -> None:
         __doc__, trials=256, aggregate="cvar90", u_limit=9.0, fail_rate=[], extra=_extra
     )
     scenario = tb.load_scenario(SCENARIO)
-    fail_rate = {c: float(r) for c, r in (item.split("=") for item in args.fail_rate)}
-    if args.fresh:
-        for name in tb.PAPER_CONTROLLERS:
-            delete_studies(
-                storage, (scenario,), controllers=(name,), aggregate=args.aggregate,
-                u_limit=args.u_limit, max_fail_rate=fail_rate.get(name, 0.0),
-            )  # fmt: skip
-    runs = {}
-    for name in tb.PAPER_CONTROLLERS:
-        runs[name] = tune_controller(
-            name,
-            scenarios=[SCENARIO],
-            aggregate=args.aggregate,
-            u_limit=args.u_limit,
-            max_fail_rate=fail_rate.get(name, 0.0),
-            trials=args.trials,
-            batch=args.batch,
-            sampler=args.sampler,
-            seed=args.seed,
-            storage=storage,
-            out=results / "gains" / SCENARIO / f"{name}.toml",
-            force=True,  # this script regenerates the committed results: its files are the record
-        )
-        r = runs[name]
-        print(f"{name}: best {r.best_value:.4g} (paper {r.paper_value:.4g}) in {r.wall:.0f} s")
+    runs = tune_three(args, results, storage, (SCENARIO,), SCENARIO)
     lines = _report(
         args, runs, title="Robust tuning on a press cycle (press-fit)",
         script="scripts/tune_press_fit.py",

@@ -39,7 +39,17 @@ def main() -> None:
     args, results, storage = arguments(
         __doc__, trials=512, aggregate="cvar90", u_limit=9.0, fail_rate=["pid=1"]
     )
-    scenarios = tuple(tb.load_scenario(s) for s in RIG_SCENARIOS)
+    runs = tune_three(args, results, storage, RIG_SCENARIOS, "rig")
+    lines = _report(args, runs)
+    (results / "tuning-rig.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print(f"wrote {results / 'tuning-rig.md'}")
+
+
+def tune_three(args, results, storage, scenario_names, gains_dir: str) -> dict:
+    """The paper's three controllers tuned with one budget on ``scenario_names`` (each over
+    its ``[uncertainty]`` draws), their gains into results/gains/``gains_dir``/; ``--fresh``
+    drops their studies first. Also scripts/tune_press_fit.py's."""
+    scenarios = tuple(tb.load_scenario(s) for s in scenario_names)
     fail_rate = {c: float(r) for c, r in (item.split("=") for item in args.fail_rate)}
     if args.fresh:
         for name in tb.PAPER_CONTROLLERS:
@@ -47,12 +57,11 @@ def main() -> None:
                 storage, scenarios, controllers=(name,), aggregate=args.aggregate,
                 u_limit=args.u_limit, max_fail_rate=fail_rate.get(name, 0.0),
             )  # fmt: skip
-
     runs = {}
     for name in tb.PAPER_CONTROLLERS:
-        runs[name] = tune_controller(
+        runs[name] = r = tune_controller(
             name,
-            scenarios=list(RIG_SCENARIOS),
+            scenarios=list(scenario_names),
             aggregate=args.aggregate,
             u_limit=args.u_limit,
             max_fail_rate=fail_rate.get(name, 0.0),
@@ -61,14 +70,11 @@ def main() -> None:
             sampler=args.sampler,
             seed=args.seed,
             storage=storage,
-            out=results / "gains" / "rig" / f"{name}.toml",
+            out=results / "gains" / gains_dir / f"{name}.toml",
             force=True,  # this script regenerates the committed results: its files are the record
         )
-        r = runs[name]
         print(f"{name}: best {r.best_value:.4g} (paper {r.paper_value:.4g}) in {r.wall:.0f} s")
-    lines = _report(args, runs)
-    (results / "tuning-rig.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    print(f"wrote {results / 'tuning-rig.md'}")
+    return runs
 
 
 def _study_wall(result) -> float:

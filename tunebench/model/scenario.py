@@ -404,15 +404,8 @@ def _reference(source: str, raw: Any, duration: float) -> AnyReference:
         return _record(source, "reference", Steps, values)
     if kind == "csv":
         return _recording(source, values)
-    moves = raw["move"]
-    if not isinstance(moves, list) or not moves:
-        raise ScenarioError(
-            f"{source}: key 'reference.move' must be one or more [[reference.move]] tables"
-        )
     parsed = []
-    for i, table in enumerate(moves):
-        prefix = f"reference.move[{i}]"
-        move = _table(source, prefix, table, _MOVE)
+    for prefix, move in _array_of_tables(source, "reference.move", raw["move"], _MOVE, 1):
         for key in ("target", "speed", "acceleration"):
             if key not in move:
                 raise ScenarioError(f"{source}: key '{prefix}.{key}' is needed by every move")
@@ -426,6 +419,17 @@ def _reference(source: str, raw: Any, duration: float) -> AnyReference:
                 f" duration {duration:g} s"
             )
     return profile
+
+
+def _array_of_tables(
+    source: str, key: str, raw: Any, schema: Mapping[str, type], least: int
+) -> list[tuple[str, dict[str, Any]]]:
+    """A TOML array of tables ``[[key]]`` (at least ``least``): (its prefix "key[i]", its
+    checked values) for each."""
+    if not isinstance(raw, list) or len(raw) < least:
+        many = "one or more" if least else "an array of"
+        raise ScenarioError(f"{source}: key '{key}' must be {many} tables [[{key}]]")
+    return [(f"{key}[{i}]", _table(source, f"{key}[{i}]", t, schema)) for i, t in enumerate(raw)]
 
 
 def _recording(source: str, values: dict[str, Any]) -> CsvReference:
@@ -602,15 +606,9 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
 
     reference = _reference(source, data.get("reference", {}), duration)
 
-    raw_terms = data.get("disturbance", [])
-    if not isinstance(raw_terms, list):
-        raise ScenarioError(
-            f"{source}: key 'disturbance' must be an array of tables [[disturbance]]"
-        )
     terms = []
-    for i, raw in enumerate(raw_terms):
-        prefix = f"disturbance[{i}]"
-        values = _table(source, prefix, raw, _DISTURBANCE)
+    raw_terms = data.get("disturbance", [])
+    for prefix, values in _array_of_tables(source, "disturbance", raw_terms, _DISTURBANCE, 0):
         kind = values.get("kind", "sine")
         if kind not in DISTURBANCE_KINDS:
             raise ScenarioError(
