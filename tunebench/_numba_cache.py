@@ -4,6 +4,12 @@
 function it calls changes in another module (a controller, the plant), the simulator's cached
 kernel silently keeps the old code. At import we hash every source file of the package and drop
 the package's numba cache files when the hash differs from the one recorded beside them.
+
+What it cannot see (met on 2026-12-21): a process that imported older sources and is still
+compiling writes its kernels after a newer process has dropped the cache and stamped the new
+sources, and they are then kept under the new stamp (two ulps of one tuning objective
+differed). After editing the sources while runs are in flight, delete the ``*.nbi``/``*.nbc``
+files under ``tunebench/``; an installed package, whose sources do not change, is not exposed.
 """
 
 from __future__ import annotations
