@@ -32,12 +32,14 @@ from tunebench.controllers.abca import ABCA
 from tunebench.controllers.base import Controller, Gain, GainError
 from tunebench.controllers.bsmca import BSMCA
 from tunebench.controllers.openloop import OpenLoop
+from tunebench.controllers.pff import PFF
 from tunebench.controllers.pid import PID
 
 __all__ = [
     "ABCA",
     "BSMCA",
     "PAPER_CONTROLLERS",
+    "PFF",
     "PID",
     "REGISTRY",
     "Controller",
@@ -51,7 +53,7 @@ __all__ = [
     "static_id",
 ]
 
-REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ABCA, BSMCA, PID, OpenLoop)}
+REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ABCA, BSMCA, PID, OpenLoop, PFF)}
 # The three controllers the paper compares, in the order of its Table 2 (bottom to top).
 PAPER_CONTROLLERS: tuple[str, ...] = ("abca", "bsmca", "pid")
 # By id: the compiled dispatch's table.

@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 from optuna.distributions import FloatDistribution
 
-from tunebench.controllers import ABCA, BSMCA, PID, Controller, get_controller
+from tunebench.controllers import ABCA, BSMCA, PFF, PID, Controller, get_controller
 from tunebench.controllers.abca import SIGN_LIMITED
+from tunebench.controllers.pff import resonance, velocity_gains
 from tunebench.errors import TuneError
 from tunebench.model.plant import PlantParams
 
@@ -137,11 +138,40 @@ def _abca_space(model: PlantParams) -> SearchSpace:
     return SearchSpace("abca", dists, decode, encode, anchor={"theta_nominal": list(nominal)})
 
 
+def _pff_space(model: PlantParams) -> SearchSpace:
+    """kp, ki, ka log-uniform around the model's defaults (controllers/pff.py); one factor
+    kv in [0.5, 1.5] on both velocity feed-forwards (the model's 1/K_ext, 1/K_ret: it scales
+    them together, their ratio is the cylinder's); the pressure feedback kpf uniform over
+    [0, 10 / (K_ext m omega_h)] (0, off, is the default and a point of the space) and its
+    time constant tau_pf log-uniform around 3 / omega_h."""
+    base = PFF.defaults(model)
+    k_ext, _ = velocity_gains(model)
+    scale = 1.0 / (k_ext * model.mass * resonance(model)[0])  # V/N
+    dists = {n: _around(float(base[n])) for n in ("kp", "ki", "ka", "tau_pf")}
+    dists["kv"] = FloatDistribution(0.5, 1.5)
+    dists["kpf"] = FloatDistribution(0.0, 10.0 * scale)
+
+    def decode(params: Mapping[str, float]) -> dict[str, Any]:
+        gains = {n: float(params[n]) for n in ("kp", "ki", "ka", "tau_pf", "kpf")}
+        gains["kv_extend"] = float(params["kv"]) * base["kv_extend"]
+        gains["kv_retract"] = float(params["kv"]) * base["kv_retract"]
+        return gains
+
+    def encode(gains: Mapping[str, Any]) -> dict[str, float]:
+        params = {n: float(gains[n]) for n in ("kp", "ki", "ka", "tau_pf", "kpf")}
+        params["kv"] = float(gains["kv_extend"]) / base["kv_extend"]
+        return params
+
+    anchor = {"kv_extend": base["kv_extend"], "kv_retract": base["kv_retract"]}
+    return SearchSpace("pff", dists, decode, encode, anchor=anchor)
+
+
 # The tunable controllers, name -> space builder given the controllers' believed plant.
 SPACES: dict[str, Callable[[PlantParams], SearchSpace]] = {
     "abca": _abca_space,
     "bsmca": _bsmca_space,
     "pid": _pid_space,
+    "pff": _pff_space,
 }
 
 
