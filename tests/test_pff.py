@@ -68,8 +68,8 @@ def test_a_p_loop_on_the_linearised_plant_is_its_transfer_function_step_response
     """The P loop (no integral, no feed-forward) on the paper's plant without Coulomb friction,
     a 1 mm prefiltered step, against scipy.signal.lsim of the linearised closed loop driven by
     the same x_d. What separates them: the held input (first order in dt: dt = 10 us here) and
-    the orifice roots' curvature, relative (dp / p_s) ~ 1e-4 at this step; 1 % of the step
-    covers both with margin and is 10x below the error of a loop gain off by 10 %."""
+    the orifice roots' curvature, relative (dp / p_s) ~ 1e-4 at this step: 1e-7 m. Measured
+    5.4e-8 m; held to 1e-3 of the step, 40x below what a loop gain off by 10 % gives (4e-5 m)."""
     dt = 1e-5
     sc = _plant_scenario(3.0, dt)
     sc = dataclasses.replace(
@@ -81,7 +81,7 @@ def test_a_p_loop_on_the_linearised_plant_is_its_transfer_function_step_response
     t, xd = frame["t"].to_numpy(), frame["x_d"].to_numpy()
     _, x, _ = signal.lsim(_linearised_loop(sc.plant, kp), xd, t)
     assert np.abs(frame["x_p"].to_numpy()).max() > 0.9e-3  # it moved to the step
-    np.testing.assert_allclose(frame["x_p"].to_numpy(), x, rtol=0, atol=1e-2 * 1e-3)
+    np.testing.assert_allclose(frame["x_p"].to_numpy(), x, rtol=0, atol=1e-3 * 1e-3)
     wrong = signal.lsim(_linearised_loop(sc.plant, 1.1 * kp), xd, t)[1]
     assert np.abs(frame["x_p"].to_numpy() - wrong).max() > 2e-2 * 1e-3  # 10 % of gain: 4 %
 

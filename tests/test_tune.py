@@ -43,14 +43,16 @@ def _objective(short_files, **kw) -> Objective:
 
 
 def _random_params(space, rng, n):
-    """n points drawn log-uniformly in the space, plus its two corners."""
+    """n points drawn in the space (log-uniformly where it is log), plus its two corners."""
     lows = {k: d.low for k, d in space.distributions.items()}
     highs = {k: d.high for k, d in space.distributions.items()}
-    draws = [
-        {k: float(math.exp(rng.uniform(math.log(d.low), math.log(d.high))))
-         for k, d in space.distributions.items()}
-        for _ in range(n)
-    ]  # fmt: skip
+
+    def draw(d):
+        if d.log:
+            return float(math.exp(rng.uniform(math.log(d.low), math.log(d.high))))
+        return float(rng.uniform(d.low, d.high))
+
+    draws = [{k: draw(d) for k, d in space.distributions.items()} for _ in range(n)]
     return [lows, highs, *draws]
 
 
@@ -73,6 +75,9 @@ def test_space_holds_the_paper_gains_exactly(name):
     assert ctrl.resolve(space.decode(params), model) == ctrl.resolve({}, model)
 
 
+LINEAR = {("pff", "kv"), ("pff", "kpf")}  # the gains searched on a linear range
+
+
 @pytest.mark.parametrize("name", sorted(SPACES))
 def test_space_spans_two_decades_either_side(name):
     space = search_space(name)
@@ -80,6 +85,9 @@ def test_space_spans_two_decades_either_side(name):
     # ABCA's lower bounds on B, A_f and C_t stop at 0 (their sign): the gap at the nominal
     nominal = dict(zip(("1", "2", "4"), (80.0, 10.0, 9e-12), strict=True))
     for key, dist in space.distributions.items():
+        if (name, key) in LINEAR:  # pff's factor on the velocity feed-forwards, its kpf from 0
+            assert dist.low <= paper[key] <= dist.high and not dist.log, key
+            continue
         assert dist.log, key
         assert dist.low == pytest.approx(paper[key] / 100, rel=1e-12), key
         if key.startswith("theta_min_gap_") and key[-1] in nominal:
