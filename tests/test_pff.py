@@ -107,3 +107,20 @@ def test_the_feed_forward_and_its_area_ratio_compensation_track_a_profile():
     one_kv = {"kv_retract": d["kv_extend"]}
     rms = tb.simulate(sc, "pff", [{}, p_only, one_kv], samples=0).metrics.rms
     assert rms[0] < 0.3 * rms[1] and rms[0] < 0.7 * rms[2], list(rms)
+
+
+@pytest.mark.slow  # compiles pff's two lane kernels (exact, fast): about two minutes cold
+def test_the_lane_kernels_give_the_scalar_kernels_numbers():
+    """A block of 16 perturbed gain sets on rig-table2's single draw and a single-rod press
+    cycle: exact lanes bit for bit the scalar kernel, fast mode within 1e-9."""
+    rig = dataclasses.replace(tb.load_scenario("rig-table2"), duration=2.0)
+    press = dataclasses.replace(tb.load_scenario("press-fit"), duration=2.0)
+    d = tb.get_controller("pff").defaults(rig.model)
+    gains = [{"kp": d["kp"] * (0.8 + 0.03 * i), "kpf": 1e-4 * (i % 3)} for i in range(16)]
+    for sc in (rig, press):
+        runs = {m: tb.simulate(sc, "pff", gains, samples=0, mode=m) for m in ("scalar", "exact")}
+        cols = ["rms", "max_abs", "u_rms", "u_demand_max_abs"]
+        np.testing.assert_array_equal(runs["exact"].metrics[cols], runs["scalar"].metrics[cols])
+        assert runs["exact"].final_state.tobytes() == runs["scalar"].final_state.tobytes()
+        fast = tb.simulate(sc, "pff", gains, samples=0, mode="fast").metrics[cols]
+        np.testing.assert_allclose(fast, runs["scalar"].metrics[cols], rtol=1e-9)
