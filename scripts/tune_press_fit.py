@@ -1,5 +1,5 @@
-"""Robust-tune ABCA, BSMCA and PID on the press cycle with one budget; compare them on held-out
-plants; write results/press-fit.md.
+"""Robust-tune ABCA, BSMCA, PID and the industrial loop (pff) on the press cycle with one
+budget; compare them on held-out plants; write results/press-fit.md.
 
     python scripts/tune_press_fit.py [--trials 256] [--batch 64] [--seed 0] [--sampler tpe]
                                      [--aggregate cvar90] [--u-limit 9] [--fail-rate C=R]
@@ -14,16 +14,18 @@ over the 16 loops, |u_demand| <= 9 V and at most 1 % of the steps at the limit o
 no loop may diverge or lose tracking (rms > 5 % of the cycle's half-range, 2.2 mm) unless
 ``--fail-rate`` allows it.
 
-Then the paper's and the tuned gains of each controller on ``--samples`` held-out draws (seed
-``--sample-seed``, which no tuning saw): the rms, max |e| and the effort (u_rms, the largest
-demand, the share over the limits), and the one-sided Wilcoxon signed-rank test of the tuned
-ABCA against the tuned BSMCA and PID on the same plants (paired by draw). Writes
-results/gains/press-fit/{abca,bsmca,pid}.toml, results/press-fit.md and
+Then the paper's gains (pff: its model-derived defaults) and the tuned ones of each controller
+on ``--samples`` held-out draws (seed ``--sample-seed``, which no tuning saw): the rms, max |e|
+and the effort (u_rms, the largest demand, the share over the limits), and one-sided Wilcoxon
+signed-rank tests of the tuned controllers against each other on the same plants (paired by
+draw). Writes
+results/gains/press-fit/{abca,bsmca,pid,pff}.toml, results/press-fit.md and
 results/press-fit/*.png.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -38,6 +40,8 @@ from tunebench.reports.bench import run_monte_carlo
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 
 SCENARIO = "press-fit"
+# the paper's three and the field's industrial loop (P/PI + feed-forward, controllers/pff.py)
+CONTROLLERS = (*tb.PAPER_CONTROLLERS, "pff")
 
 
 def main() -> None:
@@ -45,7 +49,7 @@ def main() -> None:
         __doc__, trials=256, aggregate="cvar90", u_limit=9.0, fail_rate=[], extra=_extra
     )
     scenario = tb.load_scenario(SCENARIO)
-    runs = tune_three(args, results, storage, (SCENARIO,), SCENARIO)
+    runs = tune_three(args, results, storage, (SCENARIO,), SCENARIO, CONTROLLERS)
     lines = _report(
         args, runs, title="Robust tuning on a press cycle (press-fit)",
         script="scripts/tune_press_fit.py",
@@ -65,8 +69,8 @@ def _extra(parser) -> None:
 def _held_out(args, results, scenario: tb.Scenario) -> list[str]:
     """The paper's and the tuned gains on held-out draws: the table, the tests, the figures."""
     sets = []
-    for c in tb.PAPER_CONTROLLERS:
-        sets.append(GainSet(c, {}, "paper"))
+    for c in CONTROLLERS:
+        sets.append(GainSet(c, {}, "paper" if c in tb.PAPER_CONTROLLERS else "default"))
         gs = read_gains_file(results / "gains" / SCENARIO / f"{c}.toml")
         sets.append(GainSet(c, gs.gains, "tuned", gs.provenance, gs.path))
     t0 = time.perf_counter()
@@ -86,7 +90,8 @@ def _held_out(args, results, scenario: tb.Scenario) -> list[str]:
         f"## On {args.samples} held-out plants (draws of seed {args.sample_seed})",
         "",
         f"{len(loops)} closed loops in {wall:.0f} s (the worst draw of each row again, traced)."
-        " Gains: paper = the paper's (Sec. 5), tuned = above. Columns: rms and max |e| (m),"
+        " Gains: paper = the paper's (Sec. 5), default = pff's model-derived defaults, tuned ="
+        " above. Columns: rms and max |e| (m),"
         " median / p95 / worst over the draws; lost: rms > "
         f"{1e3 * lost_limit:.2g} mm ({100 * mc.lost_fraction:g} % of the cycle's"
         f" {1e3 * scenario.reference.amplitude:.3g} mm half-range) or diverged; effort: median"
@@ -115,7 +120,7 @@ def _held_out(args, results, scenario: tb.Scenario) -> list[str]:
         )
     out += ["", "![rms per held-out draw](press-fit/box-rms.png)", ""]
     out += _ranking(rms)
-    for c in tb.PAPER_CONTROLLERS:
+    for c in CONTROLLERS:
         if (figures / f"worst-{c}.png").is_file():
             out += ["", f"![the tuned {c}'s worst draw](press-fit/worst-{c}.png)"]
     return out
@@ -124,7 +129,7 @@ def _held_out(args, results, scenario: tb.Scenario) -> list[str]:
 def _ranking(rms: dict) -> list[str]:
     """The tuned controllers against each other, paired by draw: one-sided Wilcoxon tests."""
     out = ["### Does the paper's ranking (ABCA < BSMCA < PID) hold on the press cycle?", ""]
-    pairs = (("abca", "bsmca"), ("abca", "pid"), ("bsmca", "pid"))
+    pairs = list(itertools.combinations(CONTROLLERS, 2))
     for a, b in pairs:
         x, y = rms[a, "tuned"], rms[b, "tuned"]
         ok = np.isfinite(x) & np.isfinite(y)

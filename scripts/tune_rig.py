@@ -45,20 +45,22 @@ def main() -> None:
     print(f"wrote {results / 'tuning-rig.md'}")
 
 
-def tune_three(args, results, storage, scenario_names, gains_dir: str) -> dict:
-    """The paper's three controllers tuned with one budget on ``scenario_names`` (each over
-    its ``[uncertainty]`` draws), their gains into results/gains/``gains_dir``/; ``--fresh``
-    drops their studies first. Also scripts/tune_press_fit.py's."""
+def tune_three(
+    args, results, storage, scenario_names, gains_dir: str, controllers=tb.PAPER_CONTROLLERS
+) -> dict:
+    """The ``controllers`` (the paper's three) tuned with one budget on ``scenario_names``
+    (each over its ``[uncertainty]`` draws), their gains into results/gains/``gains_dir``/;
+    ``--fresh`` drops their studies first. Also scripts/tune_press_fit.py's."""
     scenarios = tuple(tb.load_scenario(s) for s in scenario_names)
     fail_rate = {c: float(r) for c, r in (item.split("=") for item in args.fail_rate)}
     if args.fresh:
-        for name in tb.PAPER_CONTROLLERS:
+        for name in controllers:
             delete_studies(
                 storage, scenarios, controllers=(name,), aggregate=args.aggregate,
                 u_limit=args.u_limit, max_fail_rate=fail_rate.get(name, 0.0),
             )  # fmt: skip
     runs = {}
-    for name in tb.PAPER_CONTROLLERS:
+    for name in controllers:
         runs[name] = r = tune_controller(
             name,
             scenarios=list(scenario_names),
