@@ -57,7 +57,10 @@ def per_loop(controller: str, batch: int, repeats: int, scenario: str = SCENARIO
 
 
 MODES = ("scalar", "exact", "fast")
-GAINS = {"abca": ("k1", "k2", "k3"), "bsmca": ("k1", "k2", "k3"), "pid": ("kp", "ki", "kd")}
+GAINS = {
+    "abca": ("k1", "k2", "k3"), "bsmca": ("k1", "k2", "k3"), "pid": ("kp", "ki", "kd"),
+    "pff": ("kp", "ki", "ka"),
+}  # fmt: skip
 
 
 def perturbed(controller: str, model: tb.PlantParams, n: int, seed: int = 0) -> list[dict]:
