@@ -31,7 +31,7 @@ import time
 import numpy as np
 from scipy.stats import wilcoxon
 from tune_paper import arguments  # scripts/ is on the path
-from tune_rig import _report, tune_three
+from tune_rig import _report, tune_controllers
 
 import tunebench as tb
 from tunebench.controllers.gains import GainSet, read_gains_file
@@ -49,7 +49,7 @@ def main() -> None:
         __doc__, trials=256, aggregate="cvar90", u_limit=9.0, fail_rate=[], extra=_extra
     )
     scenario = tb.load_scenario(SCENARIO)
-    runs = tune_three(args, results, storage, (SCENARIO,), SCENARIO, CONTROLLERS)
+    runs = tune_controllers(args, results, storage, (SCENARIO,), SCENARIO, CONTROLLERS)
     lines = _report(
         args, runs, title="Robust tuning on a press cycle (press-fit)",
         script="scripts/tune_press_fit.py",

@@ -39,13 +39,13 @@ def main() -> None:
     args, results, storage = arguments(
         __doc__, trials=512, aggregate="cvar90", u_limit=9.0, fail_rate=["pid=1"]
     )
-    runs = tune_three(args, results, storage, RIG_SCENARIOS, "rig")
+    runs = tune_controllers(args, results, storage, RIG_SCENARIOS, "rig")
     lines = _report(args, runs)
     (results / "tuning-rig.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(f"wrote {results / 'tuning-rig.md'}")
 
 
-def tune_three(
+def tune_controllers(
     args, results, storage, scenario_names, gains_dir: str, controllers=tb.PAPER_CONTROLLERS
 ) -> dict:
     """The ``controllers`` (the paper's three) tuned with one budget on ``scenario_names``

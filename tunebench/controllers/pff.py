@@ -87,11 +87,6 @@ def resonance(model: PlantParams) -> tuple[float, float]:
     return omega, float(-pole.real / omega)
 
 
-def hydraulic_frequency(model: PlantParams) -> float:
-    """omega_h, rad/s (:func:`resonance`)."""
-    return resonance(model)[0]
-
-
 def model_defaults(model: PlantParams) -> dict[str, float]:
     """The default gains for the controllers' model (the module's docstring says the rules)."""
     k_ext, k_ret = velocity_gains(model)

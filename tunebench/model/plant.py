@@ -132,7 +132,7 @@ class PlantParams:
     supply_start: float = math.inf  # Pa, where p_s starts ([initial] supply_pressure; inf: at
     # supply_pressure, which is also the supply the controllers' model believes)
     # The chambers' pressure limit, Pa: above it a member has diverged. inf: the default rule,
-    # p_s + (p_s - p_r) (sim.common.valid_region); a machine whose load's inertia drives the
+    # p_s + (p_s - p_r) (PlantParams.pressure_bounds); a machine whose load's inertia drives the
     # chamber pressures higher (Hopsan's Position Servo peaks at 87 MPa on 20) sets it
     pressure_limit: float = math.inf
 
@@ -246,6 +246,15 @@ class PlantParams:
             return max(self.supply_pressure, self.relief_pressure)
         return self.supply_pressure
 
+    @property
+    def pressure_bounds(self) -> tuple[float, float]:
+        """(lo, hi), Pa: the chamber (and supply) pressures outside which a member has
+        diverged (sim.common.divergence): [p_r - (p_s - p_r), p_s + (p_s - p_r)] with p_s the
+        :attr:`supply_peak`, hi the machine's own ``pressure_limit`` where it sets one."""
+        peak, ret = self.supply_peak, self.return_pressure
+        hi = self.pressure_limit if math.isfinite(self.pressure_limit) else peak + (peak - ret)
+        return ret - (peak - ret), hi
+
     def replace(self, **changes: float) -> PlantParams:
         return dataclasses.replace(self, **changes)
 
@@ -259,7 +268,7 @@ class PlantParams:
         for name in ("lap_pa", "lap_pb", "lap_at", "lap_bt", "spool_limit"):  # in V of input
             rec[f"{name}_input"] = getattr(self, name) / self.valve_gain
         rec["supply_stiffness"] = self.supply_bulk_modulus / self.supply_volume  # 0 if ideal
-        rec["supply_peak"] = self.supply_peak
+        rec["pressure_low"], rec["pressure_high"] = self.pressure_bounds
         rec["machine"] = float(self.has_machine)
         return rec[()]
 
@@ -280,7 +289,8 @@ LATER_FIELDS: tuple[str, ...] = PLANT_FIELDS[PLANT_FIELDS.index("area_ratio") :]
 # The laps and the stroke limit also in the valve input's unit (V), as the spool position is.
 DERIVED_FIELDS = (
     "flow_gain", "cavitation_scale", "lap_pa_input", "lap_pb_input", "lap_at_input",
-    "lap_bt_input", "spool_limit_input", "supply_stiffness", "supply_peak", "machine",
+    "lap_bt_input", "spool_limit_input", "supply_stiffness", "pressure_low", "pressure_high",
+    "machine",
 )  # fmt: skip
 # The record's order: the paper's plant and its flow gain first (N_PAPER fields: the lane
 # kernel keeps them where its block rows always had them), then the rest.

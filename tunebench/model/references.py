@@ -58,6 +58,10 @@ __all__ = [
 PREFILTER_ORDERS = range(3, 9)  # n: x_d''' needs n >= 3, and is continuous from n = 4
 
 
+def _half(extent: tuple[float, float]) -> float:
+    return 0.5 * (extent[1] - extent[0])
+
+
 def _check_prefilter(order: int, omega: float) -> None:
     if order not in PREFILTER_ORDERS:
         raise ValueError(f"prefilter_order must be an integer in 3..8, got {order!r}")
@@ -115,10 +119,16 @@ class Steps:
         _check_prefilter(self.prefilter_order, self.prefilter_omega)
 
     @property
-    def amplitude(self) -> float:
-        """m, half the range of the levels (with the initial one): x_d stays inside it."""
+    def extent(self) -> tuple[float, float]:
+        """(lowest, highest) x_d, m: the levels with the initial one (the prefilter, whose step
+        response rises monotonically, stays inside them)."""
         values = (self.initial, *self.levels)
-        return 0.5 * (max(values) - min(values))
+        return min(values), max(values)
+
+    @property
+    def amplitude(self) -> float:
+        """m, half the :attr:`extent`."""
+        return _half(self.extent)
 
     @property
     def peak_speed(self) -> float:
@@ -215,10 +225,16 @@ class Profile:
             raise ValueError(f"start must be >= 0, got {self.start!r}")
 
     @property
-    def amplitude(self) -> float:
-        """m, half the range of the positions the profile visits (initial and targets)."""
+    def extent(self) -> tuple[float, float]:
+        """(lowest, highest) x_d, m: the initial position and the targets (a rest-to-rest move
+        never overshoots its target)."""
         values = (self.initial, *(m.target for m in self.moves))
-        return 0.5 * (max(values) - min(values))
+        return min(values), max(values)
+
+    @property
+    def amplitude(self) -> float:
+        """m, half the :attr:`extent`."""
+        return _half(self.extent)
 
     @property
     def peak_speed(self) -> float:
@@ -296,9 +312,14 @@ class CsvReference:
         _check_prefilter(self.prefilter_order, self.prefilter_omega)
 
     @property
+    def extent(self) -> tuple[float, float]:
+        """(lowest, highest) recorded position, m."""
+        return min(self.positions), max(self.positions)
+
+    @property
     def amplitude(self) -> float:
-        """m, half the range of the recorded positions."""
-        return 0.5 * (max(self.positions) - min(self.positions))
+        """m, half the :attr:`extent`."""
+        return _half(self.extent)
 
     @property
     def peak_speed(self) -> float:

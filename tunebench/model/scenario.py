@@ -498,20 +498,6 @@ def _check_machine(source: str, plant: PlantParams, dt: float, reference: AnyRef
     _check_supply(source, plant, dt, reference)
 
 
-def reference_range(reference: AnyReference) -> tuple[float, float]:
-    """(lowest, highest) position of x_d, m: the levels, targets or samples it visits (the
-    prefilter and the S-curve never leave their range), +-a for the sine."""
-    if isinstance(reference, Steps):
-        values = (reference.initial, *reference.levels)
-    elif isinstance(reference, Profile):
-        values = (reference.initial, *(m.target for m in reference.moves))
-    elif isinstance(reference, CsvReference):
-        values = reference.positions
-    else:
-        values = (-abs(reference.amplitude), abs(reference.amplitude))
-    return min(values), max(values)
-
-
 def _check_supply(source: str, plant: PlantParams, dt: float, reference: AnyReference) -> None:
     """A pump's supply (docs/modelling.md, "The supply"): the relief valve's pressure-flow
     gradient no stiffer than RK4 resolves with the supply volume, (beta_s / V_s) G_r dt <= 2,
@@ -529,7 +515,7 @@ def _check_supply(source: str, plant: PlantParams, dt: float, reference: AnyRefe
         )
     if not math.isfinite(plant.relief_pressure):
         return
-    low, high = reference_range(reference)
+    low, high = reference.extent
     ends = [min(max(x, plant.stop_min), plant.stop_max) for x in (low, high)]
     record = plant.to_record()
     push = max(0.0, *(-float(machine_load(x, 0.0, record)) for x in ends))  # N, on the cap side

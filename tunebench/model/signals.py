@@ -48,7 +48,8 @@ class Reference:
     """x_d = amplitude sin(omega t) (1 - exp(-ramp t^3)); SI units.
 
     Like every kind of reference (:mod:`tunebench.model.references`) it has a ``kind``, an
-    ``amplitude`` (half the range of x_d: here a) and a ``peak_speed`` (here a omega)."""
+    ``extent`` (the lowest and highest x_d), an ``amplitude`` (half of it: here a) and a
+    ``peak_speed`` (here a omega)."""
 
     amplitude: float = 0.2  # m
     omega: float = 2.0  # rad/s
@@ -59,6 +60,11 @@ class Reference:
     def __post_init__(self) -> None:
         if self.ramp < 0.0:
             raise ValueError(f"ramp must be >= 0, got {self.ramp!r}")
+
+    @property
+    def extent(self) -> tuple[float, float]:
+        """(lowest, highest) x_d, m: +-a."""
+        return -abs(self.amplitude), abs(self.amplitude)
 
     @property
     def peak_speed(self) -> float:

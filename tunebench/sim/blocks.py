@@ -149,11 +149,9 @@ def _rows_in(packed: Packed) -> dict[int, np.ndarray]:
     plant = packed.plant
     batch = plant.shape[0]
     limits = valid_region(
-        plant["supply_peak"], plant["return_pressure"], plant["volume_1"],
+        plant["pressure_low"], plant["pressure_high"], plant["volume_1"],
         plant["volume_2"], plant["piston_area"], plant["piston_area"] * plant["area_ratio"],
     )  # fmt: skip
-    ceiling = plant["pressure_limit"]  # the machine's own (PlantParams.pressure_limit)
-    limits = (limits[0], np.where(np.isfinite(ceiling), ceiling, limits[1]), *limits[2:])
     return {
         R_X: packed.x0[:, :N_X],
         R_SUP: packed.x0[:, N_X:],  # p_s (lanes.R_SUP)

@@ -90,12 +90,12 @@ class Packed(NamedTuple):
         return max(1, int(self.act[:, 3].max()))
 
 
-def valid_region(supply, ret, volume_1, volume_2, area_1, area_2):
+def valid_region(low, high, volume_1, volume_2, area_1, area_2):
     """(lo, hi, x_lo, x_hi) of a plant (floats, or arrays of the members'): the chamber
-    pressures in [lo, hi] = [p_r - (p_s - p_r), p_s + (p_s - p_r)] (``supply``: the plant's
-    PlantParams.supply_peak, its relief pressure where a pump has one), the piston in
-    (x_lo, x_hi) = (-V01 / A1, V02 / A2), where a chamber volume is > 0."""
-    return ret - (supply - ret), supply + (supply - ret), -volume_1 / area_1, volume_2 / area_2
+    pressures in [lo, hi] (the record's pressure_low, pressure_high:
+    PlantParams.pressure_bounds), the piston in (x_lo, x_hi) = (-V01 / A1, V02 / A2), where a
+    chamber volume is > 0."""
+    return low, high, -volume_1 / area_1, volume_2 / area_2
 
 
 valid_region_compiled = nb.njit(cache=True, inline="always")(valid_region)

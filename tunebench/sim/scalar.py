@@ -11,7 +11,6 @@ less than one per controller does, so a bench of three controllers compiles it o
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numba as nb
@@ -92,11 +91,9 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
     u_max = act[0]
     delay = int(act[3])
     lo, hi, x_lo, x_hi = valid_region_compiled(
-        plant.supply_peak, plant.return_pressure, plant.volume_1, plant.volume_2,
+        plant.pressure_low, plant.pressure_high, plant.volume_1, plant.volume_2,
         plant.piston_area, plant.piston_area * plant.area_ratio,
     )  # fmt: skip
-    if math.isfinite(plant.pressure_limit):  # the machine's own (PlantParams.pressure_limit)
-        hi = plant.pressure_limit
     for n in range(n0, n1):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference_at(n, t, ref, p.ref_table)
