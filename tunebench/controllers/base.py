@@ -37,6 +37,11 @@ import numpy as np
 from tunebench.errors import TunebenchError
 from tunebench.model.plant import PlantParams
 
+# What every controller's gain set may carry besides its own gains: the bandwidth (Hz) of the
+# velocity observer its software runs (tunebench.model.observer), which replaces the scenario's
+# velocity estimate for that gain set; absent, the scenario's [sensor] decides.
+OBSERVER_BANDWIDTH = "observer_bandwidth"
+
 
 class GainError(TunebenchError):
     """A gain set names a gain the controller lacks, or gives it an impossible value."""
@@ -94,9 +99,15 @@ class Controller:
         values = cls.defaults(model)
         for key, value in (gains or {}).items():
             spec = next((g for g in cls.gains if g.name == key), None)
+            if key == OBSERVER_BANDWIDTH:
+                values[key] = _number(key, value)
+                if not values[key] > 0.0:
+                    raise GainError(f"gain {key!r} must be > 0 Hz, got {value!r}")
+                continue
             if spec is None:
                 raise GainError(
-                    f"unknown gain {key!r} for {cls.name} (gains: {', '.join(cls.gain_names())})"
+                    f"unknown gain {key!r} for {cls.name}"
+                    f" (gains: {', '.join(cls.gain_names())}, {OBSERVER_BANDWIDTH})"
                 )
             if spec.size > 1:
                 if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != spec.size:

@@ -54,8 +54,9 @@ Keys (SI units; a missing key takes its default)::
     noise_std = 2.0e-6             # m, position noise (Gaussian, std)
     resolution = 1.0e-6            # m, position quantisation step
     seed = 1                       # noise streams (position, p1, p2)
-    velocity = "difference"        # "ideal" or the filtered difference of the position
-    velocity_cutoff = 100.0        # Hz, low-pass of the "difference" estimate
+    velocity = "difference"        # "ideal", the filtered difference of the position, or
+    velocity_cutoff = 100.0        # Hz, low-pass of the "difference" estimate; "observer":
+    observer_bandwidth = 50.0      # Hz, its poles (model/observer.py; a gain can override it)
     pressure_noise_std = 5.0e3     # Pa, on p1 and p2 (independent streams)
     pressure_resolution = 1.0e3    # Pa
     [initial]                      # position (m), velocity (m/s), pressure_1, pressure_2 (Pa;
@@ -213,6 +214,7 @@ _SENSOR = {
     "seed": int,
     "velocity": str,
     "velocity_cutoff": float,
+    "observer_bandwidth": float,
     "pressure_noise_std": float,
     "pressure_resolution": float,
 }

@@ -4,8 +4,10 @@ All controllers get the same measurements, taken once per control period t_k = k
 
 - position y1 = Q(x_p + n_x), n_x Gaussian with std ``noise_std``, Q the quantiser of step
   ``resolution`` (round to nearest; 0 = none);
-- velocity y2 = x_p' (``velocity = "ideal"``, the paper) or ``"difference"``: the backward
-  difference of the measured position through a first-order low-pass,
+- velocity y2 = x_p' (``velocity = "ideal"``, the paper), ``"observer"`` (the model-based
+  estimate of :mod:`tunebench.model.observer`, from the measured position and pressures at
+  ``observer_bandwidth`` Hz; it gives the position estimate as y1 too), or ``"difference"``:
+  the backward difference of the measured position through a first-order low-pass,
 
       v_k = (y1_k - y1_{k-1}) / dt,   y2_k = y2_{k-1} + alpha (v_k - y2_{k-1}),
       alpha = 1 - exp(-2 pi f_c dt)   (the pole of 1 / (1 + s / (2 pi f_c)), matched),
@@ -29,6 +31,7 @@ import numpy as np
 from tunebench.model.signals import gaussian, stream_seed
 
 __all__ = [
+    "OBSERVER",
     "VELOCITY_MODES",
     "Sensor",
     "measure",
@@ -38,8 +41,8 @@ __all__ = [
     "velocity_filter_alpha",
 ]
 
-VELOCITY_MODES = ("ideal", "difference")
-IDEAL, DIFFERENCE = range(len(VELOCITY_MODES))
+VELOCITY_MODES = ("ideal", "difference", "observer")
+IDEAL, DIFFERENCE, OBSERVER = range(len(VELOCITY_MODES))
 # Noise streams per channel: position keeps the sensor seed itself (as before pressures
 # were measured), the pressures get their own.
 POSITION, PRESSURE_1, PRESSURE_2 = range(3)
@@ -67,6 +70,7 @@ class Sensor:
     seed: int = 0
     velocity: str = "ideal"
     velocity_cutoff: float = math.inf  # Hz, the low-pass of the "difference" estimate
+    observer_bandwidth: float = 0.0  # Hz, the poles of the "observer" (required with it)
     pressure_noise_std: float = 0.0
     pressure_resolution: float = 0.0
 
@@ -83,6 +87,11 @@ class Sensor:
             )
         if not self.velocity_cutoff > 0.0:
             raise ValueError(f"velocity_cutoff must be > 0 Hz, got {self.velocity_cutoff!r}")
+        bandwidth = self.observer_bandwidth
+        if not (bandwidth >= 0.0 and math.isfinite(bandwidth)):
+            raise ValueError(f"observer_bandwidth must be >= 0 Hz and finite, got {bandwidth!r}")
+        if self.velocity == "observer" and bandwidth == 0.0:
+            raise ValueError("observer_bandwidth must be given (> 0 Hz) with velocity = 'observer'")
 
     def as_array(self, dt: float) -> np.ndarray:
         """The compiled sensor row (slots above) for control period ``dt``."""

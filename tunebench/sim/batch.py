@@ -32,12 +32,14 @@ import numpy as np
 import pandas as pd
 
 from tunebench.controllers import Controller, GainError, get_controller
+from tunebench.controllers.base import OBSERVER_BANDWIDTH
 from tunebench.model.actuator import largest_stable_bandwidth
 from tunebench.model.integrators import RK4, TABLEAUS, Tableau
+from tunebench.model.observer import N_OBS, observer_row
 from tunebench.model.plant import PLANT_DTYPE, PlantParams
 from tunebench.model.references import reference_table
 from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, plant_overrides
-from tunebench.model.sensors import N_SLOTS
+from tunebench.model.sensors import N_SLOTS, OBSERVER, VELOCITY
 from tunebench.model.signals import disturbance_table
 from tunebench.sim import blocks, metrics, scalar
 from tunebench.sim.common import (
@@ -193,11 +195,13 @@ def pack(members: Sequence[Member], tableau: Tableau = RK4) -> Packed:
         act=np.zeros((batch, 4)),
         sensor=np.zeros((batch, N_SLOTS)),
         seeds=np.zeros((batch, 3), dtype=np.uint64),
+        observer=np.zeros((batch, N_OBS)),
     )
     # ``members`` keeps the scenarios and plants alive while their ids key these
     scenario_rows: dict[int, tuple] = {}
     plant_rows: dict[tuple[int, int], tuple] = {}
     tables: dict[tuple, int] = {}  # (reference, dt, n_steps) -> its table in ref_table
+    observers: dict[tuple[int, float], np.ndarray] = {}  # (scenario, bandwidth) -> its row
     for i, (m, ctrl, v) in enumerate(zip(members, ctrls, values, strict=True)):
         sc = m.scenario
         vec = ctrl.pack(v)
@@ -207,6 +211,13 @@ def pack(members: Sequence[Member], tableau: Tableau = RK4) -> Packed:
         if id(sc) not in scenario_rows:
             scenario_rows[id(sc)] = _scenario_rows(sc, tableau, n_dist, tables)
         p.model[i], p.ref[i], p.dist[i], p.act[i], p.sensor[i], p.seeds[i] = scenario_rows[id(sc)]
+        bandwidth = v.get(OBSERVER_BANDWIDTH, sc.sensor.observer_bandwidth)
+        if OBSERVER_BANDWIDTH in v or sc.sensor.velocity == "observer":
+            key = id(sc), bandwidth
+            if key not in observers:
+                observers[key] = observer_row(sc.model, bandwidth, sc.dt)
+            p.observer[i] = observers[key]
+            p.sensor[i, VELOCITY] = OBSERVER  # the gain set's observer replaces the scenario's
         true_plant = true_plant_of(m, i)
         key = id(true_plant), id(sc)
         if key not in plant_rows:

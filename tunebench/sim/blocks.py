@@ -28,6 +28,7 @@ from tunebench.sim.lanes import (
     R_G,
     R_LIM,
     R_LINE,
+    R_OBS,
     R_P,
     R_REASON,
     R_REST,
@@ -161,6 +162,7 @@ def _rows_in(packed: Packed) -> dict[int, np.ndarray]:
         R_REST: np.stack([plant[name] for name in plant.dtype.names[N_PAPER:]], axis=1),
         R_ACT: packed.act,
         R_SEN: packed.sensor,
+        R_OBS: packed.observer,
         R_ACC: metrics.new_accumulators(batch),
         R_LIM: np.stack(limits, axis=1),
     }

@@ -77,6 +77,7 @@ class Packed(NamedTuple):
     act: np.ndarray  # (batch, 4): u_max, omega, zeta, delay (actuator.Actuator.as_array)
     sensor: np.ndarray  # (batch, sensors.N_SLOTS): the sensor row
     seeds: np.ndarray  # (batch, 3) uint64: the noise streams: position, p1, p2
+    observer: np.ndarray  # (batch, observer.N_OBS): the velocity observer's row (or zeros)
 
     def take(self, index: np.ndarray) -> Packed:
         """The members ``index`` (indices or a mask), as a Packed of their own (the tables

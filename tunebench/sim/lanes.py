@@ -57,14 +57,17 @@ import numpy as np
 from tunebench.controllers import REGISTRY, control_lane, reads_friction_shape
 from tunebench.model.actuator import loop_rhs_given_friction
 from tunebench.model.integrators import shift6 as _shift
+from tunebench.model.observer import N_OBS, N_OBS_STATE, observe
 from tunebench.model.plant import N_PAPER, N_PLANT, friction_shape, lane_plant
 from tunebench.model.sensors import (
     N_SLOTS,
     NOISE_STD,
+    OBSERVER,
     P_NOISE_STD,
     POSITION,
     PRESSURE_1,
     PRESSURE_2,
+    VELOCITY,
     measure_given_noise,
 )
 from tunebench.model.signals import disturbance, gaussian, gaussian_fast, reference_at
@@ -219,7 +222,10 @@ R_REST = R_REASON + 2
 # the state after the step, the four stages' derivatives (the R_X, R_XI, R_OUT, R_K of p_s)
 R_SUP = R_REST + N_REST
 SUP_XI, SUP_OUT, SUP_K = 1, 2, 3
-R_LINE = R_SUP + SUP_K + 4  # the delay line, as many rows as the longest delay (at least one)
+# The velocity observer's row and state (model/observer.py), read only in blocks that run it
+R_OBS = R_SUP + SUP_K + 4
+R_OBS_ST = R_OBS + N_OBS
+R_LINE = R_OBS_ST + N_OBS_STATE  # the delay line, as many rows as the longest delay (>= one)
 
 
 @nb.njit(cache=True, inline="always")
@@ -263,8 +269,11 @@ def _put6(B, row, lane, W, v):
 
 
 @nb.njit(cache=True, inline="always")
-def _measure(B, W, n, k, dt, true_state, position_noise, pressure_noise, noise, noise_of):
-    """Rows R_Y: y1 .. y4 of every lane at step n (row k of the call's noise tables)."""
+def _measure(B, W, n, k, dt, true_state, position_noise, pressure_noise, observer, noise,
+             noise_of):  # fmt: skip
+    """Rows R_Y: y1 .. y4 of every lane at step n (row k of the call's noise tables); with the
+    velocity observer (the block's members share it), y1, y2 its estimates, in a loop of
+    its own."""
     if true_state:  # what measure_given_noise returns for such sensors: rows R_X .. + 3
         for j in range(4 * W):  # one run of 4 W doubles (row by row, lane by lane)
             B[R_Y * W + j] = B[R_X * W + j]
@@ -286,6 +295,15 @@ def _measure(B, W, n, k, dt, true_state, position_noise, pressure_noise, noise, 
         B[y + W] = y2
         B[y + 2 * W] = y3
         B[y + 3 * W] = y4
+    if observer:
+        for lane in range(W):
+            y = R_Y * W + lane
+            x_hat, v_hat = observe(
+                n, B[y], B[y + 2 * W], B[y + 3 * W], B, R_OBS * W + lane, B,
+                R_OBS_ST * W + lane, W,
+            )  # fmt: skip
+            B[y] = x_hat
+            B[y + W] = v_hat
 
 
 @nb.njit(cache=True, inline="always")
@@ -544,6 +562,7 @@ def _block_of(fast):
         # the block's members share which noise is on (blocks.block_keys); lane 0 is a real member
         position_noise = B[(R_SEN + NOISE_STD) * W] > 0.0
         pressure_noise = B[(R_SEN + P_NOISE_STD) * W] > 0.0
+        observer = B[(R_SEN + VELOCITY) * W] == OBSERVER
         same_friction = _same_friction(ctrl, B, W, true_state, mp)
         for n in range(n0, min(n1, n_steps)):
             t = n * dt
@@ -555,7 +574,10 @@ def _block_of(fast):
                 sig[k, SIG_XD + 2],
                 sig[k, SIG_XD + 3],
             )
-            _measure(B, W, n, k, dt, true_state, position_noise, pressure_noise, noise, noise_of)
+            _measure(
+                B, W, n, k, dt, true_state, position_noise, pressure_noise, observer, noise,
+                noise_of,
+            )  # fmt: skip
             _control(ctrl, B, W, t, xd0, xd1, xd2, xd3, mp, dt, fast)
             _delay_and_accumulate(B, W, n % delay if delay > 0 else 0, delay, xd0)
             if trace_every > 0 and n % trace_every == 0:

@@ -18,8 +18,9 @@ import numpy as np
 
 from tunebench.controllers import control_by_id, reads_friction_shape
 from tunebench.model.integrators import Tableau, rk_step
+from tunebench.model.observer import N_OBS_STATE, observe
 from tunebench.model.plant import friction_shape
-from tunebench.model.sensors import measure
+from tunebench.model.sensors import OBSERVER, VELOCITY, measure
 from tunebench.model.signals import disturbance, reference_at
 from tunebench.model.vecmath import fmax, fmin
 from tunebench.sim import metrics
@@ -44,6 +45,7 @@ class Carry(NamedTuple):
     acc: np.ndarray  # (batch, metrics.N_ACC): the metrics' accumulators
     line: np.ndarray  # (batch, delay slots): the commands computed, not yet applied
     vel: np.ndarray  # (batch, 2): the velocity estimator's state
+    obs: np.ndarray  # (batch, observer.N_OBS_STATE): the velocity observer's state
     trace: np.ndarray  # (batch, rows, columns): filled in place
     reason: np.ndarray  # (batch,) int64: divergence code, 0 while running
     step: np.ndarray  # (batch,) int64: the step it happened at, or -1
@@ -88,6 +90,7 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
     plant, model, act, dist, ref = p.plant[i], p.model[i], p.act[i], p.dist[i], p.ref[i]
     line, vel, trace_out, rows = carry.line[i], carry.vel[i], carry.trace[i], carry.rows[i]
     dt, sensor, seeds = p.dt[i], p.sensor[i], p.seeds[i]
+    observer, obs = sensor[VELOCITY] == OBSERVER, carry.obs[i]
     u_max = act[0]
     delay = int(act[3])
     lo, hi, x_lo, x_hi = valid_region_compiled(
@@ -98,6 +101,8 @@ def _run_member(ctrl, p, carry, i, a, b, c, trace_every, n0, n1):
         t = n * dt
         xd0, xd1, xd2, xd3 = reference_at(n, t, ref, p.ref_table)
         y1, y2, y3, y4 = measure(n, x, sensor, seeds, dt, vel)
+        if observer:
+            y1, y2 = observe(n, y1, y3, y4, p.observer[i], 0, obs, 0, 1)
         sf = friction_shape(y2, model.friction_slope) if reads_friction_shape(ctrl) else 0.0
         demand = control_by_id(
             ctrl, t, y1, y2, y3, y4, xd0, xd1, xd2, xd3, g, s, 0, 0, 1, model, dt, u_max, sf,
@@ -168,6 +173,7 @@ class ScalarRun:
             acc=metrics.new_accumulators(batch),
             line=np.zeros((batch, packed.n_delay)),
             vel=np.zeros((batch, 2)),
+            obs=np.zeros((batch, N_OBS_STATE)),
             trace=trace_out,  # filled in place
             reason=np.zeros(batch, dtype=np.int64),
             step=np.full(batch, -1, dtype=np.int64),
