@@ -1,7 +1,12 @@
-"""Tune ABCA, BSMCA and PID on the realistic rig's plant spread with one budget; write results.
+"""Tune the controllers on the realistic rig's plant spread with one budget; write results.
 
     python scripts/tune_rig.py [--trials 512] [--batch 64] [--seed 0] [--sampler tpe]
                                [--aggregate cvar90] [--u-limit 9] [--fail-rate pid=1] [--fresh]
+                               [--controllers abca bsmca pid] [--report tuning-rig.md]
+
+``--controllers``: the tunings, each a controller or ``NAME+observer`` (the controller with the
+velocity observer, its bandwidth tuned with the gains: ``tune --observer``), its gains file
+results/gains/rig/NAME.toml or NAME-observer.toml; ``--report``: the report's file name.
 
 The rig scenarios (``rig-table2``, ``rig-step``: a 100 Hz valve, one-sample delay, noisy
 position, filtered-difference velocity, noisy pressures, +-10 V) over the Monte Carlo samples of
@@ -16,7 +21,7 @@ tuned with the fail rate counted and reported, not bounded (default ``pid=1``). 
 ``--aggregate`` of rms over the 32 loops: cvar90, the mean of the worst 10 % (4 loops), so the
 tail counts and a p90's blind spot (the worst few loops) is closed.
 
-Writes results/gains/rig/{abca,bsmca,pid}.toml (through ``tune_controller``; studies in
+Writes results/gains/rig/{abca,bsmca,pid}.toml (by default) (through ``tune_controller``; studies in
 results/studies.db under their default names) and results/tuning-rig.md: the budget, the best
 objective per controller beside the paper's, the wall time and where it went, the gains. The
 comparison on held-out draws is scripts/robustness.py's (results/robustness.md).
@@ -37,32 +42,53 @@ RIG_SCENARIOS = ("rig-table2", "rig-step")
 
 def main() -> None:
     args, results, storage = arguments(
-        __doc__, trials=512, aggregate="cvar90", u_limit=9.0, fail_rate=["pid=1"]
+        __doc__, trials=512, aggregate="cvar90", u_limit=9.0, fail_rate=["pid=1"], extra=_extra
     )
-    runs = tune_controllers(args, results, storage, RIG_SCENARIOS, "rig")
+    runs = tune_controllers(args, results, storage, RIG_SCENARIOS, "rig", args.controllers)
     lines = _report(args, runs)
-    (results / "tuning-rig.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    print(f"wrote {results / 'tuning-rig.md'}")
+    (results / args.report).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print(f"wrote {results / args.report}")
+
+
+def _extra(parser) -> None:
+    parser.add_argument("--controllers", nargs="+", default=list(tb.PAPER_CONTROLLERS))
+    parser.add_argument("--report", default="tuning-rig.md")
+
+
+def tuning_name(entry: str) -> tuple[str, bool]:
+    """``"pff+observer"`` -> ("pff", True); ``"pff"`` -> ("pff", False)."""
+    name, _, option = entry.partition("+")
+    if option not in ("", "observer"):
+        raise SystemExit(f"--controllers: {entry!r}: NAME or NAME+observer")
+    return name, option == "observer"
+
+
+def gains_stem(entry: str) -> str:
+    name, observer = tuning_name(entry)
+    return f"{name}-observer" if observer else name
 
 
 def tune_controllers(
     args, results, storage, scenario_names, gains_dir: str, controllers=tb.PAPER_CONTROLLERS
 ) -> dict:
-    """The ``controllers`` (the paper's three) tuned with one budget on ``scenario_names``
-    (each over its ``[uncertainty]`` draws), their gains into results/gains/``gains_dir``/;
-    ``--fresh`` drops their studies first. Also scripts/tune_press_fit.py's."""
+    """The ``controllers`` (the paper's three; :func:`tuning_name`) tuned with one budget on
+    ``scenario_names`` (each over its ``[uncertainty]`` draws), their gains into
+    results/gains/``gains_dir``/; ``--fresh`` drops their studies first. Also
+    scripts/tune_press_fit.py's."""
     scenarios = tuple(tb.load_scenario(s) for s in scenario_names)
     fail_rate = {c: float(r) for c, r in (item.split("=") for item in args.fail_rate)}
     if args.fresh:
-        for name in controllers:
+        for name in {tuning_name(entry)[0] for entry in controllers}:
             delete_studies(
                 storage, scenarios, controllers=(name,), aggregate=args.aggregate,
                 u_limit=args.u_limit, max_fail_rate=fail_rate.get(name, 0.0),
             )  # fmt: skip
     runs = {}
-    for name in controllers:
-        runs[name] = r = tune_controller(
+    for entry in controllers:
+        name, observer = tuning_name(entry)
+        runs[entry] = r = tune_controller(
             name,
+            observer=observer,
             scenarios=list(scenario_names),
             aggregate=args.aggregate,
             u_limit=args.u_limit,
@@ -72,10 +98,10 @@ def tune_controllers(
             sampler=args.sampler,
             seed=args.seed,
             storage=storage,
-            out=results / "gains" / gains_dir / f"{name}.toml",
+            out=results / "gains" / gains_dir / f"{gains_stem(entry)}.toml",
             force=True,  # this script regenerates the committed results: its files are the record
         )
-        print(f"{name}: best {r.best_value:.4g} (paper {r.paper_value:.4g}) in {r.wall:.0f} s")
+        print(f"{entry}: best {r.best_value:.4g} (paper {r.paper_value:.4g}) in {r.wall:.0f} s")
     return runs
 
 
@@ -113,7 +139,10 @@ def _report(
         f" --trials {args.trials} --batch {args.batch} --seed {args.seed}"
         f" --sampler {args.sampler} --aggregate {args.aggregate} --u-limit {args.u_limit:g}"
         + "".join(f" --fail-rate {item}" for item in args.fail_rate)
-        + f"{' --fresh' if args.fresh else ''}` on {datetime.date.today().isoformat()}"
+        + f"{' --fresh' if args.fresh else ''}"
+        + (f" --controllers {' '.join(runs)}" if hasattr(args, "controllers") else "")
+        + (f" --report {args.report}" if hasattr(args, "report") else "")
+        + f"` on {datetime.date.today().isoformat()}"
         f" ({os.cpu_count()} cores), tunebench {tb.__version__}.",
         "",
         f"- Scenarios: {', '.join(obj.scenario_names)} ({where}), each over"
@@ -121,7 +150,8 @@ def _report(
         f" draws, seed {', '.join(str(s) for s in sorted(set(obj.sample_seeds.values())))};"
         ' docs/rig-and-robustness.md, "Plant uncertainty"): every trial runs on'
         f" {obj.n_loops} closed loops in one batch.",
-        f"- Budget: {args.trials} trials per controller (the paper's gains are trial 0),"
+        f"- Budget: {args.trials} trials per controller (trial 0: the default gains, the"
+        " paper's or for pff and adrc the model's; with the observer, at 50 Hz),"
         f" asked and simulated in batches of {args.batch}; sampler {args.sampler},"
         f" seed {args.seed}.",
         f"- Objective: {obj.metric} of e = x_p - x_d, {obj.aggregate} over the"
@@ -130,7 +160,7 @@ def _report(
         " of the steps. No loop may diverge or lose tracking (rms >"
         f" {100 * obj.lost_fraction:g} % of the reference amplitude), except where the table's"
         " fail-rate column says otherwise.",
-        f"- Wall time: {total:.0f} s for the three controllers,"
+        f"- Wall time: {total:.0f} s for the {len(runs)} tunings,"
         f" {sum(r.trials for r in runs.values()) * obj.n_loops:,} closed loops of"
         f" {obj.scenarios[0].duration:g} s (load"
         f" average {os.getloadavg()[1]:.1f} over the last 5 minutes of the run).",
@@ -166,7 +196,7 @@ def _report(
     ]
     for name, r in runs.items():
         gains = ", ".join(f"{k} = {format_gain(v)}" for k, v in r.best_gains.items())
-        out.append(f"- {name} (`results/gains/{gains_dir}/{name}.toml`): {gains}")
+        out.append(f"- {name} (`results/gains/{gains_dir}/{gains_stem(name)}.toml`): {gains}")
     return [*out, "", follow]
 
 

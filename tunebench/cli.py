@@ -418,6 +418,13 @@ def tune(
             " (within 1e-9, faster on big batches); part of the study's identity.",
         ),
     ] = "exact",
+    observer: Annotated[
+        bool,
+        typer.Option(
+            help="Estimate the velocity with the model-based observer (not the scenario's"
+            " estimate) and tune its bandwidth with the gains.",
+        ),
+    ] = False,
 ) -> None:
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
 
@@ -448,6 +455,7 @@ def tune(
             lease=lease,
             early_abort=early_abort,
             mode=mode,
+            observer=observer,
         )
         run_tuning(spec, output_console())
     except TuneInterrupted as exc:

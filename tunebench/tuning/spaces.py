@@ -19,13 +19,28 @@ from optuna.distributions import FloatDistribution
 
 from tunebench.controllers import ABCA, BSMCA, PFF, PID, Controller, get_controller
 from tunebench.controllers.abca import SIGN_LIMITED
+from tunebench.controllers.base import OBSERVER_BANDWIDTH
 from tunebench.controllers.pff import resonance, velocity_gains
 from tunebench.errors import TuneError
 from tunebench.model.plant import PlantParams
 
-__all__ = ["DECADES", "SPACES", "SearchSpace", "search_space", "tunable"]
+__all__ = [
+    "DECADES",
+    "OBSERVER_DEFAULT",
+    "OBSERVER_RANGE",
+    "SPACES",
+    "SearchSpace",
+    "search_space",
+    "tunable",
+]
 
 DECADES = 2.0  # each search range spans the paper's value / 10^2 .. * 10^2
+# The velocity observer's bandwidth (Hz), searched log-uniform with the gains of a controller
+# tuned with it (``tune --observer``), and the value its paper point starts from: between the
+# 100 Hz valve and the loops' 5-20 Hz, where at the rig's noise it halves the filtered
+# difference's velocity error at least (tests/test_observer.py).
+OBSERVER_RANGE = (5.0, 500.0)
+OBSERVER_DEFAULT = 50.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,8 +200,28 @@ def tunable(controller: str | type[Controller]) -> type[Controller]:
     return ctrl
 
 
+def with_observer(space: SearchSpace) -> SearchSpace:
+    """``space`` and the velocity observer's bandwidth (the gain ``observer_bandwidth``, Hz,
+    log-uniform over OBSERVER_RANGE); a gain set without one encodes as OBSERVER_DEFAULT."""
+    dists = {
+        **space.distributions,
+        OBSERVER_BANDWIDTH: FloatDistribution(*OBSERVER_RANGE, log=True),
+    }
+
+    def decode(params: Mapping[str, float]) -> dict[str, Any]:
+        return {**space.decode(params), OBSERVER_BANDWIDTH: float(params[OBSERVER_BANDWIDTH])}
+
+    def encode(gains: Mapping[str, Any]) -> dict[str, float]:
+        bandwidth = float(gains.get(OBSERVER_BANDWIDTH, OBSERVER_DEFAULT))
+        return {**space.encode(gains), OBSERVER_BANDWIDTH: bandwidth}
+
+    return dataclasses.replace(space, distributions=dists, decode=decode, encode=encode)
+
+
 def search_space(
-    controller: str | type[Controller], model: PlantParams | None = None
+    controller: str | type[Controller], model: PlantParams | None = None, observer: bool = False
 ) -> SearchSpace:
-    """The search space of a tunable controller for the believed plant ``model``."""
-    return SPACES[tunable(controller).name](model or PlantParams())
+    """The search space of a tunable controller for the believed plant ``model``; with
+    ``observer``, the velocity observer's bandwidth besides its gains (:func:`with_observer`)."""
+    space = SPACES[tunable(controller).name](model or PlantParams())
+    return with_observer(space) if observer else space

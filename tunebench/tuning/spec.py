@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from tunebench.controllers import Controller
+from tunebench.controllers.base import OBSERVER_BANDWIDTH
 from tunebench.errors import TuneError
 from tunebench.model.plant import PlantParams
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
@@ -44,7 +45,7 @@ from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 from tunebench.tuning.outputs import check_writable
 from tunebench.tuning.pareto import Bound, parse_pick
 from tunebench.tuning.samplers import SAMPLERS, make_sampler
-from tunebench.tuning.spaces import SearchSpace, search_space, tunable
+from tunebench.tuning.spaces import OBSERVER_DEFAULT, SearchSpace, search_space, tunable
 from tunebench.tuning.storage import DEFAULT_STORAGE, default_study_name, printable
 from tunebench.tuning.workers import DEFAULT_LEASE
 
@@ -58,13 +59,15 @@ class Target:
     ``controller``: a tunable controller or its name, resolved here once; ``scenarios``: names,
     .toml paths or scenarios, loaded here (None or empty: :data:`PAPER_SCENARIOS`);
     ``samples``, ``sample_seed``: the Monte Carlo draws of each scenario's ``[uncertainty]``
-    (None: the file's; 0 samples: the nominal scenarios).
+    (None: the file's; 0 samples: the nominal scenarios); ``observer``: the controller runs
+    the velocity observer, whose bandwidth is tuned with its gains (tunebench.model.observer).
     """
 
     controller: type[Controller]
     scenarios: tuple[Scenario, ...]
     samples: int | None = None
     sample_seed: int | None = None
+    observer: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controller", tunable(self.controller))
@@ -213,7 +216,7 @@ class TuneSpec:
             )
         space, paper_gains, paper_params = self._paper_point()
         make_sampler(self.run.sampler, self.run.seed, self.run.batch)  # a missing dependency
-        name = self.store.study or study_name(objective, early_abort)
+        name = self.store.study or study_name(objective, early_abort, self.target.observer)
         built = {
             "objective": objective, "bounds": bounds, "space": space, "paper_gains": paper_gains,
             "paper_params": paper_params,
@@ -236,8 +239,10 @@ class TuneSpec:
         """The search space, the paper's gains and their parameters, which must lie in it."""
         ctrl = self.target.controller
         model = self.target.model()
-        space = search_space(ctrl, model)
+        space = search_space(ctrl, model, observer=self.target.observer)
         paper_gains = ctrl.defaults(model)
+        if self.target.observer:  # the paper's gains with the observer at its default
+            paper_gains = {**paper_gains, OBSERVER_BANDWIDTH: OBSERVER_DEFAULT}
         paper_params = space.encode(paper_gains)
         if not space.contains(paper_params):
             raise TuneError(f"the paper's {ctrl.name} gains lie outside its search space here")
@@ -287,6 +292,7 @@ class TuneSpec:
         out: str | Path | None = None,
         pareto: str | Path | None = None,
         force: bool = False,
+        observer: bool = False,
     ) -> TuneSpec:
         """The spec of :func:`~tunebench.tuning.loop.tune_controller`'s keyword options.
 
@@ -298,7 +304,8 @@ class TuneSpec:
         (drawn and recorded when None). ``out``: the gains file, default
         ``results/gains/CONTROLLER.toml``; an existing one with a better objective for the same
         objective is kept unless ``force`` (see :func:`tunebench.tuning.outputs.place_gains`).
-        ``storage``, ``study``, ``lease``, ``poll``: see :class:`Store`.
+        ``storage``, ``study``, ``lease``, ``poll``: see :class:`Store`. ``observer``: tune
+        the controller with the velocity observer, its bandwidth a parameter of the search.
 
         ``objectives`` (2 or 3 metrics, the first an error; one is ``metric``): a
         multi-objective study; its non-dominated feasible trials go to ``pareto`` (default
@@ -320,7 +327,7 @@ class TuneSpec:
         controller = tunable(controller)  # an unknown or untunable controller comes first
         run = Run(sampler, batch, trials, timeout, seed)
         store = Store(storage, study, lease, poll)
-        target = Target(controller, scenarios, samples, sample_seed)
+        target = Target(controller, scenarios, samples, sample_seed, observer)
         goal = Goal(
             metric, aggregate, tuple(objectives), pick, u_limit, max_sat_fraction, max_fail_rate,
             early_abort, mode,
@@ -333,9 +340,12 @@ def pareto_file(out: Path) -> Path:
     return out.with_name(f"{out.stem}-pareto.csv")
 
 
-def study_name(objective: Objective, early_abort: float | None = None) -> str:
+def study_name(
+    objective: Objective, early_abort: float | None = None, observer: bool = False
+) -> str:
     """A tune's default study name (:func:`~tunebench.tuning.storage.default_study_name`); a
-    multi-objective study names all its objectives, an early abort its factor (``-abort2``)."""
+    multi-objective study names all its objectives, an early abort its factor (``-abort2``),
+    a controller with the velocity observer ``-observer``."""
     controller = objective.controller.name
     name = default_study_name(controller, objective)
     if objective.objectives:
@@ -343,4 +353,4 @@ def study_name(objective: Objective, early_abort: float | None = None) -> str:
         name = f"{controller}-{'+'.join(objective.objectives)}-" + name.removeprefix(head)
     if early_abort is not None:
         name += f"-abort{early_abort:g}"
-    return name
+    return name + ("-observer" if observer else "")
