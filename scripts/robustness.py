@@ -2,14 +2,17 @@
 
     python scripts/robustness.py [--samples 64] [--sample-seed 2] [--gate-samples 32]
 
-Every controller with four gain sets: the paper's, the ideal-tuned (results/gains/*.toml, tuned
-on the paper's scenarios), the nominal-rig-tuned (results/gains/rig-nominal/, tuned on the rig
-without a spread) and the robust-tuned (results/gains/rig/, tuned over the spread's draws of
-seed 1, scripts/tune_rig.py), each on ``--samples`` draws of seed ``--sample-seed`` of
-rig-table2 and rig-step: draws no tuning saw. Writes results/robustness.md (median, p95 and
-worst rms and max_abs, the rates, u_tv, sat_fraction, the share of samples over the effort
-limits) and results/robustness/box-*.png, and runs the held-out CI gate
-(`tunebench check ... --samples N --sample-seed S --aggregate cvar90`).
+Every controller with its gain sets: for the paper's three, the paper's, the ideal-tuned
+(results/gains/*.toml, tuned on the paper's scenarios), the nominal-rig-tuned
+(results/gains/rig-nominal/, tuned on the rig without a spread), the robust-tuned
+(results/gains/rig/, tuned over the spread's draws of seed 1, scripts/tune_rig.py) and the
+robust-tuned with the velocity observer (results/gains/rig/C-observer.toml); for pff and adrc,
+which have no paper gains, the model's defaults and the robust-tuned. Each on ``--samples``
+draws of seed ``--sample-seed`` of rig-table2 and rig-step: draws no tuning saw. Writes
+results/robustness.md (median, p95 and worst rms and max_abs, the rates, u_tv, sat_fraction, the
+share of samples over the effort limits) and results/robustness/box-*.png, and runs the held-out
+CI gate (`tunebench check ... --samples N --sample-seed S --aggregate cvar90`) and, reported,
+the best robust gain set against every other controller's best.
 """
 
 from __future__ import annotations
@@ -30,10 +33,16 @@ from tunebench.tuning.check import check_gains
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 
 RIG_SCENARIOS = ("rig-table2", "rig-step")
-SETS = (  # label, gains file (None: the paper's gains)
+CONTROLLERS = (*tb.PAPER_CONTROLLERS, "pff", "adrc")
+SETS = (  # label, gains file (None: the default gains); the paper's controllers
     ("paper", None),
     ("ideal-tuned", "results/gains/{c}.toml"),
     ("rig-nominal", "results/gains/rig-nominal/{c}.toml"),
+    ("robust", "results/gains/rig/{c}.toml"),
+    ("robust+observer", "results/gains/rig/{c}-observer.toml"),
+)
+MODEL_SETS = (  # the controllers without paper gains: their defaults follow the model
+    ("model", None),
     ("robust", "results/gains/rig/{c}.toml"),
 )
 AGGREGATE = "cvar90"
@@ -49,12 +58,12 @@ def main() -> None:
     results = Path(args.results)
     scenarios = [tb.load_scenario(s) for s in RIG_SCENARIOS]
     gain_sets = []
-    for c in tb.PAPER_CONTROLLERS:
-        for label, file in SETS:
+    for c in CONTROLLERS:
+        for label, file in SETS if c in tb.PAPER_CONTROLLERS else MODEL_SETS:
             if file is None:
                 gain_sets.append(GainSet(c, {}, label))
             else:
-                gs = read_gains_file(Path(file.format(c=c).replace("results", str(results), 1)))
+                gs = read_gains_file(_file(file, c, results))
                 gain_sets.append(GainSet(c, gs.gains, label, gs.provenance, gs.path))
 
     t0 = time.perf_counter()
@@ -84,6 +93,16 @@ def main() -> None:
         ),
         ("for comparison: the nominal-rig-tuned ABCA against the paper's", nominal, [], gate),
     ]
+    best, others = _best_robust(mc, gain_sets)
+    reports.append(
+        (
+            f"reported, not gated: the best robust gain set on rig-table2 ({best.controller}"
+            f" {best.label}) against every other controller's best there",
+            best.path,
+            [g.path for g in others],
+            gate,
+        )
+    )
     lines = _report(args, mc, wall, scenarios)
     lines += ["## The held-out gate (CI runs the first two)", ""]
     for title, file, against, options in reports:
@@ -95,6 +114,27 @@ def main() -> None:
         lines += gate_lines(f"{title}: `{cmd}`", report)
     (results / "robustness.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(f"wrote {results / 'robustness.md'} and {figures}/")
+
+
+def _file(pattern: str, controller: str, results: Path) -> Path:
+    return Path(pattern.format(c=controller).replace("results", str(results), 1))
+
+
+def _best_robust(mc, gain_sets) -> tuple[GainSet, list[GainSet]]:
+    """The tuned gain set (robust, robust+observer) with the lowest median rms on rig-table2,
+    and each other controller's tuned set with the lowest there."""
+    table = mc.table[mc.table["scenario"] == RIG_SCENARIOS[0]].set_index(["controller", "gains"])
+    tuned = [g for g in gain_sets if g.label.startswith("robust")]
+    per = {}
+    for g in tuned:
+        if (
+            g.controller not in per
+            or table.loc[(g.controller, g.label), "rms"]
+            < table.loc[(per[g.controller].controller, per[g.controller].label), "rms"]
+        ):
+            per[g.controller] = g
+    best = min(per.values(), key=lambda g: table.loc[(g.controller, g.label), "rms"])
+    return best, [g for c, g in per.items() if c != best.controller]
 
 
 def _report(args, mc, wall, scenarios) -> list[str]:
@@ -120,7 +160,9 @@ def _report(args, mc, wall, scenarios) -> list[str]:
         " ideal-tuned (`results/gains/C.toml`, the paper's ideal scenarios); rig-nominal"
         " (`results/gains/rig-nominal/C.toml`, the rig without a spread); robust"
         " (`results/gains/rig/C.toml`, `scripts/tune_rig.py`: cvar90 of rms over 16 draws x 2"
-        " scenarios, every draw within the limits).",
+        " scenarios, every draw within the limits); robust+observer (`C-observer.toml`, the"
+        " same with the velocity observer, its bandwidth tuned with the gains); model (pff,"
+        " adrc: no paper gains, the defaults their modules derive from the model).",
         "",
         "Columns: rms and max_abs of e (m): median / p95 / worst over the samples; lost: share"
         " of samples with rms > 5 % of the 0.2 m amplitude or diverged; over limits: share of"
