@@ -111,7 +111,9 @@ def realism_text(sc: Scenario) -> str:
         parts.append(f"noise {sc.sensor.noise_std:g} m (seed {sc.sensor.seed})")
     if sc.sensor.resolution > 0.0:
         parts.append(f"resolution {sc.sensor.resolution:g} m")
-    if sc.sensor.velocity != "ideal":
+    if sc.sensor.velocity == "observer":
+        parts.append(f"velocity by observer at {sc.sensor.observer_bandwidth:g} Hz")
+    elif sc.sensor.velocity != "ideal":
         parts.append(f"velocity by {sc.sensor.velocity} at {sc.sensor.velocity_cutoff:g} Hz")
     if sc.sensor.pressure_noise_std > 0.0 or sc.sensor.pressure_resolution > 0.0:
         parts.append(
