@@ -4,6 +4,7 @@
     python benchmarks/throughput.py --quick    # smaller batches, for a smoke test
     python benchmarks/throughput.py --lanes    # only the kernels table: scalar vs lanes
         [--modes exact fast] [--seconds 25] [--repeats 3]
+        [--controllers abca bsmca pid pff adrc] [--observer]
 
 Prints one table: time per 25 s closed loop (125,000 steps at dt = 0.2 ms) at batch 1 and at
 large batches, on paper-table2 and on rig-table2 (the valve spool, delay and sensor chain on),
@@ -74,25 +75,36 @@ def perturbed(controller: str, model: tb.PlantParams, n: int, seed: int = 0) -> 
 
 
 def kernels_table(
-    batches: tuple[int, ...], repeats: int, seconds: float = 25.0, modes: tuple[str, ...] = MODES
+    batches: tuple[int, ...],
+    repeats: int,
+    seconds: float = 25.0,
+    modes: tuple[str, ...] = MODES,
+    controllers: tuple[str, ...] = tb.PAPER_CONTROLLERS,
+    observer: bool = False,
 ) -> None:
     """ms per 25 s closed loop under every mode, measured alternately (see the docstring).
 
     Cases: paper-table2 and rig-table2 (nominal plant) with ``batch`` gain sets; rig-table2 as
     a robust tuning batch, batch / 16 gain sets x 16 Monte Carlo samples (its own plants and
     noise streams). Each cell is wall ms per loop, and the process CPU time per loop in
-    brackets (on a shared machine the CPU time is the steadier figure).
+    brackets (on a shared machine the CPU time is the steadier figure). ``observer``: on the
+    rig, each controller also with the velocity observer (its gain observer_bandwidth, 50 Hz).
     """
     print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     print(f"{'case':46s} " + " ".join(f"{m:>15s}" for m in modes))
     for scenario, samples in ((SCENARIO, 0), (RIG, 0), (RIG, 16)):
         sc = dataclasses.replace(tb.load_scenario(scenario), duration=seconds)
         scale = tb.load_scenario(scenario).duration / seconds
-        for name in tb.PAPER_CONTROLLERS:
+        variants = [(n, False) for n in controllers]
+        if observer and scenario == RIG:
+            variants += [(n, True) for n in controllers]
+        for name, with_observer in variants:
             for batch in batches:
                 if samples and batch < samples:
                     continue
                 gains = perturbed(name, sc.model, batch // max(samples, 1)) if batch > 1 else [{}]
+                if with_observer:
+                    gains = [{**g, "observer_bandwidth": 50.0} for g in gains]
                 for mode in modes:  # warm-up: compile or load the cache, a block and a lone member
                     tb.simulate(sc, name, [{}] * 16, samples=0, mode=mode)
                     tb.simulate(sc, name, [{}], samples=0, mode=mode)
@@ -109,7 +121,7 @@ def kernels_table(
                     f"{ms[m]:6.2f} [{1e3 * scale * cpu[m] / batch:6.2f}]" for m in modes
                 )
                 what = f"{len(gains)} x {samples} samples" if samples else f"{batch}"
-                label = f"{name}, batch {what}, {scenario}"
+                label = f"{name}{'+observer' if with_observer else ''}, batch {what}, {scenario}"
                 print(f"{label:46s} {cells}", flush=True)
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
@@ -189,6 +201,8 @@ def main() -> None:
     parser.add_argument(
         "--seconds", type=float, default=25.0, help="cut the loops of the kernels table to this"
     )
+    parser.add_argument("--controllers", nargs="+", default=list(tb.PAPER_CONTROLLERS))
+    parser.add_argument("--observer", action="store_true", help="the rig also with the observer")
     args = parser.parse_args()
     big = 64 if args.quick else 1024
     huge = 128 if args.quick else 4096
@@ -202,6 +216,8 @@ def main() -> None:
         1 if args.quick else args.repeats,
         1.0 if args.quick else args.seconds,
         tuple(args.modes),
+        tuple(args.controllers),
+        args.observer,
     )
     if args.lanes:
         return
