@@ -16,7 +16,7 @@ def test_contract_every_controller(short, name):
     ctrl = tb.get_controller(name)
     defaults = ctrl.defaults(tb.PlantParams())
     assert set(defaults) == set(ctrl.gain_names())
-    assert ctrl.pack(ctrl.resolve({}, tb.PlantParams())).shape == (ctrl.width(),)
+    assert ctrl.pack(ctrl.resolve({}, tb.PlantParams()), 2e-4).shape == (ctrl.width(),)
     # a batch of mixed gains: paper gains and each scalar gain scaled by 1.5 where allowed
     scaled = {g.name: 1.5 * g.default for g in ctrl.gains if g.size == 1 and g.default > 0}
     scenarios = [short(duration=0.5), short("paper-fig3-step", duration=0.5)]

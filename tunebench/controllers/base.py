@@ -7,7 +7,9 @@ its ``law``, with the common signature
                  fast) -> u_demand
 
 where ``y1..y4`` are the measured x_p, x_p', p1, p2; ``xd0..xd3`` the reference and its
-derivatives; ``g`` the packed gains and ``s`` the controller's state (updated in place, one
+derivatives; ``g`` the packed gains (:meth:`Controller.pack`: the gains, then what a
+controller derives from them at the control period, ADRC's observer gain) and ``s`` the
+controller's state (updated in place, one
 sample later), laid out structure-of-arrays: gain j of the member at ``g[j * w + gcol]``, state
 j at ``s[j * w + scol]`` (a single member: gcol = scol = 0, w = 1; the lane kernel passes its
 block's one array as both ``g`` and ``s``, so that the compiler sees a single array and no
@@ -74,6 +76,7 @@ class Controller:
     traced_state: ClassVar[int] = 0  # leading state entries recorded in traces as theta_hat
     law: ClassVar[Callable[..., float]] = _ModuleLaw()  # its module's compiled control_lane
     reads_friction_shape: ClassVar[bool] = False  # the law reads sf = S_f(y2) of its model
+    derived_size: ClassVar[int] = 0  # numbers packed after the gains, derived from them and dt
 
     @classmethod
     def defaults(cls, model: PlantParams) -> dict[str, Any]:
@@ -86,7 +89,8 @@ class Controller:
 
     @classmethod
     def width(cls) -> int:
-        return sum(g.size for g in cls.gains)
+        """The length of the packed vector: the gains' sizes and :attr:`derived_size`."""
+        return sum(g.size for g in cls.gains) + cls.derived_size
 
     @classmethod
     def resolve(cls, gains: Mapping[str, Any] | None, model: PlantParams) -> dict[str, Any]:
@@ -117,8 +121,11 @@ class Controller:
         cls.resolve(gains, PlantParams())
 
     @classmethod
-    def pack(cls, values: Mapping[str, Any]) -> np.ndarray:
-        """Flatten resolved gains into the vector the compiled law reads."""
+    def pack(cls, values: Mapping[str, Any], dt: float) -> np.ndarray:
+        """Flatten resolved gains into the vector the compiled law reads, at the control period
+        ``dt`` (s; unused here: a controller that derives numbers from its gains and dt, of
+        :attr:`derived_size`, appends them). What is derived is never a gain: gains files hold
+        the gains alone."""
         flat: list[float] = []
         for g in cls.gains:
             value = values[g.name]
