@@ -29,6 +29,7 @@ from numba.core.errors import TypingError
 from numba.extending import overload
 
 from tunebench.controllers.abca import ABCA
+from tunebench.controllers.adrc import ADRC
 from tunebench.controllers.base import Controller, Gain, GainError
 from tunebench.controllers.bsmca import BSMCA
 from tunebench.controllers.openloop import OpenLoop
@@ -37,6 +38,7 @@ from tunebench.controllers.pid import PID
 
 __all__ = [
     "ABCA",
+    "ADRC",
     "BSMCA",
     "PAPER_CONTROLLERS",
     "PFF",
@@ -53,7 +55,7 @@ __all__ = [
     "static_id",
 ]
 
-REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ABCA, BSMCA, PID, OpenLoop, PFF)}
+REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ABCA, BSMCA, PID, OpenLoop, PFF, ADRC)}
 # The three controllers the paper compares, in the order of its Table 2 (bottom to top).
 PAPER_CONTROLLERS: tuple[str, ...] = ("abca", "bsmca", "pid")
 # By id: the compiled dispatch's table.
