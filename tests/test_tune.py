@@ -75,7 +75,11 @@ def test_space_holds_the_paper_gains_exactly(name):
     assert ctrl.resolve(space.decode(params), model) == ctrl.resolve({}, model)
 
 
-LINEAR = {("pff", "kv"), ("pff", "kpf")}  # the gains searched on a linear range
+# the gains searched on a linear range
+LINEAR = {("pff", "kv"), ("pff", "kpf"), ("adrc", "omega_o_ratio")}
+# the gains searched log-uniformly over other ranges: (low, high) / the default, or absolute
+SPANS = {("adrc", "omega_c"): (0.1, 10.0)}
+ABSOLUTE = {("adrc", "b0_factor"): (0.3, 3.0)}
 
 
 @pytest.mark.parametrize("name", sorted(SPACES))
@@ -89,6 +93,12 @@ def test_space_spans_two_decades_either_side(name):
             assert dist.low <= paper[key] <= dist.high and not dist.log, key
             continue
         assert dist.log, key
+        if (name, key) in SPANS or (name, key) in ABSOLUTE:  # adrc's bandwidth and b0 factor
+            low, high = SPANS[name, key] if (name, key) in SPANS else ABSOLUTE[name, key]
+            scale = paper[key] if (name, key) in SPANS else 1.0
+            assert (dist.low, dist.high) == pytest.approx((low * scale, high * scale)), key
+            assert dist.low < paper[key] < dist.high, key
+            continue
         assert dist.low == pytest.approx(paper[key] / 100, rel=1e-12), key
         if key.startswith("theta_min_gap_") and key[-1] in nominal:
             assert dist.high == min(paper[key] * 100, nominal[key[-1]]), key

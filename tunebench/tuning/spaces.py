@@ -1,7 +1,8 @@
 """Search spaces: which gains ``tune`` searches, and the map between trial parameters and gains.
 
-Every gain is log-uniform over two decades either side of the paper's value. ABCA's bounds on
-theta_hat are searched as gaps below and above the model's nominal theta
+Every gain is log-uniform over two decades either side of the paper's value (ADRC's bandwidth:
+one decade; its observer searched as a ratio to it, its b0 as a factor on the model's). ABCA's
+bounds on theta_hat are searched as gaps below and above the model's nominal theta
 (theta_min = theta_n - gap_min, theta_max = theta_n + gap_max, both gaps > 0), so
 theta_min < theta_n < theta_max holds by construction and theta_hat(0) = theta_n is always
 admissible. The paper's gains are a point of every space (``tune`` evaluates them first), so the
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 from optuna.distributions import FloatDistribution
 
-from tunebench.controllers import ABCA, BSMCA, PFF, PID, Controller, get_controller
+from tunebench.controllers import ABCA, ADRC, BSMCA, PFF, PID, Controller, get_controller
 from tunebench.controllers.abca import SIGN_LIMITED
 from tunebench.controllers.pff import resonance, velocity_gains
 from tunebench.errors import TuneError
@@ -59,9 +60,20 @@ class SearchSpace:
         )
 
 
-def _around(value: float) -> FloatDistribution:
-    """Log-uniform over two decades either side of ``value`` (> 0)."""
-    return FloatDistribution(value * 10.0**-DECADES, value * 10.0**DECADES, log=True)
+def _around(value: float, decades: float = DECADES) -> FloatDistribution:
+    """Log-uniform over ``decades`` (default two) either side of ``value`` (> 0)."""
+    return FloatDistribution(value * 10.0**-decades, value * 10.0**decades, log=True)
+
+
+def _exact_ratio(num: float, den: float) -> float:
+    """num / den, or its neighbour one ulp away where only that gives num back when multiplied
+    by den: decode(encode(gains)) must be the gains bit for bit (the enqueued defaults are
+    simulated as they are), and in floating point (num / den) den need not be num."""
+    ratio = num / den
+    for candidate in (ratio, np.nextafter(ratio, np.inf), np.nextafter(ratio, -np.inf)):
+        if float(candidate) * den == num:
+            return float(candidate)
+    return ratio
 
 
 def _scalar_space(ctrl: type[Controller], model: PlantParams) -> SearchSpace:
@@ -166,12 +178,50 @@ def _pff_space(model: PlantParams) -> SearchSpace:
     return SearchSpace("pff", dists, decode, encode, anchor=anchor)
 
 
+def _adrc_space(model: PlantParams) -> SearchSpace:
+    """omega_c log-uniform one decade either side of the model's default 3 omega_h
+    (controllers/adrc.py), the observer as the ratio omega_o_ratio = omega_o / omega_c uniform
+    in [2, 10] (Gao's 3 to 10, and a little slower), and b0 as b0_factor, log-uniform in
+    [0.3, 3], on the model's b0 (the mean of its two directions).
+
+    One decade, not two: a bandwidth's useful range is bounded on both sides well inside two.
+    At omega_c = omega_h / 3 the ESO (omega_o <= 10 omega_c) is no faster than the resonance it
+    must cancel and the loop lags the paper's sine by 0.1 m rms (linearised); at 10 times the
+    default the observer reaches omega_o dt = 0.5 at the paper's 5 kHz and far beyond any servo
+    valve's bandwidth. Two decades would spend most trials on loops that cannot work: at 100
+    times, omega_o = 26000 rad/s is faster than the sample (omega_o dt = 5)."""
+    base = ADRC.defaults(model)
+    dists = {
+        "omega_c": _around(float(base["omega_c"]), decades=1.0),
+        "omega_o_ratio": FloatDistribution(2.0, 10.0),
+        "b0_factor": FloatDistribution(0.3, 3.0, log=True),
+    }
+
+    def decode(params: Mapping[str, float]) -> dict[str, Any]:
+        omega_c = float(params["omega_c"])
+        return {
+            "omega_c": omega_c,
+            "omega_o": float(params["omega_o_ratio"]) * omega_c,
+            "b0": float(params["b0_factor"]) * base["b0"],
+        }
+
+    def encode(gains: Mapping[str, Any]) -> dict[str, float]:
+        return {
+            "omega_c": float(gains["omega_c"]),
+            "omega_o_ratio": _exact_ratio(float(gains["omega_o"]), float(gains["omega_c"])),
+            "b0_factor": _exact_ratio(float(gains["b0"]), base["b0"]),
+        }
+
+    return SearchSpace("adrc", dists, decode, encode, anchor={"b0": base["b0"]})
+
+
 # The tunable controllers, name -> space builder given the controllers' believed plant.
 SPACES: dict[str, Callable[[PlantParams], SearchSpace]] = {
     "abca": _abca_space,
     "bsmca": _bsmca_space,
     "pid": _pid_space,
     "pff": _pff_space,
+    "adrc": _adrc_space,
 }
 
 
