@@ -59,7 +59,7 @@ def per_loop(controller: str, batch: int, repeats: int, scenario: str = SCENARIO
 MODES = ("scalar", "exact", "fast")
 GAINS = {
     "abca": ("k1", "k2", "k3"), "bsmca": ("k1", "k2", "k3"), "pid": ("kp", "ki", "kd"),
-    "pff": ("kp", "ki", "ka"),
+    "pff": ("kp", "ki", "ka"), "adrc": ("omega_c", "omega_o", "b0"),
 }  # fmt: skip
 
 

@@ -241,7 +241,7 @@ def scenarios(
 
 @app.command()
 def simulate(
-    controller: Annotated[str, typer.Argument(help="abca, bsmca, pid, pff (or openloop).")],
+    controller: Annotated[str, typer.Argument(help="abca, bsmca, pid, pff, adrc (or openloop).")],
     scenario: Annotated[
         str, typer.Option("--scenario", "-s", help="Scenario name or .toml path.")
     ] = "paper-table2",
@@ -327,7 +327,9 @@ def report(
 
 @app.command()
 def tune(
-    controller: Annotated[str, typer.Argument(help="Controller to tune: abca, bsmca, pid or pff.")],
+    controller: Annotated[
+        str, typer.Argument(help="Controller to tune: abca, bsmca, pid, pff or adrc.")
+    ],
     scenario: ScenarioOption = None,
     metric: Annotated[
         str, typer.Option(help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.")
