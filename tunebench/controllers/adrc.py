@@ -58,9 +58,11 @@ the hydraulic resonance omega_h (pff.resonance): the ESO, which lumps the resona
 can only cancel it if it is faster than the resonance, omega_o = 15 omega_h here; the P loop's
 rule, omega_c = omega_h / 3, leaves omega_o = 1.7 omega_h and the loop lags the paper's
 2 rad/s sine by 0.12 m rms (linearised). The upper limit is what the model does not hold: on
-the rig's 100 Hz valve with a sample of delay the linearised loop loses stability at about
-omega_c = 5 omega_h for the stiffest of its Monte Carlo plants (docs/modelling.md, "Linear
-ADRC").
+the rig's 100 Hz valve with a sample of delay the linearised loop loses stability at
+omega_c = 8.7 omega_h, and at 4.5 omega_h for the stiffest plant of the rig's Monte Carlo spread
+(bulk modulus x 1.1, mass x 0.8) on an 80 Hz valve (docs/modelling.md, "Linear ADRC"). The
+defaults do not see the valve: where it is slower than omega_o (Hopsan's 200 rad/s spool against
+the 3000 rad/s its machine's omega_h gives), choose omega_o below it.
 
 References: Z. Gao, "Scaling and bandwidth-parameterization based controller tuning", Proc.
 American Control Conference 2003, 4989-4996; G. Herbst, "A simulative study on active
