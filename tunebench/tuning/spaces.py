@@ -187,9 +187,9 @@ def _adrc_space(model: PlantParams) -> SearchSpace:
     One decade, not two: a bandwidth's useful range is bounded on both sides well inside two.
     At omega_c = omega_h / 3 the ESO (omega_o <= 10 omega_c) is no faster than the resonance it
     must cancel and the loop lags the paper's sine by 0.1 m rms (linearised); at 10 times the
-    default the observer reaches omega_o dt = 0.5 at the paper's 5 kHz and far beyond any servo
-    valve's bandwidth. Two decades would spend most trials on loops that cannot work: at 100
-    times, omega_o = 26000 rad/s is faster than the sample (omega_o dt = 5)."""
+    default the observer (ratio 10) reaches omega_o dt = 0.5 at the paper's 5 kHz, far beyond
+    any servo valve's bandwidth. Two decades would spend most trials on loops that cannot work:
+    at 100 times, omega_o = 26000 rad/s is faster than the sample (omega_o dt = 5)."""
     base = ADRC.defaults(model)
     dists = {
         "omega_c": _around(float(base["omega_c"]), decades=1.0),
