@@ -49,20 +49,20 @@ p2_0 of PlantParams.rest_pressures, which the scenarios start at): with p_i' = b
     b_ret = (g beta / m) (A1 sqrt(p1_0 - p_r) / V1 + A2 sqrt(p_s - p2_0) / V2),
 
 V_i at x_p = 0 (:func:`input_gains`), and b0 their mean: one number, as the chain of integrators
-has one input gain; they coincide for the symmetrical cylinder (p1_0 = p2_0 = p_s/2 with
-p_r = 0: b0 = 2 g beta A sqrt(p_s/2) / (V m), which is 4 beta A k_q sqrt(p_s) / (V_t m) with
-V_t = 2 V and Merritt's k_q = g / sqrt(2) of Q_L = k_q x_v sqrt(p_s - p_L); 18.9 m/(s^3 V) for
-the paper's plant); a 2:1 single-rod cylinder's differ by a factor 1.41 and the ESO takes up
-the difference. omega_o = 5 omega_c (Gao's rule of thumb, 3 to 10). omega_c = 3 omega_h, from
-the hydraulic resonance omega_h (pff.resonance): the ESO, which lumps the resonance into f,
-can only cancel it if it is faster than the resonance, omega_o = 15 omega_h here; the P loop's
-rule, omega_c = omega_h / 3, leaves omega_o = 1.7 omega_h and the loop lags the paper's
-2 rad/s sine by 0.12 m rms (linearised). The upper limit is what the model does not hold: on
-the rig's 100 Hz valve with a sample of delay the linearised loop loses stability at
-omega_c = 8.7 omega_h, and at 4.5 omega_h for the stiffest plant of the rig's Monte Carlo spread
-(bulk modulus x 1.1, mass x 0.8) on an 80 Hz valve (docs/modelling.md, "Linear ADRC"). The
-defaults do not see the valve: where it is slower than omega_o (Hopsan's 200 rad/s spool against
-the 3000 rad/s its machine's omega_h gives), choose omega_o below it.
+has one input gain; they coincide for the symmetrical cylinder (p1_0 = p2_0 = p_s/2, V1 = V2
+= V; with p_r = 0, b0 = 2 g beta A sqrt(p_s/2) / (V m), which is 4 beta A k_q sqrt(p_s) /
+(V_t m) with V_t = 2 V and Merritt's k_q = g / sqrt(2) of Q_L = k_q x_v sqrt(p_s - p_L):
+18.9 m/(s^3 V) for the paper's plant); a 2:1 single-rod cylinder's differ by a factor 1.41 and
+the ESO takes up the difference. omega_o = 5 omega_c (Gao's rule of thumb, 3 to 10).
+omega_c = 3 omega_h, from the hydraulic resonance omega_h (pff.resonance): the ESO, which lumps
+the resonance into f, can only cancel it if it is faster than the resonance, omega_o =
+15 omega_h here; the P loop's rule, omega_c = omega_h / 3, leaves omega_o = 1.7 omega_h and
+the loop lags the paper's 2 rad/s sine by 0.12 m rms (linearised). The upper limit is what the
+model does not hold: on the rig's 100 Hz valve with a sample of delay the linearised loop loses
+stability at omega_c = 8.7 omega_h, and at 4.5 omega_h for the stiffest plant of the rig's
+Monte Carlo spread (bulk modulus x 1.1, mass x 0.8) on an 80 Hz valve (docs/modelling.md,
+"Linear ADRC"). The defaults do not see the valve: where it is slower than omega_o (Hopsan's
+200 rad/s spool against the 3000 rad/s its machine's omega_h gives), choose omega_o below it.
 
 References: Z. Gao, "Scaling and bandwidth-parameterization based controller tuning", Proc.
 American Control Conference 2003, 4989-4996; G. Herbst, "A simulative study on active
