@@ -165,14 +165,14 @@ def _linearised_error(p: tb.PlantParams, values: dict, dt: float, omega: float) 
 def test_the_loop_is_its_linearisation_to_first_order_in_the_amplitude():
     """The defaults (omega_c = 3 omega_h = 26.2 rad/s, omega_o = 131 rad/s) on the paper's plant
     without Coulomb friction or disturbance, x_d = a sin(2 t) (the paper's ramp-in): the
-    steady-state error phasor (fitted over t >= 12 s) against the linearised loop's. What
-    separates them is the valve's and the volumes' nonlinearity, first order in a: measured
-    1.4e-2 of |E| at the paper's a = 0.2 m, 1.3e-3 at 0.02 m; held to 3e-2, 3e-3 and a ratio
-    of 7 to 13. A b0 10 % off moves the prediction by more than 5 %."""
+    steady-state error phasor (fitted over the last two periods) against the linearised
+    loop's. What separates them is the valve's and the volumes' nonlinearity, first order in a:
+    measured 1.65e-2 of |E| at the paper's a = 0.2 m, 1.6e-3 at 0.02 m; held to 3e-2, 3e-3 and
+    a ratio of 7 to 13. A b0 10 % off moves the prediction by more than 5 %."""
     base = tb.load_scenario("paper-table2")
     plant = base.plant.replace(coulomb_friction=0.0)
     scenarios = [
-        dataclasses.replace(base, duration=16.0, plant=plant, model=plant, disturbances=(),
+        dataclasses.replace(base, duration=20.0, plant=plant, model=plant, disturbances=(),
                             reference=dataclasses.replace(base.reference, amplitude=a))
         for a in (0.2, 0.02)
     ]  # fmt: skip
@@ -186,7 +186,8 @@ def test_the_loop_is_its_linearisation_to_first_order_in_the_amplitude():
     for i, a in enumerate((0.2, 0.02)):
         frame = run.trace_frame(i)
         t, e = frame["t"].to_numpy(), frame["e"].to_numpy()
-        t, e = t[t >= 12.0], e[t >= 12.0]
+        last = t >= 20.0 - 2.0 * math.pi  # two periods, the ramp-in long done
+        t, e = t[last], e[last]
         basis = np.stack([np.cos(2.0 * t), -np.sin(2.0 * t), np.ones_like(t)], axis=1)
         c = np.linalg.lstsq(basis, e, rcond=None)[0]
         gaps.append(abs(complex(c[0], c[1]) / a - predicted) / abs(predicted))
