@@ -78,7 +78,7 @@ def test_space_holds_the_paper_gains_exactly(name):
 # the gains searched on a linear range
 LINEAR = {("pff", "kv"), ("pff", "kpf"), ("adrc", "omega_o_ratio")}
 # the gains searched log-uniformly over other ranges: (low, high) / the default, or absolute
-SPANS = {("adrc", "omega_c"): (0.1, 10.0)}
+SPANS = {("adrc", "omega_c"): (0.1, 10.0), ("pff", "kp"): (0.01, 1e4)}
 ABSOLUTE = {("adrc", "b0_factor"): (0.3, 3.0)}
 
 
@@ -93,7 +93,7 @@ def test_space_spans_two_decades_either_side(name):
             assert dist.low <= paper[key] <= dist.high and not dist.log, key
             continue
         assert dist.log, key
-        if (name, key) in SPANS or (name, key) in ABSOLUTE:  # adrc's bandwidth and b0 factor
+        if (name, key) in SPANS or (name, key) in ABSOLUTE:  # adrc: bandwidth, b0; pff: kp
             low, high = SPANS[name, key] if (name, key) in SPANS else ABSOLUTE[name, key]
             scale = paper[key] if (name, key) in SPANS else 1.0
             assert (dist.low, dist.high) == pytest.approx((low * scale, high * scale)), key

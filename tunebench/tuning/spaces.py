@@ -166,17 +166,23 @@ def _abca_space(model: PlantParams) -> SearchSpace:
 
 
 def _pff_space(model: PlantParams) -> SearchSpace:
-    """kp, ki, ka log-uniform around the model's defaults (controllers/pff.py); one factor
-    kv in [0.5, 1.5] on both velocity feed-forwards (the model's 1/K_ext, 1/K_ret: it scales
-    them together, their ratio is the cylinder's); the pressure feedback kpf uniform over
-    [0, 10 / (K_ext m omega_h)] (0, off, is the default and a point of the space) and its
-    time constant tau_pf log-uniform around 3 / omega_h."""
+    """kp, ki, ka log-uniform around the model's defaults (controllers/pff.py), kp up to
+    10^4 x its default; one factor kv in [0.5, 1.5] on both velocity feed-forwards (the
+    model's 1/K_ext, 1/K_ret: it scales them together, their ratio is the cylinder's); the
+    pressure feedback kpf uniform over [0, 100 / (K_ext m omega_h)] (0, off, is the default
+    and a point of the space) and its time constant tau_pf log-uniform around 3 / omega_h.
+
+    Why kp reaches so far above its default: the default is the bare P loop's margin on the
+    resonance (kp < 2 zeta_h omega_h / K_ext), and the pressure feedback damps that resonance;
+    robust-tuned on the rig over the earlier 10^2 x and 10 / (K_ext m omega_h) (2026-12-21),
+    kp and kpf ended on their upper edges (456 of 466, 0.0564 of 0.0568 V/N)."""
     base = PFF.defaults(model)
     k_ext, _ = velocity_gains(model)
     scale = 1.0 / (k_ext * model.mass * resonance(model)[0])  # V/N
-    dists = {n: _around(float(base[n])) for n in ("kp", "ki", "ka", "tau_pf")}
+    dists = {n: _around(float(base[n])) for n in ("ki", "ka", "tau_pf")}
+    dists["kp"] = FloatDistribution(base["kp"] * 1e-2, base["kp"] * 1e4, log=True)
     dists["kv"] = FloatDistribution(0.5, 1.5)
-    dists["kpf"] = FloatDistribution(0.0, 10.0 * scale)
+    dists["kpf"] = FloatDistribution(0.0, 100.0 * scale)
 
     def decode(params: Mapping[str, float]) -> dict[str, Any]:
         gains = {n: float(params[n]) for n in ("kp", "ki", "ka", "tau_pf", "kpf")}
