@@ -1,8 +1,12 @@
-"""The three controllers' error-effort Pareto fronts on the realistic rig, with one budget.
+"""The controllers' error-effort Pareto fronts on the realistic rig, with one budget.
 
     python scripts/pareto_rig.py [--trials 640] [--batch 64] [--seed 0] [--sampler tpe]
                                  [--objective rms --objective u_tv] [--samples 0] [--fresh]
                                  [--u-limit 10] [--fail-rate pid=1] [--name pareto]
+                                 [--controllers abca bsmca pid]
+
+``--controllers``: the fronts, each a controller or ``NAME+observer`` (with the velocity
+observer, its bandwidth tuned with the gains; files NAME-observer*), default the paper's three.
 
 Tunes ABCA, BSMCA and PID on ``rig-table2`` and ``rig-step`` (mean over the two; ``--samples
 0``, the default, the nominal rig; N: every trial on N Monte Carlo samples of each scenario's
@@ -28,6 +32,8 @@ import datetime
 import os
 from pathlib import Path
 
+from tune_rig import gains_stem, tuning_name  # scripts/ is on the path
+
 import tunebench as tb
 from tunebench.tuning.fronts import front_report
 from tunebench.tuning.loop import tune_controller
@@ -50,6 +56,7 @@ def arguments() -> argparse.Namespace:
     parser.add_argument("--u-limit", type=float, default=DEFAULT_U_LIMIT)
     parser.add_argument("--fail-rate", action="append", default=[], metavar="CONTROLLER=F")
     parser.add_argument("--name", default="pareto", help="the results' folder, report, journal")
+    parser.add_argument("--controllers", nargs="+", default=list(tb.PAPER_CONTROLLERS))
     args = parser.parse_args()
     args.objective = args.objective or ["rms", "u_tv"]
     args.fail_rates = {c: float(r) for c, r in (item.split("=") for item in args.fail_rate)}
@@ -64,9 +71,12 @@ def main() -> None:
     if args.fresh:
         journal.unlink(missing_ok=True)
     runs = {}
-    for name in tb.PAPER_CONTROLLERS:
-        runs[name] = tune_controller(
+    for entry in args.controllers:
+        name, observer = tuning_name(entry)
+        stem = gains_stem(entry)
+        runs[entry] = tune_controller(
             name,
+            observer=observer,
             scenarios=list(RIG_SCENARIOS),
             objectives=args.objective,
             aggregate=args.aggregate,
@@ -78,13 +88,13 @@ def main() -> None:
             sampler=args.sampler,
             seed=args.seed,
             storage=f"journal:{journal}",
-            out=folder / f"{name}.toml",
-            pareto=folder / f"{name}-pareto.csv",
+            out=folder / f"{stem}.toml",
+            pareto=folder / f"{stem}-pareto.csv",
             force=True,  # this script regenerates the committed results: its files are the record
         )
-        r = runs[name]
-        print(f"{name}: {len(r.front)}-point front, knee trial {r.best_number} in {r.wall:.0f} s")
-    csvs = [folder / f"{name}-pareto.csv" for name in tb.PAPER_CONTROLLERS]
+        r = runs[entry]
+        print(f"{entry}: {len(r.front)}-point front, knee trial {r.best_number} in {r.wall:.0f} s")
+    csvs = [folder / f"{gains_stem(entry)}-pareto.csv" for entry in args.controllers]
     report = front_report(csvs, paper=True, png=folder / "fronts.png")
     lines = _report(args, runs, report)
     report_file = results / f"{args.name}.md"
@@ -106,9 +116,14 @@ def _report(args, runs, report) -> list[str]:
         + (f" --u-limit {args.u_limit:g}" if args.u_limit != DEFAULT_U_LIMIT else "")
         + "".join(f" --fail-rate {item}" for item in args.fail_rate)
         + (f" --name {args.name}" if args.name != "pareto" else "")
+        + (
+            f" --controllers {' '.join(args.controllers)}"
+            if list(args.controllers) != list(tb.PAPER_CONTROLLERS)
+            else ""
+        )
     )
     where = args.name  # the results' folder
-    fronts = " ".join(f"results/{where}/{c}-pareto.csv" for c in tb.PAPER_CONTROLLERS)
+    fronts = " ".join(f"results/{where}/{gains_stem(c)}-pareto.csv" for c in args.controllers)
     out = [
         "# Error-effort Pareto fronts on the realistic rig"
         + (f", over {args.samples} plants per scenario" if args.samples else ""),
@@ -132,9 +147,10 @@ def _report(args, runs, report) -> list[str]:
             else ""
         )
         + ".",
-        f"- Budget: {args.trials} trials per controller (the paper's gains are trial 0), batches"
+        f"- Budget: {args.trials} trials per controller (trial 0: the default gains, with the"
+        " observer at 50 Hz), batches"
         f" of {args.batch}, sampler {args.sampler}, seed {args.seed}.",
-        f"- Wall time: {sum(r.wall for r in runs.values()):.0f} s for the three controllers"
+        f"- Wall time: {sum(r.wall for r in runs.values()):.0f} s for the {len(runs)} fronts"
         f" (load average {load:.1f} over the last 5 minutes of the run).",
         "",
         "## The fronts",
