@@ -77,7 +77,7 @@ def main() -> None:
             figures / f"box-{plots.file_stem(sc.name)}.png",
         )
 
-    robust = {c: str(results / "gains" / "rig" / f"{c}.toml") for c in tb.PAPER_CONTROLLERS}
+    robust = {c: str(results / "gains" / "rig" / f"{c}.toml") for c in CONTROLLERS}
     nominal = str(results / "gains" / "rig-nominal" / "abca.toml")
     gate = dict(
         scenarios=list(RIG_SCENARIOS), samples=args.gate_samples,
@@ -93,6 +93,23 @@ def main() -> None:
         ),
         ("for comparison: the nominal-rig-tuned ABCA against the paper's", nominal, [], gate),
     ]
+    difference = [robust[c] for c in (*tb.PAPER_CONTROLLERS, "pff")]
+    observed = {c: str(results / "gains" / "rig" / f"{c}-observer.toml") for c in ("abca", "bsmca")}
+    reports += [
+        (
+            "the robust BSMCA with the observer against every robust gain set without it"
+            " (CI gates it)",
+            observed["bsmca"],
+            difference,
+            gate,
+        ),
+        (
+            "reported, not gated: the robust ABCA with the observer against the same",
+            observed["abca"],
+            difference,
+            gate,
+        ),
+    ]
     best, others = _best_robust(mc, gain_sets)
     reports.append(
         (
@@ -104,7 +121,7 @@ def main() -> None:
         )
     )
     lines = _report(args, mc, wall, scenarios)
-    lines += ["## The held-out gate (CI runs the first two)", ""]
+    lines += ["## The held-out gate (CI runs the first two and the fourth)", ""]
     for title, file, against, options in reports:
         report = check_gains([file], against=against or None, **options)
         cmd = f"tunebench check {file} " + " ".join(f"--scenario {s}" for s in RIG_SCENARIOS)
