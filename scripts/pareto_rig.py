@@ -150,7 +150,8 @@ def _report(args, runs, report) -> list[str]:
         f"- Budget: {args.trials} trials per controller (trial 0: the default gains, with the"
         " observer at 50 Hz), batches"
         f" of {args.batch}, sampler {args.sampler}, seed {args.seed}.",
-        f"- Wall time: {sum(r.wall for r in runs.values()):.0f} s for the {len(runs)} fronts"
+        f"- Wall time: {sum(r.wall for r in runs.values()):.0f} s for this run's"
+        f" {len(runs)} fronts (a front already complete in the journal only reloads)"
         f" (load average {load:.1f} over the last 5 minutes of the run).",
         "",
         "## The fronts",

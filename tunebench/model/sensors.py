@@ -93,6 +93,17 @@ class Sensor:
         if self.velocity == "observer" and bandwidth == 0.0:
             raise ValueError("observer_bandwidth must be given (> 0 Hz) with velocity = 'observer'")
 
+    def __repr__(self) -> str:
+        """The fields, but ``observer_bandwidth`` only where it is set: a study's identity
+        digests its scenarios' repr, so a sensor without the observer keeps the identity its
+        studies (and committed gains files) were made with (PlantParams does the same)."""
+        shown = [
+            f"{f.name}={getattr(self, f.name)!r}"
+            for f in dataclasses.fields(self)
+            if f.name != "observer_bandwidth" or self.observer_bandwidth != f.default
+        ]
+        return f"Sensor({', '.join(shown)})"
+
     def as_array(self, dt: float) -> np.ndarray:
         """The compiled sensor row (slots above) for control period ``dt``."""
         row = np.zeros(N_SLOTS)

@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 from rich.table import Table
 
-from tunebench.controllers import Controller, get_controller
+from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
 from tunebench.controllers.gains import read_gains_file, write_atomic
 from tunebench.display import text
 from tunebench.errors import TunebenchError, TunebenchWarning
@@ -257,7 +257,9 @@ def plot_fronts(
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib: slow to import
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.0, 5.0), dpi=120)
+    # more than a few entries hide fronts inside the axes: the legend goes beside them
+    beside = len(fronts) + len(marks) > 6
+    fig = Figure(figsize=(10.5 if beside else 7.0, 5.0), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     knees = list(knees) + [None] * (len(fronts) - len(knees))
@@ -282,7 +284,10 @@ def plot_fronts(
     ax.set_ylabel(objectives[0])
     ax.set_title(f"Pareto fronts: {objectives[0]} vs {objectives[1]} (★ knee)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    if beside:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -421,7 +426,8 @@ def mark_points(
     if paper:  # the paper's gains are a function of the model: filled in below
         for name in dict.fromkeys(f.controller for f in fronts):
             ctrl = get_controller(name)
-            wanted.append((f"{ctrl.name} paper gains", name, ctrl, None))
+            which = "paper gains" if ctrl.name in PAPER_CONTROLLERS else "default gains"
+            wanted.append((f"{ctrl.name} {which}", name, ctrl, None))
     for path in gains_files:
         gs = read_gains_file(path)
         wanted.append((gs.label, gs.controller, get_controller(gs.controller), gs.gains))
