@@ -35,6 +35,7 @@ from tunebench.controllers.bsmca import BSMCA
 from tunebench.controllers.openloop import OpenLoop
 from tunebench.controllers.pff import PFF
 from tunebench.controllers.pid import PID
+from tunebench.controllers.replay import Replay
 
 __all__ = [
     "ABCA",
@@ -48,6 +49,7 @@ __all__ = [
     "Gain",
     "GainError",
     "OpenLoop",
+    "Replay",
     "control_by_id",
     "control_lane",
     "get_controller",
@@ -55,7 +57,9 @@ __all__ = [
     "static_id",
 ]
 
-REGISTRY: dict[str, type[Controller]] = {c.name: c for c in (ABCA, BSMCA, PID, OpenLoop, PFF, ADRC)}
+REGISTRY: dict[str, type[Controller]] = {
+    c.name: c for c in (ABCA, BSMCA, PID, OpenLoop, PFF, ADRC, Replay)
+}
 # The three controllers the paper compares, in the order of its Table 2 (bottom to top).
 PAPER_CONTROLLERS: tuple[str, ...] = ("abca", "bsmca", "pid")
 # By id: the compiled dispatch's table.

@@ -27,6 +27,10 @@ v, a, j        a move's speed, acceleration and jerk limits                 m/s,
   chain of n first-order lags z_i' = w_f (z_{i-1} - z_i), z_0 = u, y = z_n, stepped with the
   exponential of its (augmented, piecewise-linear-input) matrix; y^(k) = w_f^k sum_i C(k, i)
   (-1)^(k-i) z_{n-i}. It lags the recording by about n / w_f.
+- samples (:class:`Samples`): a recorded signal that is not a position, a valve input (V) for
+  the ``replay`` controller (tunebench/controllers/replay.py) to apply: linearly interpolated at
+  t_n, no prefilter (a prefilter would delay and smooth the input the valve got), derivatives
+  0. Built in code (tunebench.identification), not from a scenario file.
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ __all__ = [
     "CsvReference",
     "Move",
     "Profile",
+    "Samples",
     "Steps",
     "gamma_cdf_derivatives",
     "lag_chain_table",
@@ -328,6 +333,49 @@ class CsvReference:
         return float(np.max(np.abs(slopes), initial=0.0))
 
 
+@dataclasses.dataclass(frozen=True)
+class Samples:
+    """A recorded signal (``times`` s, strictly increasing; ``values`` in its own unit, V for a
+    valve input) linearly interpolated at t_n = n dt (the first value before the first sample,
+    the last after the last), without a prefilter; its "derivatives" are 0. The x_d a
+    ``replay`` controller reads as its demand; ``file``: where it was read from."""
+
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+    file: str = ""
+
+    kind = "samples"
+
+    def __post_init__(self) -> None:
+        if len(self.times) != len(self.values) or not self.times:
+            raise ValueError("samples need as many values as times, at least one")
+        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise ValueError("times must be strictly increasing")
+
+    @property
+    def extent(self) -> tuple[float, float]:
+        """(lowest, highest) value."""
+        return min(self.values), max(self.values)
+
+    @property
+    def amplitude(self) -> float:
+        """Half the :attr:`extent`."""
+        return _half(self.extent)
+
+    @property
+    def peak_speed(self) -> float:
+        """The steepest slope of the samples (unit/s)."""
+        slopes = np.diff(self.values) / np.diff(self.times)
+        return float(np.max(np.abs(slopes), initial=0.0))
+
+    def evaluate(self, t: np.ndarray) -> np.ndarray:
+        """(len(t), 4): the interpolated value at the times t (s), then three zeros."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros((t.size, 4))
+        out[:, 0] = np.interp(t, np.asarray(self.times), np.asarray(self.values))
+        return out
+
+
 def read_samples(path: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(times s, positions m) of a CSV file whose header names ``time`` and ``position``
     columns (optionally with their unit: ``time [s]``, ``position [m]``; other columns are
@@ -468,7 +516,9 @@ def lag_chain_table(ref: CsvReference, dt: float, n_steps: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=16)
-def reference_table(ref: Steps | Profile | CsvReference, dt: float, n_steps: int) -> np.ndarray:
+def reference_table(
+    ref: Steps | Profile | CsvReference | Samples, dt: float, n_steps: int
+) -> np.ndarray:
     """(n_steps + 1, 4): x_d, x_d', x_d'', x_d''' at t_n = n dt, n = 0 .. n_steps (read only:
     cached, a tuning run packs its batches over and over)."""
     if isinstance(ref, CsvReference):

@@ -86,7 +86,7 @@ from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.actuator import Actuator, largest_stable_bandwidth
 from tunebench.model.integrators import RK4
 from tunebench.model.plant import PLANT_FIELDS, PlantParams, machine_load
-from tunebench.model.references import CsvReference, Move, Profile, Steps, read_samples
+from tunebench.model.references import CsvReference, Move, Profile, Samples, Steps, read_samples
 from tunebench.model.sensors import Sensor
 from tunebench.model.signals import DISTURBANCE_KINDS, Disturbance, Reference
 from tunebench.model.uncertainty import Uncertainty, parse_uncertainty, sample_seed
@@ -121,8 +121,9 @@ class ScenarioShadowWarning(TunebenchWarning):
     """A scenario name resolved to ./scenarios/<name>.toml, not the shipped file it hides."""
 
 
-# x_d: the analytic sine, or one of the tabulated kinds (tunebench/model/references.py)
-AnyReference = Reference | Steps | Profile | CsvReference
+# x_d: the analytic sine, or one of the tabulated kinds (tunebench/model/references.py; Samples:
+# a recorded valve input for the replay controller, built in code, never read from a file)
+AnyReference = Reference | Steps | Profile | CsvReference | Samples
 
 
 @dataclasses.dataclass(frozen=True)
