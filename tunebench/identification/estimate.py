@@ -1,0 +1,357 @@
+"""Plant parameters from records: weighted nonlinear least squares on simulated trajectories.
+
+Each record is replayed through its valve input (the ``replay`` controller, its input a
+:class:`~tunebench.model.references.Samples` table on the control grid) from the record's first
+position (at rest, its first pressures if it has them), on the base scenario's plant with the
+parameters' trial values as true-plant overrides (``Member.plant``). The residuals are the
+simulated minus the measured signals at the record's samples, each channel divided by its noise
+level sigma_c (the position; the pressures when recorded):
+
+    r_j(theta) = (y_sim(t_j; exp(theta)) - y_j) / sigma_c,    theta = log(p)      (1)
+
+minimised by ``scipy.optimize.least_squares`` (trust-region reflective) over theta within
+bounds (default: one decade either side of the base value). The log makes every parameter
+positive and the problem's scale 1 per e-fold. The Jacobian is forward differences of step
+:data:`LOG_STEP` in theta, the base point and one perturbed point per parameter simulated as ONE
+batch of (n + 1) x records members (``simulate_batch``): the batch simulator steps them together.
+
+Gauss-Newton covariance at the estimate, with s^2 = sum r^2 / (N - n):
+
+    C = s^2 (J^T J)^-1   (in theta = log p)                                            (2)
+    95 % interval: p_hat exp(+-1.96 sqrt(C_ii));  correlation C_ij / sqrt(C_ii C_jj)
+
+When the noise levels are not given, each channel's sigma_c starts at a guess (the base
+scenario's sensor noise, else :data:`SIGMA_GUESS`), and after the fit is set to the RMS of its
+residuals and the fit repeated once from the estimate (a second pass only matters with several
+channels: with one, sigma cancels out of the estimate, and s^2 rescales (2)).
+
+A parameter is flagged as not determined by the data (``Identification.undetermined``) when:
+its 95 % interval spans more than a factor 2 above the estimate (1.96 sqrt(C_ii) > ln 2), or
+its correlation with another parameter exceeds 0.99 in magnitude, or the estimate sits on a
+bound (the quadratic model of (2) does not hold there), or J^T J is numerically singular
+(its reciprocal condition number below 1e-12) in a direction the parameter takes part in.
+
+Not built: segment-wise re-initialisation (multiple shooting) for long records; an open-loop
+replay of a record drifts as the position integrates the model's error, so records should be
+short (a few seconds) or made around a stable operating point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import scipy.optimize
+
+from tunebench.identification.records import IdentifyError, Record
+from tunebench.model.plant import PLANT_FIELDS, PlantParams
+from tunebench.model.references import Samples
+from tunebench.model.scenario import Scenario, ScenarioError, plant_overrides
+from tunebench.model.sensors import Sensor
+from tunebench.model.uncertainty import Uncertainty
+from tunebench.sim.batch import Member, simulate_batch
+from tunebench.sim.common import TRACE_COLUMNS
+
+__all__ = ["LOG_STEP", "SIGMA_GUESS", "Identification", "identify", "replay_scenario"]
+
+LOG_STEP = 1e-5  # forward-difference step in log p (relative 1e-5)
+SIGMA_GUESS = {"x": 1.0e-6, "p": 1.0e4}  # m, Pa: the first pass's noise levels, when unknown
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
+_X, _P1, _P2 = (TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Identification:
+    """What :func:`identify` found: per parameter (in ``params`` order) the estimate, its 95 %
+    interval and standard deviation of log p; their correlation; the fit's statistics."""
+
+    params: tuple[str, ...]
+    base: dict[str, float]  # the base scenario's values, where the search started
+    estimate: dict[str, float]
+    interval: dict[str, tuple[float, float]]  # 95 %
+    log_std: dict[str, float]  # sqrt(C_ii) of (2), in log p
+    correlation: np.ndarray  # (n, n)
+    undetermined: dict[str, str]  # parameter -> why the data do not determine it
+    sigma: dict[str, float]  # the noise level each channel was weighted with (x: m, p: Pa)
+    s2: float  # sum r^2 / (N - n), of the weighted residuals
+    n_residuals: int
+    condition: float  # of J^T J
+    evaluations: int  # simulated batches (residual calls + Jacobian calls)
+    converged: bool  # least_squares met a tolerance (not its evaluation budget)
+    message: str  # least_squares' last word
+    wall_s: float
+    scenario: Scenario  # the base scenario with the estimates as its plant
+
+    def table(self) -> str:
+        """The parameter table with 95 % intervals, the correlation matrix and the warnings."""
+        width = max(len(p) for p in self.params)
+        lines = [
+            f"{'parameter':<{width}}  {'base':>11}  {'estimate':>11}  {'95 % interval':>25}"
+            f"  {'+-%':>6}",
+        ]
+        for p in self.params:
+            lo, hi = self.interval[p]
+            half = 100.0 * (math.exp(min(Z95 * self.log_std[p], 700.0)) - 1.0)
+            flag = "  (not determined)" if p in self.undetermined else ""
+            lines.append(
+                f"{p:<{width}}  {self.base[p]:11.5g}  {self.estimate[p]:11.5g}"
+                f"  [{lo:11.5g}, {hi:11.5g}]  {half:6.2f}{flag}"
+            )
+        lines.append("correlation:")
+        for p, row in zip(self.params, self.correlation, strict=True):
+            lines.append(f"  {p:<{width}} " + " ".join(f"{c:+6.3f}" for c in row))
+        sig = ", ".join(f"{c} {v:.3g} {'m' if c == 'x' else 'Pa'}" for c, v in self.sigma.items())
+        lines.append(
+            f"noise (RMS residual): {sig}; s^2 = {self.s2:.3g}, {self.n_residuals} residuals,"
+            f" cond(J^T J) = {self.condition:.3g}, {self.evaluations} batches, {self.wall_s:.1f} s"
+        )
+        lines += [f"warning: {p}: {why}" for p, why in self.undetermined.items()]
+        return "\n".join(lines)
+
+
+def replay_scenario(base: Scenario, record: Record) -> Scenario:
+    """The base scenario replaying ``record``: its input as the reference of the ``replay``
+    controller, on a grid of the base's dt from the record's first sample (time 0) to its last,
+    from rest at the first position (and the first pressures, clipped to [p_r, p_s], if
+    recorded); no disturbance (a record's load is unknown), no sensor (the simulated states
+    are compared with the measurements), no [uncertainty]. The actuator (limit, spool, delay)
+    is the base's."""
+    t = record.t - record.t[0]
+    n_steps = math.ceil(t[-1] / base.dt - 1e-9) + 1  # the trace's row n_steps - 1 at t[-1]
+    p1 = p2 = None
+    if record.has_pressures:
+        p_r, p_s = base.plant.return_pressure, base.plant.supply_pressure
+        p1 = float(np.clip(record.p1[0], p_r, p_s))
+        p2 = float(np.clip(record.p2[0], p_r, p_s))
+    return dataclasses.replace(
+        base,
+        name=f"{base.name}-replay",
+        duration=n_steps * base.dt,
+        reference=Samples(tuple(t.tolist()), tuple(record.u.tolist()), record.file),
+        disturbances=(),
+        sensor=Sensor(),
+        initial=(float(record.x[0]), 0.0, p1, p2),
+        uncertainty=Uncertainty(),
+    )
+
+
+def _check_params(base: PlantParams, params: Sequence[str]) -> tuple[str, ...]:
+    if not params:
+        raise IdentifyError("--param: name at least one plant key to identify")
+    for p in params:
+        if p not in PLANT_FIELDS:
+            raise IdentifyError(
+                f"--param {p!r}: unknown plant key (keys: {', '.join(PLANT_FIELDS)})"
+            )
+        value = getattr(base, p)
+        if not (math.isfinite(value) and value > 0.0):
+            raise IdentifyError(
+                f"--param {p!r}: the base value {value!r} must be finite and > 0 (parameters"
+                " are searched in log space)"
+            )
+    if len(set(params)) != len(params):
+        raise IdentifyError("--param: a key given twice")
+    return tuple(params)
+
+
+def _bounds(base: PlantParams, params: tuple[str, ...], bounds) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = [], []
+    for p in params:
+        value = getattr(base, p)
+        b = (bounds or {}).get(p, (value / 10.0, value * 10.0))
+        if not (len(b) == 2 and 0.0 < b[0] < value < b[1] and math.isfinite(b[1])):
+            raise IdentifyError(
+                f"bounds of {p!r}: need 0 < low < base value {value:g} < high, got {b!r}"
+            )
+        lo.append(math.log(b[0]))
+        hi.append(math.log(b[1]))
+    return np.array(lo), np.array(hi)
+
+
+class _Problem:
+    """Residuals (1) and their Jacobian, every record simulated in one batch per call."""
+
+    def __init__(self, base, records, params, channels, sigma, mode):
+        self.scenarios = [replay_scenario(base, r) for r in records]
+        self.records, self.params, self.channels, self.mode = records, params, channels, mode
+        self.sigma = dict(sigma)
+        self.base = base
+        self.batches = 0
+        self._cache: tuple[bytes, np.ndarray] | None = None
+
+    def members(self, theta: np.ndarray) -> list[Member]:
+        values = {p: float(math.exp(v)) for p, v in zip(self.params, theta, strict=True)}
+        try:  # checked as a [plant] table is (an impossible combination: one line)
+            plant_overrides(self.base.plant, values, "identify")
+        except ScenarioError as exc:
+            raise IdentifyError(str(exc)) from None
+        return [Member(sc, "replay", plant=values) for sc in self.scenarios]
+
+    def simulate(self, thetas: list[np.ndarray]) -> list[np.ndarray]:
+        """The residual vectors of each theta (every theta x record in one batch)."""
+        members = [m for theta in thetas for m in self.members(theta)]
+        res = simulate_batch(members, trace=True, trace_every=1, mode=self.mode)
+        self.batches += 1
+        out, k = [], 0
+        for _ in thetas:
+            parts = []
+            for sc, rec in zip(self.scenarios, self.records, strict=True):
+                grid = np.arange(res.trace_rows[k]) * sc.dt
+                tr = res.trace[k, : res.trace_rows[k]]
+                t = rec.t - rec.t[0]
+                for ch in self.channels:
+                    if ch == "x":
+                        parts.append((_interp(t, grid, tr[:, _X]) - rec.x) / self.sigma["x"])
+                    else:
+                        for col, meas in ((_P1, rec.p1), (_P2, rec.p2)):
+                            sim = _interp(t, grid, tr[:, col])
+                            parts.append((sim - meas) / self.sigma["p"])
+                k += 1
+            r = np.concatenate(parts)
+            out.append(np.where(np.isfinite(r), r, 1e6))  # diverged: past its last row
+        return out
+
+    def fun(self, theta: np.ndarray) -> np.ndarray:
+        if self._cache is not None and self._cache[0] == theta.tobytes():
+            return self._cache[1]
+        (r,) = self.simulate([theta])
+        self._cache = (theta.tobytes(), r)
+        return r
+
+    def jac(self, theta: np.ndarray) -> np.ndarray:
+        n = len(self.params)
+        points = [theta] + [theta + LOG_STEP * np.eye(n)[i] for i in range(n)]
+        rs = self.simulate(points)
+        self._cache = (theta.tobytes(), rs[0])
+        return np.stack([(r - rs[0]) / LOG_STEP for r in rs[1:]], axis=1)
+
+
+def _interp(t: np.ndarray, grid: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """y on the grid at the times t; NaN beyond the grid's last row (a diverged member)."""
+    return np.where(t <= grid[-1] + 1e-12, np.interp(t, grid, y), np.nan)
+
+
+def identify(
+    records: Sequence[Record],
+    scenario: Scenario,
+    params: Sequence[str],
+    *,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+    sigma: Mapping[str, float] | None = None,
+    use_pressures: bool = True,
+    mode: str = "exact",
+    max_nfev: int = 200,
+) -> Identification:
+    """The plant keys ``params`` of ``scenario``'s true plant from ``records`` (module
+    docstring). ``bounds``: key -> (low, high) in its unit (default base / 10, base x 10);
+    ``sigma``: the noise levels {"x": m, "p": Pa} (default: estimated, a second pass);
+    ``use_pressures``: fit recorded pressures too; ``mode``: the simulator's
+    (``simulate_batch``); ``max_nfev``: residual evaluations per pass."""
+    start = time.perf_counter()
+    if not records:
+        raise IdentifyError("identify: no record given")
+    params = _check_params(scenario.plant, params)
+    lo, hi = _bounds(scenario.plant, params, bounds)
+    for rec in records:
+        rec.check_stroke(scenario.plant)
+        if rec.duration < 10 * scenario.dt:
+            raise IdentifyError(
+                f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
+                f" 10 control periods ({10 * scenario.dt:g} s)"
+            )
+    with_p = use_pressures and all(r.has_pressures for r in records)
+    channels = ("x", "p") if with_p else ("x",)
+    guess = {
+        "x": scenario.sensor.noise_std or SIGMA_GUESS["x"],
+        "p": scenario.sensor.pressure_noise_std or SIGMA_GUESS["p"],
+    }
+    given = dict(sigma or {})
+    problem = _Problem(scenario, records, params, channels, {**guess, **given}, mode)
+    theta0 = np.log([getattr(scenario.plant, p) for p in params])
+    passes = 1 if set(channels) <= set(given) or len(channels) == 1 else 2
+    for k in range(passes):
+        fit = scipy.optimize.least_squares(
+            problem.fun, theta0, jac=problem.jac, bounds=(lo, hi), method="trf",
+            x_scale=1.0, max_nfev=max_nfev,
+        )  # fmt: skip
+        theta0 = fit.x
+        if k + 1 < passes:  # the channels' noise levels from their residuals, then refit
+            problem.sigma.update(_rms(problem, fit.fun))
+            problem._cache = None
+    rms = _rms(problem, fit.fun)
+    jac = problem.jac(fit.x)  # at the estimate, with the final weights
+    return _summary(problem, fit, jac, lo, hi, rms, time.perf_counter() - start)
+
+
+def _rms(problem: _Problem, r: np.ndarray) -> dict[str, float]:
+    """Each channel's RMS residual in its unit (r is weighted: times its sigma)."""
+    sums = dict.fromkeys(problem.channels, 0.0)
+    counts = dict.fromkeys(problem.channels, 0)
+    k = 0
+    for rec in problem.records:
+        for ch in problem.channels:
+            size = rec.t.size * (1 if ch == "x" else 2)
+            part = r[k : k + size] * problem.sigma[ch]
+            sums[ch] += float(part @ part)
+            counts[ch] += size
+            k += size
+    return {ch: math.sqrt(sums[ch] / counts[ch]) for ch in problem.channels}
+
+
+def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
+    params, n = problem.params, len(problem.params)
+    r = fit.fun
+    dof = max(1, r.size - n)
+    s2 = float(r @ r) / dof
+    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    tiny = sv <= 1e-6 * sv[0]  # J^T J's reciprocal condition number below 1e-12
+    inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sv) ** 2)
+    cov = s2 * (vt.T * inv) @ vt
+    std = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+    corr = np.nan_to_num(corr)
+    np.fill_diagonal(corr, 1.0)
+    condition = float((sv[0] / sv[-1]) ** 2) if sv[-1] > 0 else math.inf
+    est = {p: float(math.exp(v)) for p, v in zip(params, fit.x, strict=True)}
+    why: dict[str, str] = {}
+    for i, p in enumerate(params):
+        reasons = []
+        if np.any(tiny & (np.abs(vt[:, i]) > 0.1)):
+            reasons.append("J^T J is singular in a direction it takes part in")
+            std[i] = math.inf
+        if Z95 * std[i] > math.log(2.0):
+            reasons.append(f"its 95 % interval spans more than a factor 2 (+-{Z95 * std[i]:.2g} in log)")
+        others = [params[j] for j in range(n) if j != i and abs(corr[i, j]) > 0.99]
+        if others:
+            reasons.append(f"correlation > 0.99 with {', '.join(others)}")
+        if min(fit.x[i] - lo[i], hi[i] - fit.x[i]) < 1e-3:
+            reasons.append("the estimate is on its bound")
+        if reasons:
+            why[p] = "not determined by the data: " + "; ".join(reasons)
+    interval = {
+        p: (est[p] * math.exp(-min(Z95 * s, 700.0)), est[p] * math.exp(min(Z95 * s, 700.0)))
+        for p, s in zip(params, std, strict=True)
+    }  # an infinite std: (0, inf), up to the float range
+    base = problem.base
+    return Identification(
+        params=params,
+        base={p: float(getattr(base.plant, p)) for p in params},
+        estimate=est,
+        interval=interval,
+        log_std={p: float(s) for p, s in zip(params, std, strict=True)},
+        correlation=corr,
+        undetermined=why,
+        sigma=rms,
+        s2=s2,
+        n_residuals=int(r.size),
+        condition=condition,
+        evaluations=problem.batches,
+        converged=bool(fit.status > 0),
+        message=str(fit.message),
+        wall_s=wall,
+        scenario=dataclasses.replace(base, plant=base.plant.replace(**est)),
+    )
