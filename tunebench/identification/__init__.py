@@ -5,4 +5,11 @@ uncertainty (docs/identification.md). ``records``: reading and checking a record
 from tunebench.identification.estimate import Identification, identify, replay_scenario
 from tunebench.identification.records import IdentifyError, Record, read_record
 
-__all__ = ["Identification", "IdentifyError", "Record", "identify", "read_record", "replay_scenario"]
+__all__ = [
+    "Identification",
+    "IdentifyError",
+    "Record",
+    "identify",
+    "read_record",
+    "replay_scenario",
+]

@@ -2,7 +2,7 @@
 
 Each record is replayed through its valve input (the ``replay`` controller, its input a
 :class:`~tunebench.model.references.Samples` table on the control grid) from the record's first
-position (at rest, its first pressures if it has them), on the base scenario's plant with the
+position (at rest), on the base scenario's plant with the
 parameters' trial values as true-plant overrides (``Member.plant``). The residuals are the
 simulated minus the measured signals at the record's samples, each channel divided by its noise
 level sigma_c (the position; the pressures when recorded):
@@ -15,7 +15,16 @@ positive and the problem's scale 1 per e-fold. The Jacobian is forward differenc
 :data:`LOG_STEP` in theta, the base point and one perturbed point per parameter simulated as ONE
 batch of (n + 1) x records members (``simulate_batch``): the batch simulator steps them together.
 
-Gauss-Newton covariance at the estimate, with s^2 = sum r^2 / (N - n):
+The replay starts at the record's first position, one noisy sample; the constant offset that
+leaves between the replay and the record (the first sample's noise, a sensor's zero) is a
+nuisance parameter per record, projected out in closed form: each record's position residuals
+are centred (variable projection of an additive offset; the Jacobian's columns are centred with
+them). This is exact where the dynamics do not depend on the position (the paper's plant away
+from its ends: the chamber volumes V +- A x change by A |x| / V, 2e-3 over 2 cm) and otherwise
+approximate. Without it, a 2e-6 m offset biased the estimates by 2e-4 relative, four times
+their interval's half-width (measured on the test record of tests/test_identify.py).
+
+Gauss-Newton covariance at the estimate, with s^2 = sum r^2 / (N - n - records):
 
     C = s^2 (J^T J)^-1   (in theta = log p)                                            (2)
     95 % interval: p_hat exp(+-1.96 sqrt(C_ii));  correlation C_ij / sqrt(C_ii C_jj)
@@ -27,9 +36,13 @@ channels: with one, sigma cancels out of the estimate, and s^2 rescales (2)).
 
 A parameter is flagged as not determined by the data (``Identification.undetermined``) when:
 its 95 % interval spans more than a factor 2 above the estimate (1.96 sqrt(C_ii) > ln 2), or
-its correlation with another parameter exceeds 0.99 in magnitude, or the estimate sits on a
-bound (the quadratic model of (2) does not hold there), or J^T J is numerically singular
-(its reciprocal condition number below 1e-12) in a direction the parameter takes part in.
+the estimate sits on a bound (the quadratic model of (2) does not hold there), or J^T J is
+numerically singular (a singular value of J below 1e-6 of the largest) in a direction the
+parameter takes part in (a component above 0.1; its interval is then infinite). A correlation
+beyond 0.99 in magnitude is reported (``Identification.correlated``) but is not by itself a
+flag: mass and bulk modulus correlate at 0.997 on the test record (both set the hydraulic
+natural frequency) and are still found within 5e-5 of the truth; where the data cannot
+separate them, the interval rule flags them.
 
 Not built: segment-wise re-initialisation (multiple shooting) for long records; an open-loop
 replay of a record drifts as the position integrates the model's error, so records should be
@@ -46,7 +59,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import scipy.optimize
 
-from tunebench.identification.records import IdentifyError, Record
+from tunebench.identification.records import MIN_SAMPLES, IdentifyError, Record
 from tunebench.model.plant import PLANT_FIELDS, PlantParams
 from tunebench.model.references import Samples
 from tunebench.model.scenario import Scenario, ScenarioError, plant_overrides
@@ -59,6 +72,7 @@ __all__ = ["LOG_STEP", "SIGMA_GUESS", "Identification", "identify", "replay_scen
 
 LOG_STEP = 1e-5  # forward-difference step in log p (relative 1e-5)
 SIGMA_GUESS = {"x": 1.0e-6, "p": 1.0e4}  # m, Pa: the first pass's noise levels, when unknown
+HORIZONS = (0.25, 0.5, 1.0)  # fractions of the records fitted in turn (continuation)
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 _X, _P1, _P2 = (TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2"))
 
@@ -75,6 +89,7 @@ class Identification:
     log_std: dict[str, float]  # sqrt(C_ii) of (2), in log p
     correlation: np.ndarray  # (n, n)
     undetermined: dict[str, str]  # parameter -> why the data do not determine it
+    correlated: dict[str, list[str]]  # parameter -> those it correlates with beyond 0.99
     sigma: dict[str, float]  # the noise level each channel was weighted with (x: m, p: Pa)
     s2: float  # sum r^2 / (N - n), of the weighted residuals
     n_residuals: int
@@ -109,23 +124,25 @@ class Identification:
             f" cond(J^T J) = {self.condition:.3g}, {self.evaluations} batches, {self.wall_s:.1f} s"
         )
         lines += [f"warning: {p}: {why}" for p, why in self.undetermined.items()]
+        lines += [
+            f"note: {p}: correlation > 0.99 with {', '.join(o)} (the data fix a combination"
+            " better than each)"
+            for p, o in self.correlated.items()
+        ]
         return "\n".join(lines)
 
 
 def replay_scenario(base: Scenario, record: Record) -> Scenario:
     """The base scenario replaying ``record``: its input as the reference of the ``replay``
     controller, on a grid of the base's dt from the record's first sample (time 0) to its last,
-    from rest at the first position (and the first pressures, clipped to [p_r, p_s], if
-    recorded); no disturbance (a record's load is unknown), no sensor (the simulated states
-    are compared with the measurements), no [uncertainty]. The actuator (limit, spool, delay)
-    is the base's."""
+    at rest at the first position, the chamber pressures at the plant's rest pressures (the
+    record must start at rest; its first pressure samples are not used: one noisy sample as
+    the initial state biases the fit, measured: 2e4 Pa of noise on it moved the mass's
+    estimate by a factor 2); no disturbance (a record's load is unknown), no sensor (the
+    simulated states are compared with the measurements), no [uncertainty]. The actuator
+    (limit, spool, delay) is the base's."""
     t = record.t - record.t[0]
     n_steps = math.ceil(t[-1] / base.dt - 1e-9) + 1  # the trace's row n_steps - 1 at t[-1]
-    p1 = p2 = None
-    if record.has_pressures:
-        p_r, p_s = base.plant.return_pressure, base.plant.supply_pressure
-        p1 = float(np.clip(record.p1[0], p_r, p_s))
-        p2 = float(np.clip(record.p2[0], p_r, p_s))
     return dataclasses.replace(
         base,
         name=f"{base.name}-replay",
@@ -133,7 +150,7 @@ def replay_scenario(base: Scenario, record: Record) -> Scenario:
         reference=Samples(tuple(t.tolist()), tuple(record.u.tolist()), record.file),
         disturbances=(),
         sensor=Sensor(),
-        initial=(float(record.x[0]), 0.0, p1, p2),
+        initial=(float(record.x[0]), 0.0, None, None),
         uncertainty=Uncertainty(),
     )
 
@@ -203,8 +220,9 @@ class _Problem:
                 tr = res.trace[k, : res.trace_rows[k]]
                 t = rec.t - rec.t[0]
                 for ch in self.channels:
-                    if ch == "x":
-                        parts.append((_interp(t, grid, tr[:, _X]) - rec.x) / self.sigma["x"])
+                    if ch == "x":  # centred: the record's offset projected out (docstring)
+                        r = (_interp(t, grid, tr[:, _X]) - rec.x) / self.sigma["x"]
+                        parts.append(r - np.mean(r) if np.all(np.isfinite(r)) else r)
                     else:
                         for col, meas in ((_P1, rec.p1), (_P2, rec.p2)):
                             sim = _interp(t, grid, tr[:, col])
@@ -244,12 +262,14 @@ def identify(
     use_pressures: bool = True,
     mode: str = "exact",
     max_nfev: int = 200,
+    horizons: Sequence[float] = HORIZONS,
 ) -> Identification:
     """The plant keys ``params`` of ``scenario``'s true plant from ``records`` (module
     docstring). ``bounds``: key -> (low, high) in its unit (default base / 10, base x 10);
     ``sigma``: the noise levels {"x": m, "p": Pa} (default: estimated, a second pass);
     ``use_pressures``: fit recorded pressures too; ``mode``: the simulator's
-    (``simulate_batch``); ``max_nfev``: residual evaluations per pass."""
+    (``simulate_batch``); ``max_nfev``: residual evaluations per pass; ``horizons``: the
+    fractions of each record fitted in turn, each from the last one's estimate (the last 1)."""
     start = time.perf_counter()
     if not records:
         raise IdentifyError("identify: no record given")
@@ -269,21 +289,38 @@ def identify(
         "p": scenario.sensor.pressure_noise_std or SIGMA_GUESS["p"],
     }
     given = dict(sigma or {})
-    problem = _Problem(scenario, records, params, channels, {**guess, **given}, mode)
-    theta0 = np.log([getattr(scenario.plant, p) for p in params])
-    passes = 1 if set(channels) <= set(given) or len(channels) == 1 else 2
-    for k in range(passes):
-        fit = scipy.optimize.least_squares(
-            problem.fun, theta0, jac=problem.jac, bounds=(lo, hi), method="trf",
-            x_scale=1.0, max_nfev=max_nfev,
-        )  # fmt: skip
-        theta0 = fit.x
-        if k + 1 < passes:  # the channels' noise levels from their residuals, then refit
-            problem.sigma.update(_rms(problem, fit.fun))
-            problem._cache = None
+    theta = np.log([getattr(scenario.plant, p) for p in params])
+    batches = 0
+    # the horizon grows: a replay drifts further from the data the longer it runs, and the
+    # cost of a long one has minima of its own; a short one's minimum starts the next
+    for fraction in horizons:
+        part = [_head(r, fraction) for r in records]
+        problem = _Problem(scenario, part, params, channels, {**guess, **given}, mode)
+        problem.batches = batches
+        passes = 1 if set(channels) <= set(given) or len(channels) == 1 else 2
+        for k in range(passes):
+            fit = scipy.optimize.least_squares(
+                problem.fun, theta, jac=problem.jac, bounds=(lo, hi), method="trf",
+                x_scale=1.0, max_nfev=max_nfev,
+            )  # fmt: skip
+            theta = fit.x
+            if k + 1 < passes:  # the channels' noise levels from their residuals, then refit
+                problem.sigma.update(_rms(problem, fit.fun))
+                problem._cache = None
+        batches = problem.batches
     rms = _rms(problem, fit.fun)
     jac = problem.jac(fit.x)  # at the estimate, with the final weights
     return _summary(problem, fit, jac, lo, hi, rms, time.perf_counter() - start)
+
+
+def _head(record: Record, fraction: float) -> Record:
+    """The record's samples up to ``fraction`` of its duration (at least MIN_SAMPLES)."""
+    if fraction >= 1.0:
+        return record
+    end = record.t[0] + fraction * record.duration
+    n = max(MIN_SAMPLES, int(np.searchsorted(record.t, end, side="right")))
+    cut = (None if a is None else a[:n] for a in (record.p1, record.p2))
+    return Record(record.t[:n], record.u[:n], record.x[:n], *cut, file=record.file)
 
 
 def _rms(problem: _Problem, r: np.ndarray) -> dict[str, float]:
@@ -304,7 +341,7 @@ def _rms(problem: _Problem, r: np.ndarray) -> dict[str, float]:
 def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
     params, n = problem.params, len(problem.params)
     r = fit.fun
-    dof = max(1, r.size - n)
+    dof = max(1, r.size - n - len(problem.records))  # the records' offsets too
     s2 = float(r @ r) / dof
     _, sv, vt = np.linalg.svd(jac, full_matrices=False)
     tiny = sv <= 1e-6 * sv[0]  # J^T J's reciprocal condition number below 1e-12
@@ -318,16 +355,19 @@ def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
     condition = float((sv[0] / sv[-1]) ** 2) if sv[-1] > 0 else math.inf
     est = {p: float(math.exp(v)) for p, v in zip(params, fit.x, strict=True)}
     why: dict[str, str] = {}
+    correlated: dict[str, list[str]] = {}
     for i, p in enumerate(params):
         reasons = []
         if np.any(tiny & (np.abs(vt[:, i]) > 0.1)):
             reasons.append("J^T J is singular in a direction it takes part in")
             std[i] = math.inf
         if Z95 * std[i] > math.log(2.0):
-            reasons.append(f"its 95 % interval spans more than a factor 2 (+-{Z95 * std[i]:.2g} in log)")
+            reasons.append(
+                f"its 95 % interval spans more than a factor 2 (+-{Z95 * std[i]:.2g} in log)"
+            )
         others = [params[j] for j in range(n) if j != i and abs(corr[i, j]) > 0.99]
         if others:
-            reasons.append(f"correlation > 0.99 with {', '.join(others)}")
+            correlated[p] = others
         if min(fit.x[i] - lo[i], hi[i] - fit.x[i]) < 1e-3:
             reasons.append("the estimate is on its bound")
         if reasons:
@@ -345,6 +385,7 @@ def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
         log_std={p: float(s) for p, s in zip(params, std, strict=True)},
         correlation=corr,
         undetermined=why,
+        correlated=correlated,
         sigma=rms,
         s2=s2,
         n_residuals=int(r.size),

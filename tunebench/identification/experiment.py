@@ -50,7 +50,9 @@ def input_signal(kind: str, duration: float, dt: float, amplitude: float,
     if not (duration > 0.0 and dt > 0.0 and amplitude > 0.0):
         raise IdentifyError("--duration and --amplitude must be > 0")
     if amplitude > u_max:
-        raise IdentifyError(f"--amplitude {amplitude:g} V exceeds the command limit u_max {u_max:g} V")
+        raise IdentifyError(
+            f"--amplitude {amplitude:g} V exceeds the command limit u_max {u_max:g} V"
+        )
     t = np.arange(round(duration / dt) + 1) * dt
     make = multisine if kind == "multisine" else chirp
     return t, make(t, duration, amplitude, **options)

@@ -84,7 +84,7 @@ class Record:
             k = int(outside[0])
             raise IdentifyError(
                 f"{display_text(self.file)}: column 'x', sample {k + 1}: position"
-                f" {self.x[k]!r} m outside the stroke ({lo:g}, {hi:g}) m"
+                f" {float(self.x[k])!r} m outside the stroke ({lo:g}, {hi:g}) m"
             )
 
 
@@ -133,7 +133,9 @@ def read_record(path: str | Path) -> Record:
     except (OSError, UnicodeDecodeError) as exc:
         raise IdentifyError(f"{where}: cannot read: {exc}") from None
     if not rows:
-        raise IdentifyError(f"{where}: empty file: it needs a header, e.g. 'time [s], u [V], x [m]'")
+        raise IdentifyError(
+            f"{where}: empty file: it needs a header, e.g. 'time [s], u [V], x [m]'"
+        )
     columns = _header(where, rows[0])
     values: dict[str, list[float]] = {c: [] for c in columns}
     names = {c: rows[0][i].strip() for c, (i, _) in columns.items()}
@@ -164,8 +166,8 @@ def read_record(path: str | Path) -> Record:
     if bad.size:
         k = int(bad[0]) + 1
         raise IdentifyError(
-            f"{where}: column '{names['time']}' must be strictly increasing: {t[k]!r} after"
-            f" {t[k - 1]!r} (sample {k + 1})"
+            f"{where}: column '{names['time']}' must be strictly increasing: {float(t[k])!r} after"
+            f" {float(t[k - 1])!r} (sample {k + 1})"
         )
     pressures = [np.array(values[c]) if c in values else None for c in ("p1", "p2")]
     return Record(t, np.array(values["u"]), np.array(values["x"]), *pressures, file=str(path))

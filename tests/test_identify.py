@@ -1,0 +1,191 @@
+"""Identification against records of known plants: tunebench's own replay of an open-loop
+multisine with plant parameters different from the base scenario's, plus Gaussian sensor noise
+drawn here (numpy, its own seed); and the record reader's one-line errors."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import tunebench as tb
+from tunebench.identification import IdentifyError, Record, identify, read_record
+from tunebench.identification.estimate import replay_scenario
+from tunebench.identification.experiment import input_signal, write_record
+
+TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
+SIGMA_X, SIGMA_P = 2e-6, 2e4  # m, Pa: the sensors' noise
+DURATION, AMPLITUDE = 2.0, 1.0  # s, V: the multisine (0.5 .. 20 Hz); x stays within 5 cm
+
+
+@pytest.fixture(scope="module")
+def base():
+    """The paper's plant without its disturbance: the identification's starting point."""
+    return dataclasses.replace(tb.load_scenario("paper-table2"), disturbances=())
+
+
+@pytest.fixture(scope="module")
+def clean(base):
+    """The TRUE plant's response to the multisine: (t, u, x, p1, p2) without noise."""
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(base, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay", plant=TRUE)], trace=True, trace_every=1)
+    tr = res.trace[0, : res.trace_rows[0]]
+    cols = [tb.TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2")]
+    assert tr.shape[0] == t.size
+    return (t, u, *(tr[:, c] for c in cols))
+
+
+def noisy(clean, seed: int, pressures: bool = True) -> Record:
+    t, u, x, p1, p2 = clean
+    rng = np.random.default_rng(seed)
+    x = x + SIGMA_X * rng.standard_normal(t.size)
+    if not pressures:
+        return Record(t, u, x, file=f"seed{seed}")
+    p1 = p1 + SIGMA_P * rng.standard_normal(t.size)
+    p2 = p2 + SIGMA_P * rng.standard_normal(t.size)
+    return Record(t, u, x, p1, p2, file=f"seed{seed}")
+
+
+@pytest.mark.parametrize("pressures", [True, False])
+def test_identify_recovers_the_true_plant_within_its_intervals(base, clean, pressures):
+    ident = identify([noisy(clean, 1, pressures)], base, list(TRUE))
+    assert ident.converged, ident.message
+    for p, truth in TRUE.items():
+        assert getattr(base.plant, p) != truth  # the search had somewhere to go
+        lo, hi = ident.interval[p]
+        assert lo < truth < hi, (p, ident.estimate[p], lo, hi)
+        assert abs(ident.estimate[p] / truth - 1.0) < 0.01, p
+    assert not ident.undetermined
+    assert ident.sigma["x"] == pytest.approx(SIGMA_X, rel=0.05)  # the RMS residual is the noise
+    if pressures:
+        assert ident.sigma["p"] == pytest.approx(SIGMA_P, rel=0.05)
+        assert ident.s2 == pytest.approx(1.0, rel=0.05)  # weights from the residuals
+    assert ident.scenario.plant.mass == ident.estimate["mass"]
+    assert "95 % interval" in ident.table()
+
+
+def _known_but_valve(base):
+    """The base scenario with the true plant but for the valve (the parameters left out of a
+    fit must be right, or the fit's parameters absorb their error)."""
+    others = {k: v for k, v in TRUE.items() if k != "valve_gain"}
+    return dataclasses.replace(base, plant=base.plant.replace(**others))
+
+
+def test_two_records_at_once(base, clean):
+    records = [noisy(clean, 2, False), noisy(clean, 3, False)]
+    ident = identify(records, _known_but_valve(base), ["valve_gain"])
+    lo, hi = ident.interval["valve_gain"]
+    assert lo < TRUE["valve_gain"] < hi
+    assert ident.n_residuals == 2 * clean[0].size
+    one = identify(records[:1], _known_but_valve(base), ["valve_gain"])
+    assert one.log_std["valve_gain"] > 1.3 * ident.log_std["valve_gain"]  # ~sqrt(2) narrower
+
+
+def test_parameters_the_data_cannot_separate_are_flagged(base, clean):
+    # valve_gain and oil_density enter the valve flow only as K_i / sqrt(rho): one direction
+    # of J is (numerically) null, and both are flagged, with infinite intervals
+    ident = identify(
+        [noisy(clean, 4, False)], _known_but_valve(base), ["valve_gain", "oil_density"]
+    )
+    assert set(ident.undetermined) == {"valve_gain", "oil_density"}
+    assert all(math.isinf(ident.log_std[p]) for p in ident.params)
+    assert "warning: valve_gain: not determined" in ident.table()
+    # the combination they share is found: K_i / sqrt(rho) of the truth
+    ratio = ident.estimate["valve_gain"] / math.sqrt(ident.estimate["oil_density"])
+    assert ratio == pytest.approx(TRUE["valve_gain"] / math.sqrt(850.0), rel=1e-3)
+
+
+def test_unknown_or_impossible_parameters_are_one_line_errors(base, clean):
+    rec = noisy(clean, 5, False)
+    with pytest.raises(IdentifyError, match=r"--param 'masss': unknown plant key"):
+        identify([rec], base, ["masss"])
+    with pytest.raises(IdentifyError, match=r"--param 'return_pressure'.*> 0"):
+        identify([rec], base, ["return_pressure"])
+    with pytest.raises(IdentifyError, match=r"bounds of 'mass'"):
+        identify([rec], base, ["mass"], bounds={"mass": (90.0, 70.0)})
+
+
+# --- the record reader -------------------------------------------------------------------------
+
+
+def _csv(tmp_path, text: str, name: str = "rec.csv"):
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _rows(n: int = 25, bad: dict | None = None) -> str:
+    """n rows of time (s), u (V), x (m); ``bad``: row index -> cells to replace."""
+    lines = []
+    for k in range(n):
+        row = {"t": f"{k * 1e-3:.6g}", "u": "0.5", "x": f"{k * 1e-5:.6g}"}
+        row.update((bad or {}).get(k, {}))
+        lines.append(f"{row['t']},{row['u']},{row['x']}")
+    return "\n".join(lines) + "\n"
+
+
+def test_a_record_round_trips_in_si_units(tmp_path, clean):
+    t, u, x, p1, p2 = clean
+    rec = Record(t[:50], u[:50], x[:50], p1[:50], p2[:50])
+    write_record(tmp_path / "r.csv", rec)
+    back = read_record(tmp_path / "r.csv")
+    for a, b in zip((rec.t, rec.u, rec.x, rec.p1, rec.p2), (back.t, back.u, back.x, back.p1,
+                                                           back.p2), strict=True):  # fmt: skip
+        assert np.array_equal(a, b)
+
+
+def test_units_are_converted(tmp_path):
+    text = "t [ms],input [mV],position [mm],p1 [bar],p2 [MPa]\n"
+    text += "".join(f"{k},{500},{2 * k},{30},{3}\n" for k in range(25))
+    rec = read_record(_csv(tmp_path, text))
+    assert rec.t[1] == pytest.approx(1e-3) and rec.u[0] == pytest.approx(0.5)
+    assert rec.x[1] == pytest.approx(2e-3)
+    assert rec.p1[0] == pytest.approx(3e6) and rec.p2[0] == pytest.approx(3e6)
+
+
+@pytest.mark.parametrize(
+    ("header", "body", "message"),
+    [
+        ("time [s],u [V],x", _rows(), r"rec\.csv: column 'x': no unit"),
+        ("time [s],u [A],x [m]", _rows(), r"rec\.csv: column 'u \[A\]': unknown unit \[A\]"),
+        ("time [s],x [m]", _rows(), r"rec\.csv: no u column"),
+        ("time [s],u [V],x [m]", _rows().replace("0.5", "nan", 1),
+         r"rec\.csv: column 'u \[V\]', row 2: must be finite"),
+        ("time [s],u [V],x [m]", _rows(bad={3: {"x": "abc"}}),
+         r"rec\.csv: column 'x \[m\]', row 5: not a number"),
+        ("time [s],u [V],x [m]", _rows(bad={4: {"t": "0.001"}}),
+         r"rec\.csv: column 'time \[s\]' must be strictly increasing"),
+        ("time [s],u [V],x [m]", _rows(5), r"rec\.csv: column 'time \[s\]': 5 samples, too short"),
+        ("time [s],u [V],x [m],p1 [Pa]", _rows(), r"rec\.csv: column 'p2' missing"),
+    ],
+)  # fmt: skip
+def test_bad_records_are_one_line_errors_naming_file_and_column(tmp_path, header, body, message):
+    with pytest.raises(IdentifyError, match=message) as err:
+        read_record(_csv(tmp_path, header + "\n" + body))
+    assert "\n" not in str(err.value)
+
+
+def test_positions_outside_the_stroke_are_refused(tmp_path):
+    plant = tb.PlantParams(stop_min=-0.01, stop_max=0.01)
+    rec = read_record(_csv(tmp_path, "time [s],u [V],x [m]\n" + _rows(bad={7: {"x": "0.02"}})))
+    with pytest.raises(IdentifyError, match=r"rec\.csv: column 'x', sample 8: position 0\.02"):
+        rec.check_stroke(plant)
+    with pytest.raises(IdentifyError, match=r"no such file"):
+        read_record(tmp_path / "missing.csv")
+
+
+@pytest.mark.slow
+def test_interval_coverage_over_noise_seeds(base, clean):
+    """The 95 % intervals contain the truth in most of 20 noise seeds (the issue asks 90-99 %
+    over >= 50; 20 seeds x 4 parameters is 80 trials: at 95 % coverage, fewer than 70 hits has
+    a probability below 0.3 %)."""
+    hits = trials = 0
+    for seed in range(100, 120):
+        ident = identify([noisy(clean, seed, True)], base, list(TRUE))
+        for p, truth in TRUE.items():
+            lo, hi = ident.interval[p]
+            hits += lo < truth < hi
+            trials += 1
+    print(f"coverage {hits}/{trials}")
+    assert hits >= 70
