@@ -1,8 +1,8 @@
 """The package's layout: subpackages by concept, imports flowing one way.
 
-model <- controllers <- sim <- {tuning, reports} <- cli (and the public API in __init__). The
-base modules (errors, display, outdir, version, _numba_cache) import nothing of the package's
-concepts. Read from the source's import statements (ast), not by importing anything.
+model <- controllers <- sim <- {tuning, reports, identification} <- cli (and the public API in
+__init__). The base modules (errors, display, outdir, version, _numba_cache) import nothing of
+the package's concepts. Read from the source's import statements (ast), not by importing anything.
 """
 
 import ast
@@ -19,6 +19,7 @@ LAYERS = {
     "sim": 3,
     "tuning": 4,
     "reports": 4,
+    "identification": 4,
     "cli": 5,
     "__init__": 5,
     "__main__": 6,

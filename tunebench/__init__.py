@@ -35,6 +35,10 @@ _LAZY = {
     "TuneResult": "tunebench.tuning.loop",
     "search_space": "tunebench.tuning.loop",
     "tune_controller": "tunebench.tuning.loop",
+    "Identification": "tunebench.identification",
+    "IdentifyError": "tunebench.identification",
+    "identify": "tunebench.identification",
+    "read_record": "tunebench.identification",
 }
 
 
@@ -61,6 +65,8 @@ __all__ = [
     "CheckReport",
     "Controller",
     "Disturbance",
+    "Identification",
+    "IdentifyError",
     "Member",
     "Objective",
     "PlantParams",
@@ -75,7 +81,9 @@ __all__ = [
     "available_scenarios",
     "check_gains",
     "get_controller",
+    "identify",
     "load_scenario",
+    "read_record",
     "search_space",
     "simulate",
     "simulate_batch",

@@ -536,6 +536,59 @@ def front(
     render_fronts(front_report(csv, gains or (), paper, png), output_console())
 
 
+# --- identification (issue 23) ---
+
+
+@app.command("identify")
+def identify_command(
+    data: Annotated[
+        list[Path],
+        typer.Argument(help="Record CSV files: time [s], u [V], x [m], optionally p1, p2 [Pa]."),
+    ],
+    scenario: Annotated[
+        str, typer.Option("--scenario", "-s", help="The base scenario (name or .toml file).")
+    ],
+    param: Annotated[
+        list[str], typer.Option("--param", "-p", help="A plant key to identify (repeatable).")
+    ],
+    out: Annotated[Path, typer.Option(help="The identified scenario file to write.")] = Path(
+        "identified.toml"
+    ),
+    pressures: Annotated[
+        bool, typer.Option(help="Fit the recorded chamber pressures too, where recorded.")
+    ] = True,
+) -> None:
+    """Identify plant parameters from records by least squares on replayed trajectories; write
+    the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
+    from tunebench.identification.output import run_identify
+
+    _, table = run_identify(data, scenario, param, out, use_pressures=pressures)
+    typer.echo(table)
+    typer.echo(f"wrote {text(out)}")
+
+
+@app.command("experiment")
+def experiment_command(
+    scenario: Annotated[
+        str, typer.Option("--scenario", "-s", help="The scenario (grid, u_max, plant).")
+    ],
+    out: Annotated[Path, typer.Option(help="The CSV file to write.")],
+    kind: Annotated[str, typer.Option(help="multisine (Schroeder phases) or chirp.")] = "multisine",
+    duration: Annotated[float, typer.Option(help="s")] = 5.0,
+    amplitude: Annotated[float, typer.Option(help="V, max |u|")] = 1.0,
+    simulate: Annotated[
+        bool, typer.Option(help="Also the scenario's response with its sensor noise.")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="The noise's seed (with --simulate).")] = 0,
+) -> None:
+    """Design an identification input and write it as CSV (with --simulate, as a record)."""
+    from tunebench.identification.output import run_experiment
+
+    typer.echo(
+        run_experiment(scenario, kind, duration, amplitude, out, simulate=simulate, seed=seed)
+    )
+
+
 # --- studies (issue 10) ---
 
 studies_app = typer.Typer(

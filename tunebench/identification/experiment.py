@@ -11,11 +11,13 @@ position, its integral, returns near its start (a position axis is an integrator
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
+from tunebench.controllers.gains import write_atomic
 from tunebench.identification.records import IdentifyError, Record
 
 __all__ = ["KINDS", "chirp", "input_signal", "multisine", "write_record"]
@@ -41,8 +43,9 @@ def chirp(t: np.ndarray, duration: float, amplitude: float, f_low: float = 0.5,
     return amplitude * np.sin(2.0 * math.pi * (f_low * t + 0.5 * rate * t * t))
 
 
-def input_signal(kind: str, duration: float, dt: float, amplitude: float,
-                 u_max: float = math.inf, **options: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def input_signal(
+    kind: str, duration: float, dt: float, amplitude: float, u_max: float = math.inf, **options
+) -> tuple[np.ndarray, np.ndarray]:
     """(t, u): the input of ``kind`` on the grid n dt, n = 0 .. duration / dt; refuses an
     amplitude beyond the command limit ``u_max``."""
     if kind not in KINDS:
@@ -59,13 +62,15 @@ def input_signal(kind: str, duration: float, dt: float, amplitude: float,
 
 
 def write_record(path: str | Path, record: Record) -> None:
-    """``record`` as a CSV in SI units (``time [s], u [V], x [m]`` and ``p1 [Pa], p2 [Pa]``)."""
+    """``record`` as a CSV in SI units (``time [s], u [V], x [m]`` and ``p1 [Pa], p2 [Pa]``),
+    written whole or not at all; every number as Python's repr (read back bit for bit)."""
     header = ["time [s]", "u [V]", "x [m]"]
     cols = [record.t, record.u, record.x]
     if record.has_pressures:
         header += ["p1 [Pa]", "p2 [Pa]"]
         cols += [record.p1, record.p2]
-    with open(path, "w", newline="", encoding="utf-8") as handle:
-        out = csv.writer(handle)
-        out.writerow(header)
-        out.writerows(zip(*(map(repr, map(float, c)) for c in cols), strict=True))
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow(header)
+    out.writerows(zip(*(map(repr, np.asarray(c, dtype=float).tolist()) for c in cols), strict=True))
+    write_atomic(path, buf.getvalue().encode())

@@ -1,0 +1,86 @@
+"""``tunebench experiment`` and ``tunebench identify`` on the command line: a simulated record of
+a known plant identified into a scenario file that loads; bad input one line, exit 2, nothing
+written. The numbers themselves are tested on the library (tests/test_identify.py)."""
+
+import numpy as np
+import pytest
+from conftest import invoke, listing, one_error_line
+
+import tunebench as tb
+
+TRUE = {"mass": 100.0, "viscous_damping": 120.0, "valve_gain": 4.4e-5}
+BASE = 'name = "base"\nduration = 2.0\ndt = 2.0e-4\n[sensor]\nnoise_std = 2e-6\n'
+MACHINE = (
+    BASE.replace('"base"', '"machine"')
+    + "pressure_noise_std = 2e4\n[plant]\n"
+    + "".join(f"{k} = {v!r}\n" for k, v in TRUE.items())
+)
+
+
+@pytest.fixture
+def files(work):
+    (work / "base.toml").write_text(BASE + "[uncertainty]\nseed = 4\n", encoding="utf-8")
+    (work / "machine.toml").write_text(MACHINE, encoding="utf-8")
+    return work
+
+
+def test_experiment_then_identify_writes_a_scenario_that_loads(files):
+    made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
+                  "--duration", "2", "--amplitude", "1", "--seed", "7")  # fmt: skip
+    assert made.exit_code == 0, made.stderr
+    assert "rec.csv: multisine input and the response of machine" in made.stdout
+    rec = tb.read_record("rec.csv")
+    assert rec.has_pressures and rec.t.size == 10001
+    args = ["identify", "rec.csv", "-s", "base.toml", "--out", "id.toml"]
+    result = invoke(*args, *(a for k in TRUE for a in ("--param", k)))
+    assert result.exit_code == 0, result.stderr
+    assert "95 % interval" in result.stdout and "wrote id.toml" in result.stdout
+    sc = tb.load_scenario("id.toml")
+    assert sc.name == "base-identified"
+    draws = {d.name: d for d in sc.uncertainty.draws}
+    assert set(draws) == set(TRUE) and sc.uncertainty.samples == 32 and sc.uncertainty.seed == 4
+    for key, truth in TRUE.items():
+        value, d = getattr(sc.plant, key), draws[key]
+        assert d.kind == "loguniform" and d.a < 1.0 < d.b
+        assert d.a * value < truth < d.b * value, key  # the 95 % interval holds the truth
+    assert sc.sensor.noise_std == 2e-6  # the rest of the base scenario is kept
+    samples = sc.samples(4)
+    assert all(s.plant.mass != sc.plant.mass for s in samples)  # ready for tune --samples
+
+
+def test_experiment_without_simulate_writes_the_input(files):
+    result = invoke("experiment", "-s", "base.toml", "--out", "u.csv", "--kind", "chirp",
+                    "--duration", "1", "--amplitude", "2")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    lines = (files / "u.csv").read_text().splitlines()
+    assert lines[0] == "time [s],u [V]" and len(lines) == 5002
+    u = np.array([float(line.split(",")[1]) for line in lines[1:]])
+    assert np.max(np.abs(u)) <= 2.0 and np.max(np.abs(u)) > 1.99
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--param", "masss"], "--param 'masss': unknown plant key"),
+        (["--param", "mass", "-s", "nowhere.toml"], "nowhere.toml: no such scenario file"),
+    ],
+)
+def test_identify_refuses_bad_requests_in_one_line(files, args, message):
+    (files / "rec.csv").write_text(
+        "time [s],u [V],x [m]\n" + "".join(f"{k * 2e-4!r},0.1,0.0\n" for k in range(30))
+    )
+    before = listing(files)
+    result = invoke("identify", "rec.csv", "-s", "base.toml", "--out", "id.toml", *args)
+    assert result.exit_code == 2
+    assert message in one_error_line(result.stderr)
+    assert listing(files) == before  # nothing written
+
+
+def test_identify_refuses_a_bad_record_naming_file_and_column(files):
+    rows = "".join(f"{k * 2e-4!r},{'nan' if k == 9 else 0.1},0.0\n" for k in range(30))
+    (files / "rec.csv").write_text("time [s],u [V],x [m]\n" + rows)
+    result = invoke("identify", "rec.csv", "-s", "base.toml", "--param", "mass")
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert "rec.csv: column 'u [V]', row 11: must be finite" in line
+    assert not (files / "identified.toml").exists()

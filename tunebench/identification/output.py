@@ -1,0 +1,126 @@
+"""What ``tunebench identify`` and ``tunebench experiment`` write: the identified scenario file
+(the base scenario's TOML with the estimates as its ``[plant]`` and their 95 % intervals as
+``[uncertainty.plant]`` factors, ready for ``tune --samples``), and identification inputs and
+simulated records as CSV. Everything is computed and checked before anything is written; a file
+is written whole or not at all."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from tunebench.controllers.gains import write_atomic
+from tunebench.display import text as display_text
+from tunebench.identification.estimate import Z95, Identification, identify, replay_scenario
+from tunebench.identification.experiment import input_signal, write_record
+from tunebench.identification.records import IdentifyError, Record, read_record
+from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from tunebench.sim.batch import Member, simulate_batch
+from tunebench.sim.common import TRACE_COLUMNS
+
+__all__ = ["DEFAULT_SAMPLES", "identified_toml", "run_experiment", "run_identify"]
+
+DEFAULT_SAMPLES = 32  # [uncertainty] samples when the base scenario sets none
+
+
+def identified_toml(ident: Identification, base: Scenario, records: Sequence[str]) -> str:
+    """The base scenario file's text with the estimates in ``[plant]`` and, for each parameter
+    the data determine, ``[uncertainty.plant] key = { loguniform = [f_lo, f_hi] }``: the 95 %
+    interval as factors on the estimate (an undetermined one keeps the base's entry, if any:
+    its Gauss-Newton interval means nothing). A relative ``[reference] file`` is made absolute
+    (the new file may live elsewhere)."""
+    if not base.source:
+        raise IdentifyError(f"--scenario {base.name}: not read from a file; nothing to copy")
+    raw: dict[str, Any] = tomllib.loads(Path(base.source).read_text(encoding="utf-8"))
+    raw["name"] = f"{base.name}-identified"
+    raw["description"] = (
+        f"{base.name} with {', '.join(ident.params)} identified from {', '.join(records)}"
+        " (tunebench identify)"
+    )
+    plant = raw.setdefault("plant", {})
+    plant.update(ident.estimate)
+    ref = raw.get("reference", {})
+    if isinstance(ref, dict) and isinstance(ref.get("file"), str):
+        ref["file"] = str((Path(base.source).parent / ref["file"]).resolve())
+    unc = raw.setdefault("uncertainty", {})
+    unc.setdefault("samples", base.uncertainty.samples or DEFAULT_SAMPLES)
+    factors = unc.setdefault("plant", {})
+    for p in ident.params:
+        s = ident.log_std[p]
+        if p not in ident.undetermined and math.isfinite(s):
+            factors[p] = {"loguniform": [math.exp(-Z95 * s), math.exp(Z95 * s)]}
+    return tomli_w.dumps(raw)
+
+
+def run_identify(
+    data: Sequence[str | Path],
+    scenario: str | Path,
+    params: Sequence[str],
+    out: str | Path,
+    *,
+    use_pressures: bool = True,
+) -> tuple[Identification, str]:
+    """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
+    scenario to ``out`` (checked to load first); (the identification, its table)."""
+    base = load_scenario(scenario)
+    records = [read_record(path) for path in data]
+    ident = identify(records, base, params, use_pressures=use_pressures)
+    text = identified_toml(ident, base, [display_text(str(p)) for p in data])
+    try:  # the file must be one that load_scenario reads back
+        parse_scenario(tomllib.loads(text), str(out), display_text(Path(out).stem))
+    except ScenarioError as exc:
+        raise IdentifyError(f"{display_text(str(out))}: the identified scenario: {exc}") from None
+    write_atomic(out, text.encode())
+    return ident, ident.table()
+
+
+def run_experiment(
+    scenario: str | Path,
+    kind: str,
+    duration: float,
+    amplitude: float,
+    out: str | Path,
+    *,
+    simulate: bool = False,
+    seed: int = 0,
+) -> str:
+    """An identification input of ``kind`` on ``scenario``'s grid written to ``out`` as CSV
+    (``time [s], u [V]``); with ``simulate``, the scenario's true plant's response replayed
+    from rest with its sensor noise (Gaussian, ``[sensor]`` noise_std and pressure_noise_std,
+    numpy's generator seeded with ``seed``) as a record (``x [m], p1 [Pa], p2 [Pa]`` too). A
+    response that leaves the stroke is refused. One line saying what was written."""
+    base = load_scenario(scenario)
+    t, u = input_signal(kind, duration, base.dt, amplitude, base.u_max)
+    where = display_text(str(out))
+    if not simulate:
+        rows = "\n".join(f"{a!r},{b!r}" for a, b in zip(t.tolist(), u.tolist(), strict=True))
+        write_atomic(out, ("time [s],u [V]\n" + rows + "\n").encode())
+        return f"{where}: {kind} input, {duration:g} s at {base.dt:g} s, |u| <= {amplitude:g} V"
+    sc = replay_scenario(base, Record(t, u, np.zeros_like(t)))
+    res = simulate_batch([Member(sc, "replay")], trace=True, trace_every=1)
+    if res.metrics["diverged"].iloc[0]:
+        raise IdentifyError(
+            f"--simulate: the response diverges ({res.metrics['diverged_reason'].iloc[0]})"
+        )
+    tr = res.trace[0, : res.trace_rows[0]]
+    x, p1, p2 = (tr[:, TRACE_COLUMNS.index(c)] for c in ("x_p", "p1", "p2"))
+    rng = np.random.default_rng(seed)
+    x = x + base.sensor.noise_std * rng.standard_normal(x.size)
+    p1 = p1 + base.sensor.pressure_noise_std * rng.standard_normal(x.size)
+    p2 = p2 + base.sensor.pressure_noise_std * rng.standard_normal(x.size)
+    record = Record(t, u, x, p1, p2, file=where)
+    try:
+        record.check_stroke(base.plant)
+    except IdentifyError as exc:
+        raise IdentifyError(f"--simulate: {exc}; lower --amplitude") from None
+    write_record(out, record)
+    return (
+        f"{where}: {kind} input and the response of {base.name}, {duration:g} s at"
+        f" {base.dt:g} s, |u| <= {amplitude:g} V, x in [{x.min():.4g}, {x.max():.4g}] m"
+    )
