@@ -1,0 +1,126 @@
+"""Calibrate and time ``tunebench identify`` on tunebench's own records (issue 23).
+
+    PYTHONPATH=. python scripts/identify_calibration.py [--seeds 50] [--out FILE.md]
+
+Default --out: results/identification.md.
+
+Coverage: the paper's plant without its disturbance is the base; the "machine" has mass 100 kg,
+viscous damping 120 N s/m, bulk modulus 1.2e8 Pa, valve gain 4.4e-5 m/V (the base: 80, 80,
+1.5e8, 4e-5). A 2 s multisine (0.5 .. 20 Hz, |u| <= 1 V) is replayed on the machine; each seed
+draws Gaussian noise (numpy, default_rng(seed)) of 2e-6 m on x and 2e4 Pa on p1 and p2, and the
+four parameters are identified from x, p1 and p2; the share of seeds whose 95 % interval holds
+the truth, per parameter and over all.
+
+Speed: six parameters (those four, coulomb_friction 14 N, supply_pressure 6.3e6 Pa) from a 10 s
+record at 0.2 ms (one seed), wall time of ``identify`` in a process whose kernels are compiled
+(a first, short identification runs before the clock starts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import time
+
+import numpy as np
+
+import tunebench as tb
+from tunebench.identification import Record, identify
+from tunebench.identification.estimate import replay_scenario
+from tunebench.identification.experiment import input_signal
+
+TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
+SIX = {**TRUE, "coulomb_friction": 14.0, "supply_pressure": 6.3e6}
+SIGMA_X, SIGMA_P = 2e-6, 2e4
+
+
+def clean_record(base, truth, duration):
+    t, u = input_signal("multisine", duration, base.dt, 1.0)
+    sc = replay_scenario(base, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay", plant=truth)], trace=True, trace_every=1)
+    tr = res.trace[0, : res.trace_rows[0]]
+    return (t, u, *(tr[:, tb.TRACE_COLUMNS.index(c)] for c in ("x_p", "p1", "p2")))
+
+
+def noisy(clean, seed):
+    t, u, x, p1, p2 = clean
+    rng = np.random.default_rng(seed)
+    x = x + SIGMA_X * rng.standard_normal(t.size)
+    p1 = p1 + SIGMA_P * rng.standard_normal(t.size)
+    p2 = p2 + SIGMA_P * rng.standard_normal(t.size)
+    return Record(t, u, x, p1, p2, file=f"seed {seed}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--out", default="results/identification.md")
+    args = ap.parse_args()
+    base = dataclasses.replace(tb.load_scenario("paper-table2"), disturbances=())
+    clean = clean_record(base, TRUE, 2.0)
+    hits = dict.fromkeys(TRUE, 0)
+    errors = {p: [] for p in TRUE}
+    widths = {p: [] for p in TRUE}
+    walls = []
+    for seed in range(args.seeds):
+        ident = identify([noisy(clean, seed)], base, list(TRUE))
+        walls.append(ident.wall_s)
+        for p, truth in TRUE.items():
+            lo, hi = ident.interval[p]
+            hits[p] += lo < truth < hi
+            errors[p].append(ident.estimate[p] / truth - 1.0)
+            widths[p].append(hi / ident.estimate[p] - 1.0)
+        print(seed, {p: round(ident.estimate[p] / TRUE[p] - 1, 7) for p in TRUE}, flush=True)
+    total = sum(hits.values())
+    lines = [
+        "# Identification: interval coverage and speed (scripts/identify_calibration.py)",
+        "",
+        f"tunebench {tb.__version__}, python {platform.python_version()}, {platform.machine()};"
+        f" {args.seeds} noise seeds (numpy default_rng(seed), seeds 0..{args.seeds - 1}).",
+        "Base: paper-table2 without its disturbance; machine: "
+        + ", ".join(f"{k} = {v:g}" for k, v in TRUE.items())
+        + f"; 2 s multisine 0.5..20 Hz, |u| <= 1 V; noise {SIGMA_X:g} m (x), {SIGMA_P:g} Pa"
+        " (p1, p2); x, p1, p2 fitted.",
+        "",
+        "| parameter | coverage of the 95 % interval | mean error | RMS error | mean half-width |",
+        "|---|---|---|---|---|",
+    ]
+    for p in TRUE:
+        e = np.array(errors[p])
+        lines.append(
+            f"| {p} | {hits[p]}/{args.seeds} ({100 * hits[p] / args.seeds:.0f} %) |"
+            f" {e.mean():+.2e} | {np.sqrt(np.mean(e**2)):.2e} | {np.mean(widths[p]):.2e} |"
+        )
+    lines += [
+        f"| all | {total}/{4 * args.seeds} ({100 * total / (4 * args.seeds):.1f} %) | | | |",
+        "",
+        f"Wall time of one identification (4 parameters, 2 s): median {np.median(walls):.2f} s,"
+        f" max {np.max(walls):.2f} s.",
+    ]
+    clean10 = clean_record(base, SIX, 10.0)
+    rec = noisy(clean10, 0)
+    start = time.perf_counter()
+    ident = identify([rec], base, list(SIX))
+    wall = time.perf_counter() - start
+    lines += [
+        "",
+        "## Six parameters from a 10 s record at 0.2 ms (seed 0)",
+        "",
+        "machine: " + ", ".join(f"{k} = {v:g}" for k, v in SIX.items()),
+        "",
+        f"wall time {wall:.1f} s ({ident.evaluations} simulated batches), converged:"
+        f" {ident.converged}",
+        "",
+        "```",
+        ident.table(),
+        "```",
+    ]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    with open(args.out, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+if __name__ == "__main__":
+    main()
