@@ -105,7 +105,7 @@ class Identification:
         width = max(len(p) for p in self.params)
         lines = [
             f"{'parameter':<{width}}  {'base':>11}  {'estimate':>11}  {'95 % interval':>25}"
-            f"  {'+-%':>6}",
+            f"  {'+-%':>8}",
         ]
         for p in self.params:
             lo, hi = self.interval[p]
@@ -113,7 +113,7 @@ class Identification:
             flag = "  (not determined)" if p in self.undetermined else ""
             lines.append(
                 f"{p:<{width}}  {self.base[p]:11.5g}  {self.estimate[p]:11.5g}"
-                f"  [{lo:11.5g}, {hi:11.5g}]  {half:6.2f}{flag}"
+                f"  [{lo:11.5g}, {hi:11.5g}]  {half:8.3g}{flag}"
             )
         lines.append("correlation:")
         for p, row in zip(self.params, self.correlation, strict=True):
