@@ -31,7 +31,7 @@ def test_experiment_then_identify_writes_a_scenario_that_loads(files):
     assert "rec.csv: multisine input and the response of machine" in made.stdout
     rec = tb.read_record("rec.csv")
     assert rec.has_pressures and rec.t.size == 10001
-    args = ["identify", "rec.csv", "-s", "base.toml", "--out", "id.toml"]
+    args = ["identify", "rec.csv", "-s", "base.toml", "--out", "id.toml", "--bound", "mass=50:200"]
     result = invoke(*args, *(a for k in TRUE for a in ("--param", k)))
     assert result.exit_code == 0, result.stderr
     assert "95 % interval" in result.stdout and "wrote id.toml" in result.stdout
@@ -63,6 +63,12 @@ def test_experiment_without_simulate_writes_the_input(files):
     [
         (["--param", "masss"], "--param 'masss': unknown plant key"),
         (["--param", "mass", "-s", "nowhere.toml"], "nowhere.toml: no such scenario file"),
+        (["--param", "mass", "--bound", "mass=1:x"], "--bound mass: not a number: 'x'"),
+        (["--param", "mass", "--bound", "mass"], "--bound 'mass': write KEY=LOW:HIGH"),
+        (["--param", "mass", "--bound", "leakage=1:2"], "--bound leakage: not a --param"),
+        (["--param", "mass", "--bound", "mass=100:200"], "bounds of 'mass': need 0 < low < base"),
+        (["--param", "mass", "--noise", "v=1"], "--noise 'v=1': write x=LEVEL"),
+        (["--param", "mass", "--noise", "x=-1"], "--noise x: must be finite and > 0"),
     ],
 )
 def test_identify_refuses_bad_requests_in_one_line(files, args, message):

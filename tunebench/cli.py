@@ -557,12 +557,24 @@ def identify_command(
     pressures: Annotated[
         bool, typer.Option(help="Fit the recorded chamber pressures too, where recorded.")
     ] = True,
+    bound: Annotated[
+        list[str] | None,
+        typer.Option(help="KEY=LOW:HIGH, the search range of a --param (default base/10..x10)."),
+    ] = None,
+    noise: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="x=LEVEL (m) or p=LEVEL (Pa): a channel's known noise (default: fitted)."
+        ),
+    ] = None,
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories; write
     the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
     from tunebench.identification.output import run_identify
 
-    _, table = run_identify(data, scenario, param, out, use_pressures=pressures)
+    _, table = run_identify(
+        data, scenario, param, out, use_pressures=pressures, bounds=bound or (), noise=noise or ()
+    )
     typer.echo(table)
     typer.echo(f"wrote {text(out)}")
 

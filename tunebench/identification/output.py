@@ -24,7 +24,14 @@ from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, par
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
 
-__all__ = ["DEFAULT_SAMPLES", "identified_toml", "run_experiment", "run_identify"]
+__all__ = [
+    "DEFAULT_SAMPLES",
+    "identified_toml",
+    "parse_bounds",
+    "parse_noise",
+    "run_experiment",
+    "run_identify",
+]
 
 DEFAULT_SAMPLES = 32  # [uncertainty] samples when the base scenario sets none
 
@@ -58,6 +65,41 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
     return tomli_w.dumps(raw)
 
 
+def _number(option: str, text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise IdentifyError(f"{option}: not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise IdentifyError(f"{option}: must be finite and > 0, got {text!r}")
+    return value
+
+
+def parse_bounds(items: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """``--bound KEY=LOW:HIGH`` (repeatable; the key's unit) -> {key: (low, high)}."""
+    out: dict[str, tuple[float, float]] = {}
+    for item in items:
+        key, eq, rest = item.partition("=")
+        low, colon, high = rest.partition(":")
+        if not (eq and colon and key.strip()):
+            raise IdentifyError(f"--bound {item!r}: write KEY=LOW:HIGH, e.g. mass=40:200")
+        where = f"--bound {key.strip()}"
+        out[key.strip()] = (_number(where, low.strip()), _number(where, high.strip()))
+    return out
+
+
+def parse_noise(items: Sequence[str]) -> dict[str, float]:
+    """``--noise x=2e-6`` (m) / ``--noise p=2e4`` (Pa) -> {channel: level}."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or key not in ("x", "p"):
+            raise IdentifyError(f"--noise {item!r}: write x=LEVEL (m) or p=LEVEL (Pa)")
+        out[key] = _number(f"--noise {key}", value.strip())
+    return out
+
+
 def run_identify(
     data: Sequence[str | Path],
     scenario: str | Path,
@@ -65,12 +107,22 @@ def run_identify(
     out: str | Path,
     *,
     use_pressures: bool = True,
+    bounds: Sequence[str] = (),
+    noise: Sequence[str] = (),
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
-    scenario to ``out`` (checked to load first); (the identification, its table)."""
+    scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
+    ``noise``: the command line's ``--bound`` and ``--noise`` items (:func:`parse_bounds`,
+    :func:`parse_noise`)."""
+    limits, sigma = parse_bounds(bounds), parse_noise(noise)
+    for key in limits:
+        if key not in params:
+            raise IdentifyError(f"--bound {key}: not a --param ({', '.join(params)})")
     base = load_scenario(scenario)
     records = [read_record(path) for path in data]
-    ident = identify(records, base, params, use_pressures=use_pressures)
+    ident = identify(
+        records, base, params, use_pressures=use_pressures, bounds=limits, sigma=sigma or None
+    )
     text = identified_toml(ident, base, [display_text(str(p)) for p in data])
     try:  # the file must be one that load_scenario reads back
         parse_scenario(tomllib.loads(text), str(out), display_text(Path(out).stem))
