@@ -11,7 +11,7 @@ import pytest
 import tunebench as tb
 from tunebench.identification import IdentifyError, Record, identify, read_record
 from tunebench.identification.estimate import replay_scenario
-from tunebench.identification.experiment import input_signal, write_record
+from tunebench.identification.experiment import _TAPS, input_signal, prbs, write_record
 
 TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
 SIGMA_X, SIGMA_P = 2e-6, 2e4  # m, Pa: the sensors' noise
@@ -104,6 +104,36 @@ def test_unknown_or_impossible_parameters_are_one_line_errors(base, clean):
         identify([rec], base, ["return_pressure"])
     with pytest.raises(IdentifyError, match=r"bounds of 'mass'"):
         identify([rec], base, ["mass"], bounds={"mass": (90.0, 70.0)})
+
+
+# --- the inputs ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", sorted(k for k in _TAPS if k <= 12))
+def test_prbs_is_a_maximum_length_sequence(n):
+    """A primitive register repeats after 2^n - 1 bits, not before, with 2^(n-1) ones."""
+    period = 2**n - 1
+    t = np.arange(2 * period - 1, dtype=float)  # 2 periods' bits, one grid step each (n fixed)
+    bits = prbs(t[:period], 0.0, 1.0, f_high=0.5, dt=1.0) > 0
+    assert bits.sum() == 2 ** (n - 1)
+    twice = np.concatenate([bits, bits])
+    shorter = [
+        d
+        for d in range(1, period)
+        if period % d == 0 and np.array_equal(bits, twice[d : d + period])
+    ]
+    assert not shorter
+
+
+@pytest.mark.parametrize("kind", ["multisine", "chirp", "prbs"])
+def test_inputs_stay_within_their_amplitude(kind):
+    t, u = input_signal(kind, 2.0, 2e-4, 1.5)
+    assert t.size == 10001 and t[-1] == pytest.approx(2.0)
+    assert np.max(np.abs(u)) <= 1.5 + 1e-12 and np.max(np.abs(u)) > 1.4
+    with pytest.raises(IdentifyError, match="exceeds the command limit"):
+        input_signal(kind, 2.0, 2e-4, 1.5, u_max=1.0)
+    with pytest.raises(IdentifyError, match="--kind: unknown input 'sweep'"):
+        input_signal("sweep", 2.0, 2e-4, 1.0)
 
 
 # --- the record reader -------------------------------------------------------------------------

@@ -585,7 +585,9 @@ def experiment_command(
         str, typer.Option("--scenario", "-s", help="The scenario (grid, u_max, plant).")
     ],
     out: Annotated[Path, typer.Option(help="The CSV file to write.")],
-    kind: Annotated[str, typer.Option(help="multisine (Schroeder phases) or chirp.")] = "multisine",
+    kind: Annotated[
+        str, typer.Option(help="multisine (Schroeder phases), chirp or prbs.")
+    ] = "multisine",
     duration: Annotated[float, typer.Option(help="s")] = 5.0,
     amplitude: Annotated[float, typer.Option(help="V, max |u|")] = 1.0,
     simulate: Annotated[

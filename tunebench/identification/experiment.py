@@ -6,6 +6,12 @@ f_0 = 1 / duration between ``f_low`` and ``f_high`` (at most ``lines`` of them, 
 Schroeder's phases phi_k = -pi k (k - 1) / K (a low crest factor), scaled so that max |u| = a.
 Every line is periodic in the duration, so the mean of u over the record is 0 and the
 position, its integral, returns near its start (a position axis is an integrator).
+
+A PRBS holds +-a for bits of 1 / (2 f_high) (a whole number of grid steps, at least one), the
+bits a maximum-length sequence of a shift register long enough not to repeat within the
+record. Over a whole period its mean is a / (2^n - 1) (an m-sequence has one more 1 than 0);
+a record shorter than the period is not balanced: 2 s at f_high = 20 Hz use 81 of 127 bits and
+have a mean of -0.075 a, which the position integrates (a multisine's is 0).
 """
 
 from __future__ import annotations
@@ -20,9 +26,14 @@ import numpy as np
 from tunebench.controllers.gains import write_atomic
 from tunebench.identification.records import IdentifyError, Record
 
-__all__ = ["KINDS", "chirp", "input_signal", "multisine", "write_record"]
+__all__ = ["KINDS", "chirp", "input_signal", "multisine", "prbs", "write_record"]
 
-KINDS = ("multisine", "chirp")
+KINDS = ("multisine", "chirp", "prbs")
+# Feedback taps of maximum-length linear feedback shift registers, by register length (the
+# polynomials of Xilinx XAPP052, Table 3): the sequence repeats after 2^n - 1 bits.
+_TAPS = {3: (3, 2), 4: (4, 3), 5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4), 9: (9, 5),
+         10: (10, 7), 11: (11, 9), 12: (12, 6, 4, 1), 13: (13, 4, 3, 1), 14: (14, 5, 3, 1),
+         15: (15, 14), 16: (16, 15, 13, 4)}  # fmt: skip
 
 
 def multisine(t: np.ndarray, duration: float, amplitude: float, f_low: float = 0.5,
@@ -43,6 +54,24 @@ def chirp(t: np.ndarray, duration: float, amplitude: float, f_low: float = 0.5,
     return amplitude * np.sin(2.0 * math.pi * (f_low * t + 0.5 * rate * t * t))
 
 
+def prbs(t: np.ndarray, duration: float, amplitude: float, f_high: float = 20.0,
+         dt: float | None = None) -> np.ndarray:  # fmt: skip
+    """The PRBS of the module docstring at the grid times t (s, from 0, step ``dt``); V."""
+    dt = dt if dt is not None else float(t[1] - t[0])
+    hold = max(1, round(1.0 / (2.0 * f_high * dt)))  # grid steps a bit
+    bits = -(-t.size // hold)
+    n = next((k for k in sorted(_TAPS) if 2**k - 1 >= bits), max(_TAPS))
+    state = [1] * n
+    seq = np.empty(bits)
+    for i in range(bits):
+        seq[i] = state[-1]
+        feedback = 0
+        for tap in _TAPS[n]:
+            feedback ^= state[tap - 1]
+        state = [feedback, *state[:-1]]
+    return amplitude * (2.0 * np.repeat(seq, hold)[: t.size] - 1.0)
+
+
 def input_signal(
     kind: str, duration: float, dt: float, amplitude: float, u_max: float = math.inf, **options
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +86,7 @@ def input_signal(
             f"--amplitude {amplitude:g} V exceeds the command limit u_max {u_max:g} V"
         )
     t = np.arange(round(duration / dt) + 1) * dt
-    make = multisine if kind == "multisine" else chirp
+    make = {"multisine": multisine, "chirp": chirp, "prbs": prbs}[kind]
     return t, make(t, duration, amplitude, **options)
 
 
