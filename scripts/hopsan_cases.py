@@ -42,6 +42,12 @@ SPOOL_HZ, SPOOL_ZETA = 100.0, 0.7
 STROKE, X0 = 2.0, 1.0
 
 CASES = {"openloop": 1.0, "singlerod-openloop": 0.5}  # name -> area ratio A2 / A1
+# Case ``openloop-multisine``: the symmetrical open loop driven by tunebench's identification
+# multisine (tunebench/identification/experiment.py: 2 s, harmonics of 0.5 Hz from 0.5 to
+# 20 Hz, Schroeder phases, max |u| = 1 V), a sum of Hopsan sine sources, written as a record
+# that ``tunebench identify`` reads (tests/test_identify_hopsan.py), logged every 0.2 ms
+RECORD_CASE, RECORD_FILE = "openloop-multisine", "hopsan_cli_openloop_multisine_record.csv"
+MS_DURATION, MS_AMPLITUDE, MS_LOW, MS_HIGH, MS_LINES = 2.0, 1.0, 0.5, 20.0, 12
 FILES = {
     "openloop": "hopsan_cli_openloop_1V_1Hz.csv",
     "singlerod-openloop": "hopsan_cli_singlerod_openloop_1V_1Hz.csv",
@@ -70,8 +76,27 @@ DROP = {
 }  # fmt: skip
 
 
-def model(source: Path, ratio: float) -> ET.ElementTree:
-    """Position Servo cut down to the open loop, with A2 = ratio A1."""
+def multisine_lines() -> list[tuple[float, float, float]]:
+    """(f Hz, amplitude V, phase rad) of each line of experiment.multisine's signal, scaled so
+    that max |u| = MS_AMPLITUDE on a 1 us grid (its own grid's maximum differs by < 1e-6)."""
+    import numpy as np
+
+    f0 = 1.0 / MS_DURATION
+    harmonics = np.unique(np.round(np.geomspace(max(1.0, MS_LOW / f0), MS_HIGH / f0, MS_LINES)))
+    k = np.arange(1, harmonics.size + 1)
+    phases = -math.pi * k * (k - 1) / harmonics.size
+    t = np.arange(0.0, MS_DURATION, 1e-6)
+    peak = max(
+        float(np.abs(sum(np.sin(2 * math.pi * f0 * h * chunk + ph)
+                         for h, ph in zip(harmonics, phases, strict=True))).max())
+        for chunk in np.array_split(t, 20)
+    )  # fmt: skip
+    return [(f0 * h, MS_AMPLITUDE / peak, ph) for h, ph in zip(harmonics, phases, strict=True)]
+
+
+def model(source: Path, ratio: float, lines: list | None = None) -> ET.ElementTree:
+    """Position Servo cut down to the open loop, with A2 = ratio A1; ``lines``: (f, a, phi)
+    of sines summed as the spool demand (times K_i) instead of the 1 V 1 Hz sine."""
     a2 = ratio * A1
     p1, p2 = P_S * (ratio / (1.0 + ratio)), P_S * (1.0 / (1.0 + ratio))
     tree = ET.parse(source)
@@ -121,10 +146,24 @@ def model(source: Path, ratio: float) -> ET.ElementTree:
     setp("Mass", m=MASS, B__Value=DAMPING, k__Value=0.0, x_min__Value=-10.0, x_max__Value=10.0)
     setp("Tank_C", p=P_R)
     add("HydraulicPressureSourceC", "Supply", p__Value=P_S, P1__WaveVariable=P_S)
-    add(
-        "SignalSineWave", "Spool_Demand", f__Value=1.0, y_A__Value=K_I * 1.0,
-        y_offset__Value=0.0, t_start__Value=0.0,
-    )  # fmt: skip
+    if lines is None:
+        add(
+            "SignalSineWave", "Spool_Demand", f__Value=1.0, y_A__Value=K_I * 1.0,
+            y_offset__Value=0.0, t_start__Value=0.0,
+        )  # fmt: skip
+    else:  # Hopsan's sine is y_A sin(2 pi f (t - t_start - y_offset)): y_offset = -phi/(2 pi f)
+        for i, (f, a, phi) in enumerate(lines):
+            add(
+                "SignalSineWave", f"Line_{i}", f__Value=f, y_A__Value=K_I * a,
+                y_offset__Value=-phi / (2 * math.pi * f), t_start__Value=0.0,
+            )  # fmt: skip
+        last = "Line_0"
+        for i in range(1, len(lines)):
+            name = "Spool_Demand" if i == len(lines) - 1 else f"Sum_{i}"
+            add("SignalAdd", name)
+            connect(last, "out", name, "in1")
+            connect(f"Line_{i}", "out", name, "in2")
+            last = name
     add("MechanicForceTransformer", "Zero_Force", F__Value=0.0, P1__Position=X0, P1__Velocity=0.0)
     add("MechanicSpeedSensor", "Velocity_Sensor")
     connect("Supply", "P1", "4_3_Servo_Valve", "PP")
@@ -174,6 +213,29 @@ def run(case: str, source: Path, cli: Path, library: Path) -> Path:
     return out
 
 
+def run_record(source: Path, cli: Path, library: Path) -> Path:
+    """The ``openloop-multisine`` case as a record (time, u, x, p1, p2 with units): u the
+    spool demand Hopsan's valve got over K_i, x the piston from mid-stroke (tunebench's x_p)."""
+    header, data = simulate(model(source, 1.0, multisine_lines()), cli, library, 10001)
+    cols = [header.index(COLUMNS[k]) for k in ("time_s", "xv_cmd_m", "x_load_m", "p_A_Pa",
+                                                 "p_B_Pa")]  # fmt: skip
+    out = DATA / RECORD_FILE
+    with out.open("w", newline="") as f:
+        f.write(
+            f"# source: HopsanCLI (built from Hopsan/hopsan at {COMMIT} without Qt) running"
+            f" scripts/hopsan_cases.py's {RECORD_CASE!r}: tunebench's default plant without"
+            " Coulomb friction, 100 Hz / 0.7 spool, open loop, a 2 s 0.5..20 Hz multisine of"
+            " 1 V; node values every 0.2 ms at a 10 us step\n"
+        )
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(["time [s]", "u [V]", "x [m]", "p1 [Pa]", "p2 [Pa]"])
+        for row in data:
+            t, xv, x, p1, p2 = (float(row[i]) for i in cols)
+            writer.writerow([f"{t:.6g}", f"{xv / K_I:.10g}", f"{x - X0:.10g}", f"{p1:.10g}",
+                             f"{p2:.10g}"])  # fmt: skip
+    return out
+
+
 # Hopsan's Position Servo itself, unchanged but for its time step: tests/test_hopsan.py compares
 # tunebench's hopsan-position-servo scenario with it, and estimates Hopsan's own numerical error
 # from the two steps (its solver is first order in dt)
@@ -206,9 +268,12 @@ def main() -> None:
     parser.add_argument("source", type=Path, help="Hopsan's 'Position Servo.hmf'")
     parser.add_argument("cli", type=Path, help="the hopsancli binary")
     parser.add_argument("library", type=Path, help="libdefaultcomponentlibrary.so")
-    parser.add_argument("--case", action="append", choices=sorted([*CASES, *SERVO_CASES]))
+    parser.add_argument("--case", action="append", choices=sorted([*CASES, *SERVO_CASES, RECORD_CASE]))
     args = parser.parse_args()
-    for case in args.case or sorted([*CASES, *SERVO_CASES]):
+    for case in args.case or sorted([*CASES, *SERVO_CASES, RECORD_CASE]):
+        if case == RECORD_CASE:
+            print("wrote", run_record(args.source, args.cli, args.library))
+            continue
         runner = run_servo if case in SERVO_CASES else run
         print("wrote", runner(case, args.source, args.cli, args.library))
 

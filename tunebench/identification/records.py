@@ -132,6 +132,10 @@ def read_record(path: str | Path) -> Record:
         raise IdentifyError(f"{where}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise IdentifyError(f"{where}: cannot read: {exc}") from None
+    skip = 0  # leading comment lines ('#'), e.g. a line naming the record's source
+    while skip < len(rows) and rows[skip] and rows[skip][0].lstrip().startswith("#"):
+        skip += 1
+    rows = rows[skip:]
     if not rows:
         raise IdentifyError(
             f"{where}: empty file: it needs a header, e.g. 'time [s], u [V], x [m]'"
@@ -139,7 +143,7 @@ def read_record(path: str | Path) -> Record:
     columns = _header(where, rows[0])
     values: dict[str, list[float]] = {c: [] for c in columns}
     names = {c: rows[0][i].strip() for c, (i, _) in columns.items()}
-    for line, row in enumerate(rows[1:], start=2):
+    for line, row in enumerate(rows[1:], start=2 + skip):
         if not any(cell.strip() for cell in row):
             continue  # a blank line
         for column, (index, factor) in columns.items():
