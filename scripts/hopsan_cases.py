@@ -268,9 +268,10 @@ def main() -> None:
     parser.add_argument("source", type=Path, help="Hopsan's 'Position Servo.hmf'")
     parser.add_argument("cli", type=Path, help="the hopsancli binary")
     parser.add_argument("library", type=Path, help="libdefaultcomponentlibrary.so")
-    parser.add_argument("--case", action="append", choices=sorted([*CASES, *SERVO_CASES, RECORD_CASE]))
+    every = sorted([*CASES, *SERVO_CASES, RECORD_CASE])
+    parser.add_argument("--case", action="append", choices=every)
     args = parser.parse_args()
-    for case in args.case or sorted([*CASES, *SERVO_CASES, RECORD_CASE]):
+    for case in args.case or every:
         if case == RECORD_CASE:
             print("wrote", run_record(args.source, args.cli, args.library))
             continue

@@ -29,6 +29,14 @@ Gauss-Newton covariance at the estimate, with s^2 = sum r^2 / (N - n - records):
     C = s^2 (J^T J)^-1   (in theta = log p)                                            (2)
     95 % interval: p_hat exp(+-1.96 sqrt(C_ii));  correlation C_ij / sqrt(C_ii C_jj)
 
+(2) holds for independent residuals. Where the residual is model error (a record of another
+simulator, or of a machine), it is correlated over many samples and (2) is too narrow;
+``covariance="coloured"`` uses instead the sandwich with a Bartlett (Newey-West) estimate of
+the scores' covariance, lagged over the residuals' correlation length L (:func:`_coloured`):
+
+    C = (J^T J)^-1 S (J^T J)^-1,  S = sum_series [G_0 + sum_{j<=L} (1 - j/(L+1)) (G_j + G_j^T)],
+    G_j = sum_i g_i g_{i+j}^T,  g_i = J_i r_i                                           (3)
+
 When the noise levels are not given, each channel's sigma_c starts at a guess (the base
 scenario's sensor noise, else :data:`SIGMA_GUESS`), and after the fit is set to the RMS of its
 residuals and the fit repeated once from the estimate (a second pass only matters with several
@@ -73,6 +81,8 @@ __all__ = ["LOG_STEP", "SIGMA_GUESS", "Identification", "identify", "replay_scen
 LOG_STEP = 1e-5  # forward-difference step in log p (relative 1e-5)
 SIGMA_GUESS = {"x": 1.0e-6, "p": 1.0e4}  # m, Pa: the first pass's noise levels, when unknown
 HORIZONS = (0.25, 0.5, 1.0)  # fractions of the records fitted in turn (continuation)
+COVARIANCES = ("white", "coloured")
+ACF_CUT = 0.05  # "coloured": the residual autocorrelation below which lags are not counted
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 _X, _P1, _P2 = (TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2"))
 
@@ -99,6 +109,8 @@ class Identification:
     message: str  # least_squares' last word
     wall_s: float
     scenario: Scenario  # the base scenario with the estimates as its plant
+    covariance: str = "white"  # "white": s^2 (J^T J)^-1; "coloured": the sandwich of (3)
+    lag: int = 0  # "coloured": the Bartlett window's lag, samples
 
     def table(self) -> str:
         """The parameter table with 95 % intervals, the correlation matrix and the warnings."""
@@ -123,6 +135,8 @@ class Identification:
             f"noise (RMS residual): {sig}; s^2 = {self.s2:.3g}, {self.n_residuals} residuals,"
             f" cond(J^T J) = {self.condition:.3g}, {self.evaluations} batches, {self.wall_s:.1f} s"
         )
+        if self.covariance == "coloured":
+            lines.append(f"covariance: coloured residuals (sandwich, Bartlett lag {self.lag})")
         lines += [f"warning: {p}: {why}" for p, why in self.undetermined.items()]
         lines += [
             f"note: {p}: correlation > 0.99 with {', '.join(o)} (the data fix a combination"
@@ -263,14 +277,19 @@ def identify(
     mode: str = "exact",
     max_nfev: int = 200,
     horizons: Sequence[float] = HORIZONS,
+    covariance: str = "white",
 ) -> Identification:
     """The plant keys ``params`` of ``scenario``'s true plant from ``records`` (module
     docstring). ``bounds``: key -> (low, high) in its unit (default base / 10, base x 10);
     ``sigma``: the noise levels {"x": m, "p": Pa} (default: estimated, a second pass);
     ``use_pressures``: fit recorded pressures too; ``mode``: the simulator's
     (``simulate_batch``); ``max_nfev``: residual evaluations per pass; ``horizons``: the
-    fractions of each record fitted in turn, each from the last one's estimate (the last 1)."""
+    fractions of each record fitted in turn, each from the last one's estimate (the last 1);
+    ``covariance``: "white" (Gauss-Newton, residuals independent) or "coloured" (a sandwich
+    with the residuals' own autocorrelation, for records whose residual is model error)."""
     start = time.perf_counter()
+    if covariance not in COVARIANCES:
+        raise IdentifyError(f"--covariance: {covariance!r} is not one of {', '.join(COVARIANCES)}")
     if not records:
         raise IdentifyError("identify: no record given")
     params = _check_params(scenario.plant, params)
@@ -310,7 +329,7 @@ def identify(
         batches = problem.batches
     rms = _rms(problem, fit.fun)
     jac = problem.jac(fit.x)  # at the estimate, with the final weights
-    return _summary(problem, fit, jac, lo, hi, rms, time.perf_counter() - start)
+    return _summary(problem, fit, jac, lo, hi, rms, time.perf_counter() - start, covariance)
 
 
 def _head(record: Record, fraction: float) -> Record:
@@ -338,7 +357,42 @@ def _rms(problem: _Problem, r: np.ndarray) -> dict[str, float]:
     return {ch: math.sqrt(sums[ch] / counts[ch]) for ch in problem.channels}
 
 
-def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
+def _series(problem: _Problem) -> list[int]:
+    """The lengths of the residual vector's time series, in order (per record: x, p1, p2)."""
+    return [rec.t.size for rec in problem.records for ch in problem.channels
+            for _ in ((0,) if ch == "x" else (1, 2))]  # fmt: skip
+
+
+def _coloured(jac: np.ndarray, r: np.ndarray, sizes: list[int]) -> tuple[np.ndarray, int]:
+    """(3): the covariance (J^T J)^-1 S (J^T J)^-1 of the estimate in log p, S the Bartlett
+    (Newey-West) estimate of the covariance of J^T r from the scores g_i = J_i r_i of each
+    series, lagged up to L: the first lag at which a series' residual autocorrelation falls
+    below ``ACF_CUT``, the largest over the series, at most a quarter of the shortest. White
+    residuals give L ~ 1 and C ~ s^2 (J^T J)^-1; model error, correlated over L samples,
+    counts about N / L independent samples instead of N."""
+    lag, k = 1, 0
+    for n in sizes:
+        rb = r[k : k + n] - np.mean(r[k : k + n])
+        f = np.fft.rfft(rb, 2 * n)
+        acf = np.fft.irfft(f * np.conj(f))[:n]
+        below = np.flatnonzero(acf <= ACF_CUT * acf[0]) if acf[0] > 0 else np.array([1])
+        lag = max(lag, int(below[0]) if below.size else n)
+        k += n
+    lag = min(lag, max(1, min(sizes) // 4))
+    s = np.zeros((jac.shape[1], jac.shape[1]))
+    k = 0
+    for n in sizes:
+        g = jac[k : k + n] * r[k : k + n, None]
+        s += g.T @ g
+        for j in range(1, lag + 1):
+            c = g[:-j].T @ g[j:]
+            s += (1.0 - j / (lag + 1.0)) * (c + c.T)
+        k += n
+    a = np.linalg.pinv(jac.T @ jac, rcond=1e-12)
+    return a @ s @ a, lag
+
+
+def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identification:
     params, n = problem.params, len(problem.params)
     r = fit.fun
     dof = max(1, r.size - n - len(problem.records))  # the records' offsets too
@@ -347,6 +401,9 @@ def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
     tiny = sv <= 1e-6 * sv[0]  # J^T J's reciprocal condition number below 1e-12
     inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sv) ** 2)
     cov = s2 * (vt.T * inv) @ vt
+    lag = 0
+    if covariance == "coloured":
+        cov, lag = _coloured(jac, r, _series(problem))
     std = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
@@ -395,4 +452,6 @@ def _summary(problem, fit, jac, lo, hi, rms, wall) -> Identification:
         message=str(fit.message),
         wall_s=wall,
         scenario=dataclasses.replace(base, plant=base.plant.replace(**est)),
+        covariance=covariance,
+        lag=lag,
     )

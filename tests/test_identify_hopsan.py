@@ -1,0 +1,79 @@
+"""Identification against an independent simulator: a HopsanCLI record (tests/data/, made by
+scripts/hopsan_cases.py's ``openloop-multisine`` case) of tunebench's default plant, open loop,
+answering tunebench's identification multisine; fitted from a base scenario with other values.
+
+Hopsan's record has no noise: its residual is the two tools' difference (tunebench holding the
+input over each period, Hopsan's transmission lines, Hopsan's 7-digit CSV), correlated over
+hundreds of samples, so the Gauss-Newton interval (2) is too narrow and the sandwich (3) is the
+one to read (tunebench/identification/estimate.py).
+"""
+
+import math
+from pathlib import Path
+
+import pytest
+
+from tunebench.identification import identify, read_record
+from tunebench.model.scenario import parse_scenario
+
+RECORD = Path(__file__).parent / "data" / "hopsan_cli_openloop_multisine_record.csv"
+# Hopsan's values (scripts/hopsan_cases.py: tunebench's PlantParams defaults)
+TRUE = {"mass": 80.0, "viscous_damping": 80.0, "bulk_modulus": 1.5e8, "leakage": 9.0e-12,
+        "valve_gain": 4.0e-5}  # fmt: skip
+START = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "leakage": 2.0e-11,
+         "valve_gain": 4.4e-5}  # fmt: skip
+
+
+def _base(dt: float):
+    """The circuit hopsan_cases.py builds, as tunebench's test_hopsan.py expresses it (no
+    Coulomb friction, a 100 Hz / 0.7 spool, 6 MPa supply), with START as its plant."""
+    data = {
+        "duration": 2.0,
+        "dt": dt,
+        "plant": {"coulomb_friction": 0.0, **START},
+        "actuator": {"bandwidth": 100.0, "damping": 0.7},
+    }
+    return parse_scenario(data, "hopsan-openloop.toml", "hopsan-openloop")
+
+
+@pytest.fixture(scope="module")
+def record():
+    return read_record(RECORD)
+
+
+@pytest.fixture(scope="module")
+def coloured(record):
+    return identify([record], _base(2e-5), list(TRUE), covariance="coloured")
+
+
+def test_hopsans_values_lie_in_the_coloured_95_percent_intervals(coloured):
+    ident = coloured
+    assert ident.converged, ident.message
+    assert not ident.undetermined, ident.undetermined
+    for p, truth in TRUE.items():
+        lo, hi = ident.interval[p]
+        assert lo < truth < hi, (p, ident.estimate[p], lo, hi)
+        assert abs(ident.estimate[p] / truth - 1.0) < 0.01, (p, ident.estimate[p])
+        assert hi / lo < 1.02, (p, lo, hi)  # an interval that says something
+    assert ident.lag > 100  # the residual is model error, correlated over many samples
+
+
+def test_the_white_noise_interval_is_too_narrow_for_model_error(record, coloured):
+    """Same fit, Gauss-Newton's s^2 (J^T J)^-1: s^2 is the two tools' mismatch taken as white
+    noise; its intervals are several times narrower and miss Hopsan's values."""
+    white = identify([record], _base(2e-5), list(TRUE))
+    for p in TRUE:
+        assert white.estimate[p] == pytest.approx(coloured.estimate[p], rel=1e-12)
+        assert white.log_std[p] < coloured.log_std[p] / 3.0, p
+    missed = [p for p, v in TRUE.items() if not white.interval[p][0] < v < white.interval[p][1]]
+    assert missed, "the white intervals hold every value: the test below says why they should not"
+
+
+@pytest.mark.slow
+def test_the_estimates_error_is_first_order_in_dt(record, coloured):
+    """What the mismatch is: the estimates' error shrinks about 5x from dt = 1e-4 to 2e-5 s,
+    tunebench's input held over each period (tests/test_hopsan.py), not a modelling error."""
+    coarse = identify([record], _base(1e-4), list(TRUE))
+    for p, truth in TRUE.items():
+        ratio = math.log(coarse.estimate[p] / truth) / math.log(coloured.estimate[p] / truth)
+        assert 3.0 < ratio < 8.0, (p, ratio)
