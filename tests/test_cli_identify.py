@@ -69,6 +69,7 @@ def test_experiment_without_simulate_writes_the_input(files):
         (["--param", "mass", "--bound", "mass=100:200"], "bounds of 'mass': need 0 < low < base"),
         (["--param", "mass", "--noise", "v=1"], "--noise 'v=1': write x=LEVEL"),
         (["--param", "mass", "--noise", "x=-1"], "--noise x: must be finite and > 0"),
+        (["--param", "mass", "--covariance", "pink"], "--covariance: 'pink' is not one of"),
     ],
 )
 def test_identify_refuses_bad_requests_in_one_line(files, args, message):
@@ -90,3 +91,11 @@ def test_identify_refuses_a_bad_record_naming_file_and_column(files):
     line = one_error_line(result.stderr)
     assert "rec.csv: column 'u [V]', row 11: must be finite" in line
     assert not (files / "identified.toml").exists()
+
+
+def test_a_record_may_start_with_comment_lines_and_rows_keep_their_numbers(files):
+    rows = "".join(f"{k * 2e-4!r},{'nan' if k == 9 else 0.1},0.0\n" for k in range(30))
+    (files / "rec.csv").write_text("# source: a rig\n# 2 s\ntime [s],u [V],x [m]\n" + rows)
+    result = invoke("identify", "rec.csv", "-s", "base.toml", "--param", "mass")
+    assert result.exit_code == 2
+    assert "rec.csv: column 'u [V]', row 13: must be finite" in one_error_line(result.stderr)

@@ -65,6 +65,18 @@ def test_identify_recovers_the_true_plant_within_its_intervals(base, clean, pres
     assert "95 % interval" in ident.table()
 
 
+def test_the_coloured_covariance_of_white_noise_is_gauss_newtons(base, clean):
+    """On white noise the sandwich (3) finds no correlation length and gives (2)'s intervals:
+    it widens intervals for correlated residuals only (tests/test_identify_hopsan.py)."""
+    rec = noisy(clean, 1)
+    white = identify([rec], base, list(TRUE))
+    coloured = identify([rec], base, list(TRUE), covariance="coloured")
+    assert coloured.lag <= 3
+    for p in TRUE:
+        assert coloured.log_std[p] == pytest.approx(white.log_std[p], rel=0.2), p
+    assert "Bartlett lag" in coloured.table()
+
+
 def _known_but_valve(base):
     """The base scenario with the true plant but for the valve (the parameters left out of a
     fit must be right, or the fit's parameters absorb their error)."""

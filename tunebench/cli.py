@@ -567,14 +567,22 @@ def identify_command(
             help="x=LEVEL (m) or p=LEVEL (Pa): a channel's known noise (default: fitted)."
         ),
     ] = None,
+    covariance: Annotated[
+        str,
+        typer.Option(
+            help="white (Gauss-Newton) or coloured (residuals correlated: model error, e.g. a"
+            " record of another simulator)."
+        ),
+    ] = "white",
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories; write
     the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
     from tunebench.identification.output import run_identify
 
     _, table = run_identify(
-        data, scenario, param, out, use_pressures=pressures, bounds=bound or (), noise=noise or ()
-    )
+        data, scenario, param, out, use_pressures=pressures, bounds=bound or (),
+        noise=noise or (), covariance=covariance,
+    )  # fmt: skip
     typer.echo(table)
     typer.echo(f"wrote {text(out)}")
 

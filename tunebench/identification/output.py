@@ -109,11 +109,12 @@ def run_identify(
     use_pressures: bool = True,
     bounds: Sequence[str] = (),
     noise: Sequence[str] = (),
+    covariance: str = "white",
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
     scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
     ``noise``: the command line's ``--bound`` and ``--noise`` items (:func:`parse_bounds`,
-    :func:`parse_noise`)."""
+    :func:`parse_noise`); ``covariance``: :func:`identify`'s."""
     limits, sigma = parse_bounds(bounds), parse_noise(noise)
     for key in limits:
         if key not in params:
@@ -121,8 +122,9 @@ def run_identify(
     base = load_scenario(scenario)
     records = [read_record(path) for path in data]
     ident = identify(
-        records, base, params, use_pressures=use_pressures, bounds=limits, sigma=sigma or None
-    )
+        records, base, params, use_pressures=use_pressures, bounds=limits,
+        sigma=sigma or None, covariance=covariance,
+    )  # fmt: skip
     text = identified_toml(ident, base, [display_text(str(p)) for p in data])
     try:  # the file must be one that load_scenario reads back
         parse_scenario(tomllib.loads(text), str(out), display_text(Path(out).stem))
