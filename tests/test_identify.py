@@ -231,3 +231,27 @@ def test_interval_coverage_over_noise_seeds(base, clean):
             trials += 1
     print(f"coverage {hits}/{trials}")
     assert hits >= 70
+
+
+def test_tuned_pid_gains_on_the_identified_draws_bracket_the_true_plant(base, clean, tmp_path):
+    """Identify from a noisy record, write the scenario (paper-table2's file: its disturbance
+    back in), then results/gains/pid.toml (tuned on paper-table2) on its draws and on the TRUE
+    plant, 5 s: the true plant's RMS error lies within the draws' range, and the base plant's
+    does not (the check can fail)."""
+    from pathlib import Path
+
+    from tunebench.controllers.gains import read_gains_file
+    from tunebench.identification.check import check_gains_on_identified
+    from tunebench.identification.output import identified_toml
+
+    ident = identify([noisy(clean, 5)], base, list(TRUE))
+    path = tmp_path / "identified.toml"
+    path.write_text(identified_toml(ident, base, ["seed5"]), encoding="utf-8")
+    sc = dataclasses.replace(tb.load_scenario(path), duration=5.0)
+    gains = read_gains_file(Path(__file__).parent.parent / "results/gains/pid.toml").gains
+    check = check_gains_on_identified(sc, "pid", gains, TRUE, samples=16)
+    assert check.draws.size == 16 and np.ptp(check.draws) > 0
+    assert check.inside, check.line()
+    nominal = {p: getattr(base.plant, p) for p in TRUE}
+    wrong = check_gains_on_identified(sc, "pid", gains, nominal, samples=16)
+    assert not wrong.inside, wrong.line()
