@@ -14,6 +14,11 @@ the truth, per parameter and over all.
 Speed: six parameters (those four, coulomb_friction 14 N, supply_pressure 6.3e6 Pa) from a 10 s
 record at 0.2 ms (one seed), wall time of ``identify`` in a process whose kernels are compiled
 (a first, short identification runs before the clock starts).
+
+Prediction: from seed 0's record, the identified scenario (paper-table2's file, its
+disturbance back in, the 95 % intervals as [uncertainty.plant]) runs results/gains/pid.toml
+on its 32 draws and on the machine's plant, 25 s: is the machine's RMS error within the draws'
+range (tunebench/identification/check.py)?
 """
 
 from __future__ import annotations
@@ -21,14 +26,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import platform
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 import tunebench as tb
+from tunebench.controllers.gains import read_gains_file
 from tunebench.identification import Record, identify
+from tunebench.identification.check import check_gains_on_identified
 from tunebench.identification.estimate import replay_scenario
 from tunebench.identification.experiment import input_signal
+from tunebench.identification.output import identified_toml
 
 TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
 SIX = {**TRUE, "coulomb_friction": 14.0, "supply_pressure": 6.3e6}
@@ -97,6 +107,20 @@ def main() -> None:
         "",
         f"Wall time of one identification (4 parameters, 2 s): median {np.median(walls):.2f} s,"
         f" max {np.max(walls):.2f} s.",
+    ]
+    ident = identify([noisy(clean, 0)], base, list(TRUE))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "identified.toml"
+        path.write_text(identified_toml(ident, base, ["seed 0"]), encoding="utf-8")
+        identified = tb.load_scenario(path)
+    gains = read_gains_file(Path(__file__).resolve().parent.parent / "results/gains/pid.toml")
+    check = check_gains_on_identified(identified, "pid", gains.gains, TRUE, samples=32)
+    lines += [
+        "",
+        "## A tuned gain set on the identified scenario and on the machine (seed 0)",
+        "",
+        "results/gains/pid.toml on paper-table2 (25 s, its disturbance) identified:"
+        f" {check.line()}.",
     ]
     clean10 = clean_record(base, SIX, 10.0)
     rec = noisy(clean10, 0)
