@@ -99,3 +99,22 @@ def test_a_record_may_start_with_comment_lines_and_rows_keep_their_numbers(files
     result = invoke("identify", "rec.csv", "-s", "base.toml", "--param", "mass")
     assert result.exit_code == 2
     assert "rec.csv: column 'u [V]', row 13: must be finite" in one_error_line(result.stderr)
+
+
+def test_identify_report_writes_markdown_and_figures(files):
+    made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
+                  "--duration", "1", "--amplitude", "1", "--seed", "3")  # fmt: skip
+    assert made.exit_code == 0, made.stderr
+    result = invoke("identify", "rec.csv", "-s", "machine.toml", "--out", "id.toml",
+                    "--param", "valve_gain", "--report", "rep")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    assert "wrote rep/report.md" in result.stdout
+    report = (files / "rep" / "report.md").read_text(encoding="utf-8")
+    assert "| valve_gain | 4.4e-05 |" in report and "95 % interval" in report
+    for png in ("correlation.png", "fit_0.png", "residuals_0.png"):
+        assert f"]({png})" in report
+        assert (files / "rep" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    # the machine's own plant: the position residual at the estimate is the sensor's noise
+    rms = float(report.split("RMS position residual ")[1].split(" m")[0])
+    assert 1.8e-6 < rms < 2.2e-6
+    assert not [p for p in (files / "rep").iterdir() if p.name.startswith(".")]  # no temp files

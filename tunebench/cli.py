@@ -574,6 +574,10 @@ def identify_command(
             " record of another simulator)."
         ),
     ] = "white",
+    report: Annotated[
+        Path | None,
+        typer.Option(help="A directory for a Markdown report with figures (report.md, PNGs)."),
+    ] = None,
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories; write
     the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
@@ -581,10 +585,12 @@ def identify_command(
 
     _, table = run_identify(
         data, scenario, param, out, use_pressures=pressures, bounds=bound or (),
-        noise=noise or (), covariance=covariance,
+        noise=noise or (), covariance=covariance, report=report,
     )  # fmt: skip
     typer.echo(table)
     typer.echo(f"wrote {text(out)}")
+    if report is not None:
+        typer.echo(f"wrote {text(report / 'report.md')}")
 
 
 @app.command("experiment")

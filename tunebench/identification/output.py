@@ -110,11 +110,13 @@ def run_identify(
     bounds: Sequence[str] = (),
     noise: Sequence[str] = (),
     covariance: str = "white",
+    report: str | Path | None = None,
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
     scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
     ``noise``: the command line's ``--bound`` and ``--noise`` items (:func:`parse_bounds`,
-    :func:`parse_noise`); ``covariance``: :func:`identify`'s."""
+    :func:`parse_noise`); ``covariance``: :func:`identify`'s; ``report``: a directory for
+    :func:`tunebench.identification.report.write_report`'s Markdown report and figures."""
     limits, sigma = parse_bounds(bounds), parse_noise(noise)
     for key in limits:
         if key not in params:
@@ -131,6 +133,13 @@ def run_identify(
     except ScenarioError as exc:
         raise IdentifyError(f"{display_text(str(out))}: the identified scenario: {exc}") from None
     write_atomic(out, text.encode())
+    if report is not None:
+        from tunebench.identification.report import write_report  # matplotlib: only if asked
+
+        try:
+            write_report(ident, records, report)
+        except OSError as exc:
+            raise IdentifyError(f"--report {display_text(str(report))}: {exc}") from None
     return ident, ident.table()
 
 
