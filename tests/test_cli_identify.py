@@ -109,6 +109,7 @@ def test_identify_report_writes_markdown_and_figures(files):
                     "--param", "valve_gain", "--report", "rep")  # fmt: skip
     assert result.exit_code == 0, result.stderr
     assert "wrote rep/report.md" in result.stdout
+    assert "identify: fitting" not in result.stderr  # no progress: stderr is not a terminal
     report = (files / "rep" / "report.md").read_text(encoding="utf-8")
     assert "| valve_gain | 4.4e-05 |" in report and "95 % interval" in report
     for png in ("correlation.png", "fit_0.png", "residuals_0.png"):

@@ -255,3 +255,35 @@ def test_tuned_pid_gains_on_the_identified_draws_bracket_the_true_plant(base, cl
     nominal = {p: getattr(base.plant, p) for p in TRUE}
     wrong = check_gains_on_identified(sc, "pid", gains, nominal, samples=16)
     assert not wrong.inside, wrong.line()
+
+
+def test_progress_gets_a_line_per_stage_and_evaluation(base, clean):
+    lines: list[str] = []
+    ident = identify(
+        [noisy(clean, 6, False)], _known_but_valve(base), ["valve_gain"], progress=lines.append
+    )
+    stages = [ln for ln in lines if ln.startswith("identify: fitting")]
+    assert stages[0] == "identify: fitting 25 % of the record, pass 1/1" and len(stages) == 3
+    evaluations = [ln for ln in lines if ", cost " in ln]
+    assert evaluations and "valve_gain" in evaluations[-1]
+    assert lines[-1] == "identify: covariance (white) at the estimate"
+    assert ident.evaluations >= len(evaluations)
+
+
+def test_the_progress_printer_only_on_a_terminal(monkeypatch, capsys):
+    import io
+    import sys
+
+    from tunebench.identification.output import _progress_line
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert _progress_line() is None
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(sys, "stderr", Tty())
+    printer = _progress_line()
+    printer("identify: fitting [x]")
+    assert "identify: fitting [x]" in sys.stderr.getvalue()

@@ -578,6 +578,9 @@ def identify_command(
         Path | None,
         typer.Option(help="A directory for a Markdown report with figures (report.md, PNGs)."),
     ] = None,
+    progress: Annotated[
+        bool, typer.Option(help="A line per stage and iteration on stderr (a terminal only).")
+    ] = True,
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories; write
     the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
@@ -586,6 +589,7 @@ def identify_command(
     _, table = run_identify(
         data, scenario, param, out, use_pressures=pressures, bounds=bound or (),
         noise=noise or (), covariance=covariance, report=report,
+        progress=progress,
     )  # fmt: skip
     typer.echo(table)
     typer.echo(f"wrote {text(out)}")

@@ -62,7 +62,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.optimize
@@ -212,6 +212,8 @@ class _Problem:
         self.base = base
         self.batches = 0
         self._cache: tuple[bytes, np.ndarray] | None = None
+        self.progress: Callable[[str], None] | None = None
+        self.stage = ""
 
     def members(self, theta: np.ndarray) -> list[Member]:
         values = {p: float(math.exp(v)) for p, v in zip(self.params, theta, strict=True)}
@@ -251,6 +253,14 @@ class _Problem:
             return self._cache[1]
         (r,) = self.simulate([theta])
         self._cache = (theta.tobytes(), r)
+        if self.progress is not None:
+            values = ", ".join(
+                f"{p} {math.exp(v):.6g}" for p, v in zip(self.params, theta, strict=True)
+            )
+            self.progress(
+                f"identify: {self.stage}: batch {self.batches}, cost {0.5 * float(r @ r):.6g};"
+                f" {values}"
+            )
         return r
 
     def jac(self, theta: np.ndarray) -> np.ndarray:
@@ -278,6 +288,7 @@ def identify(
     max_nfev: int = 200,
     horizons: Sequence[float] = HORIZONS,
     covariance: str = "white",
+    progress: Callable[[str], None] | None = None,
 ) -> Identification:
     """The plant keys ``params`` of ``scenario``'s true plant from ``records`` (module
     docstring). ``bounds``: key -> (low, high) in its unit (default base / 10, base x 10);
@@ -286,7 +297,8 @@ def identify(
     (``simulate_batch``); ``max_nfev``: residual evaluations per pass; ``horizons``: the
     fractions of each record fitted in turn, each from the last one's estimate (the last 1);
     ``covariance``: "white" (Gauss-Newton, residuals independent) or "coloured" (a sandwich
-    with the residuals' own autocorrelation, for records whose residual is model error)."""
+    with the residuals' own autocorrelation, for records whose residual is model error);
+    ``progress``: called with one line per stage and per residual evaluation (None: silent)."""
     start = time.perf_counter()
     if covariance not in COVARIANCES:
         raise IdentifyError(f"--covariance: {covariance!r} is not one of {', '.join(COVARIANCES)}")
@@ -317,7 +329,11 @@ def identify(
         problem = _Problem(scenario, part, params, channels, {**guess, **given}, mode)
         problem.batches = batches
         passes = 1 if set(channels) <= set(given) or len(channels) == 1 else 2
+        problem.progress = progress
         for k in range(passes):
+            problem.stage = f"{100 * fraction:.0f} % of the record, pass {k + 1}/{passes}"
+            if progress is not None:
+                progress(f"identify: fitting {problem.stage}")
             fit = scipy.optimize.least_squares(
                 problem.fun, theta, jac=problem.jac, bounds=(lo, hi), method="trf",
                 x_scale=1.0, max_nfev=max_nfev,
@@ -328,6 +344,8 @@ def identify(
                 problem._cache = None
         batches = problem.batches
     rms = _rms(problem, fit.fun)
+    if progress is not None:
+        progress(f"identify: covariance ({covariance}) at the estimate")
     jac = problem.jac(fit.x)  # at the estimate, with the final weights
     return _summary(problem, fit, jac, lo, hi, rms, time.perf_counter() - start, covariance)
 

@@ -7,6 +7,7 @@ is written whole or not at all."""
 from __future__ import annotations
 
 import math
+import sys
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -100,6 +101,16 @@ def parse_noise(items: Sequence[str]) -> dict[str, float]:
     return out
 
 
+def _progress_line():
+    """A printer of one line to stderr (rich), or None when stderr is not a terminal."""
+    if not sys.stderr.isatty():
+        return None
+    from rich.console import Console
+
+    console = Console(stderr=True, highlight=False)
+    return lambda line: console.print(line, markup=False, soft_wrap=True)
+
+
 def run_identify(
     data: Sequence[str | Path],
     scenario: str | Path,
@@ -111,12 +122,14 @@ def run_identify(
     noise: Sequence[str] = (),
     covariance: str = "white",
     report: str | Path | None = None,
+    progress: bool = True,
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
     scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
     ``noise``: the command line's ``--bound`` and ``--noise`` items (:func:`parse_bounds`,
     :func:`parse_noise`); ``covariance``: :func:`identify`'s; ``report``: a directory for
-    :func:`tunebench.identification.report.write_report`'s Markdown report and figures."""
+    :func:`tunebench.identification.report.write_report`'s Markdown report and figures;
+    ``progress``: a line per stage and iteration on stderr (rich), only when it is a terminal."""
     limits, sigma = parse_bounds(bounds), parse_noise(noise)
     for key in limits:
         if key not in params:
@@ -125,7 +138,7 @@ def run_identify(
     records = [read_record(path) for path in data]
     ident = identify(
         records, base, params, use_pressures=use_pressures, bounds=limits,
-        sigma=sigma or None, covariance=covariance,
+        sigma=sigma or None, covariance=covariance, progress=_progress_line() if progress else None,
     )  # fmt: skip
     text = identified_toml(ident, base, [display_text(str(p)) for p in data])
     try:  # the file must be one that load_scenario reads back
