@@ -119,3 +119,15 @@ def test_identify_report_writes_markdown_and_figures(files):
     rms = float(report.split("RMS position residual ")[1].split(" m")[0])
     assert 1.8e-6 < rms < 2.2e-6
     assert not [p for p in (files / "rep").iterdir() if p.name.startswith(".")]  # no temp files
+
+
+def test_identify_refuses_a_report_path_that_is_a_file_before_fitting(files):
+    (files / "rec.csv").write_text(
+        "time [s],u [V],x [m]\n" + "".join(f"{k * 2e-4!r},0.1,0.0\n" for k in range(30))
+    )
+    before = listing(files)
+    result = invoke("identify", "rec.csv", "-s", "base.toml", "--param", "mass",
+                    "--out", "id.toml", "--report", "rec.csv")  # fmt: skip
+    assert result.exit_code == 2
+    assert "--report rec.csv: exists and is not a directory" in one_error_line(result.stderr)
+    assert listing(files) == before

@@ -136,6 +136,14 @@ def run_identify(
             raise IdentifyError(f"--bound {key}: not a --param ({', '.join(params)})")
     base = load_scenario(scenario)
     records = [read_record(path) for path in data]
+    if report is not None:  # refused before the fit and before anything is written
+        where = display_text(str(report))
+        if Path(report).exists() and not Path(report).is_dir():
+            raise IdentifyError(f"--report {where}: exists and is not a directory")
+        try:
+            Path(report).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise IdentifyError(f"--report {where}: cannot make the directory: {exc}") from None
     ident = identify(
         records, base, params, use_pressures=use_pressures, bounds=limits,
         sigma=sigma or None, covariance=covariance, progress=_progress_line() if progress else None,
