@@ -18,6 +18,10 @@ Cases: ``openloop`` (the symmetrical cylinder; its file predates this script, wh
 with every number equal, only printed in another format) and ``singlerod-openloop`` (A2 = A1 / 2,
 the pressures at rest A1 p1 = A2 p2, p1 + p2 = p_s, tunebench's default for that cylinder). Hopsan
 runs at 10 us and logs every 1 ms (node values: no sensor lag but in x_sensor_m, v_sensor_ms).
+
+Case ``openloop-multisine``: the symmetrical open loop driven by tunebench's identification
+multisine (12 Hopsan sine sources summed), written every 0.2 ms as a record for ``tunebench
+identify`` (time [s], u [V], x [m], p1 [Pa], p2 [Pa]; tests/test_identify_hopsan.py).
 """
 
 from __future__ import annotations
