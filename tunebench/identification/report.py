@@ -1,5 +1,5 @@
 """``identify --report DIR``: a Markdown report of an identification with its figures, drawn
-off-screen (matplotlib Agg, :mod:`tunebench.reports.plots`) and written atomically.
+off-screen (matplotlib Agg, as tunebench.tuning.fronts draws its fronts) and written atomically.
 
 DIR/report.md holds the parameter table (estimates, 95 % intervals, half-widths), the fit's
 statistics and warnings, and links to DIR/fit_<k>.png (measured against simulated position and
@@ -10,22 +10,32 @@ matrix of the estimates).
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from tunebench.controllers.gains import write_atomic
 from tunebench.display import text
 from tunebench.identification.estimate import Z95, Identification, replay_scenario
 from tunebench.identification.records import Record
-from tunebench.reports.plots import save
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
 
 __all__ = ["simulated_at_estimate", "write_report"]
+
+
+def _save(fig: Figure, path: Path) -> None:
+    """Render ``fig`` to PNG in memory, then write it atomically (identification sits beside
+    reports, not above it: it draws its own figures, as tuning does)."""
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    write_atomic(path, buf.getvalue())
 
 
 def simulated_at_estimate(ident: Identification, records: Sequence[Record]) -> list[dict]:
@@ -123,11 +133,11 @@ def write_report(ident: Identification, records: Sequence[Record], directory: st
             f" {half:.3g} | {'no' if p in ident.undetermined else 'yes'} |"
         )
     lines += ["", "```", ident.table(), "```", "", "![correlation](correlation.png)", ""]
-    save(_correlation_figure(ident), directory / "correlation.png")
+    _save(_correlation_figure(ident), directory / "correlation.png")
     for k, (rec, sim) in enumerate(zip(records, sims, strict=True)):
         name = rec.file or f"record {k}"
-        save(_fit_figure(rec, sim, f"{name}: measured and simulated"), directory / f"fit_{k}.png")
-        save(_residual_figure(rec, sim, f"{name}: residuals"), directory / f"residuals_{k}.png")
+        _save(_fit_figure(rec, sim, f"{name}: measured and simulated"), directory / f"fit_{k}.png")
+        _save(_residual_figure(rec, sim, f"{name}: residuals"), directory / f"residuals_{k}.png")
         rms = math.sqrt(float(np.mean((sim["x"] - rec.x) ** 2)))
         lines += [f"## Record {k}: {text(name)}", "", f"RMS position residual {rms:.3g} m.", ""]
         lines += [f"![fit](fit_{k}.png)", "", f"![residuals](residuals_{k}.png)", ""]
