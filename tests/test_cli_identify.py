@@ -83,6 +83,20 @@ def test_identify_refuses_bad_requests_in_one_line(files, args, message):
     assert listing(files) == before  # nothing written
 
 
+def test_identify_refuses_a_record_shorter_than_the_resonance_period(files):
+    made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
+                  "--duration", "0.5", "--amplitude", "1", "--seed", "3")  # fmt: skip
+    assert made.exit_code == 0, made.stderr
+    before = listing(files)
+    result = invoke("identify", "rec.csv", "-s", "base.toml", "--out", "id.toml",
+                    "--param", "mass")  # fmt: skip
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert "rec.csv: column 'time': the record lasts 0.5 s, shorter than" in line
+    assert "hydraulic resonance" in line
+    assert listing(files) == before  # nothing written
+
+
 def test_identify_refuses_a_bad_record_naming_file_and_column(files):
     rows = "".join(f"{k * 2e-4!r},{'nan' if k == 9 else 0.1},0.0\n" for k in range(30))
     (files / "rec.csv").write_text("time [s],u [V],x [m]\n" + rows)

@@ -10,7 +10,7 @@ import pytest
 
 import tunebench as tb
 from tunebench.identification import IdentifyError, Record, identify, read_record
-from tunebench.identification.estimate import replay_scenario
+from tunebench.identification.estimate import replay_scenario, shortest_record
 from tunebench.identification.experiment import _TAPS, input_signal, prbs, write_record
 
 TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
@@ -116,6 +116,26 @@ def test_unknown_or_impossible_parameters_are_one_line_errors(base, clean):
         identify([rec], base, ["return_pressure"])
     with pytest.raises(IdentifyError, match=r"bounds of 'mass'"):
         identify([rec], base, ["mass"], bounds={"mass": (90.0, 70.0)})
+
+
+def test_the_shortest_record_is_a_period_of_the_slowest_mode(base, clean):
+    # the paper's plant: Merritt's omega_h = sqrt(4 beta A^2 / (V_t m)) (symmetrical cylinder
+    # at mid-stroke; 8.66 rad/s, the linearisation's 8.74 has the damping in it)
+    pl = base.plant
+    merritt = math.sqrt(4 * pl.bulk_modulus * pl.piston_area**2 / (2 * pl.volume_1 * pl.mass))
+    shortest, why = shortest_record(base)
+    assert shortest == pytest.approx(2 * math.pi / merritt, rel=0.02)
+    assert "hydraulic resonance" in why
+    # a spool slower than the resonance sets it, and the delay adds to it
+    slow = dataclasses.replace(
+        base, actuator=dataclasses.replace(base.actuator, bandwidth=0.5, delay=3)
+    )
+    assert shortest_record(slow)[0] == pytest.approx(2.0 + 3 * base.dt)
+    assert "spool" in shortest_record(slow)[1]
+    t, u, x, *_ = clean
+    n = int(0.9 * shortest / base.dt)  # 0.9 of a period: refused, naming the file
+    with pytest.raises(IdentifyError, match=r"^short\.csv: column 'time': the record lasts"):
+        identify([Record(t[:n], u[:n], x[:n], file="short.csv")], base, ["mass"])
 
 
 # --- the inputs ----------------------------------------------------------------------------------

@@ -52,6 +52,9 @@ flag: mass and bulk modulus correlate at 0.997 on the test record (both set the 
 natural frequency) and are still found within 5e-5 of the truth; where the data cannot
 separate them, the interval rule flags them.
 
+A record shorter than one period of the model's slowest mode (:func:`shortest_record`) is
+refused: over less than one oscillation the fit can converge wrong with narrow intervals.
+
 Not built: segment-wise re-initialisation (multiple shooting) for long records; an open-loop
 replay of a record drifts as the position integrates the model's error, so records should be
 short (a few seconds) or made around a stable operating point.
@@ -67,6 +70,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import scipy.optimize
 
+from tunebench.controllers.pff import resonance
 from tunebench.identification.records import MIN_SAMPLES, IdentifyError, Record
 from tunebench.model.plant import PLANT_FIELDS, PlantParams
 from tunebench.model.references import Samples
@@ -76,12 +80,21 @@ from tunebench.model.uncertainty import Uncertainty
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
 
-__all__ = ["LOG_STEP", "SIGMA_GUESS", "Identification", "identify", "replay_scenario"]
+__all__ = [
+    "LOG_STEP",
+    "MIN_PERIODS",
+    "SIGMA_GUESS",
+    "Identification",
+    "identify",
+    "replay_scenario",
+    "shortest_record",
+]
 
 LOG_STEP = 1e-5  # forward-difference step in log p (relative 1e-5)
 SIGMA_GUESS = {"x": 1.0e-6, "p": 1.0e4}  # m, Pa: the first pass's noise levels, when unknown
 HORIZONS = (0.25, 0.5, 1.0)  # fractions of the records fitted in turn (continuation)
 COVARIANCES = ("white", "coloured")
+MIN_PERIODS = 1.0  # a record spans this many periods of the model's slowest mode, at least
 ACF_CUT = 0.05  # "coloured": the residual autocorrelation below which lags are not counted
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 _X, _P1, _P2 = (TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2"))
@@ -167,6 +180,25 @@ def replay_scenario(base: Scenario, record: Record) -> Scenario:
         initial=(float(record.x[0]), 0.0, None, None),
         uncertainty=Uncertainty(),
     )
+
+
+def shortest_record(base: Scenario) -> tuple[float, str]:
+    """The shortest record ``identify`` takes on ``base``, s, and what sets it:
+    :data:`MIN_PERIODS` periods of the slowest of the hydraulic resonance 2 pi / omega_h (of
+    the base plant linearised at rest, :func:`~tunebench.controllers.pff.resonance`) and the
+    spool's 1 / f_v (where the base has one), plus the valve's delay (control periods x dt).
+    Shorter, the record holds less than one oscillation of the mode that sets the mass and
+    the bulk modulus apart (docs/identification.md says what was measured)."""
+    omega_h, _ = resonance(base.plant)
+    periods = {"the hydraulic resonance's period 2 pi / omega_h": 2.0 * math.pi / omega_h}
+    if not base.actuator.instant:
+        periods["the spool's period 1 / f_v"] = 1.0 / base.actuator.bandwidth
+    periods = {k: v for k, v in periods.items() if math.isfinite(v) and v > 0.0}
+    which = max(periods, key=periods.__getitem__)
+    shortest = MIN_PERIODS * periods[which] + base.actuator.delay * base.dt
+    many = "" if MIN_PERIODS == 1 else f"{MIN_PERIODS:g} x "
+    delay = " plus the valve's delay" if base.actuator.delay else ""
+    return shortest, f"{many}{which}{delay}"
 
 
 def _check_params(base: PlantParams, params: Sequence[str]) -> tuple[str, ...]:
@@ -312,6 +344,12 @@ def identify(
             raise IdentifyError(
                 f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
                 f" 10 control periods ({10 * scenario.dt:g} s)"
+            )
+        shortest, why = shortest_record(scenario)
+        if rec.duration < shortest:
+            raise IdentifyError(
+                f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
+                f" {why} of the base scenario ({shortest:.3g} s)"
             )
     with_p = use_pressures and all(r.has_pressures for r in records)
     channels = ("x", "p") if with_p else ("x",)
