@@ -4,6 +4,7 @@ drawn here (numpy, its own seed); and the record reader's one-line errors."""
 
 import dataclasses
 import math
+import tomllib
 
 import numpy as np
 import pytest
@@ -307,3 +308,53 @@ def test_the_progress_printer_only_on_a_terminal(monkeypatch, capsys):
     printer = _progress_line()
     printer("identify: fitting [x]")
     assert "identify: fitting [x]" in sys.stderr.getvalue()
+
+
+# --- the valve's bandwidth -----------------------------------------------------------------------
+
+
+def test_the_spool_bandwidth_is_identified_within_its_interval(base, tmp_path):
+    """A rig-like base (a 100 Hz / 0.7 spool) and a record of the TRUE plant with an 80 Hz
+    spool: bandwidth and valve gain, fitted together, each within its 95 % interval; the
+    output scenario carries the bandwidth in [actuator] and its interval as a uniform draw."""
+    from tunebench.identification.output import identified_toml
+
+    rig = dataclasses.replace(
+        base,
+        plant=base.plant.replace(**TRUE),
+        actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.7),
+    )
+    truth = dataclasses.replace(rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0))
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    x = x + SIGMA_X * np.random.default_rng(6).standard_normal(t.size)
+    wrong = dataclasses.replace(rig, plant=rig.plant.replace(valve_gain=4.0e-5))
+    ident = identify([Record(t, u, x, file="rig.csv")], wrong, ["bandwidth", "valve_gain"])
+    assert ident.converged, ident.message
+    assert ident.base["bandwidth"] == 100.0
+    for p, value in (("bandwidth", 80.0), ("valve_gain", TRUE["valve_gain"])):
+        lo, hi = ident.interval[p]
+        assert lo < value < hi, (p, ident.estimate[p], lo, hi)
+    assert not ident.undetermined
+    assert ident.scenario.actuator.bandwidth == ident.estimate["bandwidth"]
+    assert ident.scenario.plant.valve_gain == ident.estimate["valve_gain"]
+    src = tmp_path / "rig.toml"
+    src.write_text('name = "rig"\nduration = 2.0\ndt = 2.0e-4\n[actuator]\nbandwidth = 100.0\n')
+    out = tmp_path / "id.toml"
+    out.write_text(identified_toml(ident, tb.load_scenario(src), ["rig.csv"]))
+    loaded = tb.load_scenario(out)
+    assert loaded.actuator.bandwidth == pytest.approx(ident.estimate["bandwidth"])
+    raw = tomllib.loads(out.read_text())
+    assert "bandwidth" not in raw["plant"]  # an [actuator] key
+    drawn = raw["uncertainty"]["actuator"]["bandwidth"]["uniform"]
+    assert drawn == pytest.approx(list(ident.interval["bandwidth"]))
+    lo, hi = ident.interval["bandwidth"]
+    assert lo <= loaded.uncertainty.values(0)["actuator"]["bandwidth"] <= hi  # a draw in it
+
+
+def test_a_bandwidth_needs_a_spool(base, clean):
+    t, u, x, *_ = clean
+    with pytest.raises(IdentifyError, match=r"--param 'bandwidth': the base scenario's valve"):
+        identify([Record(t, u, x)], base, ["bandwidth"])

@@ -549,7 +549,12 @@ def identify_command(
         str, typer.Option("--scenario", "-s", help="The base scenario (name or .toml file).")
     ],
     param: Annotated[
-        list[str], typer.Option("--param", "-p", help="A plant key to identify (repeatable).")
+        list[str],
+        typer.Option(
+            "--param",
+            "-p",
+            help="A plant key, or the valve's bandwidth or damping, to identify (repeatable).",
+        ),
     ],
     out: Annotated[Path, typer.Option(help="The identified scenario file to write.")] = Path(
         "identified.toml"

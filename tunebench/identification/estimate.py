@@ -72,7 +72,9 @@ import scipy.optimize
 
 from tunebench.controllers.pff import resonance
 from tunebench.identification.records import MIN_SAMPLES, IdentifyError, Record
-from tunebench.model.plant import PLANT_FIELDS, PlantParams
+from tunebench.model.actuator import largest_stable_bandwidth
+from tunebench.model.integrators import RK4
+from tunebench.model.plant import PLANT_FIELDS
 from tunebench.model.references import Samples
 from tunebench.model.scenario import Scenario, ScenarioError, plant_overrides
 from tunebench.model.sensors import Sensor
@@ -81,6 +83,7 @@ from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
 
 __all__ = [
+    "ACTUATOR_PARAMS",
     "LOG_STEP",
     "MIN_PERIODS",
     "SIGMA_GUESS",
@@ -94,6 +97,7 @@ LOG_STEP = 1e-5  # forward-difference step in log p (relative 1e-5)
 SIGMA_GUESS = {"x": 1.0e-6, "p": 1.0e4}  # m, Pa: the first pass's noise levels, when unknown
 HORIZONS = (0.25, 0.5, 1.0)  # fractions of the records fitted in turn (continuation)
 COVARIANCES = ("white", "coloured")
+ACTUATOR_PARAMS = ("bandwidth", "damping")  # [actuator] keys that can be parameters (Hz, 1)
 MIN_PERIODS = 1.0  # a record spans this many periods of the model's slowest mode, at least
 ACF_CUT = 0.05  # "coloured": the residual autocorrelation below which lags are not counted
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
@@ -201,15 +205,26 @@ def shortest_record(base: Scenario) -> tuple[float, str]:
     return shortest, f"{many}{which}{delay}"
 
 
-def _check_params(base: PlantParams, params: Sequence[str]) -> tuple[str, ...]:
+def _value(base: Scenario, p: str) -> float:
+    """The base scenario's value of parameter ``p``: an [actuator] key or a plant key."""
+    return float(getattr(base.actuator if p in ACTUATOR_PARAMS else base.plant, p))
+
+
+def _check_params(base: Scenario, params: Sequence[str]) -> tuple[str, ...]:
     if not params:
         raise IdentifyError("--param: name at least one plant key to identify")
     for p in params:
-        if p not in PLANT_FIELDS:
+        if p not in PLANT_FIELDS and p not in ACTUATOR_PARAMS:
             raise IdentifyError(
-                f"--param {p!r}: unknown plant key (keys: {', '.join(PLANT_FIELDS)})"
+                f"--param {p!r}: unknown plant key (keys: {', '.join(PLANT_FIELDS)}; and the"
+                f" valve's {', '.join(ACTUATOR_PARAMS)})"
             )
-        value = getattr(base, p)
+        if p in ACTUATOR_PARAMS and base.actuator.instant:
+            raise IdentifyError(
+                f"--param {p!r}: the base scenario's valve is instant; give it a spool"
+                " ([actuator] bandwidth, Hz) to identify its bandwidth or damping"
+            )
+        value = _value(base, p)
         if not (math.isfinite(value) and value > 0.0):
             raise IdentifyError(
                 f"--param {p!r}: the base value {value!r} must be finite and > 0 (parameters"
@@ -220,11 +235,15 @@ def _check_params(base: PlantParams, params: Sequence[str]) -> tuple[str, ...]:
     return tuple(params)
 
 
-def _bounds(base: PlantParams, params: tuple[str, ...], bounds) -> tuple[np.ndarray, np.ndarray]:
+def _bounds(base: Scenario, params: tuple[str, ...], bounds) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = [], []
     for p in params:
-        value = getattr(base, p)
-        b = (bounds or {}).get(p, (value / 10.0, value * 10.0))
+        value = _value(base, p)
+        top = value * 10.0
+        if p == "bandwidth":  # a faster spool than RK4 resolves at dt would diverge
+            stable = largest_stable_bandwidth(base.actuator.damping, base.dt, RK4.a, RK4.b)
+            top = min(top, 0.99 * stable)
+        b = (bounds or {}).get(p, (value / 10.0, top))
         if not (len(b) == 2 and 0.0 < b[0] < value < b[1] and math.isfinite(b[1])):
             raise IdentifyError(
                 f"bounds of {p!r}: need 0 < low < base value {value:g} < high, got {b!r}"
@@ -249,11 +268,18 @@ class _Problem:
 
     def members(self, theta: np.ndarray) -> list[Member]:
         values = {p: float(math.exp(v)) for p, v in zip(self.params, theta, strict=True)}
+        valve = {p: values.pop(p) for p in ACTUATOR_PARAMS if p in values}
         try:  # checked as a [plant] table is (an impossible combination: one line)
             plant_overrides(self.base.plant, values, "identify")
         except ScenarioError as exc:
             raise IdentifyError(str(exc)) from None
-        return [Member(sc, "replay", plant=values) for sc in self.scenarios]
+        scenarios = self.scenarios
+        if valve:  # the valve's values per member: its own scenario, in the same batch
+            scenarios = [
+                dataclasses.replace(sc, actuator=dataclasses.replace(sc.actuator, **valve))
+                for sc in scenarios
+            ]
+        return [Member(sc, "replay", plant=values) for sc in scenarios]
 
     def simulate(self, thetas: list[np.ndarray]) -> list[np.ndarray]:
         """The residual vectors of each theta (every theta x record in one batch)."""
@@ -336,8 +362,8 @@ def identify(
         raise IdentifyError(f"--covariance: {covariance!r} is not one of {', '.join(COVARIANCES)}")
     if not records:
         raise IdentifyError("identify: no record given")
-    params = _check_params(scenario.plant, params)
-    lo, hi = _bounds(scenario.plant, params, bounds)
+    params = _check_params(scenario, params)
+    lo, hi = _bounds(scenario, params, bounds)
     for rec in records:
         rec.check_stroke(scenario.plant)
         if rec.duration < 10 * scenario.dt:
@@ -358,7 +384,7 @@ def identify(
         "p": scenario.sensor.pressure_noise_std or SIGMA_GUESS["p"],
     }
     given = dict(sigma or {})
-    theta = np.log([getattr(scenario.plant, p) for p in params])
+    theta = np.log([_value(scenario, p) for p in params])
     batches = 0
     # the horizon grows: a replay drifts further from the data the longer it runs, and the
     # cost of a long one has minima of its own; a short one's minimum starts the next
@@ -492,7 +518,7 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
     base = problem.base
     return Identification(
         params=params,
-        base={p: float(getattr(base.plant, p)) for p in params},
+        base={p: _value(base, p) for p in params},
         estimate=est,
         interval=interval,
         log_std={p: float(s) for p, s in zip(params, std, strict=True)},
@@ -507,7 +533,13 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
         converged=bool(fit.status > 0),
         message=str(fit.message),
         wall_s=wall,
-        scenario=dataclasses.replace(base, plant=base.plant.replace(**est)),
+        scenario=dataclasses.replace(
+            base,
+            plant=base.plant.replace(**{p: v for p, v in est.items() if p not in ACTUATOR_PARAMS}),
+            actuator=dataclasses.replace(
+                base.actuator, **{p: v for p, v in est.items() if p in ACTUATOR_PARAMS}
+            ),
+        ),
         covariance=covariance,
         lag=lag,
     )

@@ -18,7 +18,13 @@ import tomli_w
 
 from tunebench.controllers.gains import write_atomic
 from tunebench.display import text as display_text
-from tunebench.identification.estimate import Z95, Identification, identify, replay_scenario
+from tunebench.identification.estimate import (
+    ACTUATOR_PARAMS,
+    Z95,
+    Identification,
+    identify,
+    replay_scenario,
+)
 from tunebench.identification.experiment import input_signal, write_record
 from tunebench.identification.records import IdentifyError, Record, read_record
 from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
@@ -51,8 +57,12 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
         f"{base.name} with {', '.join(ident.params)} identified from {', '.join(records)}"
         " (tunebench identify)"
     )
-    plant = raw.setdefault("plant", {})
-    plant.update(ident.estimate)
+    valve = {p: v for p, v in ident.estimate.items() if p in ACTUATOR_PARAMS}
+    raw.setdefault("plant", {}).update(
+        {p: v for p, v in ident.estimate.items() if p not in ACTUATOR_PARAMS}
+    )
+    if valve:
+        raw.setdefault("actuator", {}).update(valve)
     ref = raw.get("reference", {})
     if isinstance(ref, dict) and isinstance(ref.get("file"), str):
         ref["file"] = str((Path(base.source).parent / ref["file"]).resolve())
@@ -61,7 +71,11 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
     factors = unc.setdefault("plant", {})
     for p in ident.params:
         s = ident.log_std[p]
-        if p not in ident.undetermined and math.isfinite(s):
+        if p in ident.undetermined or not math.isfinite(s):
+            continue
+        if p in ACTUATOR_PARAMS:  # [uncertainty.actuator] takes absolute values
+            unc.setdefault("actuator", {})[p] = {"uniform": list(ident.interval[p])}
+        else:
             factors[p] = {"loguniform": [math.exp(-Z95 * s), math.exp(Z95 * s)]}
     return tomli_w.dumps(raw)
 
