@@ -11,7 +11,7 @@ import pytest
 
 import tunebench as tb
 from tunebench.identification import IdentifyError, Record, identify, read_record
-from tunebench.identification.estimate import replay_scenario, shortest_record
+from tunebench.identification.estimate import replay_scenario, search_delay, shortest_record
 from tunebench.identification.experiment import _TAPS, input_signal, prbs, write_record
 
 TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
@@ -352,6 +352,35 @@ def test_the_spool_bandwidth_is_identified_within_its_interval(base, tmp_path):
     assert drawn == pytest.approx(list(ident.interval["bandwidth"]))
     lo, hi = ident.interval["bandwidth"]
     assert lo <= loaded.uncertainty.values(0)["actuator"]["bandwidth"] <= hi  # a draw in it
+
+
+def test_the_delay_search_rejects_a_wrong_delay(base):
+    """A record of the TRUE plant through an 80 Hz spool and 3 control periods of delay, fitted
+    (bandwidth, valve gain) at each delay 0..5 from a base with none: the base's wrong delay
+    is rejected by the profiled likelihood (4), the true one kept."""
+    rig = dataclasses.replace(
+        base,
+        plant=base.plant.replace(**TRUE),
+        actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.7),
+    )
+    truth = dataclasses.replace(
+        rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0, delay=3)
+    )
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    x = x + SIGMA_X * np.random.default_rng(7).standard_normal(t.size)
+    rec = Record(t, u, x, file="rig.csv")
+    ident, crit = search_delay([rec], rig, ["bandwidth", "valve_gain"], 5)
+    kept = min(crit, key=crit.__getitem__)
+    assert ident.scenario.actuator.delay == kept
+    # the delays a likelihood-ratio test keeps at 95 % (chi^2_1: 2 dV < 3.84): the truth in,
+    # the base's 0 out; the spool's lag trades with a period or two of delay (docs)
+    likely = {d for d, v in crit.items() if 2.0 * (v - crit[kept]) < 3.84}
+    assert 3 in likely and 0 not in likely and 1 not in likely, crit
+    with pytest.raises(IdentifyError, match=r"--delay-search: need an integer"):
+        search_delay([rec], rig, ["valve_gain"], -1)
 
 
 def test_a_bandwidth_needs_a_spool(base, clean):

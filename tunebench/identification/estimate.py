@@ -72,7 +72,7 @@ import scipy.optimize
 
 from tunebench.controllers.pff import resonance
 from tunebench.identification.records import MIN_SAMPLES, IdentifyError, Record
-from tunebench.model.actuator import largest_stable_bandwidth
+from tunebench.model.actuator import MAX_DELAY, largest_stable_bandwidth
 from tunebench.model.integrators import RK4
 from tunebench.model.plant import PLANT_FIELDS
 from tunebench.model.references import Samples
@@ -90,6 +90,7 @@ __all__ = [
     "Identification",
     "identify",
     "replay_scenario",
+    "search_delay",
     "shortest_record",
 ]
 
@@ -543,3 +544,37 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
         covariance=covariance,
         lag=lag,
     )
+
+
+def search_delay(
+    records: Sequence[Record],
+    scenario: Scenario,
+    params: Sequence[str],
+    max_delay: int,
+    **options,
+) -> tuple[Identification, dict[int, float]]:
+    """The valve's delay (whole control periods, not differentiable) by enumeration: the fit
+    of :func:`identify` (``options`` passed on) at each delay 0..``max_delay`` on ``scenario``
+    with that ``[actuator] delay``, and the one of least criterion kept:
+
+        V(d) = sum_c N_c ln(rms_c(d))                                                  (4)
+
+    the Gaussian negative log-likelihood with each channel's noise level profiled out (N_c
+    residuals of RMS rms_c): the weighted cost itself is ~N at every delay once the noise
+    levels are fitted to the residuals. Returns the kept fit (its scenario with that delay)
+    and V by delay."""
+    if isinstance(max_delay, bool) or not 0 <= max_delay <= MAX_DELAY:
+        raise IdentifyError(
+            f"--delay-search: need an integer in [0, {MAX_DELAY}], got {max_delay!r}"
+        )
+    fits: dict[int, Identification] = {}
+    crit: dict[int, float] = {}
+    samples = sum(r.t.size for r in records)
+    for d in range(max_delay + 1):
+        at = dataclasses.replace(scenario, actuator=dataclasses.replace(scenario.actuator, delay=d))
+        fits[d] = identify(records, at, params, **options)
+        crit[d] = sum(
+            samples * (1 if c == "x" else 2) * math.log(s) for c, s in fits[d].sigma.items()
+        )
+    best = min(crit, key=crit.__getitem__)
+    return fits[best], crit
