@@ -97,6 +97,21 @@ def test_identify_refuses_a_record_shorter_than_the_resonance_period(files):
     assert listing(files) == before  # nothing written
 
 
+def test_identify_delay_search_writes_the_kept_delay(files):
+    spool = "[actuator]\nbandwidth = 100.0\n"
+    (files / "rig.toml").write_text(BASE + spool, encoding="utf-8")
+    (files / "machine.toml").write_text(MACHINE + spool + "delay = 3\n", encoding="utf-8")
+    made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
+                  "--duration", "2", "--amplitude", "1", "--seed", "5")  # fmt: skip
+    assert made.exit_code == 0, made.stderr
+    result = invoke("identify", "rec.csv", "-s", "rig.toml", "--out", "id.toml",
+                    "-p", "mass", "-p", "viscous_damping", "-p", "valve_gain",
+                    "--delay-search", "5", "--no-pressures")  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    assert "delay: 3 control periods kept" in result.stdout, result.stdout
+    assert tb.load_scenario(files / "id.toml").actuator.delay == 3
+
+
 def test_identify_refuses_a_bad_record_naming_file_and_column(files):
     rows = "".join(f"{k * 2e-4!r},{'nan' if k == 9 else 0.1},0.0\n" for k in range(30))
     (files / "rec.csv").write_text("time [s],u [V],x [m]\n" + rows)

@@ -586,6 +586,13 @@ def identify_command(
     progress: Annotated[
         bool, typer.Option(help="A line per stage and iteration on stderr (a terminal only).")
     ] = True,
+    delay_search: Annotated[
+        int | None,
+        typer.Option(
+            help="D: fit at each valve delay 0..D control periods, keep the most likely"
+            " (default: the base's delay)."
+        ),
+    ] = None,
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories; write
     the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
@@ -594,7 +601,7 @@ def identify_command(
     _, table = run_identify(
         data, scenario, param, out, use_pressures=pressures, bounds=bound or (),
         noise=noise or (), covariance=covariance, report=report,
-        progress=progress,
+        progress=progress, delay_search=delay_search,
     )  # fmt: skip
     typer.echo(table)
     typer.echo(f"wrote {text(out)}")

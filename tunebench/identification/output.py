@@ -24,6 +24,7 @@ from tunebench.identification.estimate import (
     Identification,
     identify,
     replay_scenario,
+    search_delay,
 )
 from tunebench.identification.experiment import input_signal, write_record
 from tunebench.identification.records import IdentifyError, Record, read_record
@@ -61,6 +62,8 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
     raw.setdefault("plant", {}).update(
         {p: v for p, v in ident.estimate.items() if p not in ACTUATOR_PARAMS}
     )
+    if ident.scenario.actuator.delay != base.actuator.delay:  # found by search_delay
+        valve["delay"] = ident.scenario.actuator.delay
     if valve:
         raw.setdefault("actuator", {}).update(valve)
     ref = raw.get("reference", {})
@@ -137,13 +140,15 @@ def run_identify(
     covariance: str = "white",
     report: str | Path | None = None,
     progress: bool = True,
+    delay_search: int | None = None,
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
     scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
     ``noise``: the command line's ``--bound`` and ``--noise`` items (:func:`parse_bounds`,
     :func:`parse_noise`); ``covariance``: :func:`identify`'s; ``report``: a directory for
     :func:`tunebench.identification.report.write_report`'s Markdown report and figures;
-    ``progress``: a line per stage and iteration on stderr (rich), only when it is a terminal."""
+    ``progress``: a line per stage and iteration on stderr (rich), only when it is a terminal;
+    ``delay_search``: D, the valve's delay by :func:`search_delay` over 0..D (None: the base's)."""
     limits, sigma = parse_bounds(bounds), parse_noise(noise)
     for key in limits:
         if key not in params:
@@ -158,10 +163,15 @@ def run_identify(
             Path(report).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise IdentifyError(f"--report {where}: cannot make the directory: {exc}") from None
-    ident = identify(
-        records, base, params, use_pressures=use_pressures, bounds=limits,
-        sigma=sigma or None, covariance=covariance, progress=_progress_line() if progress else None,
+    options = dict(
+        use_pressures=use_pressures, bounds=limits, sigma=sigma or None, covariance=covariance,
+        progress=_progress_line() if progress else None,
     )  # fmt: skip
+    crit: dict[int, float] = {}
+    if delay_search is None:
+        ident = identify(records, base, params, **options)
+    else:
+        ident, crit = search_delay(records, base, params, delay_search, **options)
     text = identified_toml(ident, base, [display_text(str(p)) for p in data])
     try:  # the file must be one that load_scenario reads back
         parse_scenario(tomllib.loads(text), str(out), display_text(Path(out).stem))
@@ -175,7 +185,12 @@ def run_identify(
             write_report(ident, records, report)
         except OSError as exc:
             raise IdentifyError(f"--report {display_text(str(report))}: {exc}") from None
-    return ident, ident.table()
+    table = ident.table()
+    if crit:
+        kept = ident.scenario.actuator.delay
+        rise = ", ".join(f"{d}: {v - crit[kept]:.3g}" for d, v in crit.items())
+        table += f"\ndelay: {kept} control periods kept; V(d) - V({kept}) by delay: {rise}"
+    return ident, table
 
 
 def run_experiment(
