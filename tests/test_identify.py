@@ -354,6 +354,30 @@ def test_the_spool_bandwidth_is_identified_within_its_interval(base, tmp_path):
     assert lo <= loaded.uncertainty.values(0)["actuator"]["bandwidth"] <= hi  # a draw in it
 
 
+def test_the_spool_damping_with_its_bandwidth(base):
+    """Bandwidth and damping together (80 Hz / 0.7 from a 100 Hz / 0.9 base): both within
+    their intervals, correlated beyond 0.99 (both set the spool's phase lag) and reported so."""
+    rig = dataclasses.replace(
+        base,
+        plant=base.plant.replace(**TRUE),
+        actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.9),
+    )
+    truth = dataclasses.replace(
+        rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0, damping=0.7)
+    )
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    x = x + SIGMA_X * np.random.default_rng(6).standard_normal(t.size)
+    ident = identify([Record(t, u, x)], rig, ["bandwidth", "damping", "valve_gain"])
+    for p, value in (("bandwidth", 80.0), ("damping", 0.7), ("valve_gain", TRUE["valve_gain"])):
+        lo, hi = ident.interval[p]
+        assert lo < value < hi, (p, ident.estimate[p], lo, hi)
+    assert ident.correlated["bandwidth"] == ["damping"]
+    assert ident.scenario.actuator.damping == ident.estimate["damping"]
+
+
 def test_the_delay_search_rejects_a_wrong_delay(base):
     """A record of the TRUE plant through an 80 Hz spool and 3 control periods of delay, fitted
     (bandwidth, valve gain) at each delay 0..5 from a base with none: the base's wrong delay
