@@ -52,6 +52,11 @@ flag: mass and bulk modulus correlate at 0.997 on the test record (both set the 
 natural frequency) and are still found within 5e-5 of the truth; where the data cannot
 separate them, the interval rule flags them.
 
+Besides plant keys, the spool's ``bandwidth`` (Hz) and ``damping`` (:data:`ACTUATOR_PARAMS`)
+can be parameters: each member then carries its own scenario with those [actuator] values, in
+the same batch. The delay, whole control periods, is found by enumeration
+(:func:`search_delay`, the profiled likelihood (4)).
+
 A record shorter than one period of the model's slowest mode (:func:`shortest_record`) is
 refused: over less than one oscillation the fit can converge wrong with narrow intervals.
 
