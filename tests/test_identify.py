@@ -4,13 +4,14 @@ drawn here (numpy, its own seed); and the record reader's one-line errors."""
 
 import dataclasses
 import math
+import tomllib
 
 import numpy as np
 import pytest
 
 import tunebench as tb
 from tunebench.identification import IdentifyError, Record, identify, read_record
-from tunebench.identification.estimate import replay_scenario
+from tunebench.identification.estimate import replay_scenario, search_delay, shortest_record
 from tunebench.identification.experiment import _TAPS, input_signal, prbs, write_record
 
 TRUE = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "valve_gain": 4.4e-5}
@@ -116,6 +117,26 @@ def test_unknown_or_impossible_parameters_are_one_line_errors(base, clean):
         identify([rec], base, ["return_pressure"])
     with pytest.raises(IdentifyError, match=r"bounds of 'mass'"):
         identify([rec], base, ["mass"], bounds={"mass": (90.0, 70.0)})
+
+
+def test_the_shortest_record_is_a_period_of_the_slowest_mode(base, clean):
+    # the paper's plant: Merritt's omega_h = sqrt(4 beta A^2 / (V_t m)) (symmetrical cylinder
+    # at mid-stroke; 8.66 rad/s, the linearisation's 8.74 has the damping in it)
+    pl = base.plant
+    merritt = math.sqrt(4 * pl.bulk_modulus * pl.piston_area**2 / (2 * pl.volume_1 * pl.mass))
+    shortest, why = shortest_record(base)
+    assert shortest == pytest.approx(2 * math.pi / merritt, rel=0.02)
+    assert "hydraulic resonance" in why
+    # a spool slower than the resonance sets it, and the delay adds to it
+    slow = dataclasses.replace(
+        base, actuator=dataclasses.replace(base.actuator, bandwidth=0.5, delay=3)
+    )
+    assert shortest_record(slow)[0] == pytest.approx(2.0 + 3 * base.dt)
+    assert "spool" in shortest_record(slow)[1]
+    t, u, x, *_ = clean
+    n = int(0.9 * shortest / base.dt)  # 0.9 of a period: refused, naming the file
+    with pytest.raises(IdentifyError, match=r"^short\.csv: column 'time': the record lasts"):
+        identify([Record(t[:n], u[:n], x[:n], file="short.csv")], base, ["mass"])
 
 
 # --- the inputs ----------------------------------------------------------------------------------
@@ -287,3 +308,106 @@ def test_the_progress_printer_only_on_a_terminal(monkeypatch, capsys):
     printer = _progress_line()
     printer("identify: fitting [x]")
     assert "identify: fitting [x]" in sys.stderr.getvalue()
+
+
+# --- the valve's bandwidth -----------------------------------------------------------------------
+
+
+def test_the_spool_bandwidth_is_identified_within_its_interval(base, tmp_path):
+    """A rig-like base (a 100 Hz / 0.7 spool) and a record of the TRUE plant with an 80 Hz
+    spool: bandwidth and valve gain, fitted together, each within its 95 % interval; the
+    output scenario carries the bandwidth in [actuator] and its interval as a uniform draw."""
+    from tunebench.identification.output import identified_toml
+
+    rig = dataclasses.replace(
+        base,
+        plant=base.plant.replace(**TRUE),
+        actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.7),
+    )
+    truth = dataclasses.replace(rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0))
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    x = x + SIGMA_X * np.random.default_rng(6).standard_normal(t.size)
+    wrong = dataclasses.replace(rig, plant=rig.plant.replace(valve_gain=4.0e-5))
+    ident = identify([Record(t, u, x, file="rig.csv")], wrong, ["bandwidth", "valve_gain"])
+    assert ident.converged, ident.message
+    assert ident.base["bandwidth"] == 100.0
+    for p, value in (("bandwidth", 80.0), ("valve_gain", TRUE["valve_gain"])):
+        lo, hi = ident.interval[p]
+        assert lo < value < hi, (p, ident.estimate[p], lo, hi)
+    assert not ident.undetermined
+    assert ident.scenario.actuator.bandwidth == ident.estimate["bandwidth"]
+    assert ident.scenario.plant.valve_gain == ident.estimate["valve_gain"]
+    src = tmp_path / "rig.toml"
+    src.write_text('name = "rig"\nduration = 2.0\ndt = 2.0e-4\n[actuator]\nbandwidth = 100.0\n')
+    out = tmp_path / "id.toml"
+    out.write_text(identified_toml(ident, tb.load_scenario(src), ["rig.csv"]))
+    loaded = tb.load_scenario(out)
+    assert loaded.actuator.bandwidth == pytest.approx(ident.estimate["bandwidth"])
+    raw = tomllib.loads(out.read_text())
+    assert "bandwidth" not in raw["plant"]  # an [actuator] key
+    drawn = raw["uncertainty"]["actuator"]["bandwidth"]["uniform"]
+    assert drawn == pytest.approx(list(ident.interval["bandwidth"]))
+    lo, hi = ident.interval["bandwidth"]
+    assert lo <= loaded.uncertainty.values(0)["actuator"]["bandwidth"] <= hi  # a draw in it
+
+
+def test_the_spool_damping_with_its_bandwidth(base):
+    """Bandwidth and damping together (80 Hz / 0.7 from a 100 Hz / 0.9 base): both within
+    their intervals, correlated beyond 0.99 (both set the spool's phase lag) and reported so."""
+    rig = dataclasses.replace(
+        base,
+        plant=base.plant.replace(**TRUE),
+        actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.9),
+    )
+    truth = dataclasses.replace(
+        rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0, damping=0.7)
+    )
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    x = x + SIGMA_X * np.random.default_rng(6).standard_normal(t.size)
+    ident = identify([Record(t, u, x)], rig, ["bandwidth", "damping", "valve_gain"])
+    for p, value in (("bandwidth", 80.0), ("damping", 0.7), ("valve_gain", TRUE["valve_gain"])):
+        lo, hi = ident.interval[p]
+        assert lo < value < hi, (p, ident.estimate[p], lo, hi)
+    assert ident.correlated["bandwidth"] == ["damping"]
+    assert ident.scenario.actuator.damping == ident.estimate["damping"]
+
+
+def test_the_delay_search_rejects_a_wrong_delay(base):
+    """A record of the TRUE plant through an 80 Hz spool and 3 control periods of delay, fitted
+    (bandwidth, valve gain) at each delay 0..5 from a base with none: the base's wrong delay
+    is rejected by the profiled likelihood (4), the true one kept."""
+    rig = dataclasses.replace(
+        base,
+        plant=base.plant.replace(**TRUE),
+        actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.7),
+    )
+    truth = dataclasses.replace(
+        rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0, delay=3)
+    )
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    x = x + SIGMA_X * np.random.default_rng(7).standard_normal(t.size)
+    rec = Record(t, u, x, file="rig.csv")
+    ident, crit = search_delay([rec], rig, ["bandwidth", "valve_gain"], 5)
+    kept = min(crit, key=crit.__getitem__)
+    assert ident.scenario.actuator.delay == kept
+    # the delays a likelihood-ratio test keeps at 95 % (chi^2_1: 2 dV < 3.84): the truth in,
+    # the base's 0 out; the spool's lag trades with a period or two of delay (docs)
+    likely = {d for d, v in crit.items() if 2.0 * (v - crit[kept]) < 3.84}
+    assert 3 in likely and 0 not in likely and 1 not in likely, crit
+    with pytest.raises(IdentifyError, match=r"--delay-search: need an integer"):
+        search_delay([rec], rig, ["valve_gain"], -1)
+
+
+def test_a_bandwidth_needs_a_spool(base, clean):
+    t, u, x, *_ = clean
+    with pytest.raises(IdentifyError, match=r"--param 'bandwidth': the base scenario's valve"):
+        identify([Record(t, u, x)], base, ["bandwidth"])

@@ -52,6 +52,14 @@ flag: mass and bulk modulus correlate at 0.997 on the test record (both set the 
 natural frequency) and are still found within 5e-5 of the truth; where the data cannot
 separate them, the interval rule flags them.
 
+Besides plant keys, the spool's ``bandwidth`` (Hz) and ``damping`` (:data:`ACTUATOR_PARAMS`)
+can be parameters: each member then carries its own scenario with those [actuator] values, in
+the same batch. The delay, whole control periods, is found by enumeration
+(:func:`search_delay`, the profiled likelihood (4)).
+
+A record shorter than one period of the model's slowest mode (:func:`shortest_record`) is
+refused: over less than one oscillation the fit can converge wrong with narrow intervals.
+
 Not built: segment-wise re-initialisation (multiple shooting) for long records; an open-loop
 replay of a record drifts as the position integrates the model's error, so records should be
 short (a few seconds) or made around a stable operating point.
@@ -67,8 +75,11 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import scipy.optimize
 
+from tunebench.controllers.pff import resonance
 from tunebench.identification.records import MIN_SAMPLES, IdentifyError, Record
-from tunebench.model.plant import PLANT_FIELDS, PlantParams
+from tunebench.model.actuator import MAX_DELAY, largest_stable_bandwidth
+from tunebench.model.integrators import RK4
+from tunebench.model.plant import PLANT_FIELDS
 from tunebench.model.references import Samples
 from tunebench.model.scenario import Scenario, ScenarioError, plant_overrides
 from tunebench.model.sensors import Sensor
@@ -76,12 +87,24 @@ from tunebench.model.uncertainty import Uncertainty
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
 
-__all__ = ["LOG_STEP", "SIGMA_GUESS", "Identification", "identify", "replay_scenario"]
+__all__ = [
+    "ACTUATOR_PARAMS",
+    "LOG_STEP",
+    "MIN_PERIODS",
+    "SIGMA_GUESS",
+    "Identification",
+    "identify",
+    "replay_scenario",
+    "search_delay",
+    "shortest_record",
+]
 
 LOG_STEP = 1e-5  # forward-difference step in log p (relative 1e-5)
 SIGMA_GUESS = {"x": 1.0e-6, "p": 1.0e4}  # m, Pa: the first pass's noise levels, when unknown
 HORIZONS = (0.25, 0.5, 1.0)  # fractions of the records fitted in turn (continuation)
 COVARIANCES = ("white", "coloured")
+ACTUATOR_PARAMS = ("bandwidth", "damping")  # [actuator] keys that can be parameters (Hz, 1)
+MIN_PERIODS = 1.0  # a record spans this many periods of the model's slowest mode, at least
 ACF_CUT = 0.05  # "coloured": the residual autocorrelation below which lags are not counted
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 _X, _P1, _P2 = (TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2"))
@@ -169,15 +192,45 @@ def replay_scenario(base: Scenario, record: Record) -> Scenario:
     )
 
 
-def _check_params(base: PlantParams, params: Sequence[str]) -> tuple[str, ...]:
+def shortest_record(base: Scenario) -> tuple[float, str]:
+    """The shortest record ``identify`` takes on ``base``, s, and what sets it:
+    :data:`MIN_PERIODS` periods of the slowest of the hydraulic resonance 2 pi / omega_h (of
+    the base plant linearised at rest, :func:`~tunebench.controllers.pff.resonance`) and the
+    spool's 1 / f_v (where the base has one), plus the valve's delay (control periods x dt).
+    Shorter, the record holds less than one oscillation of the mode that sets the mass and
+    the bulk modulus apart (docs/identification.md says what was measured)."""
+    omega_h, _ = resonance(base.plant)
+    periods = {"the hydraulic resonance's period 2 pi / omega_h": 2.0 * math.pi / omega_h}
+    if not base.actuator.instant:
+        periods["the spool's period 1 / f_v"] = 1.0 / base.actuator.bandwidth
+    periods = {k: v for k, v in periods.items() if math.isfinite(v) and v > 0.0}
+    which = max(periods, key=periods.__getitem__)
+    shortest = MIN_PERIODS * periods[which] + base.actuator.delay * base.dt
+    many = "" if MIN_PERIODS == 1 else f"{MIN_PERIODS:g} x "
+    delay = " plus the valve's delay" if base.actuator.delay else ""
+    return shortest, f"{many}{which}{delay}"
+
+
+def _value(base: Scenario, p: str) -> float:
+    """The base scenario's value of parameter ``p``: an [actuator] key or a plant key."""
+    return float(getattr(base.actuator if p in ACTUATOR_PARAMS else base.plant, p))
+
+
+def _check_params(base: Scenario, params: Sequence[str]) -> tuple[str, ...]:
     if not params:
         raise IdentifyError("--param: name at least one plant key to identify")
     for p in params:
-        if p not in PLANT_FIELDS:
+        if p not in PLANT_FIELDS and p not in ACTUATOR_PARAMS:
             raise IdentifyError(
-                f"--param {p!r}: unknown plant key (keys: {', '.join(PLANT_FIELDS)})"
+                f"--param {p!r}: unknown plant key (keys: {', '.join(PLANT_FIELDS)}; and the"
+                f" valve's {', '.join(ACTUATOR_PARAMS)})"
             )
-        value = getattr(base, p)
+        if p in ACTUATOR_PARAMS and base.actuator.instant:
+            raise IdentifyError(
+                f"--param {p!r}: the base scenario's valve is instant; give it a spool"
+                " ([actuator] bandwidth, Hz) to identify its bandwidth or damping"
+            )
+        value = _value(base, p)
         if not (math.isfinite(value) and value > 0.0):
             raise IdentifyError(
                 f"--param {p!r}: the base value {value!r} must be finite and > 0 (parameters"
@@ -188,11 +241,15 @@ def _check_params(base: PlantParams, params: Sequence[str]) -> tuple[str, ...]:
     return tuple(params)
 
 
-def _bounds(base: PlantParams, params: tuple[str, ...], bounds) -> tuple[np.ndarray, np.ndarray]:
+def _bounds(base: Scenario, params: tuple[str, ...], bounds) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = [], []
     for p in params:
-        value = getattr(base, p)
-        b = (bounds or {}).get(p, (value / 10.0, value * 10.0))
+        value = _value(base, p)
+        top = value * 10.0
+        if p == "bandwidth":  # a faster spool than RK4 resolves at dt would diverge
+            stable = largest_stable_bandwidth(base.actuator.damping, base.dt, RK4.a, RK4.b)
+            top = min(top, 0.99 * stable)
+        b = (bounds or {}).get(p, (value / 10.0, top))
         if not (len(b) == 2 and 0.0 < b[0] < value < b[1] and math.isfinite(b[1])):
             raise IdentifyError(
                 f"bounds of {p!r}: need 0 < low < base value {value:g} < high, got {b!r}"
@@ -217,11 +274,18 @@ class _Problem:
 
     def members(self, theta: np.ndarray) -> list[Member]:
         values = {p: float(math.exp(v)) for p, v in zip(self.params, theta, strict=True)}
+        valve = {p: values.pop(p) for p in ACTUATOR_PARAMS if p in values}
         try:  # checked as a [plant] table is (an impossible combination: one line)
             plant_overrides(self.base.plant, values, "identify")
         except ScenarioError as exc:
             raise IdentifyError(str(exc)) from None
-        return [Member(sc, "replay", plant=values) for sc in self.scenarios]
+        scenarios = self.scenarios
+        if valve:  # the valve's values per member: its own scenario, in the same batch
+            scenarios = [
+                dataclasses.replace(sc, actuator=dataclasses.replace(sc.actuator, **valve))
+                for sc in scenarios
+            ]
+        return [Member(sc, "replay", plant=values) for sc in scenarios]
 
     def simulate(self, thetas: list[np.ndarray]) -> list[np.ndarray]:
         """The residual vectors of each theta (every theta x record in one batch)."""
@@ -304,14 +368,20 @@ def identify(
         raise IdentifyError(f"--covariance: {covariance!r} is not one of {', '.join(COVARIANCES)}")
     if not records:
         raise IdentifyError("identify: no record given")
-    params = _check_params(scenario.plant, params)
-    lo, hi = _bounds(scenario.plant, params, bounds)
+    params = _check_params(scenario, params)
+    lo, hi = _bounds(scenario, params, bounds)
     for rec in records:
         rec.check_stroke(scenario.plant)
         if rec.duration < 10 * scenario.dt:
             raise IdentifyError(
                 f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
                 f" 10 control periods ({10 * scenario.dt:g} s)"
+            )
+        shortest, why = shortest_record(scenario)
+        if rec.duration < shortest:
+            raise IdentifyError(
+                f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
+                f" {why} of the base scenario ({shortest:.3g} s)"
             )
     with_p = use_pressures and all(r.has_pressures for r in records)
     channels = ("x", "p") if with_p else ("x",)
@@ -320,7 +390,7 @@ def identify(
         "p": scenario.sensor.pressure_noise_std or SIGMA_GUESS["p"],
     }
     given = dict(sigma or {})
-    theta = np.log([getattr(scenario.plant, p) for p in params])
+    theta = np.log([_value(scenario, p) for p in params])
     batches = 0
     # the horizon grows: a replay drifts further from the data the longer it runs, and the
     # cost of a long one has minima of its own; a short one's minimum starts the next
@@ -454,7 +524,7 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
     base = problem.base
     return Identification(
         params=params,
-        base={p: float(getattr(base.plant, p)) for p in params},
+        base={p: _value(base, p) for p in params},
         estimate=est,
         interval=interval,
         log_std={p: float(s) for p, s in zip(params, std, strict=True)},
@@ -469,7 +539,47 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
         converged=bool(fit.status > 0),
         message=str(fit.message),
         wall_s=wall,
-        scenario=dataclasses.replace(base, plant=base.plant.replace(**est)),
+        scenario=dataclasses.replace(
+            base,
+            plant=base.plant.replace(**{p: v for p, v in est.items() if p not in ACTUATOR_PARAMS}),
+            actuator=dataclasses.replace(
+                base.actuator, **{p: v for p, v in est.items() if p in ACTUATOR_PARAMS}
+            ),
+        ),
         covariance=covariance,
         lag=lag,
     )
+
+
+def search_delay(
+    records: Sequence[Record],
+    scenario: Scenario,
+    params: Sequence[str],
+    max_delay: int,
+    **options,
+) -> tuple[Identification, dict[int, float]]:
+    """The valve's delay (whole control periods, not differentiable) by enumeration: the fit
+    of :func:`identify` (``options`` passed on) at each delay 0..``max_delay`` on ``scenario``
+    with that ``[actuator] delay``, and the one of least criterion kept:
+
+        V(d) = sum_c N_c ln(rms_c(d))                                                  (4)
+
+    the Gaussian negative log-likelihood with each channel's noise level profiled out (N_c
+    residuals of RMS rms_c): the weighted cost itself is ~N at every delay once the noise
+    levels are fitted to the residuals. Returns the kept fit (its scenario with that delay)
+    and V by delay."""
+    if isinstance(max_delay, bool) or not 0 <= max_delay <= MAX_DELAY:
+        raise IdentifyError(
+            f"--delay-search: need an integer in [0, {MAX_DELAY}], got {max_delay!r}"
+        )
+    fits: dict[int, Identification] = {}
+    crit: dict[int, float] = {}
+    samples = sum(r.t.size for r in records)
+    for d in range(max_delay + 1):
+        at = dataclasses.replace(scenario, actuator=dataclasses.replace(scenario.actuator, delay=d))
+        fits[d] = identify(records, at, params, **options)
+        crit[d] = sum(
+            samples * (1 if c == "x" else 2) * math.log(s) for c, s in fits[d].sigma.items()
+        )
+    best = min(crit, key=crit.__getitem__)
+    return fits[best], crit

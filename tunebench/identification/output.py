@@ -18,7 +18,14 @@ import tomli_w
 
 from tunebench.controllers.gains import write_atomic
 from tunebench.display import text as display_text
-from tunebench.identification.estimate import Z95, Identification, identify, replay_scenario
+from tunebench.identification.estimate import (
+    ACTUATOR_PARAMS,
+    Z95,
+    Identification,
+    identify,
+    replay_scenario,
+    search_delay,
+)
 from tunebench.identification.experiment import input_signal, write_record
 from tunebench.identification.records import IdentifyError, Record, read_record
 from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
@@ -51,8 +58,14 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
         f"{base.name} with {', '.join(ident.params)} identified from {', '.join(records)}"
         " (tunebench identify)"
     )
-    plant = raw.setdefault("plant", {})
-    plant.update(ident.estimate)
+    valve = {p: v for p, v in ident.estimate.items() if p in ACTUATOR_PARAMS}
+    raw.setdefault("plant", {}).update(
+        {p: v for p, v in ident.estimate.items() if p not in ACTUATOR_PARAMS}
+    )
+    if ident.scenario.actuator.delay != base.actuator.delay:  # found by search_delay
+        valve["delay"] = ident.scenario.actuator.delay
+    if valve:
+        raw.setdefault("actuator", {}).update(valve)
     ref = raw.get("reference", {})
     if isinstance(ref, dict) and isinstance(ref.get("file"), str):
         ref["file"] = str((Path(base.source).parent / ref["file"]).resolve())
@@ -61,7 +74,11 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
     factors = unc.setdefault("plant", {})
     for p in ident.params:
         s = ident.log_std[p]
-        if p not in ident.undetermined and math.isfinite(s):
+        if p in ident.undetermined or not math.isfinite(s):
+            continue
+        if p in ACTUATOR_PARAMS:  # [uncertainty.actuator] takes absolute values
+            unc.setdefault("actuator", {})[p] = {"uniform": list(ident.interval[p])}
+        else:
             factors[p] = {"loguniform": [math.exp(-Z95 * s), math.exp(Z95 * s)]}
     return tomli_w.dumps(raw)
 
@@ -123,13 +140,15 @@ def run_identify(
     covariance: str = "white",
     report: str | Path | None = None,
     progress: bool = True,
+    delay_search: int | None = None,
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
     scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
     ``noise``: the command line's ``--bound`` and ``--noise`` items (:func:`parse_bounds`,
     :func:`parse_noise`); ``covariance``: :func:`identify`'s; ``report``: a directory for
     :func:`tunebench.identification.report.write_report`'s Markdown report and figures;
-    ``progress``: a line per stage and iteration on stderr (rich), only when it is a terminal."""
+    ``progress``: a line per stage and iteration on stderr (rich), only when it is a terminal;
+    ``delay_search``: D, the valve's delay by :func:`search_delay` over 0..D (None: the base's)."""
     limits, sigma = parse_bounds(bounds), parse_noise(noise)
     for key in limits:
         if key not in params:
@@ -144,10 +163,15 @@ def run_identify(
             Path(report).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise IdentifyError(f"--report {where}: cannot make the directory: {exc}") from None
-    ident = identify(
-        records, base, params, use_pressures=use_pressures, bounds=limits,
-        sigma=sigma or None, covariance=covariance, progress=_progress_line() if progress else None,
+    options = dict(
+        use_pressures=use_pressures, bounds=limits, sigma=sigma or None, covariance=covariance,
+        progress=_progress_line() if progress else None,
     )  # fmt: skip
+    crit: dict[int, float] = {}
+    if delay_search is None:
+        ident = identify(records, base, params, **options)
+    else:
+        ident, crit = search_delay(records, base, params, delay_search, **options)
     text = identified_toml(ident, base, [display_text(str(p)) for p in data])
     try:  # the file must be one that load_scenario reads back
         parse_scenario(tomllib.loads(text), str(out), display_text(Path(out).stem))
@@ -161,7 +185,12 @@ def run_identify(
             write_report(ident, records, report)
         except OSError as exc:
             raise IdentifyError(f"--report {display_text(str(report))}: {exc}") from None
-    return ident, ident.table()
+    table = ident.table()
+    if crit:
+        kept = ident.scenario.actuator.delay
+        rise = ", ".join(f"{d}: {v - crit[kept]:.3g}" for d, v in crit.items())
+        table += f"\ndelay: {kept} control periods kept; V(d) - V({kept}) by delay: {rise}"
+    return ident, table
 
 
 def run_experiment(
