@@ -313,6 +313,16 @@ def test_the_progress_printer_only_on_a_terminal(monkeypatch, capsys):
 # --- the valve's bandwidth -----------------------------------------------------------------------
 
 
+def _spool_record(truth, seed: int):
+    """The multisine replayed on ``truth`` (its spool and delay), its position with SIGMA_X of
+    noise (seed ``seed``): (t, u, x)."""
+    t, u = input_signal("multisine", DURATION, truth.dt, AMPLITUDE)
+    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
+    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
+    return t, u, x + SIGMA_X * np.random.default_rng(seed).standard_normal(t.size)
+
+
 def test_the_spool_bandwidth_is_identified_within_its_interval(base, tmp_path):
     """A rig-like base (a 100 Hz / 0.7 spool) and a record of the TRUE plant with an 80 Hz
     spool: bandwidth and valve gain, fitted together, each within its 95 % interval; the
@@ -325,11 +335,7 @@ def test_the_spool_bandwidth_is_identified_within_its_interval(base, tmp_path):
         actuator=dataclasses.replace(base.actuator, bandwidth=100.0, damping=0.7),
     )
     truth = dataclasses.replace(rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0))
-    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
-    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
-    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
-    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
-    x = x + SIGMA_X * np.random.default_rng(6).standard_normal(t.size)
+    t, u, x = _spool_record(truth, 6)
     wrong = dataclasses.replace(rig, plant=rig.plant.replace(valve_gain=4.0e-5))
     ident = identify([Record(t, u, x, file="rig.csv")], wrong, ["bandwidth", "valve_gain"])
     assert ident.converged, ident.message
@@ -365,11 +371,7 @@ def test_the_spool_damping_with_its_bandwidth(base):
     truth = dataclasses.replace(
         rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0, damping=0.7)
     )
-    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
-    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
-    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
-    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
-    x = x + SIGMA_X * np.random.default_rng(6).standard_normal(t.size)
+    t, u, x = _spool_record(truth, 6)
     ident = identify([Record(t, u, x)], rig, ["bandwidth", "damping", "valve_gain"])
     for p, value in (("bandwidth", 80.0), ("damping", 0.7), ("valve_gain", TRUE["valve_gain"])):
         lo, hi = ident.interval[p]
@@ -390,11 +392,7 @@ def test_the_delay_search_rejects_a_wrong_delay(base):
     truth = dataclasses.replace(
         rig, actuator=dataclasses.replace(rig.actuator, bandwidth=80.0, delay=3)
     )
-    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
-    sc = replay_scenario(truth, Record(t, u, np.zeros_like(t)))
-    res = tb.simulate_batch([tb.Member(sc, "replay")], trace=True, trace_every=1)
-    x = res.trace[0, : res.trace_rows[0], tb.TRACE_COLUMNS.index("x_p")]
-    x = x + SIGMA_X * np.random.default_rng(7).standard_normal(t.size)
+    t, u, x = _spool_record(truth, 7)
     rec = Record(t, u, x, file="rig.csv")
     ident, crit = search_delay([rec], rig, ["bandwidth", "valve_gain"], 5)
     kept = min(crit, key=crit.__getitem__)

@@ -12,9 +12,9 @@ import math
 from pathlib import Path
 
 import pytest
+from test_hopsan import _open_loop  # tests/ is on the path
 
 from tunebench.identification import identify, read_record
-from tunebench.model.scenario import parse_scenario
 
 RECORD = Path(__file__).parent / "data" / "hopsan_cli_openloop_multisine_record.csv"
 # Hopsan's values (scripts/hopsan_cases.py: tunebench's PlantParams defaults)
@@ -27,13 +27,7 @@ START = {"mass": 100.0, "viscous_damping": 120.0, "bulk_modulus": 1.2e8, "leakag
 def _base(dt: float):
     """The circuit hopsan_cases.py builds, as tunebench's test_hopsan.py expresses it (no
     Coulomb friction, a 100 Hz / 0.7 spool, 6 MPa supply), with START as its plant."""
-    data = {
-        "duration": 2.0,
-        "dt": dt,
-        "plant": {"coulomb_friction": 0.0, **START},
-        "actuator": {"bandwidth": 100.0, "damping": 0.7},
-    }
-    return parse_scenario(data, "hopsan-openloop.toml", "hopsan-openloop")
+    return _open_loop(dt, **START)
 
 
 @pytest.fixture(scope="module")
