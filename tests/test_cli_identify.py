@@ -70,6 +70,9 @@ def test_experiment_without_simulate_writes_the_input(files):
         (["--param", "mass", "--noise", "v=1"], "--noise 'v=1': write x=LEVEL"),
         (["--param", "mass", "--noise", "x=-1"], "--noise x: must be finite and > 0"),
         (["--param", "mass", "--covariance", "pink"], "--covariance: 'pink' is not one of"),
+        (["--param", "mass", "--bootstrap", "5"], "--bootstrap 5: 95 % quantiles need at least 20"),
+        (["--param", "mass", "--bootstrap", "-1"], "--bootstrap: need a whole number >= 0"),
+        (["--param", "mass", "--segment", "0"], "--segment: need a length > 0 s, got 0.0"),
     ],
 )
 def test_identify_refuses_bad_requests_in_one_line(files, args, message):
@@ -93,6 +96,20 @@ def test_identify_refuses_a_record_shorter_than_the_resonance_period(files):
     assert result.exit_code == 2
     line = one_error_line(result.stderr)
     assert "rec.csv: column 'time': the record lasts 0.5 s, shorter than" in line
+    assert "hydraulic resonance" in line
+    assert listing(files) == before  # nothing written
+
+
+def test_identify_refuses_segments_shorter_than_the_resonance_period(files):
+    made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
+                  "--duration", "2", "--amplitude", "1", "--seed", "3")  # fmt: skip
+    assert made.exit_code == 0, made.stderr
+    before = listing(files)
+    result = invoke("identify", "rec.csv", "-s", "base.toml", "--out", "id.toml",
+                    "--param", "mass", "--segment", "0.5")  # fmt: skip
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert "--segment 0.5: rec.csv's segments would last 0.5 s, shorter than" in line
     assert "hydraulic resonance" in line
     assert listing(files) == before  # nothing written
 

@@ -409,3 +409,89 @@ def test_a_bandwidth_needs_a_spool(base, clean):
     t, u, x, *_ = clean
     with pytest.raises(IdentifyError, match=r"--param 'bandwidth': the base scenario's valve"):
         identify([Record(t, u, x)], base, ["bandwidth"])
+
+
+# --- segment-wise re-initialisation, starts other than rest, the bootstrap ------------------
+
+CUT = 0.7  # s: where the mid-motion record begins (the multisine is moving the piston)
+
+
+@pytest.fixture(scope="module")
+def moving(base):
+    """The TRUE plant's multisine response from CUT on, as a record that does not start at
+    rest: (t, u, x, p1, p2) from CUT, and the true state (velocity, p1, p2) at CUT."""
+    t, u = input_signal("multisine", DURATION, base.dt, AMPLITUDE)
+    sc = replay_scenario(base, Record(t, u, np.zeros_like(t)))
+    res = tb.simulate_batch([tb.Member(sc, "replay", plant=TRUE)], trace=True, trace_every=1)
+    tr = res.trace[0, : res.trace_rows[0]]
+    k = int(np.searchsorted(t, CUT))
+    cols = [tb.TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2")]
+    v = np.gradient(tr[:, cols[0]], base.dt)[k]  # the trace has no velocity column
+    return (t[k:], u[k:], *(tr[k:, c] for c in cols)), (v, tr[k, cols[1]], tr[k, cols[2]])
+
+
+def test_a_record_in_motion_needs_its_start_estimated(base, moving):
+    """Replayed from rest, a record cut mid-motion fits wrong with confident intervals; as one
+    segment (its velocity and pressures estimated) it finds the plant, and its start is the
+    true state at the cut."""
+    data, (v, p1, p2) = moving
+    rec = noisy(data, 2, True)
+    rest = identify([rec], base, list(TRUE))
+    missed = [p for p, v_ in TRUE.items() if not rest.interval[p][0] < v_ < rest.interval[p][1]]
+    assert missed, "replayed from rest, the fit should miss: the test below means nothing"
+    ident = identify([rec], base, list(TRUE), segment=10.0)
+    for p, truth in TRUE.items():
+        lo, hi = ident.interval[p]
+        assert lo < truth < hi, (p, ident.estimate[p], lo, hi)
+    (seg,) = ident.segments
+    v0, dp, pm = seg.start
+    rest1, rest2 = base.plant.rest_pressures()
+    assert v0 == pytest.approx(v, rel=1e-3)
+    assert rest1 + pm + 0.5 * dp == pytest.approx(p1, abs=3e2)  # Pa, of a 2e4 Pa noise
+    assert rest2 + pm - 0.5 * dp == pytest.approx(p2, abs=3e2)
+    assert "segments: 1 replayed from the data" in ident.table()
+
+
+def test_a_long_closed_loop_record_in_segments(base):
+    """10 s of the PID holding the paper's sine on the TRUE plant (the valve command it
+    recorded, the position with noise), replayed open loop in five 2 s segments, one batch per
+    evaluation: the truth within the intervals, each segment's own start, and the joined
+    replay of the report within the noise of the record."""
+    from tunebench.identification.report import simulated_at_estimate
+
+    loop = dataclasses.replace(base, duration=10.0)
+    res = tb.simulate_batch([tb.Member(loop, "pid", plant=TRUE)], trace=True, trace_every=1)
+    tr = res.trace[0, : res.trace_rows[0]]
+    t, u, x = (tr[:, tb.TRACE_COLUMNS.index(c)] for c in ("t", "u_demand", "x_p"))
+    x = x + SIGMA_X * np.random.default_rng(3).standard_normal(t.size)
+    rec = Record(t, u, x, file="closed-loop")
+    ident = identify([rec], base, list(TRUE), segment=2.0)
+    assert ident.converged, ident.message
+    for p, truth in TRUE.items():
+        lo, hi = ident.interval[p]
+        assert lo < truth < hi, (p, ident.estimate[p], lo, hi)
+    assert len(ident.segments) == 5 and sum(s.record.t.size for s in ident.segments) == t.size
+    assert len({s.start for s in ident.segments}) == 5
+    (sim,) = simulated_at_estimate(ident, [rec])
+    assert np.std(sim["x"] - x) == pytest.approx(SIGMA_X, rel=0.05)
+
+
+@pytest.mark.slow
+def test_bootstrap_intervals_agree_with_gauss_newton_on_white_noise(base, clean, tmp_path):
+    """On white noise and a quadratic cost both intervals estimate the same spread: the
+    bootstrap's 40 refits give half-widths within a factor 1.6 of (2)'s, hold the truth, and
+    go into the identified scenario's [uncertainty.plant]."""
+    from tunebench.identification.output import identified_toml
+
+    rec = noisy(clean, 8, False)
+    gn = identify([rec], base, list(TRUE))
+    boot = identify([rec], base, list(TRUE), bootstrap=40, seed=1)
+    assert boot.bootstrap == 40 and boot.estimate == gn.estimate
+    for p, truth in TRUE.items():
+        lo, hi = boot.interval[p]
+        assert lo < truth < hi, (p, lo, hi)
+        assert 1 / 1.6 < boot.half_width(p) / gn.half_width(p) < 1.6, p
+    factors = tomllib.loads(identified_toml(boot, tb.load_scenario("paper-table2"), ["r"]))
+    lo, hi = factors["uncertainty"]["plant"]["mass"]["loguniform"]
+    assert lo == pytest.approx(boot.interval["mass"][0] / boot.estimate["mass"], rel=1e-12)
+    assert hi == pytest.approx(boot.interval["mass"][1] / boot.estimate["mass"], rel=1e-12)

@@ -593,6 +593,22 @@ def identify_command(
             " (default: the base's delay)."
         ),
     ] = None,
+    segment: Annotated[
+        float | None,
+        typer.Option(
+            help="S: replay each record in segments of about S s, each from the data, its"
+            " initial velocity and pressures estimated (long or closed-loop records, or a"
+            " record not starting at rest: S = its duration). Default: whole, from rest."
+        ),
+    ] = None,
+    bootstrap: Annotated[
+        int,
+        typer.Option(
+            help="B: the 95 % intervals from B block-bootstrap refits (>= 20; 200 usual)"
+            " instead of the covariance."
+        ),
+    ] = 0,
+    seed: Annotated[int, typer.Option(help="The bootstrap's random seed.")] = 0,
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories; write
     the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
@@ -601,7 +617,8 @@ def identify_command(
     _, table = run_identify(
         data, scenario, param, out, use_pressures=pressures, bounds=bound or (),
         noise=noise or (), covariance=covariance, report=report,
-        progress=progress, delay_search=delay_search,
+        progress=progress, delay_search=delay_search, segment=segment,
+        bootstrap=bootstrap, seed=seed,
     )  # fmt: skip
     typer.echo(table)
     typer.echo(f"wrote {text(out)}")

@@ -60,14 +60,40 @@ the same batch. The delay, whole control periods, is found by enumeration
 A record shorter than one period of the model's slowest mode (:func:`shortest_record`) is
 refused: over less than one oscillation the fit can converge wrong with narrow intervals.
 
-Not built: segment-wise re-initialisation (multiple shooting) for long records; an open-loop
-replay of a record drifts as the position integrates the model's error, so records should be
-short (a few seconds) or made around a stable operating point.
+Segment-wise re-initialisation (``segment``, s): each record is cut into pieces of about
+that length, each replayed as its own member of the same batch from the record's position at
+its start, with its initial velocity v0 and chamber pressures (p1 = p1_rest + pm0 + dp0 / 2,
+p2 = p2_rest + pm0 - dp0 / 2: a load-pressure and a mean-pressure shift) as nuisance
+parameters estimated with the plant's, and its own position offset projected out as above.
+The position is the integral of the velocity, so an open-loop replay of a long record drifts
+from the data as it integrates any model error (a closed-loop record's controller held it;
+the replay runs open): re-started from the data every segment, the drift never exceeds one
+segment's. The same holds for a record that does not start at rest (one segment: ``segment``
+>= its duration). The parameters' covariance is that of the profiled problem: the Jacobian's
+parameter columns with the nuisance columns projected out (variable projection, (2) and (3)
+on it),
+
+    J_p' = J_p - J_z (J_z^+ J_p)                                                      (5)
+
+A segment's initial states move only its own residuals, so all segments' v0 (or dp0, or pm0)
+are perturbed in one batch of members: the Jacobian costs (n + 4) x segments members per
+batch. (Measured, a 10 s closed-loop PID record in 2 s segments: with the mean pressure held
+at rest's, its 4e4 Pa drift in the loop left a misfit and biased the damping by 3e-4 outside
+its interval.)
+Continuity between segments is not imposed (their states are independent nuisances): each
+segment must then hold its own oscillation, and is refused below :func:`shortest_record`.
+
+Bootstrap (``bootstrap`` = B replicates, :func:`bootstrap`): the residuals at the estimate
+resampled in blocks of the residuals' correlation length (a moving-block bootstrap, per series)
+and added to the simulated fit, B records refitted from the estimate; the 95 % intervals are
+the 2.5 and 97.5 % quantiles of the refitted log p. It does not assume the quadratic model of
+(2) holds, and with blocks it keeps the residuals' colour; it costs B fits.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -93,6 +119,7 @@ __all__ = [
     "MIN_PERIODS",
     "SIGMA_GUESS",
     "Identification",
+    "Segment",
     "identify",
     "replay_scenario",
     "search_delay",
@@ -106,8 +133,21 @@ COVARIANCES = ("white", "coloured")
 ACTUATOR_PARAMS = ("bandwidth", "damping")  # [actuator] keys that can be parameters (Hz, 1)
 MIN_PERIODS = 1.0  # a record spans this many periods of the model's slowest mode, at least
 ACF_CUT = 0.05  # "coloured": the residual autocorrelation below which lags are not counted
+START_STEP = 1e-4  # forward-difference step of a segment's scaled initial state
+START_STATES = ("velocity", "load pressure", "mean pressure")  # a segment's estimated start
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 _X, _P1, _P2 = (TRACE_COLUMNS.index(c) for c in ("x_p", "p1", "p2"))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Segment:
+    """A piece of record ``index`` replayed on its own: its samples, and where its start was
+    estimated (``segment``), its initial velocity (m/s), load- and mean-pressure shifts (Pa) at
+    the estimate; ``start`` None: at rest."""
+
+    index: int
+    record: Record
+    start: tuple[float, float, float] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +174,16 @@ class Identification:
     scenario: Scenario  # the base scenario with the estimates as its plant
     covariance: str = "white"  # "white": s^2 (J^T J)^-1; "coloured": the sandwich of (3)
     lag: int = 0  # "coloured": the Bartlett window's lag, samples
+    segments: tuple[Segment, ...] = ()  # what was replayed, with the estimated starts
+    bootstrap: int = 0  # replicates behind ``interval`` (0: the covariance's interval)
+
+    def half_width(self, p: str) -> float:
+        """The 95 % interval's half-width of ``p``, % of the estimate: sqrt(hi / lo) - 1 (for
+        the covariance's interval exp(1.96 sqrt(C_ii)) - 1; inf where unbounded)."""
+        lo, hi = self.interval[p]
+        if not (lo > 0.0 and math.isfinite(hi)):
+            return math.inf
+        return 100.0 * math.expm1(0.5 * (math.log(hi) - math.log(lo)))
 
     def table(self) -> str:
         """The parameter table with 95 % intervals, the correlation matrix and the warnings."""
@@ -144,7 +194,7 @@ class Identification:
         ]
         for p in self.params:
             lo, hi = self.interval[p]
-            half = 100.0 * (math.exp(min(Z95 * self.log_std[p], 700.0)) - 1.0)
+            half = self.half_width(p)
             flag = "  (not determined)" if p in self.undetermined else ""
             lines.append(
                 f"{p:<{width}}  {self.base[p]:11.5g}  {self.estimate[p]:11.5g}"
@@ -160,6 +210,14 @@ class Identification:
         )
         if self.covariance == "coloured":
             lines.append(f"covariance: coloured residuals (sandwich, Bartlett lag {self.lag})")
+        if self.bootstrap:
+            lines.append(f"intervals: {self.bootstrap} block-bootstrap replicates (quantiles)")
+        starts = [sg for sg in self.segments if sg.start is not None]
+        if starts:
+            lines.append(
+                f"segments: {len(starts)} replayed from the data, their initial velocity and"
+                " load pressure estimated"
+            )
         lines += [f"warning: {p}: {why}" for p, why in self.undetermined.items()]
         lines += [
             f"note: {p}: correlation > 0.99 with {', '.join(o)} (the data fix a combination"
@@ -169,15 +227,23 @@ class Identification:
         return "\n".join(lines)
 
 
-def replay_scenario(base: Scenario, record: Record) -> Scenario:
+def replay_scenario(
+    base: Scenario, record: Record, start: tuple[float, float, float] | None = None
+) -> Scenario:
     """The base scenario replaying ``record``: its input as the reference of the ``replay``
     controller, on a grid of the base's dt from the record's first sample (time 0) to its last,
-    at rest at the first position, the chamber pressures at the plant's rest pressures (the
-    record must start at rest; its first pressure samples are not used: one noisy sample as
-    the initial state biases the fit, measured: 2e4 Pa of noise on it moved the mass's
-    estimate by a factor 2); no disturbance (a record's load is unknown), no sensor (the
-    simulated states are compared with the measurements), no [uncertainty]. The actuator
-    (limit, spool, delay) is the base's."""
+    from the first position, at rest (``start`` None) or with the initial velocity (m/s) and
+    load- and mean-pressure shifts (Pa) ``start`` about the rest pressures of the base's plant
+    (:class:`Segment`); not from
+    the first pressure samples: one noisy sample as the initial state biases the fit,
+    measured: 2e4 Pa of noise on it moved the mass's estimate by a factor 2; no disturbance (a
+    record's load is unknown), no sensor (the simulated states are compared with the
+    measurements), no [uncertainty]. The actuator (limit, spool, delay) is the base's."""
+    initial: tuple[float, float, float | None, float | None] = (float(record.x[0]), 0.0, None, None)
+    if start is not None:
+        rest1, rest2 = base.plant.rest_pressures()
+        v0, dp, pm = start
+        initial = (float(record.x[0]), float(v0), rest1 + pm + 0.5 * dp, rest2 + pm - 0.5 * dp)
     t = record.t - record.t[0]
     n_steps = math.ceil(t[-1] / base.dt - 1e-9) + 1  # the trace's row n_steps - 1 at t[-1]
     return dataclasses.replace(
@@ -187,7 +253,7 @@ def replay_scenario(base: Scenario, record: Record) -> Scenario:
         reference=Samples(tuple(t.tolist()), tuple(record.u.tolist()), record.file),
         disturbances=(),
         sensor=Sensor(),
-        initial=(float(record.x[0]), 0.0, None, None),
+        initial=initial,
         uncertainty=Uncertainty(),
     )
 
@@ -260,23 +326,44 @@ def _bounds(base: Scenario, params: tuple[str, ...], bounds) -> tuple[np.ndarray
 
 
 class _Problem:
-    """Residuals (1) and their Jacobian, every record simulated in one batch per call."""
+    """Residuals (1) and their Jacobian, every record simulated in one batch per call. The
+    vector searched is theta (log p, one per parameter), then, with ``starts``, each record's
+    scaled initial velocity v0 / v_ref, then each one's load-pressure shift dp0 / p_ref, then
+    each one's mean-pressure shift pm0 / p_ref (:attr:`n_z` of them; the module docstring's
+    segment-wise re-initialisation)."""
 
-    def __init__(self, base, records, params, channels, sigma, mode):
+    def __init__(self, base, records, params, channels, sigma, mode, starts=False):
         self.scenarios = [replay_scenario(base, r) for r in records]
         self.records, self.params, self.channels, self.mode = records, params, channels, mode
         self.sigma = dict(sigma)
         self.base = base
+        self.n_z = len(START_STATES) * len(records) if starts else 0
+        self.v_ref = 1e-2  # m/s, the scale of a segment's initial velocity
+        self.p_ref = 1e-2 * base.plant.supply_pressure  # Pa, of its pressure shifts
         self.batches = 0
         self._cache: tuple[bytes, np.ndarray] | None = None
         self.progress: Callable[[str], None] | None = None
         self.stage = ""
+        sizes = [rec.t.size * (1 if ch == "x" else 2) for rec in records for ch in channels]
+        ends = np.cumsum([0, *sizes])[:: len(channels)]  # each record's rows, x then p1, p2
+        self.rows = [slice(int(a), int(b)) for a, b in itertools.pairwise(ends)]
+
+    def starts(self, z: np.ndarray) -> list[tuple[float, float, float] | None]:
+        """Each record's (v0 m/s, dp0 Pa, pm0 Pa) from the scaled nuisances z (None: at rest)."""
+        if not self.n_z:
+            return [None] * len(self.records)
+        v, dp, pm = z.reshape(len(START_STATES), len(self.records))
+        return [
+            (float(a) * self.v_ref, float(b) * self.p_ref, float(c) * self.p_ref)
+            for a, b, c in zip(v, dp, pm, strict=True)
+        ]
 
     def members(self, theta: np.ndarray) -> list[Member]:
-        values = {p: float(math.exp(v)) for p, v in zip(self.params, theta, strict=True)}
+        n = len(self.params)
+        values = {p: float(math.exp(v)) for p, v in zip(self.params, theta[:n], strict=True)}
         valve = {p: values.pop(p) for p in ACTUATOR_PARAMS if p in values}
         try:  # checked as a [plant] table is (an impossible combination: one line)
-            plant_overrides(self.base.plant, values, "identify")
+            plant = plant_overrides(self.base.plant, values, "identify")
         except ScenarioError as exc:
             raise IdentifyError(str(exc)) from None
         scenarios = self.scenarios
@@ -284,6 +371,14 @@ class _Problem:
             scenarios = [
                 dataclasses.replace(sc, actuator=dataclasses.replace(sc.actuator, **valve))
                 for sc in scenarios
+            ]
+        if self.n_z:  # about the rest pressures of this member's plant
+            rest1, rest2 = plant.rest_pressures()
+            scenarios = [
+                dataclasses.replace(
+                    sc, initial=(sc.initial[0], v0, rest1 + pm + 0.5 * dp, rest2 + pm - 0.5 * dp)
+                )
+                for sc, (v0, dp, pm) in zip(scenarios, self.starts(theta[n:]), strict=True)
             ]
         return [Member(sc, "replay", plant=values) for sc in scenarios]
 
@@ -319,7 +414,7 @@ class _Problem:
         self._cache = (theta.tobytes(), r)
         if self.progress is not None:
             values = ", ".join(
-                f"{p} {math.exp(v):.6g}" for p, v in zip(self.params, theta, strict=True)
+                f"{p} {math.exp(v):.6g}" for p, v in zip(self.params, theta, strict=False)
             )
             self.progress(
                 f"identify: {self.stage}: batch {self.batches}, cost {0.5 * float(r @ r):.6g};"
@@ -328,11 +423,36 @@ class _Problem:
         return r
 
     def jac(self, theta: np.ndarray) -> np.ndarray:
-        n = len(self.params)
-        points = [theta] + [theta + LOG_STEP * np.eye(n)[i] for i in range(n)]
+        """Forward differences; the parameters one point each, every record's v0 in one point,
+        its dp0 in another, its pm0 in a third (a start moves only its own record's residuals)."""
+        n, k = len(self.params), len(self.records)
+        eye = np.eye(theta.size)
+        points = [theta] + [theta + LOG_STEP * eye[i] for i in range(n)]
+        if self.n_z:
+            for j in range(len(START_STATES)):
+                block = slice(n + j * k, n + (j + 1) * k)
+                step = np.zeros(theta.size)
+                step[block] = START_STEP
+                points.append(theta + step)
         rs = self.simulate(points)
         self._cache = (theta.tobytes(), rs[0])
-        return np.stack([(r - rs[0]) / LOG_STEP for r in rs[1:]], axis=1)
+        jac = np.zeros((rs[0].size, theta.size))
+        for i in range(n):
+            jac[:, i] = (rs[1 + i] - rs[0]) / LOG_STEP
+        if self.n_z:
+            for j, r in enumerate(rs[1 + n :]):
+                d = (r - rs[0]) / START_STEP
+                for rec, rows in enumerate(self.rows):
+                    jac[rows, n + j * k + rec] = d[rows]
+        return jac
+
+    def projected(self, jac: np.ndarray) -> np.ndarray:
+        """(5): the parameters' columns with the starts' columns projected out."""
+        n = len(self.params)
+        if not self.n_z:
+            return jac
+        jz = jac[:, n:]
+        return jac[:, :n] - jz @ np.linalg.lstsq(jz, jac[:, :n], rcond=None)[0]
 
 
 def _interp(t: np.ndarray, grid: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -350,26 +470,44 @@ def identify(
     use_pressures: bool = True,
     mode: str = "exact",
     max_nfev: int = 200,
-    horizons: Sequence[float] = HORIZONS,
+    horizons: Sequence[float] | None = None,
     covariance: str = "white",
+    segment: float | None = None,
+    bootstrap: int = 0,
+    seed: int = 0,
     progress: Callable[[str], None] | None = None,
 ) -> Identification:
-    """The plant keys ``params`` of ``scenario``'s true plant from ``records`` (module
-    docstring). ``bounds``: key -> (low, high) in its unit (default base / 10, base x 10);
-    ``sigma``: the noise levels {"x": m, "p": Pa} (default: estimated, a second pass);
-    ``use_pressures``: fit recorded pressures too; ``mode``: the simulator's
-    (``simulate_batch``); ``max_nfev``: residual evaluations per pass; ``horizons``: the
-    fractions of each record fitted in turn, each from the last one's estimate (the last 1);
-    ``covariance``: "white" (Gauss-Newton, residuals independent) or "coloured" (a sandwich
-    with the residuals' own autocorrelation, for records whose residual is model error);
-    ``progress``: called with one line per stage and per residual evaluation (None: silent)."""
+    """The plant keys ``params`` of ``scenario``'s true plant from ``records`` (module docstring).
+    ``bounds``: key -> (low, high) in its unit (default base / 10, base x 10); ``sigma``: the
+    noise levels {"x": m, "p": Pa} (default: estimated, a second pass); ``use_pressures``: fit
+    recorded pressures too; ``mode``: the simulator's (``simulate_batch``); ``max_nfev``:
+    residual evaluations per pass; ``horizons``: the fractions of each record fitted in turn,
+    each from the last one's estimate (the last 1; default :data:`HORIZONS`, and whole segments
+    with ``segment``: a segment is short already, and its head shorter than the resonance's
+    period; measured, a 10 s closed-loop record in 2 s segments: 619 batches with the three
+    horizons, 48 with the whole segments, same estimate); ``covariance``: "white" (Gauss-Newton,
+    residuals independent) or "coloured" (a sandwich with the residuals' own autocorrelation,
+    for records whose residual is model error); ``segment``: s, replay the records in segments
+    of about this length, each from the data with its start estimated (None: each record whole,
+    from rest); ``bootstrap``: B > 0, the intervals from B block-bootstrap refits (``seed``
+    their generator's); ``progress``: called with one line per stage and per residual evaluation
+    (None: silent)."""
     start = time.perf_counter()
     if covariance not in COVARIANCES:
         raise IdentifyError(f"--covariance: {covariance!r} is not one of {', '.join(COVARIANCES)}")
     if not records:
         raise IdentifyError("identify: no record given")
+    if isinstance(bootstrap, bool) or not isinstance(bootstrap, int) or bootstrap < 0:
+        raise IdentifyError(f"--bootstrap: need a whole number >= 0, got {bootstrap!r}")
+    if 0 < bootstrap < 20:
+        raise IdentifyError(
+            f"--bootstrap {bootstrap}: 95 % quantiles need at least 20 replicates (200 is usual)"
+        )
+    if segment is not None and not (math.isfinite(segment) and segment > 0.0):
+        raise IdentifyError(f"--segment: need a length > 0 s, got {segment!r}")
     params = _check_params(scenario, params)
     lo, hi = _bounds(scenario, params, bounds)
+    shortest, why = shortest_record(scenario)
     for rec in records:
         rec.check_stroke(scenario.plant)
         if rec.duration < 10 * scenario.dt:
@@ -377,12 +515,12 @@ def identify(
                 f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
                 f" 10 control periods ({10 * scenario.dt:g} s)"
             )
-        shortest, why = shortest_record(scenario)
         if rec.duration < shortest:
             raise IdentifyError(
                 f"{rec.file}: column 'time': the record lasts {rec.duration:g} s, shorter than"
                 f" {why} of the base scenario ({shortest:.3g} s)"
             )
+    pieces = _segments(records, segment, shortest, why)
     with_p = use_pressures and all(r.has_pressures for r in records)
     channels = ("x", "p") if with_p else ("x",)
     guess = {
@@ -390,22 +528,96 @@ def identify(
         "p": scenario.sensor.pressure_noise_std or SIGMA_GUESS["p"],
     }
     given = dict(sigma or {})
+    starts = segment is not None
     theta = np.log([_value(scenario, p) for p in params])
-    batches = 0
-    # the horizon grows: a replay drifts further from the data the longer it runs, and the
-    # cost of a long one has minima of its own; a short one's minimum starts the next
+    heads = [sg.record for sg in pieces]
+    problem = _Problem(scenario, heads, params, channels, guess, mode, starts)
+    if starts:
+        theta = np.concatenate([theta, _start_guess(problem, with_p)])
+        lo = np.concatenate([lo, np.full(problem.n_z, -np.inf)])
+        hi = np.concatenate([hi, np.full(problem.n_z, np.inf)])
+    passes = 1 if set(channels) <= set(given) or len(channels) == 1 else 2
+    if horizons is None:
+        horizons = (1.0,) if starts else HORIZONS
+    theta, fit, problem = _fit(
+        problem, pieces, theta, (lo, hi), horizons, passes, {**guess, **given}, max_nfev, progress
+    )
+    rms = _rms(problem, fit.fun)
+    if progress is not None:
+        progress(f"identify: covariance ({covariance}) at the estimate")
+    jac = problem.jac(fit.x)  # at the estimate, with the final weights
+    fitted = [
+        Segment(sg.index, sg.record, st)
+        for sg, st in zip(pieces, problem.starts(fit.x[len(params) :]), strict=True)
+    ]
+    ident = _summary(problem, fit, problem.projected(jac), lo, hi, rms, 0.0, covariance)
+    ident = dataclasses.replace(ident, segments=tuple(fitted))
+    if bootstrap:
+        ident = _bootstrap(ident, problem, fit, (lo, hi), bootstrap, seed, max_nfev, progress)
+    return dataclasses.replace(ident, wall_s=time.perf_counter() - start)
+
+
+def _segments(
+    records: Sequence[Record], length: float | None, shortest: float, why: str
+) -> list[Segment]:
+    """Each record whole (``length`` None), or cut into round(duration / length) pieces (at
+    least one) of equal duration; a piece shorter than ``shortest`` is refused."""
+    if length is None:
+        return [Segment(i, rec) for i, rec in enumerate(records)]
+    out = []
+    for i, rec in enumerate(records):
+        count = max(1, round(rec.duration / length))
+        cuts = np.searchsorted(rec.t, rec.t[0] + rec.duration * np.arange(count + 1) / count)
+        cuts[-1] = rec.t.size
+        if rec.duration / count < shortest:
+            raise IdentifyError(
+                f"--segment {length:g}: {rec.file}'s segments would last"
+                f" {rec.duration / count:.3g} s, shorter than {why} of the base scenario"
+                f" ({shortest:.3g} s)"
+            )
+        for a, b in itertools.pairwise(cuts):
+            cut = (None if c is None else c[a:b] for c in (rec.p1, rec.p2))
+            out.append(Segment(i, Record(rec.t[a:b], rec.u[a:b], rec.x[a:b], *cut, file=rec.file)))
+    return out
+
+
+def _start_guess(problem: _Problem, with_p: bool) -> np.ndarray:
+    """Each segment's scaled (v0, dp0, pm0) to start from: the slope of a line through its
+    first 2 ms of positions (10 samples at least), and its first samples' mean load and mean
+    pressure less the rest's (0 without pressures)."""
+    rest1, rest2 = problem.base.plant.rest_pressures()
+    v, dp, pm = [], [], []
+    for rec in problem.records:
+        m = min(rec.t.size, max(10, int(np.searchsorted(rec.t, rec.t[0] + 2e-3))))
+        v.append(np.polyfit(rec.t[:m] - rec.t[0], rec.x[:m], 1)[0] / problem.v_ref)
+        p1, p2 = (
+            float(np.mean(p[:m])) if with_p else r for p, r in ((rec.p1, rest1), (rec.p2, rest2))
+        )
+        dp.append(((p1 - p2) - (rest1 - rest2)) / problem.p_ref)
+        pm.append((0.5 * (p1 + p2) - 0.5 * (rest1 + rest2)) / problem.p_ref)
+    return np.array(v + dp + pm)
+
+
+def _fit(problem, pieces, theta, bounds, horizons, passes, sigma, max_nfev, progress):
+    """The continuation of :func:`identify`: least squares on each horizon in turn (each a
+    fresh problem on the heads of the pieces, from the last estimate), ``passes`` per horizon
+    (the second with each channel's noise level from the first's residuals). Returns the
+    estimate, least_squares' result and the last horizon's problem."""
+    batches = problem.batches
     for fraction in horizons:
-        part = [_head(r, fraction) for r in records]
-        problem = _Problem(scenario, part, params, channels, {**guess, **given}, mode)
+        part = [_head(sg.record, fraction) for sg in pieces]
+        problem = _Problem(
+            problem.base, part, problem.params, problem.channels, sigma, problem.mode,
+            starts=problem.n_z > 0,
+        )  # fmt: skip
         problem.batches = batches
-        passes = 1 if set(channels) <= set(given) or len(channels) == 1 else 2
         problem.progress = progress
         for k in range(passes):
             problem.stage = f"{100 * fraction:.0f} % of the record, pass {k + 1}/{passes}"
             if progress is not None:
                 progress(f"identify: fitting {problem.stage}")
             fit = scipy.optimize.least_squares(
-                problem.fun, theta, jac=problem.jac, bounds=(lo, hi), method="trf",
+                problem.fun, theta, jac=problem.jac, bounds=bounds, method="trf",
                 x_scale=1.0, max_nfev=max_nfev,
             )  # fmt: skip
             theta = fit.x
@@ -413,11 +625,7 @@ def identify(
                 problem.sigma.update(_rms(problem, fit.fun))
                 problem._cache = None
         batches = problem.batches
-    rms = _rms(problem, fit.fun)
-    if progress is not None:
-        progress(f"identify: covariance ({covariance}) at the estimate")
-    jac = problem.jac(fit.x)  # at the estimate, with the final weights
-    return _summary(problem, fit, jac, lo, hi, rms, time.perf_counter() - start, covariance)
+    return theta, fit, problem
 
 
 def _head(record: Record, fraction: float) -> Record:
@@ -458,15 +666,7 @@ def _coloured(jac: np.ndarray, r: np.ndarray, sizes: list[int]) -> tuple[np.ndar
     below ``ACF_CUT``, the largest over the series, at most a quarter of the shortest. White
     residuals give L ~ 1 and C ~ s^2 (J^T J)^-1; model error, correlated over L samples,
     counts about N / L independent samples instead of N."""
-    lag, k = 1, 0
-    for n in sizes:
-        rb = r[k : k + n] - np.mean(r[k : k + n])
-        f = np.fft.rfft(rb, 2 * n)
-        acf = np.fft.irfft(f * np.conj(f))[:n]
-        below = np.flatnonzero(acf <= ACF_CUT * acf[0]) if acf[0] > 0 else np.array([1])
-        lag = max(lag, int(below[0]) if below.size else n)
-        k += n
-    lag = min(lag, max(1, min(sizes) // 4))
+    lag = _correlation_length(r, sizes)
     s = np.zeros((jac.shape[1], jac.shape[1]))
     k = 0
     for n in sizes:
@@ -480,10 +680,84 @@ def _coloured(jac: np.ndarray, r: np.ndarray, sizes: list[int]) -> tuple[np.ndar
     return a @ s @ a, lag
 
 
+def _correlation_length(r: np.ndarray, sizes: list[int]) -> int:
+    """The first lag at which a series' autocorrelation falls below ``ACF_CUT``, the largest
+    over the series of ``r`` (lengths ``sizes``), at most a quarter of the shortest."""
+    lag, k = 1, 0
+    for n in sizes:
+        rb = r[k : k + n] - np.mean(r[k : k + n])
+        f = np.fft.rfft(rb, 2 * n)
+        acf = np.fft.irfft(f * np.conj(f))[:n]
+        below = np.flatnonzero(acf <= ACF_CUT * acf[0]) if acf[0] > 0 else np.array([1])
+        lag = max(lag, int(below[0]) if below.size else n)
+        k += n
+    return min(lag, max(1, min(sizes) // 4))
+
+
+def _bootstrap(ident, problem, fit, bounds, replicates, seed, max_nfev, progress):
+    """The module docstring's block bootstrap: ``replicates`` records made of the simulated
+    fit plus the residuals at the estimate resampled in blocks of their correlation length
+    (per series, numpy's generator seeded with ``seed``), each refitted from the estimate
+    with the estimate's noise levels; the intervals are the refits' 2.5 and 97.5 % quantiles
+    (of log p, about the estimate). The standard deviations stay (2)'s or (3)'s."""
+    sizes = _series(problem)
+    block = _correlation_length(fit.fun, sizes)
+    rng = np.random.default_rng(seed)
+    n = len(problem.params)
+    e = fit.fun.copy()  # weighted residuals, series after series
+    draws = []
+    for b in range(replicates):
+        star, k = np.empty_like(e), 0
+        for size in sizes:  # a moving-block resample of each series
+            starts = rng.integers(0, size - block + 1, size=-(-size // block))
+            idx = (starts[:, None] + np.arange(block)).ravel()[:size]
+            star[k : k + size] = e[k + idx]
+            k += size
+        records = _shifted(problem, e + star)
+        sub = _Problem(
+            problem.base, records, problem.params, problem.channels, problem.sigma,
+            problem.mode, starts=problem.n_z > 0,
+        )  # fmt: skip
+        if progress is not None:
+            progress(f"identify: bootstrap replicate {b + 1}/{replicates}")
+        refit = scipy.optimize.least_squares(
+            sub.fun, fit.x, jac=sub.jac, bounds=bounds, method="trf", x_scale=1.0,
+            max_nfev=max_nfev,
+        )  # fmt: skip
+        draws.append(refit.x[:n])
+        problem.batches += sub.batches
+    draws = np.array(draws)
+    lo_q, hi_q = np.quantile(draws - fit.x[:n], [0.025, 0.975], axis=0)
+    interval = {
+        p: (ident.estimate[p] * math.exp(a), ident.estimate[p] * math.exp(c))
+        for p, a, c in zip(problem.params, lo_q, hi_q, strict=True)
+    }
+    return dataclasses.replace(
+        ident, interval=interval, bootstrap=replicates, evaluations=problem.batches
+    )
+
+
+def _shifted(problem: _Problem, dr: np.ndarray) -> list[Record]:
+    """The problem's records with their measurements moved by the weighted residuals ``dr``
+    (laid out as the residual vector: per record x, then p1, p2), times each channel's sigma."""
+    out, k = [], 0
+    for rec in problem.records:
+        n = rec.t.size
+        x = rec.x + dr[k : k + n] * problem.sigma["x"]
+        k += n
+        p1 = p2 = None
+        if "p" in problem.channels:
+            p1 = rec.p1 + dr[k : k + n] * problem.sigma["p"]
+            p2 = rec.p2 + dr[k + n : k + 2 * n] * problem.sigma["p"]
+            k += 2 * n
+        out.append(Record(rec.t, rec.u, x, p1, p2, file=rec.file))
+    return out
+
+
 def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identification:
     params, n = problem.params, len(problem.params)
-    r = fit.fun
-    dof = max(1, r.size - n - len(problem.records))  # the records' offsets too
+    r, x = fit.fun, fit.x[:n]
+    dof = max(1, r.size - n - len(problem.records) - problem.n_z)  # offsets and starts too
     s2 = float(r @ r) / dof
     _, sv, vt = np.linalg.svd(jac, full_matrices=False)
     tiny = sv <= 1e-6 * sv[0]  # J^T J's reciprocal condition number below 1e-12
@@ -498,7 +772,7 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
     corr = np.nan_to_num(corr)
     np.fill_diagonal(corr, 1.0)
     condition = float((sv[0] / sv[-1]) ** 2) if sv[-1] > 0 else math.inf
-    est = {p: float(math.exp(v)) for p, v in zip(params, fit.x, strict=True)}
+    est = {p: float(math.exp(v)) for p, v in zip(params, x, strict=True)}
     why: dict[str, str] = {}
     correlated: dict[str, list[str]] = {}
     for i, p in enumerate(params):
@@ -513,7 +787,7 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
         others = [params[j] for j in range(n) if j != i and abs(corr[i, j]) > 0.99]
         if others:
             correlated[p] = others
-        if min(fit.x[i] - lo[i], hi[i] - fit.x[i]) < 1e-3:
+        if min(x[i] - lo[i], hi[i] - x[i]) < 1e-3:
             reasons.append("the estimate is on its bound")
         if reasons:
             why[p] = "not determined by the data: " + "; ".join(reasons)

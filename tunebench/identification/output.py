@@ -20,7 +20,6 @@ from tunebench.controllers.gains import write_atomic
 from tunebench.display import text as display_text
 from tunebench.identification.estimate import (
     ACTUATOR_PARAMS,
-    Z95,
     Identification,
     identify,
     replay_scenario,
@@ -47,9 +46,9 @@ DEFAULT_SAMPLES = 32  # [uncertainty] samples when the base scenario sets none
 def identified_toml(ident: Identification, base: Scenario, records: Sequence[str]) -> str:
     """The base scenario file's text with the estimates in ``[plant]`` and, for each parameter
     the data determine, ``[uncertainty.plant] key = { loguniform = [f_lo, f_hi] }``: the 95 %
-    interval as factors on the estimate (an undetermined one keeps the base's entry, if any:
-    its Gauss-Newton interval means nothing). A relative ``[reference] file`` is made absolute
-    (the new file may live elsewhere)."""
+    interval (the covariance's, or the bootstrap's) as factors on the estimate (an
+    undetermined one keeps the base's entry, if any: its Gauss-Newton interval means nothing).
+    A relative ``[reference] file`` is made absolute (the new file may live elsewhere)."""
     if not base.source:
         raise IdentifyError(f"--scenario {base.name}: not read from a file; nothing to copy")
     raw: dict[str, Any] = tomllib.loads(Path(base.source).read_text(encoding="utf-8"))
@@ -76,10 +75,11 @@ def identified_toml(ident: Identification, base: Scenario, records: Sequence[str
         s = ident.log_std[p]
         if p in ident.undetermined or not math.isfinite(s):
             continue
+        lo, hi = ident.interval[p]
         if p in ACTUATOR_PARAMS:  # [uncertainty.actuator] takes absolute values
-            unc.setdefault("actuator", {})[p] = {"uniform": list(ident.interval[p])}
+            unc.setdefault("actuator", {})[p] = {"uniform": [lo, hi]}
         else:
-            factors[p] = {"loguniform": [math.exp(-Z95 * s), math.exp(Z95 * s)]}
+            factors[p] = {"loguniform": [lo / ident.estimate[p], hi / ident.estimate[p]]}
     return tomli_w.dumps(raw)
 
 
@@ -141,6 +141,9 @@ def run_identify(
     report: str | Path | None = None,
     progress: bool = True,
     delay_search: int | None = None,
+    segment: float | None = None,
+    bootstrap: int = 0,
+    seed: int = 0,
 ) -> tuple[Identification, str]:
     """Read the records, identify ``params`` on ``scenario``'s plant, write the identified
     scenario to ``out`` (checked to load first); (the identification, its table). ``bounds``,
@@ -148,7 +151,8 @@ def run_identify(
     :func:`parse_noise`); ``covariance``: :func:`identify`'s; ``report``: a directory for
     :func:`tunebench.identification.report.write_report`'s Markdown report and figures;
     ``progress``: a line per stage and iteration on stderr (rich), only when it is a terminal;
-    ``delay_search``: D, the valve's delay by :func:`search_delay` over 0..D (None: the base's)."""
+    ``delay_search``: D, the valve's delay by :func:`search_delay` over 0..D (None: the base's);
+    ``segment``, ``bootstrap``, ``seed``: :func:`identify`'s."""
     limits, sigma = parse_bounds(bounds), parse_noise(noise)
     for key in limits:
         if key not in params:
@@ -165,6 +169,7 @@ def run_identify(
             raise IdentifyError(f"--report {where}: cannot make the directory: {exc}") from None
     options = dict(
         use_pressures=use_pressures, bounds=limits, sigma=sigma or None, covariance=covariance,
+        segment=segment, bootstrap=bootstrap, seed=seed,
         progress=_progress_line() if progress else None,
     )  # fmt: skip
     crit: dict[int, float] = {}

@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 
 from tunebench.controllers.gains import write_atomic
 from tunebench.display import text
-from tunebench.identification.estimate import Z95, Identification, replay_scenario
+from tunebench.identification.estimate import Identification, Segment, replay_scenario
 from tunebench.identification.records import Record
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
@@ -40,18 +40,34 @@ def _save(fig: Figure, path: Path) -> None:
 
 def simulated_at_estimate(ident: Identification, records: Sequence[Record]) -> list[dict]:
     """Each record replayed on the identified plant: {"x", "p1", "p2"} at the record's times
-    (x shifted by the mean residual, the offset the fit projects out; p None without)."""
-    scenarios = [replay_scenario(ident.scenario, r) for r in records]
+    (x shifted by the mean residual, the offset the fit projects out; p None without). A
+    segmented fit (``ident.segments`` with starts) is replayed segment by segment from its
+    estimated starts, each segment with its own offset, and joined."""
+    pieces = [sg for sg in ident.segments if sg.start is not None]
+    if not pieces:
+        pieces = [Segment(i, rec) for i, rec in enumerate(records)]
+    scenarios = [replay_scenario(ident.scenario, sg.record, sg.start) for sg in pieces]
     res = simulate_batch([Member(sc, "replay") for sc in scenarios], trace=True, trace_every=1)
-    out = []
-    for k, (sc, rec) in enumerate(zip(scenarios, records, strict=True)):
+    parts: dict[int, list[dict]] = {}
+    for k, (sc, sg) in enumerate(zip(scenarios, pieces, strict=True)):
         rows = res.trace[k, : res.trace_rows[k]]
         grid = np.arange(rows.shape[0]) * sc.dt
+        rec = sg.record
         t = rec.t - rec.t[0]
         sim = {c: np.interp(t, grid, rows[:, TRACE_COLUMNS.index(c)]) for c in ("x_p", "p1", "p2")}
-        x = sim["x_p"] + np.mean(rec.x - sim["x_p"])
+        sim["x_p"] = sim["x_p"] + np.mean(rec.x - sim["x_p"])
+        parts.setdefault(sg.index, []).append(sim)
+    out = []
+    for i, rec in enumerate(records):
+        joined = {c: np.concatenate([p[c] for p in parts[i]]) for c in ("x_p", "p1", "p2")}
         has_p = rec.has_pressures
-        out.append({"x": x, "p1": sim["p1"] if has_p else None, "p2": sim["p2"] if has_p else None})
+        out.append(
+            {
+                "x": joined["x_p"],
+                "p1": joined["p1"] if has_p else None,
+                "p2": joined["p2"] if has_p else None,
+            }
+        )
     return out
 
 
@@ -127,7 +143,7 @@ def write_report(ident: Identification, records: Sequence[Record], directory: st
     ]
     for p in ident.params:
         lo, hi = ident.interval[p]
-        half = 100.0 * (math.exp(min(Z95 * ident.log_std[p], 700.0)) - 1.0)
+        half = ident.half_width(p)
         lines.append(
             f"| {p} | {ident.base[p]:.6g} | {ident.estimate[p]:.6g} | [{lo:.6g}, {hi:.6g}] |"
             f" {half:.3g} | {'no' if p in ident.undetermined else 'yes'} |"
