@@ -15,6 +15,14 @@ Speed: six parameters (those four, coulomb_friction 14 N, supply_pressure 6.3e6 
 record at 0.2 ms (one seed), wall time of ``identify`` in a process whose kernels are compiled
 (a first, short identification runs before the clock starts).
 
+Segments: the PID (paper gains) holding paper-table2's sine for 10 s on the machine; its
+recorded valve command and the position (noise 2e-6 m, seed s) replayed open loop in five 2 s
+segments (``segment=2.0``: each from the data, its velocity and pressures estimated); the four
+parameters from x alone; coverage over the seeds, and the same records replayed whole from
+rest for comparison. A record in motion: the 2 s multisine cut at 0.7 s (x, p1, p2), from rest
+and as one segment. Bootstrap: seed 0's 2 s record (x only), 200 block-bootstrap refits
+against the covariance's intervals.
+
 Prediction: from seed 0's record, the identified scenario (paper-table2's file, its
 disturbance back in, the 95 % intervals as [uncertainty.plant]) runs results/gains/pid.toml
 on its 32 draws and on the machine's plant, 25 s: is the machine's RMS error within the draws'
@@ -62,10 +70,92 @@ def noisy(clean, seed):
     return Record(t, u, x, p1, p2, file=f"seed {seed}")
 
 
+def closed_loop_record(base, seed):
+    """10 s of the paper's PID on the machine: its valve command and the noisy position."""
+    loop = dataclasses.replace(base, duration=10.0)
+    res = tb.simulate_batch([tb.Member(loop, "pid", plant=TRUE)], trace=True, trace_every=1)
+    tr = res.trace[0, : res.trace_rows[0]]
+    t, u, x = (tr[:, tb.TRACE_COLUMNS.index(c)] for c in ("t", "u_demand", "x_p"))
+    x = x + SIGMA_X * np.random.default_rng(seed).standard_normal(t.size)
+    return Record(t, u, x, file=f"closed loop, seed {seed}")
+
+
+def _covered(ident, truth) -> dict[str, bool]:
+    return {p: ident.interval[p][0] < v < ident.interval[p][1] for p, v in truth.items()}
+
+
+def segments(base, seeds: int) -> list[str]:
+    """The module docstring's segment, motion and bootstrap sections."""
+    hits = dict.fromkeys(TRUE, 0)
+    whole_hits = dict.fromkeys(TRUE, 0)
+    walls, errors = [], {p: [] for p in TRUE}
+    for seed in range(seeds):
+        rec = closed_loop_record(base, seed)
+        ident = identify([rec], base, list(TRUE), segment=2.0)
+        walls.append(ident.wall_s)
+        for p, ok in _covered(ident, TRUE).items():
+            hits[p] += ok
+            errors[p].append(ident.estimate[p] / TRUE[p] - 1.0)
+        for p, ok in _covered(identify([rec], base, list(TRUE)), TRUE).items():
+            whole_hits[p] += ok
+        print("segments", seed, {p: round(errors[p][-1], 7) for p in TRUE}, flush=True)
+    lines = [
+        "",
+        "## A 10 s closed-loop record in five 2 s segments",
+        "",
+        "The paper's PID holding paper-table2's sine on the machine; its valve command and the"
+        f" position (noise {SIGMA_X:g} m) replayed open loop, x only, {seeds} seeds.",
+        "",
+        "| parameter | coverage, segments | RMS error, segments | coverage, whole from rest |",
+        "|---|---|---|---|",
+    ]
+    for p in TRUE:
+        e = np.array(errors[p])
+        lines.append(
+            f"| {p} | {hits[p]}/{seeds} | {np.sqrt(np.mean(e**2)):.2e} | {whole_hits[p]}/{seeds} |"
+        )
+    total, whole = sum(hits.values()), sum(whole_hits.values())
+    lines += [
+        f"| all | {total}/{4 * seeds} ({100 * total / (4 * seeds):.1f} %) | |"
+        f" {whole}/{4 * seeds} ({100 * whole / (4 * seeds):.1f} %) |",
+        "",
+        f"Wall time, segments: median {np.median(walls):.1f} s, max {np.max(walls):.1f} s.",
+    ]
+    clean = clean_record(base, TRUE, 2.0)
+    k = int(np.searchsorted(clean[0], 0.7))
+    moving = noisy(tuple(a[k:] for a in clean), 2)
+    rest = identify([moving], base, list(TRUE))
+    seg = identify([moving], base, list(TRUE), segment=10.0)
+    lines += ["", "## A record in motion (the multisine from 0.7 s; x, p1, p2; seed 2)", ""]
+    for name, ident in (("from rest", rest), ("one segment, start estimated", seg)):
+        worst = max(abs(ident.estimate[p] / v - 1.0) for p, v in TRUE.items())
+        inside = sum(_covered(ident, TRUE).values())
+        lines.append(f"- {name}: largest error {worst:.2e}, truth inside {inside}/4 intervals")
+    rec = Record(clean[0], clean[1], noisy(clean, 0).x, file="seed 0")
+    gn = identify([rec], base, list(TRUE))
+    boot = identify([rec], base, list(TRUE), bootstrap=200, seed=1)
+    lines += [
+        "",
+        "## Bootstrap (seed 0's 2 s record, x only, 200 block-bootstrap refits)",
+        "",
+        "| parameter | half-width, (2) | half-width, bootstrap | truth inside: (2), bootstrap |",
+        "|---|---|---|---|",
+    ]
+    inside_gn, inside_boot = _covered(gn, TRUE), _covered(boot, TRUE)
+    for p in TRUE:
+        lines.append(
+            f"| {p} | {gn.half_width(p):.3g} % | {boot.half_width(p):.3g} % |"
+            f" {inside_gn[p]}, {inside_boot[p]} |"
+        )
+    lines.append(f"\nBootstrap wall time {boot.wall_s:.0f} s ({boot.evaluations} batches).")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=50)
     ap.add_argument("--out", default="results/identification.md")
+    ap.add_argument("--segment-seeds", type=int, default=50)
     args = ap.parse_args()
     base = dataclasses.replace(tb.load_scenario("paper-table2"), disturbances=())
     clean = clean_record(base, TRUE, 2.0)
@@ -122,11 +212,15 @@ def main() -> None:
         "results/gains/pid.toml on paper-table2 (25 s, its disturbance) identified:"
         f" {check.line()}.",
     ]
+    lines += segments(base, args.segment_seeds)
     clean10 = clean_record(base, SIX, 10.0)
     rec = noisy(clean10, 0)
     start = time.perf_counter()
     ident = identify([rec], base, list(SIX))
     wall = time.perf_counter() - start
+    start = time.perf_counter()
+    cut = identify([rec], base, list(SIX), segment=2.0)
+    wall_cut = time.perf_counter() - start
     lines += [
         "",
         "## Six parameters from a 10 s record at 0.2 ms (seed 0)",
@@ -134,7 +228,12 @@ def main() -> None:
         "machine: " + ", ".join(f"{k} = {v:g}" for k, v in SIX.items()),
         "",
         f"wall time {wall:.1f} s ({ident.evaluations} simulated batches), converged:"
-        f" {ident.converged}",
+        f" {ident.converged}; in five 2 s segments ({len(SIX) + 4} x 5 members a Jacobian):"
+        f" {wall_cut:.1f} s ({cut.evaluations} batches), converged: {cut.converged}, largest"
+        " error "
+        + f"{max(abs(cut.estimate[p] / v - 1.0) for p, v in SIX.items()):.2e}"
+        + ", truth within every interval: "
+        + str(all(cut.interval[p][0] < v < cut.interval[p][1] for p, v in SIX.items())),
         "",
         "```",
         ident.table(),
