@@ -22,6 +22,7 @@ runs at 10 us and logs every 1 ms (node values: no sensor lag but in x_sensor_m,
 Case ``openloop-multisine``: the symmetrical open loop driven by tunebench's identification
 multisine (12 Hopsan sine sources summed), written every 0.2 ms as a record for ``tunebench
 identify`` (time [s], u [V], x [m], p1 [Pa], p2 [Pa]; tests/test_identify_hopsan.py).
+Case ``singlerod-openloop-multisine``: the same with A2 = A1 / 2.
 """
 
 from __future__ import annotations
@@ -51,6 +52,10 @@ CASES = {"openloop": 1.0, "singlerod-openloop": 0.5}  # name -> area ratio A2 / 
 # 20 Hz, Schroeder phases, max |u| = 1 V), a sum of Hopsan sine sources, written as a record
 # that ``tunebench identify`` reads (tests/test_identify_hopsan.py), logged every 0.2 ms
 RECORD_CASE, RECORD_FILE = "openloop-multisine", "hopsan_cli_openloop_multisine_record.csv"
+RECORDS = {  # record case -> (area ratio A2 / A1, file)
+    RECORD_CASE: (1.0, RECORD_FILE),
+    "singlerod-openloop-multisine": (0.5, "hopsan_cli_singlerod_openloop_multisine_record.csv"),
+}
 MS_DURATION, MS_AMPLITUDE, MS_LOW, MS_HIGH, MS_LINES = 2.0, 1.0, 0.5, 20.0, 12
 FILES = {
     "openloop": "hopsan_cli_openloop_1V_1Hz.csv",
@@ -217,17 +222,21 @@ def run(case: str, source: Path, cli: Path, library: Path) -> Path:
     return out
 
 
-def run_record(source: Path, cli: Path, library: Path) -> Path:
-    """The ``openloop-multisine`` case as a record (time, u, x, p1, p2 with units): u the
-    spool demand Hopsan's valve got over K_i, x the piston from mid-stroke (tunebench's x_p)."""
-    header, data = simulate(model(source, 1.0, multisine_lines()), cli, library, 10001)
+def run_record(case: str, source: Path, cli: Path, library: Path) -> Path:
+    """A :data:`RECORDS` case as a record (time, u, x, p1, p2 with units): u the spool demand
+    Hopsan's valve got over K_i, x the piston from mid-stroke (tunebench's x_p)."""
+    ratio, name = RECORDS[case]
+    header, data = simulate(model(source, ratio, multisine_lines()), cli, library, 10001)
     cols = [header.index(COLUMNS[k]) for k in ("time_s", "xv_cmd_m", "x_load_m", "p_A_Pa",
                                                  "p_B_Pa")]  # fmt: skip
-    out = DATA / RECORD_FILE
+    out = DATA / name
+    what = (
+        "tunebench's default plant" if ratio == 1.0 else f"tunebench's plant with A2 = {ratio:g} A1"
+    )
     with out.open("w", newline="") as f:
         f.write(
             f"# source: HopsanCLI (built from Hopsan/hopsan at {COMMIT} without Qt) running"
-            f" scripts/hopsan_cases.py's {RECORD_CASE!r}: tunebench's default plant without"
+            f" scripts/hopsan_cases.py's {case!r}: {what} without"
             " Coulomb friction, 100 Hz / 0.7 spool, open loop, a 2 s 0.5..20 Hz multisine of"
             " 1 V; node values every 0.2 ms at a 10 us step\n"
         )
@@ -272,12 +281,12 @@ def main() -> None:
     parser.add_argument("source", type=Path, help="Hopsan's 'Position Servo.hmf'")
     parser.add_argument("cli", type=Path, help="the hopsancli binary")
     parser.add_argument("library", type=Path, help="libdefaultcomponentlibrary.so")
-    every = sorted([*CASES, *SERVO_CASES, RECORD_CASE])
+    every = sorted([*CASES, *SERVO_CASES, *RECORDS])
     parser.add_argument("--case", action="append", choices=every)
     args = parser.parse_args()
     for case in args.case or every:
-        if case == RECORD_CASE:
-            print("wrote", run_record(args.source, args.cli, args.library))
+        if case in RECORDS:
+            print("wrote", run_record(case, args.source, args.cli, args.library))
             continue
         runner = run_servo if case in SERVO_CASES else run
         print("wrote", runner(case, args.source, args.cli, args.library))
