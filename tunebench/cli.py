@@ -641,12 +641,33 @@ def experiment_command(
         bool, typer.Option(help="Also the scenario's response with its sensor noise.")
     ] = False,
     seed: Annotated[int, typer.Option(help="The noise's seed (with --simulate).")] = 0,
+    closed_loop: Annotated[
+        Path | None,
+        typer.Option(
+            help="GAINS.toml: the experiment in closed loop, the signal (--amplitude in m) on"
+            " the position reference about --around, this controller holding the axis;"
+            " records its command (implies --simulate)."
+        ),
+    ] = None,
+    around: Annotated[
+        float, typer.Option(help="m, the closed-loop operating point (with --closed-loop).")
+    ] = 0.0,
 ) -> None:
     """Design an identification input and write it as CSV (with --simulate, as a record)."""
     from tunebench.identification.output import run_experiment
 
     typer.echo(
-        run_experiment(scenario, kind, duration, amplitude, out, simulate=simulate, seed=seed)
+        run_experiment(
+            scenario,
+            kind,
+            duration,
+            amplitude,
+            out,
+            simulate=simulate,
+            seed=seed,
+            closed_loop=closed_loop,
+            around=around,
+        )
     )
 
 

@@ -216,7 +216,7 @@ class Identification:
         if starts:
             lines.append(
                 f"segments: {len(starts)} replayed from the data, their initial velocity and"
-                " load pressure estimated"
+                " pressures estimated"
             )
         lines += [f"warning: {p}: {why}" for p, why in self.undetermined.items()]
         lines += [

@@ -26,9 +26,10 @@ import numpy as np
 from tunebench.controllers.gains import write_atomic
 from tunebench.identification.records import IdentifyError, Record
 
-__all__ = ["KINDS", "chirp", "input_signal", "multisine", "prbs", "write_record"]
+__all__ = ["F_HIGH", "KINDS", "chirp", "input_signal", "multisine", "prbs", "write_record"]
 
 KINDS = ("multisine", "chirp", "prbs")
+F_HIGH = 20.0  # Hz, the inputs' top frequency (multisine's top line, chirp's end, PRBS bits)
 # Feedback taps of maximum-length linear feedback shift registers, by register length (the
 # polynomials of Xilinx XAPP052, Table 3): the sequence repeats after 2^n - 1 bits.
 _TAPS = {3: (3, 2), 4: (4, 3), 5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4), 9: (9, 5),
@@ -37,7 +38,7 @@ _TAPS = {3: (3, 2), 4: (4, 3), 5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4),
 
 
 def multisine(t: np.ndarray, duration: float, amplitude: float, f_low: float = 0.5,
-              f_high: float = 20.0, lines: int = 12) -> np.ndarray:  # fmt: skip
+              f_high: float = F_HIGH, lines: int = 12) -> np.ndarray:  # fmt: skip
     """The multisine of the module docstring at the times t (s); V."""
     f0 = 1.0 / duration
     harmonics = np.unique(np.round(np.geomspace(max(1.0, f_low / f0), f_high / f0, lines)))
@@ -48,13 +49,13 @@ def multisine(t: np.ndarray, duration: float, amplitude: float, f_low: float = 0
 
 
 def chirp(t: np.ndarray, duration: float, amplitude: float, f_low: float = 0.5,
-          f_high: float = 20.0) -> np.ndarray:  # fmt: skip
+          f_high: float = F_HIGH) -> np.ndarray:  # fmt: skip
     """A linear chirp from f_low to f_high over the duration (s), amplitude V."""
     rate = (f_high - f_low) / duration
     return amplitude * np.sin(2.0 * math.pi * (f_low * t + 0.5 * rate * t * t))
 
 
-def prbs(t: np.ndarray, duration: float, amplitude: float, f_high: float = 20.0,
+def prbs(t: np.ndarray, duration: float, amplitude: float, f_high: float = F_HIGH,
          dt: float | None = None) -> np.ndarray:  # fmt: skip
     """The PRBS of the module docstring at the grid times t (s, from 0, step ``dt``); V."""
     dt = dt if dt is not None else float(t[1] - t[0])

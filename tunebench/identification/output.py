@@ -6,6 +6,7 @@ is written whole or not at all."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import tomllib
@@ -28,6 +29,7 @@ from tunebench.identification.estimate import (
 from tunebench.identification.experiment import input_signal, write_record
 from tunebench.identification.records import IdentifyError, Record, read_record
 from tunebench.model.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from tunebench.model.uncertainty import Uncertainty
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.common import TRACE_COLUMNS
 
@@ -198,36 +200,17 @@ def run_identify(
     return ident, table
 
 
-def run_experiment(
-    scenario: str | Path,
-    kind: str,
-    duration: float,
-    amplitude: float,
-    out: str | Path,
-    *,
-    simulate: bool = False,
-    seed: int = 0,
-) -> str:
-    """An identification input of ``kind`` on ``scenario``'s grid written to ``out`` as CSV
-    (``time [s], u [V]``); with ``simulate``, the scenario's true plant's response replayed
-    from rest with its sensor noise (Gaussian, ``[sensor]`` noise_std and pressure_noise_std,
-    numpy's generator seeded with ``seed``) as a record (``x [m], p1 [Pa], p2 [Pa]`` too). A
-    response that leaves the stroke is refused. One line saying what was written."""
-    base = load_scenario(scenario)
-    t, u = input_signal(kind, duration, base.dt, amplitude, base.u_max)
-    where = display_text(str(out))
-    if not simulate:
-        rows = "\n".join(f"{a!r},{b!r}" for a, b in zip(t.tolist(), u.tolist(), strict=True))
-        write_atomic(out, ("time [s],u [V]\n" + rows + "\n").encode())
-        return f"{where}: {kind} input, {duration:g} s at {base.dt:g} s, |u| <= {amplitude:g} V"
-    sc = replay_scenario(base, Record(t, u, np.zeros_like(t)))
-    res = simulate_batch([Member(sc, "replay")], trace=True, trace_every=1)
+def _simulated_record(base: Scenario, member: Member, seed: int, where: str, command: str):
+    """``member`` simulated, its trace's ``command`` column as u and the response with the
+    scenario's sensor noise (numpy's generator seeded with ``seed``) as a record; refused
+    where it diverges or leaves the stroke."""
+    res = simulate_batch([member], trace=True, trace_every=1)
     if res.metrics["diverged"].iloc[0]:
         raise IdentifyError(
             f"--simulate: the response diverges ({res.metrics['diverged_reason'].iloc[0]})"
         )
     tr = res.trace[0, : res.trace_rows[0]]
-    x, p1, p2 = (tr[:, TRACE_COLUMNS.index(c)] for c in ("x_p", "p1", "p2"))
+    t, u, x, p1, p2 = (tr[:, TRACE_COLUMNS.index(c)] for c in ("t", command, "x_p", "p1", "p2"))
     rng = np.random.default_rng(seed)
     x = x + base.sensor.noise_std * rng.standard_normal(x.size)
     p1 = p1 + base.sensor.pressure_noise_std * rng.standard_normal(x.size)
@@ -237,6 +220,82 @@ def run_experiment(
         record.check_stroke(base.plant)
     except IdentifyError as exc:
         raise IdentifyError(f"--simulate: {exc}; lower --amplitude") from None
+    return record
+
+
+def _closed_loop_experiment(base, kind, duration, amplitude, out, seed, gains_path, around):
+    """:func:`run_experiment` with ``closed_loop``: the reference x_d = around + s(t) through
+    a prefilter 10 x faster than the signal's top line (4th order; it passes the signal), the
+    file's controller tracking it on the scenario from rest at ``around``."""
+    from tunebench.controllers.gains import read_gains_file
+    from tunebench.identification.experiment import F_HIGH
+    from tunebench.model.references import CsvReference
+
+    gains = read_gains_file(gains_path)
+    t, s = input_signal(kind, duration, base.dt, amplitude)
+    where = display_text(str(out))
+    ref = CsvReference(where, tuple(t.tolist()), tuple((around + s).tolist()),
+                       prefilter_omega=2.0 * math.pi * 10.0 * F_HIGH)  # fmt: skip
+    n_steps = math.ceil(t[-1] / base.dt - 1e-9) + 1
+    sc = dataclasses.replace(
+        base, duration=n_steps * base.dt, reference=ref, disturbances=(),
+        initial=(float(around), 0.0, None, None), uncertainty=Uncertainty(),
+    )  # fmt: skip
+    try:
+        Record(t, t, around + s).check_stroke(base.plant)
+    except IdentifyError as exc:
+        raise IdentifyError(f"--around {around:g}, --amplitude {amplitude:g}: {exc}") from None
+    member = Member(sc, gains.controller, gains.gains)
+    record = _simulated_record(base, member, seed, where, "u_demand")
+    rows = min(record.t.size, t.size)
+    record = Record(*(a[:rows] for a in (record.t, record.u, record.x, record.p1, record.p2)),
+                    file=where)  # fmt: skip
+    write_record(out, record)
+    return (
+        f"{where}: {kind} on the reference about {around:g} m (+-{amplitude:g} m),"
+        f" {gains.controller} of {display_text(str(gains_path))} in the loop, {duration:g} s at"
+        f" {base.dt:g} s; its command |u| <= {np.max(np.abs(record.u)):.3g} V, x in"
+        f" [{record.x.min():.4g}, {record.x.max():.4g}] m"
+    )
+
+
+def run_experiment(
+    scenario: str | Path,
+    kind: str,
+    duration: float,
+    amplitude: float,
+    out: str | Path,
+    *,
+    simulate: bool = False,
+    seed: int = 0,
+    closed_loop: str | Path | None = None,
+    around: float = 0.0,
+) -> str:
+    """An identification input of ``kind`` on ``scenario``'s grid written to ``out`` as CSV
+    (``time [s], u [V]``); with ``simulate``, the scenario's true plant's response replayed
+    from rest with its sensor noise (Gaussian, ``[sensor]`` noise_std and pressure_noise_std,
+    numpy's generator seeded with ``seed``) as a record (``x [m], p1 [Pa], p2 [Pa]`` too). A
+    response that leaves the stroke is refused. One line saying what was written.
+
+    ``closed_loop``: a gains file; the experiment is then made around the operating point
+    ``around`` (m) in closed loop: the signal (``amplitude`` in m) is added to the position
+    reference x_d = around + s(t), the controller of the file holds the axis, and the record is
+    its valve command u with the response (simulated: ``simulate`` is implied; the loop runs
+    on the scenario's sensor, the record's position noise is drawn here as above). Replay
+    such a record with ``identify --segment`` (docs/identification.md)."""
+    base = load_scenario(scenario)
+    if closed_loop is not None:
+        return _closed_loop_experiment(base, kind, duration, amplitude, out, seed, closed_loop,
+                                       around)  # fmt: skip
+    t, u = input_signal(kind, duration, base.dt, amplitude, base.u_max)
+    where = display_text(str(out))
+    if not simulate:
+        rows = "\n".join(f"{a!r},{b!r}" for a, b in zip(t.tolist(), u.tolist(), strict=True))
+        write_atomic(out, ("time [s],u [V]\n" + rows + "\n").encode())
+        return f"{where}: {kind} input, {duration:g} s at {base.dt:g} s, |u| <= {amplitude:g} V"
+    sc = replay_scenario(base, Record(t, u, np.zeros_like(t)))
+    record = _simulated_record(base, Member(sc, "replay"), seed, where, "u")
+    x = record.x
     write_record(out, record)
     return (
         f"{where}: {kind} input and the response of {base.name}, {duration:g} s at"
