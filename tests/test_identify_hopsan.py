@@ -71,3 +71,28 @@ def test_the_estimates_error_is_first_order_in_dt(record, coloured):
     for p, truth in TRUE.items():
         ratio = math.log(coarse.estimate[p] / truth) / math.log(coloured.estimate[p] / truth)
         assert 3.0 < ratio < 8.0, (p, ratio)
+
+
+SINGLE_ROD = Path(__file__).parent / "data" / "hopsan_cli_singlerod_openloop_multisine_record.csv"
+
+
+def test_a_single_rod_record_of_hopsan(record):
+    """scripts/hopsan_cases.py's ``singlerod-openloop-multisine`` (A2 = A1 / 2; the piston
+    creeps 0.2 m over the 2 s, the areas' flows differ): the five values within 2e-3 of
+    Hopsan's at dt = 1e-4 s (measured: 1.4e-3; 4.9e-4 at 2e-5, 3.3e-4 at 1e-5, so part of it is
+    the step and part a floor of about 2e-4 that neither step removes). Its residual stays
+    correlated over the whole record, and the fit says its coloured intervals cannot be
+    trusted (they miss by a few 1e-4: not a test)."""
+    rec = read_record(SINGLE_ROD)
+    assert rec.x[-1] > 0.1  # the single rod's creep
+    ident = identify([rec], _open_loop(1e-4, area_ratio=0.5, **START), list(TRUE),
+                     covariance="coloured")  # fmt: skip
+    assert ident.converged, ident.message
+    for p, truth in TRUE.items():
+        assert abs(ident.estimate[p] / truth - 1.0) < 2e-3, (p, ident.estimate[p])
+    assert any("stay correlated" in c for c in ident.caveats), ident.caveats
+    assert "warning: the residuals stay correlated" in ident.table()
+
+
+def test_the_symmetric_record_carries_no_caveat(coloured):
+    assert not coloured.caveats  # its residual decorrelates within a quarter of the record

@@ -175,6 +175,7 @@ class Identification:
     covariance: str = "white"  # "white": s^2 (J^T J)^-1; "coloured": the sandwich of (3)
     lag: int = 0  # "coloured": the Bartlett window's lag, samples
     segments: tuple[Segment, ...] = ()  # what was replayed, with the estimated starts
+    caveats: tuple[str, ...] = ()  # what makes the intervals less than they say
     bootstrap: int = 0  # replicates behind ``interval`` (0: the covariance's interval)
 
     def half_width(self, p: str) -> float:
@@ -219,6 +220,7 @@ class Identification:
                 " pressures estimated"
             )
         lines += [f"warning: {p}: {why}" for p, why in self.undetermined.items()]
+        lines += [f"warning: {c}" for c in self.caveats]
         lines += [
             f"note: {p}: correlation > 0.99 with {', '.join(o)} (the data fix a combination"
             " better than each)"
@@ -764,8 +766,15 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
     inv = np.where(tiny, 0.0, 1.0 / np.where(tiny, 1.0, sv) ** 2)
     cov = s2 * (vt.T * inv) @ vt
     lag = 0
+    caveats: list[str] = []
     if covariance == "coloured":
         cov, lag = _coloured(jac, r, _series(problem))
+        if lag >= max(1, min(_series(problem)) // 4):
+            caveats.append(
+                f"the residuals stay correlated over {lag} samples, a quarter of the shortest"
+                " series or more: the coloured intervals cannot count the independent samples"
+                " and are likely too narrow; give more or longer records"
+            )
     std = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
@@ -822,6 +831,7 @@ def _summary(problem, fit, jac, lo, hi, rms, wall, covariance="white") -> Identi
         ),
         covariance=covariance,
         lag=lag,
+        caveats=tuple(caveats),
     )
 
 
