@@ -2,6 +2,8 @@
 a known plant identified into a scenario file that loads; bad input one line, exit 2, nothing
 written. The numbers themselves are tested on the library (tests/test_identify.py)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import invoke, listing, one_error_line
@@ -86,32 +88,59 @@ def test_identify_refuses_bad_requests_in_one_line(files, args, message):
     assert listing(files) == before  # nothing written
 
 
-def test_identify_refuses_a_record_shorter_than_the_resonance_period(files):
+@pytest.mark.parametrize(
+    ("duration", "extra", "message"),
+    [
+        ("0.5", [], "rec.csv: column 'time': the record lasts 0.5 s, shorter than"),
+        ("2", ["--segment", "0.5"], "--segment 0.5: rec.csv's segments would last 0.5 s"),
+    ],
+)
+def test_identify_refuses_pieces_shorter_than_the_resonance_period(files, duration, extra, message):
     made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
-                  "--duration", "0.5", "--amplitude", "1", "--seed", "3")  # fmt: skip
+                  "--duration", duration, "--amplitude", "1", "--seed", "3")  # fmt: skip
     assert made.exit_code == 0, made.stderr
     before = listing(files)
     result = invoke("identify", "rec.csv", "-s", "base.toml", "--out", "id.toml",
-                    "--param", "mass")  # fmt: skip
+                    "--param", "mass", *extra)  # fmt: skip
     assert result.exit_code == 2
     line = one_error_line(result.stderr)
-    assert "rec.csv: column 'time': the record lasts 0.5 s, shorter than" in line
-    assert "hydraulic resonance" in line
+    assert message in line and "shorter than the hydraulic resonance" in line
     assert listing(files) == before  # nothing written
 
 
-def test_identify_refuses_segments_shorter_than_the_resonance_period(files):
-    made = invoke("experiment", "-s", "machine.toml", "--out", "rec.csv", "--simulate",
-                  "--duration", "2", "--amplitude", "1", "--seed", "3")  # fmt: skip
+GAINS = Path(__file__).parent.parent / "results" / "gains" / "pid.toml"
+
+
+def test_a_closed_loop_experiment_identified_in_segments(files):
+    """experiment --closed-loop: the paper's PID holds the machine about 5 cm while a 2 mm
+    multisine rides on its reference; the record (its command, the noisy position) replayed
+    in 2 s segments finds the machine's values inside their intervals."""
+    made = invoke("experiment", "-s", "machine.toml", "--out", "cl.csv", "--closed-loop",
+                  str(GAINS), "--around", "0.05", "--amplitude", "0.002", "--duration", "4",
+                  "--seed", "2")  # fmt: skip
     assert made.exit_code == 0, made.stderr
+    assert "multisine on the reference about 0.05 m (+-0.002 m), pid of" in made.stdout
+    rec = tb.read_record("cl.csv")
+    assert abs(np.mean(rec.x) - 0.05) < 1e-3 and np.ptp(rec.x) < 0.01
+    args = ["identify", "cl.csv", "-s", "base.toml", "--out", "id.toml", "--segment", "2",
+            "--no-pressures"]  # fmt: skip
+    result = invoke(*args, *(a for k in TRUE for a in ("--param", k)))
+    assert result.exit_code == 0, result.stderr
+    assert "segments: 2 replayed from the data" in result.stdout
+    sc = tb.load_scenario("id.toml")
+    assert {d.name for d in sc.uncertainty.draws} == set(TRUE)
+    for d in sc.uncertainty.draws:
+        value, truth = getattr(sc.plant, d.name), TRUE[d.name]
+        assert d.a * value < truth < d.b * value, d.name
+
+
+def test_a_closed_loop_experiment_off_the_stroke_is_refused(files):
     before = listing(files)
-    result = invoke("identify", "rec.csv", "-s", "base.toml", "--out", "id.toml",
-                    "--param", "mass", "--segment", "0.5")  # fmt: skip
+    result = invoke("experiment", "-s", "machine.toml", "--out", "cl.csv", "--closed-loop",
+                    str(GAINS), "--around", "12", "--amplitude", "0.002")  # fmt: skip
     assert result.exit_code == 2
-    line = one_error_line(result.stderr)
-    assert "--segment 0.5: rec.csv's segments would last 0.5 s, shorter than" in line
-    assert "hydraulic resonance" in line
-    assert listing(files) == before  # nothing written
+    assert "--around 12, --amplitude 0.002: " in one_error_line(result.stderr)
+    assert listing(files) == before
 
 
 def test_identify_delay_search_writes_the_kept_delay(files):
