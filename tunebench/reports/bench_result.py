@@ -38,10 +38,11 @@ from tunebench.reports.formats import (
 from tunebench.reports.preflight import TRACE_EVERY
 from tunebench.reports.robust import (
     SUMMARY_KEYS,
-    SUMMARY_NOTE,
+    disqualified,
     markdown_summary,
     rich_summary_tables,
     summarise,
+    summary_note,
 )
 from tunebench.sim.batch import Result
 from tunebench.version import __version__
@@ -261,10 +262,15 @@ class MonteCarloBench:
         return [("table.csv", self.table), ("samples.csv", self.samples)]
 
     def winners(self) -> list[str]:
-        """On the medians, ``diverged`` = the median loop diverged."""
+        """On the medians, ``diverged`` = the median loop diverged; a row set that loses
+        tracking or breaks an effort limit on any sample is out
+        (:func:`~tunebench.reports.robust.disqualified`)."""
         table = self.table
         return formats.winners(
-            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)))
+            table.assign(
+                diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)),
+                out=disqualified(table),
+            )
         )
 
     def markdown(self) -> str:
@@ -289,7 +295,7 @@ class MonteCarloBench:
     def print_tables(self, console: Console) -> None:
         for table in self.rich_tables():
             console.print(table)
-        note = SUMMARY_NOTE.format(lost=100 * self.lost_fraction)
+        note = summary_note(self.lost_fraction)
         console.print(UNITS_NOTE, note, markup=False, highlight=False)
         for line in self.winners():
             console.print(line + " (medians)", markup=False, highlight=False)

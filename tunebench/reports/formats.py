@@ -6,7 +6,8 @@
 - Table 2's layout (:data:`TABLE_LAYOUT`) as rich tables for the terminal
   (:func:`rich_tables`) and as the Markdown of ``table.md`` (:func:`markdown_head`,
   :func:`markdown_layout`), read with :data:`UNITS_NOTE`;
-- :func:`winners`: per scenario, who has the smallest max abs error and by what factor;
+- :func:`winners`: per scenario, who has the smallest max abs error and by what factor, and
+  who may not win and why;
 - :func:`table_csv` (floats with all their digits), :func:`records` and :func:`json_ready`
   (JSON has no inf: null), :func:`provenance` (``summary.json``'s scenario files and gain sets);
 - the number formats of the cells and of the reproduction report: :func:`cell`, :func:`sci`,
@@ -130,12 +131,32 @@ def _row_name(row: pd.Series | dict[str, Any]) -> str:
 
 
 def winners(table: pd.DataFrame, metric: str = "max_abs") -> list[str]:
-    """Per scenario, one line: who has the smallest ``metric`` and by what factor."""
+    """Per scenario, one line: who has the smallest ``metric`` and by what factor.
+
+    A diverged row does not win. With a column ``out`` (a Monte Carlo summary's: why a row
+    set may not win, "" when it may; :func:`tunebench.reports.robust.disqualified`) a row with a
+    reason is out of the running too and the line says why; when every row is out, the line
+    says so and names the least bad: the fewest samples lost (``lost_rate``), then the fewest
+    over the limits (``over_limit_rate``), then the smallest ``metric``.
+    """
     lines = []
     for scenario, rows in table.groupby("scenario", sort=False):
-        ok = rows[~rows["diverged"]].sort_values(metric, kind="stable")
+        reasons = rows["out"] if "out" in rows else pd.Series("", index=rows.index)
+        running = ~rows["diverged"] & (reasons == "")
+        ok = rows[running].sort_values(metric, kind="stable")
         diverged = [_row_name(r) for _, r in rows[rows["diverged"]].iterrows()]
         tail = f"; diverged: {', '.join(diverged)}" if diverged else ""
+        out = [f"{_row_name(r)} out: {why}" for (_, r), why in zip(
+            rows.iterrows(), reasons, strict=True) if why and not r["diverged"]]  # fmt: skip
+        tail += f"; {'; '.join(out)}" if out else ""
+        if ok.empty and out:
+            order = [c for c in ("lost_rate", "over_limit_rate") if c in rows] + [metric]
+            least = rows.sort_values(order, kind="stable").iloc[0]
+            lines.append(
+                f"{scenario}: no gain set wins: each loses tracking or breaks a limit on some"
+                f" sample; least bad {_row_name(least)} ({least['out']}){tail}"
+            )
+            continue
         if ok.empty:
             lines.append(f"{scenario}: every run diverged{tail}")
             continue

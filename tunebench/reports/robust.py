@@ -8,8 +8,12 @@ For every metric m of :data:`tunebench.sim.metrics.METRICS`: ``m`` = the median 
 not "worse", so every metric is summarised the same way and read with its definition). Then
 ``samples``, ``diverged_rate`` (fraction of samples whose loop diverged) and ``lost_rate``
 (fraction whose rms error exceeds ``lost_fraction`` of the reference amplitude, or diverged:
-tracking lost). A diverged sample's metrics are +inf, so they lift p95 and worst but leave the
-median alone unless half the samples failed.
+tracking lost) and ``over_limit_rate`` (fraction whose effort breaks a limit: the valve demand
+above :data:`~tunebench.sim.metrics.DEFAULT_U_LIMIT` or the demand at the command limit in more
+than :data:`~tunebench.sim.metrics.DEFAULT_MAX_SAT_FRACTION` of the steps; the tuner's and the
+gate's limits, :func:`tunebench.sim.metrics.over_limits`). A diverged sample's metrics are
++inf, so they lift p95 and worst but leave the median alone unless half the samples failed.
+:func:`disqualified` says which rows may not win, and why.
 """
 
 from __future__ import annotations
@@ -21,15 +25,25 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from tunebench.sim.metrics import DEFAULT_LOST_FRACTION, METRICS, aggregate
+from tunebench.sim.metrics import (
+    DEFAULT_LOST_FRACTION,
+    DEFAULT_MAX_SAT_FRACTION,
+    DEFAULT_U_LIMIT,
+    METRICS,
+    aggregate,
+    lost_tracking,
+    over_limits,
+)
 
 __all__ = [
     "DEFAULT_LOST_FRACTION",
     "SUMMARY_KEYS",
     "SUMMARY_LAYOUT",
+    "disqualified",
     "markdown_summary",
     "rich_summary_tables",
     "summarise",
+    "summary_note",
     "worst_samples",
 ]
 
@@ -40,6 +54,7 @@ SUMMARY_KEYS: tuple[str, ...] = (
     "samples",
     "diverged_rate",
     "lost_rate",
+    "over_limit_rate",
 )
 
 
@@ -63,11 +78,13 @@ def summarise(
             row[f"{m}_p95"] = aggregate(v, "p95")
             row[f"{m}_worst"] = aggregate(v, "worst")
         diverged = group["diverged"].to_numpy(dtype=bool)
-        limit = lost_fraction * amplitudes[row["scenario"]]
-        lost = diverged | (group["rms"].to_numpy(dtype=float) > limit)
+        amplitude = amplitudes[row["scenario"]]
+        lost = lost_tracking(diverged, group["rms"].to_numpy(), amplitude, lost_fraction)
+        over = over_limits(group["u_demand_max_abs"].to_numpy(), group["sat_fraction"].to_numpy())
         row["samples"] = len(group)
         row["diverged_rate"] = float(diverged.mean())
         row["lost_rate"] = float(lost.mean())
+        row["over_limit_rate"] = float(over.mean())
         rows.append(row)
     return pd.DataFrame(rows, columns=list(SUMMARY_KEYS))
 
@@ -83,14 +100,43 @@ SUMMARY_LAYOUT: tuple[tuple[str, str], ...] = (
 )
 RATE_LAYOUT: tuple[tuple[str, str], ...] = (
     ("Lost", "lost_rate"),
+    ("Over", "over_limit_rate"),
     ("Diverged", "diverged_rate"),
     ("Samples", "samples"),
 )
 SUMMARY_NOTE = (
     "Each cell: the median over the Monte Carlo samples [their 95th percentile]. Lost: the"
     " fraction of samples whose rms(e) exceeds {lost:g} % of the reference amplitude, or that"
-    " diverged; Diverged: the fraction that diverged (their metrics are inf)."
+    " diverged; Over: the fraction over the effort limits (|u demand| above {u_limit:g} V, or"
+    " at the command limit in more than {sat:g} % of the steps); Diverged: the fraction that"
+    " diverged (their metrics are inf). A row set that loses tracking or goes over the limits"
+    " on any sample does not win."
 )
+
+
+def disqualified(summary: pd.DataFrame) -> pd.Series:
+    """Per summary row, why it may not win ("" when it may): tracking lost (or diverged) or
+    an effort limit broken on any sample, with the counts."""
+
+    def why(row: pd.Series) -> str:
+        n = int(row["samples"])
+        parts = []
+        if lost := round(row["lost_rate"] * n):
+            diverged = round(row["diverged_rate"] * n)
+            also = f" ({diverged} diverged)" if diverged else ""
+            parts.append(f"lost tracking on {lost}/{n} samples{also}")
+        if over := round(row["over_limit_rate"] * n):
+            parts.append(f"over the limits on {over}/{n} samples")
+        return ", ".join(parts)
+
+    return summary.apply(why, axis=1).astype(str) if len(summary) else pd.Series(dtype=str)
+
+
+def summary_note(lost_fraction: float = DEFAULT_LOST_FRACTION) -> str:
+    """What the Monte Carlo table's cells and rates mean, with its limits."""
+    return SUMMARY_NOTE.format(
+        lost=100 * lost_fraction, u_limit=DEFAULT_U_LIMIT, sat=100 * DEFAULT_MAX_SAT_FRACTION
+    )
 
 
 def worst_samples(metrics: pd.DataFrame, metric: str = "rms") -> pd.DataFrame:
@@ -108,7 +154,8 @@ def _number(value: float) -> str:
 
 def _cells(row: pd.Series | dict[str, Any]) -> list[str]:
     cells = [f"{_number(row[k])} [{_number(row[f'{k}_p95'])}]" for _, k in SUMMARY_LAYOUT]
-    cells += [f"{row['lost_rate']:.3g}", f"{row['diverged_rate']:.3g}", str(int(row["samples"]))]
+    cells += [f"{row[k]:.3g}" for k in ("lost_rate", "over_limit_rate", "diverged_rate")]
+    cells.append(str(int(row["samples"])))
     return cells
 
 
@@ -121,7 +168,7 @@ def markdown_summary(
     """Markdown lines: per ``(name, description)`` scenario a table of median [p95] and the
     rates, one row per controller x gains, and ``wins[name]``."""
     header = ["Controller", "Gains", *(t for t, _ in SUMMARY_LAYOUT), *(t for t, _ in RATE_LAYOUT)]
-    lines = [SUMMARY_NOTE.format(lost=100 * lost_fraction), ""]
+    lines = [summary_note(lost_fraction), ""]
     for name, description in scenarios:
         lines += [f"## {name}", ""] + ([description, ""] if description else [])
         lines.append("| " + " | ".join(header) + " |")
@@ -152,7 +199,7 @@ def rich_summary_tables(summary: pd.DataFrame, scenarios: Sequence[tuple[str, st
         for title, _ in (*SUMMARY_LAYOUT, *RATE_LAYOUT):
             table.add_column(title, justify="right", no_wrap=True)
         for _, row in summary[summary["scenario"] == name].iterrows():
-            style = "red" if row["lost_rate"] > 0 else None
+            style = "red" if row["lost_rate"] > 0 or row["over_limit_rate"] > 0 else None
             table.add_row(row["controller"], str(row["gains"]), *_cells(row), style=style)
         tables.append(table)
     return tables

@@ -41,20 +41,34 @@ __all__ = [
     "AGGREGATES",
     "BOUNDED_METRICS",
     "DEFAULT_LOST_FRACTION",
+    "DEFAULT_MAX_SAT_FRACTION",
+    "DEFAULT_U_LIMIT",
     "EFFORT_METRICS",
     "METRICS",
     "TABLE2_COLUMNS",
     "accumulate",
     "accumulate_lane",
     "aggregate",
+    "effort_violations",
     "finalize",
+    "lost_tracking",
     "lower_bounds",
     "new_accumulator",
+    "over_limits",
 ]
 
 # Tracking is lost when rms(e) exceeds this fraction of the reference amplitude (the Monte Carlo
 # summaries' lost_rate, the tuner's fail rate).
 DEFAULT_LOST_FRACTION = 0.05
+# The effort limits a loop must stay within (the tuner's constraints, the gate's, the Monte
+# Carlo bench's over-limit rate, the margins'): the valve demand before the command limit at
+# most DEFAULT_U_LIMIT V, the usual rated input of a servo valve, and at most
+# DEFAULT_MAX_SAT_FRACTION of the control steps with the demand at the command limit: a loop
+# that tracks within its actuator saturates only in short transients (the paper's ABCA on
+# rig-table2: 0.0008 %), while the best ABCA a search finds with neither effort bound sits at
+# the limit in 53 % of the steps (docs/rig-and-robustness.md, "A realistic rig").
+DEFAULT_U_LIMIT = 10.0  # V
+DEFAULT_MAX_SAT_FRACTION = 0.01
 
 METRICS: tuple[str, ...] = (
     "max",
@@ -217,3 +231,48 @@ def lower_bounds(acc: np.ndarray, n_total: np.ndarray, dt: np.ndarray, metric: s
         return np.maximum(acc[:, _MAX] - acc[:, _MIN], 0.0)  # no sample yet: -inf - inf
     bounded = ", ".join(BOUNDED_METRICS)
     raise ValueError(f"metric {metric!r} has no lower bound while it runs (bounded: {bounded})")
+
+
+# --- pass or fail: lost tracking and the effort limits, per loop ---------------------------
+
+
+def lost_tracking(
+    diverged: np.ndarray,
+    rms: np.ndarray,
+    amplitude: np.ndarray | float,
+    lost_fraction: float = DEFAULT_LOST_FRACTION,
+) -> np.ndarray:
+    """Per loop, True where tracking is lost: the loop diverged, or rms(e) is not finite or
+    above ``lost_fraction`` x the reference ``amplitude`` (m)."""
+    rms = np.asarray(rms, dtype=float)
+    limit = lost_fraction * np.asarray(amplitude, dtype=float)
+    return np.asarray(diverged, dtype=bool) | ~(rms <= limit)
+
+
+def over_limits(
+    u_demand: np.ndarray,
+    sat_fraction: np.ndarray,
+    u_limit: float = DEFAULT_U_LIMIT,
+    max_sat_fraction: float = DEFAULT_MAX_SAT_FRACTION,
+) -> np.ndarray:
+    """Per loop, True where the effort breaks a limit: max |u_demand| above ``u_limit`` (V) or
+    the fraction of steps at the command limit above ``max_sat_fraction`` (a diverged loop's
+    +inf metrics break both)."""
+    u_demand = np.asarray(u_demand, dtype=float)
+    sat_fraction = np.asarray(sat_fraction, dtype=float)
+    return ~(u_demand <= u_limit) | ~(sat_fraction <= max_sat_fraction)
+
+
+def effort_violations(
+    u_demand: float, sat_fraction: float, u_limit: float, max_sat_fraction: float
+) -> str:
+    """'' when within both effort limits, else what is over which limit."""
+    parts = []
+    if not u_demand <= u_limit:
+        parts.append(f"asks for |u| up to {u_demand:.4g} V > u_limit {u_limit:.4g} V")
+    if not sat_fraction <= max_sat_fraction:
+        parts.append(
+            f"at the command limit in {100 * sat_fraction:.3g} % of the steps"
+            f" > max_sat_fraction {100 * max_sat_fraction:.3g} %"
+        )
+    return "; ".join(parts)

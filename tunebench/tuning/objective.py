@@ -34,7 +34,13 @@ from tunebench.errors import TunebenchError, TuneError
 from tunebench.model.scenario import Scenario
 from tunebench.sim import metrics
 from tunebench.sim.batch import ABORTED, Abort, Member, simulate_batch
-from tunebench.sim.metrics import DEFAULT_LOST_FRACTION, EFFORT_METRICS
+from tunebench.sim.metrics import (  # the limits live with the metrics; re-exported here
+    DEFAULT_LOST_FRACTION,
+    DEFAULT_MAX_SAT_FRACTION,
+    DEFAULT_U_LIMIT,
+    EFFORT_METRICS,
+    effort_violations,
+)
 
 __all__ = [
     "AGGREGATES",
@@ -54,15 +60,9 @@ OBJECTIVE_METRICS: tuple[str, ...] = ("rms", "max_abs", "iae", "std", "peak_to_p
 # A multi-objective study may also minimise an effort: error against effort is the trade-off.
 PARETO_METRICS: tuple[str, ...] = OBJECTIVE_METRICS + EFFORT_METRICS
 AGGREGATES: tuple[str, ...] = metrics.AGGREGATES  # mean, max, p90, p95, cvar90, worst
-DEFAULT_U_LIMIT = 10.0  # V, the usual rated input of a servo valve
 # The simulator's arithmetic a study runs in: exact (the default, bit for bit the scalar
 # kernel) or fast (within 1e-9, see simulator.MODES); part of the study's identity.
 TUNE_MODES: tuple[str, ...] = ("exact", "fast")
-# At most 1 % of the control steps with the demand at the command limit: a loop that tracks
-# within its actuator saturates only in short transients (the paper's ABCA on rig-table2:
-# 0.0008 %), while the best ABCA a search finds with neither effort bound sits at the limit in
-# 53 % of the steps (docs/rig-and-robustness.md, "A realistic rig").
-DEFAULT_MAX_SAT_FRACTION = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,21 +106,6 @@ class Evaluation:
                 f" (fail rate {self.fail_rate:.3g} > max_fail_rate {objective.max_fail_rate:g})"
             )
         return text
-
-
-def effort_violations(
-    u_demand: float, sat_fraction: float, u_limit: float, max_sat_fraction: float
-) -> str:
-    """'' when within both effort limits, else what is over which limit."""
-    parts = []
-    if not u_demand <= u_limit:
-        parts.append(f"asks for |u| up to {u_demand:.4g} V > u_limit {u_limit:.4g} V")
-    if not sat_fraction <= max_sat_fraction:
-        parts.append(
-            f"at the command limit in {100 * sat_fraction:.3g} % of the steps"
-            f" > max_sat_fraction {100 * max_sat_fraction:.3g} %"
-        )
-    return "; ".join(parts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -367,8 +352,9 @@ class Objective:
         scores = np.asarray(scores, dtype=float)
         rms = scores if rms is None else np.asarray(rms, dtype=float)
         diverged = np.asarray(diverged, dtype=bool)
-        limits = np.array([self.lost_fraction * s.reference.amplitude for s in self.loops])
-        failed = diverged | ~np.isfinite(scores) | ~(rms <= limits)
+        amplitudes = np.array([s.reference.amplitude for s in self.loops])
+        lost = metrics.lost_tracking(diverged, rms, amplitudes, self.lost_fraction)
+        failed = lost | ~np.isfinite(scores)
         per_scenario = []
         for sc in self.scenarios:
             mine = np.array([s.name == sc.name for s in self.loops])
