@@ -1,7 +1,7 @@
 """The package's layout: subpackages by concept, imports flowing one way.
 
-model <- controllers <- sim <- {tuning, reports, identification} <- cli (and the public API in
-__init__). The base modules (errors, display, outdir, version, _numba_cache) import nothing of
+model <- controllers <- sim <- margins <- {tuning, reports, identification} <- cli (and the
+public API in __init__): the gate (tuning/check) asks the margins. The base modules (errors, display, outdir, version, _numba_cache) import nothing of
 the package's concepts. Read from the source's import statements (ast), not by importing anything.
 """
 
@@ -17,12 +17,13 @@ LAYERS = {
     "model": 1,
     "controllers": 2,
     "sim": 3,
-    "tuning": 4,
-    "reports": 4,
-    "identification": 4,
-    "cli": 5,
-    "__init__": 5,
-    "__main__": 6,
+    "margins": 4,
+    "tuning": 5,
+    "reports": 5,
+    "identification": 5,
+    "cli": 6,
+    "__init__": 6,
+    "__main__": 7,
 }
 
 

@@ -514,6 +514,50 @@ def check(
         raise typer.Exit(1)
 
 
+# --- margins (issue 24) ---
+
+
+@app.command("margins")
+def margins_command(
+    gains: Annotated[
+        list[str],
+        typer.Argument(help="Gains files (or a controller's name: its default gains)."),
+    ],
+    scenario: Annotated[str, typer.Option("--scenario", "-s", help="Scenario name or .toml path.")],
+    axis: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--axis",
+            "-a",
+            help="NAME or NAME=LO:HI (repeatable): a plant field, bandwidth or u_max (factors"
+            " on the nominal), delay (control periods) or noise_std (m). Default: the"
+            " scenario's [uncertainty.plant] keys, delay, noise_std, u_max, supply_pressure.",
+        ),
+    ] = None,
+    share: Annotated[
+        float, typer.Option(help="Share of the samples on which the gains must hold, (0, 1].")
+    ] = 1.0,
+    samples: SamplesOption = None,
+    sample_seed: SampleSeedOption = None,
+    levels: Annotated[
+        int, typer.Option(help="Bisections per factor or value side (the delay's are exact).")
+    ] = 6,
+    out: OutOption = Path("out/margins"),
+    plots: Annotated[bool, typer.Option(help="Write margins.png.")] = True,
+) -> None:
+    """How far each axis can move before the gains lose tracking or break the effort limits.
+
+    Bisection per gain set x axis x side, each level one batch over the scenario's Monte Carlo
+    samples (the same samples at every level). Writes margins.csv, margins.json, margins.png.
+    """
+    from tunebench.margins.command import margins
+
+    margins(
+        gains, scenario, axis or (), share=share, samples=samples, sample_seed=sample_seed,
+        levels=levels, out=out, plots=plots,
+    )  # fmt: skip
+
+
 # --- front (issue 9) ---
 
 
