@@ -1,8 +1,9 @@
 """The package's layout: subpackages by concept, imports flowing one way.
 
 model <- controllers <- sim <- margins <- {tuning, reports, identification} <- cli (and the
-public API in __init__): the gate (tuning/check) asks the margins. The base modules (errors, display, outdir, version, _numba_cache) import nothing of
-the package's concepts. Read from the source's import statements (ast), not by importing anything.
+public API in __init__): the gate (tuning/check) asks the margins. The base modules (errors,
+display, outdir, version, _numba_cache) import nothing of the package's concepts. Read from the
+source's import statements (ast), not by importing anything.
 """
 
 import ast

@@ -145,7 +145,7 @@ def summary(search: MarginSearch, files: list[str] | None = None) -> dict[str, A
             "sha256": hashlib.sha256(toml.encode()).hexdigest(),
         },
         "samples": len(search.samples),
-        "sample_seed": sc.draw_seed(None) if search.samples[0].sample >= 0 else None,
+        "sample_seed": sc.draw_seed(search.sample_seed) if search.samples[0].sample >= 0 else None,
         **search.settings(),
         "gain_sets": [
             {
@@ -158,7 +158,7 @@ def summary(search: MarginSearch, files: list[str] | None = None) -> dict[str, A
                 "nominal_share": search.nominal_share[k],
             }
             for k, gs in enumerate(search.gain_sets)
-        ],  # fmt: skip
+        ],
         "axes": [
             {
                 "name": a.name,
@@ -170,7 +170,7 @@ def summary(search: MarginSearch, files: list[str] | None = None) -> dict[str, A
                 "sides": list(a.sides),
             }
             for a in search.axes
-        ],  # fmt: skip
+        ],
         "rows": rows,
         "cost": search.cost(),
         "files": files or [],

@@ -111,6 +111,7 @@ class MarginSearch:
     u_limit: float
     max_sat_fraction: float
     lost_fraction: float
+    sample_seed: int | None = None  # None: the scenario's own
     batches: int = 0
     loops: int = 0  # closed loops simulated
     member_steps: int = 0
@@ -176,7 +177,7 @@ def search_margins(
     drawn = scenario.samples(samples, sample_seed)
     search = MarginSearch(
         scenario, drawn, list(gain_sets), list(axes), [], [], share, levels, u_limit,
-        max_sat_fraction, lost_fraction,
+        max_sat_fraction, lost_fraction, sample_seed,
     )  # fmt: skip
     search.limits = [
         Limit(k, axis, side, axis.nominal)

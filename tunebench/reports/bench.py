@@ -21,9 +21,9 @@ With Monte Carlo samples (``--samples``, a scenario's ``[uncertainty]``) every r
 every sample of every scenario, and a row is one scenario x controller x gains summarised over
 its samples (:mod:`tunebench.reports.robust`: for each metric m the median ``m``, ``m_p95``,
 ``m_worst``, then ``samples``, ``diverged_rate``, ``lost_rate``, ``over_limit_rate``; a row set
-that loses tracking or breaks an effort limit on any sample does not win); ``samples.csv`` keeps
-every sample's metrics, ``box-*.png`` shows the rms distribution per scenario and ``worst-*.png`` the
-error of each row set's worst sample (re-simulated with its trace).
+that loses tracking or breaks an effort limit on any sample does not win); ``samples.csv``
+keeps every sample's metrics, ``box-*.png`` shows the rms distribution per scenario and
+``worst-*.png`` the error of each row set's worst sample (re-simulated with its trace).
 
 A finished bench is a :class:`~tunebench.reports.bench_result.Bench` or a
 :class:`~tunebench.reports.bench_result.MonteCarloBench` (:mod:`tunebench.reports.bench_result`,
