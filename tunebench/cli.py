@@ -493,9 +493,17 @@ def check(
     aggregate: Annotated[
         str, typer.Option(help="Over the samples: mean, max, p90, p95, cvar90, worst.")
     ] = "mean",
+    margin: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="AXIS=VALUE (repeatable): the gains must also hold out to VALUE on that axis"
+            " (see `tunebench margins`), e.g. noise_std=5e-6, delay=2, mass=0.7."
+        ),
+    ] = None,
 ) -> None:
     """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
-    within the effort limits; with samples, on held-out draws and significantly (Wilcoxon)."""
+    within the effort limits; with samples, on held-out draws and significantly (Wilcoxon);
+    with --margin, holding out to each demanded margin."""
     from tunebench.tuning.check import check_gains, render_check  # scipy.stats: slow to import
 
     report = check_gains(
@@ -508,6 +516,7 @@ def check(
         samples=samples,
         sample_seed=sample_seed,
         aggregate=aggregate,
+        margins=margin or (),
     )
     render_check(report, output_console())
     if not report.passed:

@@ -36,7 +36,9 @@ from tunebench.errors import TunebenchError
 from tunebench.model.plant import PLANT_FIELDS
 from tunebench.model.scenario import Scenario
 
-__all__ = ["DEFAULT_AXES", "Axis", "MarginError", "parse_axis", "scenario_axes"]
+__all__ = [
+    "DEFAULT_AXES", "Axis", "Demand", "MarginError", "demanded_axes", "parse_axis", "scenario_axes",
+]  # fmt: skip
 
 FACTOR, VALUE = "factor", "value"
 LOW, HIGH = "low", "high"
@@ -201,3 +203,57 @@ def scenario_axes(scenario: Scenario, specs: Sequence[str] = ()) -> list[Axis]:
         except MarginError:
             continue  # a default axis this scenario cannot move (no u_max): left out
     return axes
+
+
+@dataclasses.dataclass(frozen=True)
+class Demand:
+    """A margin the gate demands (``check --margin AXIS=VALUE``): the gains must hold from the
+    nominal out to ``value`` on ``axis`` (``side``: LOW for a value below the nominal)."""
+
+    axis: str
+    side: str
+    value: float
+
+    @property
+    def text(self) -> str:
+        return f"{self.axis}={self.value:g}"
+
+
+def demanded_axes(specs: Sequence[str], scenario: Scenario) -> tuple[list[Axis], list[Demand]]:
+    """``AXIS=VALUE`` demands -> the axes to search, each ranging from its nominal to the
+    demanded values (so the search answers "does it hold there?" and, if not, where it stops),
+    and the demands. A value on a side the axis has not (a u_max factor above 1), or at the
+    nominal, is a one-line MarginError naming the option."""
+    demands: list[Demand] = []
+    ranges: dict[str, tuple[Axis, float, float]] = {}
+    for spec in specs:
+        name, sep, value_text = spec.partition("=")
+        try:
+            value = float(value_text)
+        except ValueError:
+            value = math.nan
+        if not sep or not math.isfinite(value):
+            raise MarginError(f"--margin {spec}: must be AXIS=VALUE, e.g. noise_std=5e-6")
+        base = parse_axis(name.strip(), scenario)
+        if value == base.nominal:
+            raise MarginError(f"--margin {spec}: {value:g} is the nominal; demand a level away")
+        side = HIGH if value > base.nominal else LOW
+        if side not in base.sides:
+            raise MarginError(
+                f"--margin {spec}: {base.name} has no {side} side"
+                f" (its sides: {', '.join(base.sides)})"
+            )
+        if base.kind == FACTOR and value <= 0.0:
+            raise MarginError(f"--margin {spec}: a factor must be > 0")
+        _, low, high = ranges.get(base.name, (base, base.nominal, base.nominal))
+        ranges[base.name] = (base, min(low, value), max(high, value))
+        demands.append(Demand(base.name, side, value))
+    axes = []
+    for base, low, high in ranges.values():
+        if base.integer:
+            low, high = float(math.floor(low)), float(math.ceil(high))
+        sides = tuple(
+            s for s in (LOW, HIGH) if (low < base.nominal if s == LOW else high > base.nominal)
+        )
+        axes.append(dataclasses.replace(base, low=low, high=high, sides=sides))
+    return axes, demands

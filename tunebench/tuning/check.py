@@ -19,6 +19,11 @@ and noise: common random numbers) and passes only if its ``aggregate`` of the me
 AND a one-sided Wilcoxon signed-rank test on the paired differences gives p < ``alpha``; the
 effect size (the median of the per-sample ratios candidate / baseline) is reported. The effort
 limits apply to every sample.
+
+``margins`` (``--margin AXIS=VALUE``, repeatable): per scenario, each candidate's margin on that
+axis is searched (:func:`tunebench.margins.search.search_margins`, on the same samples, with the
+same effort limits) over the range from the nominal to VALUE; the gate fails when the gains do
+not hold out to VALUE, and says where they stop (or that they fail at the nominal).
 """
 
 from __future__ import annotations
@@ -35,8 +40,10 @@ from rich.table import Table
 from scipy import stats
 
 from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
-from tunebench.controllers.gains import read_gains_file
+from tunebench.controllers.gains import GainSet, read_gains_file
 from tunebench.errors import TunebenchError
+from tunebench.margins.axes import demanded_axes
+from tunebench.margins.search import BEYOND, NOMINAL_FAILS, MarginSearch, search_margins
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.metrics import AGGREGATES
@@ -83,6 +90,7 @@ class CheckReport:
     samples: int = 0  # Monte Carlo samples per scenario (0: the nominal scenarios)
     aggregate: str = ""  # over the samples (Monte Carlo only)
     paired: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # Wilcoxon tests
+    margins: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # --margin results
 
     @property
     def passed(self) -> bool:
@@ -125,6 +133,7 @@ def check_gains(
     sample_seed: int | None = None,
     aggregate: str = "mean",
     alpha: float = 0.01,
+    margins: Sequence[str] = (),
 ) -> CheckReport:
     """Re-simulate every gains file and baseline on every scenario and compare on ``metric``.
 
@@ -132,6 +141,7 @@ def check_gains(
     for none) and ``max_sat_fraction`` (1 for any) bound each candidate's effort. ``samples``
     (default each scenario's ``[uncertainty] samples``; 0 = nominal only), ``sample_seed``,
     ``aggregate`` and ``alpha``: the held-out Monte Carlo gate of the module docstring.
+    ``margins``: ``AXIS=VALUE`` demands (the module docstring).
     """
     if metric not in OBJECTIVE_METRICS:
         raise CheckError(f"unknown metric {metric!r} (metrics: {', '.join(OBJECTIVE_METRICS)})")
@@ -151,14 +161,49 @@ def check_gains(
         raise CheckError(f"unknown aggregate {aggregate!r} (aggregates: {', '.join(AGGREGATES)})")
     if not 0.0 < alpha < 1.0:
         raise CheckError(f"alpha must be in (0, 1), got {alpha!r}")
+    demanded = [demanded_axes(margins, sc) for sc in loaded] if margins else []
     draws = [sc.samples(samples, sample_seed) for sc in loaded]
     if any(d.sample >= 0 for ds in draws for d in ds):
         _refuse_tuning_draws(candidates, loaded, sample_seed)
-        return _paired_gate(
+        report = _paired_gate(
             candidates, baselines, names, draws, metric, aggregate, alpha, u_limit,
             max_sat_fraction,
         )  # fmt: skip
-    return _nominal_gate(candidates, baselines, loaded, metric, u_limit, max_sat_fraction)
+    else:
+        report = _nominal_gate(candidates, baselines, loaded, metric, u_limit, max_sat_fraction)
+    for sc, (axes, demands) in zip(loaded, demanded, strict=False):
+        sets = [GainSet(c.controller.name, c.gains, c.label, c.provenance, c.path)
+                for c in candidates]  # fmt: skip
+        search = search_margins(
+            sets, sc, axes, samples=samples, sample_seed=sample_seed, u_limit=u_limit,
+            max_sat_fraction=max_sat_fraction,
+        )  # fmt: skip
+        _margin_failures(report, search, demands)
+    return report
+
+
+def _margin_failures(report: CheckReport, search: MarginSearch, demands: Sequence[Any]) -> None:
+    """Each candidate against each demanded margin on one scenario: a row of
+    ``report.margins`` and, where it falls short, a failure naming the margin found."""
+    name = search.scenario.name
+    for k, cand in enumerate(report.candidates):
+        for want in demands:
+            lim = search.limit(k, want.axis, want.side)
+            unit = lim.axis.unit
+            if lim.status == NOMINAL_FAILS:
+                found, ok = "fails at nominal (margin 0)", False
+            elif lim.status == BEYOND:
+                found, ok = f"holds to {want.value:g} {unit}", True
+            else:
+                found = f"holds to {lim.limit:.4g} {unit}, fails at {lim.bad:.4g}"
+                ok = False
+            report.margins.append({"candidate": cand.label, "scenario": name, "demand": want.text,
+                                   "limit": lim.limit, "status": lim.status, "passed": ok,
+                                   "found": found})  # fmt: skip
+            if not ok:
+                report.failures.append(
+                    f"{cand.label} on {name}: margin {want.text} not met: {found}"
+                )
 
 
 def _contenders(
@@ -366,6 +411,12 @@ def render_check(report: CheckReport, console: Any) -> None:
         console.print(
             f"{t['candidate']} vs {t['baseline']} on {t['scenario']}: Wilcoxon p = {t['p']:.3g},"
             f" median ratio {t['median_ratio']:.3g} over {int(t['n'])} paired samples",
+            markup=False,
+            highlight=False,
+        )
+    for m in report.margins:
+        console.print(
+            f"margin {m['demand']}: {m['candidate']} on {m['scenario']} {m['found']}",
             markup=False,
             highlight=False,
         )
