@@ -118,8 +118,10 @@ def notes(search: MarginSearch) -> list[str]:
             res = "exact (whole periods)"
         elif found:
             worst = max(
-                (lim.bad / lim.good if axis.kind == FACTOR else lim.resolution) for lim in found
-            )
+                (max(lim.bad / lim.good, lim.good / lim.bad) if axis.kind == FACTOR
+                 else lim.resolution)
+                for lim in found
+            )  # fmt: skip
             res = f"within x {worst:.4g}" if axis.kind == FACTOR else f"within {worst:.3g} m"
         else:
             res = "no threshold inside the range"
