@@ -206,8 +206,8 @@ def figure(search: MarginSearch) -> Any:
         ax = fig.add_subplot(rows, cols, i + 1)
         for k in range(len(search.gain_sets)):
             if not search.holds_at_nominal(k):
-                ax.text(axis.nominal, k, "fails at nominal", va="center", ha="center",
-                        fontsize=8, color="red")  # fmt: skip
+                ax.text(0.5, k, "fails at nominal", va="center", ha="center", fontsize=8,
+                        color="red", transform=ax.get_yaxis_transform())  # fmt: skip
                 continue
             sides = {s: search.limit(k, axis.name, s) for s in axis.sides}
             lo = sides[LOW].limit if LOW in sides else axis.nominal
