@@ -18,13 +18,16 @@ import contextlib
 import ctypes
 import errno
 import fnmatch
+import math
 import os
 import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
+
+import numpy as np
 
 from tunebench.display import text
 from tunebench.errors import TunebenchError
@@ -32,6 +35,7 @@ from tunebench.errors import TunebenchError
 __all__ = [
     "OutputError",
     "check_replaceable",
+    "json_ready",
     "owned_by",
     "remove_stale_stages",
     "replaced_folder",
@@ -194,3 +198,18 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+def json_ready(value: Any) -> Any:
+    """JSON has no inf/NaN: non-finite numbers become null; numpy scalars become Python."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    return value

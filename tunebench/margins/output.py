@@ -27,7 +27,7 @@ from rich.table import Table
 from tunebench.display import text
 from tunebench.margins.axes import FACTOR, HIGH, LOW, Axis
 from tunebench.margins.search import BEYOND, FOUND, NOMINAL_FAILS, Limit, MarginSearch
-from tunebench.outdir import owned_by, replaced_folder
+from tunebench.outdir import json_ready, owned_by, replaced_folder
 from tunebench.version import __version__
 
 __all__ = ["MARGIN_FILES", "ROW_KEYS", "margin_rows", "rich_table", "summary", "write_outputs"]
@@ -177,19 +177,7 @@ def summary(search: MarginSearch, files: list[str] | None = None) -> dict[str, A
         "cost": search.cost(),
         "files": files or [],
     }
-    return _json_ready(doc)
-
-
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if hasattr(value, "item"):  # a numpy scalar
-        return _json_ready(value.item())
-    return value
+    return json_ready(doc)
 
 
 def figure(search: MarginSearch) -> Any:

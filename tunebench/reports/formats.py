@@ -36,6 +36,7 @@ from rich.table import Table
 from tunebench.controllers.gains import GainSet
 from tunebench.display import text
 from tunebench.model.scenario import Scenario
+from tunebench.outdir import json_ready  # one rule for every JSON file; re-exported here
 from tunebench.sim.metrics import METRICS
 from tunebench.version import __version__
 
@@ -234,21 +235,6 @@ def table_csv(table: pd.DataFrame) -> str:
     buf = io.StringIO()
     table.to_csv(buf, index=False)
     return buf.getvalue()
-
-
-def json_ready(value: Any) -> Any:
-    """JSON has no inf/NaN: non-finite numbers become null; numpy scalars become Python."""
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (tuple, list, np.ndarray)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    return value
 
 
 def records(table: pd.DataFrame, keys: Sequence[str] = ROW_KEYS) -> list[dict[str, Any]]:
