@@ -39,6 +39,8 @@ _LAZY = {
     "IdentifyError": "tunebench.identification",
     "identify": "tunebench.identification",
     "read_record": "tunebench.identification",
+    "MarginSearch": "tunebench.margins",
+    "search_margins": "tunebench.margins",
 }
 
 
@@ -67,6 +69,7 @@ __all__ = [
     "Disturbance",
     "Identification",
     "IdentifyError",
+    "MarginSearch",
     "Member",
     "Objective",
     "PlantParams",
@@ -84,6 +87,7 @@ __all__ = [
     "identify",
     "load_scenario",
     "read_record",
+    "search_margins",
     "search_space",
     "simulate",
     "simulate_batch",
