@@ -4,7 +4,9 @@ sample does not win, and the wins line says why; the nominal bench's line is unc
 import math
 
 import pandas as pd
+from conftest import write_short
 
+import tunebench as tb
 from tunebench.controllers.gains import GainSet
 from tunebench.reports import formats
 from tunebench.reports.bench import run_monte_carlo
@@ -85,3 +87,16 @@ def test_the_monte_carlo_bench_rules_out_a_set_over_the_limits(spread):
     assert row["over_limit_rate"] > 0.0
     (line,) = result.winners()
     assert "pid (hard) out: over the limits on" in line and "hard) wins" not in line
+
+
+def test_a_nominal_scenario_in_a_monte_carlo_bench_ranks_as_before(spread, tmp_path):
+    """Beside the spread's samples, a scenario without [uncertainty] runs once (its default: no
+    samples): its line is the nominal bench's (the effort does not rule a row set out there)."""
+    hard = GainSet("pid", {"kp": 2000.0, "ki": 0.0, "kd": 0.0}, "hard")
+    soft = GainSet("pid", {"kp": 20.0, "ki": 5.0, "kd": 3.0}, "soft")
+    plain = tb.load_scenario(write_short(tmp_path, "plain", duration=0.5))
+    result = run_monte_carlo([spread, plain], [hard, soft], trace=False)  # spread: 5 samples
+    assert result.nominal("plain") and not result.nominal("spread")
+    assert result.table.set_index(["scenario", "gains"]).at[("plain", "hard"), "over_limit_rate"]
+    lines = dict(zip(["spread", "plain"], result.winners(), strict=True))
+    assert "pid (hard) out:" in lines["spread"] and "out:" not in lines["plain"]

@@ -264,24 +264,27 @@ class MonteCarloBench:
     def winners(self) -> list[str]:
         """On the medians, ``diverged`` = the median loop diverged; a row set that loses
         tracking or breaks an effort limit on any sample is out
-        (:func:`~tunebench.reports.robust.disqualified`)."""
+        (:func:`~tunebench.reports.robust.disqualified`), on a scenario run as samples (a
+        nominal one, no ``[uncertainty]``, ranks as the nominal bench does)."""
         table = self.table
+        drawn = table["scenario"].map(lambda name: not self.nominal(name))
+        out = disqualified(table).where(drawn.to_numpy(), "")  # a nominal scenario: as before
         return formats.winners(
-            table.assign(
-                diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)),
-                out=disqualified(table),
-            )
+            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out)
         )
+
+    def nominal(self, scenario: str) -> bool:
+        """True when ``scenario`` ran as itself (no ``[uncertainty]``), not as samples."""
+        return all(m.scenario.sample < 0 for m in self.result.members
+                   if m.scenario.name == scenario)  # fmt: skip
 
     def markdown(self) -> str:
         wins = dict(zip([sc.name for sc in self.scenarios], self.winners(), strict=True))
         lines = markdown_head("# tunebench bench (Monte Carlo)", self.created)
         for sc in self.scenarios:
-            nominal = all(m.scenario.sample < 0 for m in self.result.members
-                          if m.scenario.name == sc.name)  # fmt: skip
             lines.append(
                 f"- {sc.name}: the nominal scenario (no [uncertainty])"
-                if nominal
+                if self.nominal(sc.name)
                 else f"- {sc.name}: {self.draws(sc)} samples of its [uncertainty],"
                 f" seed {sc.draw_seed(self.sample_seed)}."
             )
