@@ -2,6 +2,7 @@
 against its closed form, one threshold on a monotone axis, a nominal failure's margin 0, common
 random numbers, the files, the gate's --margin and bad input as one line, exit 2."""
 
+import io
 import json
 import math
 
@@ -212,3 +213,20 @@ def test_the_gate_refuses_a_margin_on_a_side_the_axis_has_not(linear):
         ("mass", 0.7, 1.3, ("low", "high")), ("delay", 0.0, 3.0, ("high",)),
     ]  # fmt: skip
     assert [d.side for d in demands] == ["low", "high", "high"]
+
+
+def test_the_table_fits_80_columns(linear):
+    """Long gain-set labels fold; every line of the rendered table is at most 80 wide."""
+    from rich.console import Console
+
+    from tunebench.margins.output import rich_table
+
+    label = "results/gains/rig/a-very-long-gains-file-name-indeed.toml"
+    sets = [GainSet("pid", PID, label), GainSet("pid", {"kp": 400.0}, "hot")]
+    axes = [parse_axis("delay=0:4", linear), parse_axis("viscous_damping=0.5:2", linear)]
+    search = search_margins(sets, linear, axes)
+    console = Console(width=80, record=True, file=io.StringIO())
+    console.print(rich_table(search))
+    lines = console.export_text().splitlines()
+    assert max(len(line) for line in lines) <= 80
+    assert any("fails at" in line for line in lines)

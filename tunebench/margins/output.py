@@ -84,8 +84,8 @@ def rich_table(search: MarginSearch) -> Table:
         f" holding on {100 * search.share:g} % of them"
     )
     table = Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), title_justify="left")
-    table.add_column("Gain set", overflow="fold", max_width=24)
-    table.add_column("Axis (unit)", overflow="fold", max_width=22)
+    table.add_column("Gain set", overflow="fold", max_width=22)
+    table.add_column("Axis (unit)", overflow="fold", max_width=20)
     table.add_column("Nominal", justify="right", no_wrap=True)
     table.add_column("Low", justify="right", no_wrap=True)
     table.add_column("High", justify="right", no_wrap=True)
