@@ -222,7 +222,7 @@ def test_the_table_fits_80_columns(linear):
     from tunebench.margins.output import rich_table
 
     label = "results/gains/rig/a-very-long-gains-file-name-indeed.toml"
-    sets = [GainSet("pid", PID, label), GainSet("pid", {"kp": 400.0}, "hot")]
+    sets = [GainSet("pid", PID, label), GainSet("pid", {**PID, "kp": 400.0}, "hot")]
     axes = [parse_axis("delay=0:4", linear), parse_axis("viscous_damping=0.5:2", linear)]
     search = search_margins(sets, linear, axes)
     console = Console(width=80, record=True, file=io.StringIO())
