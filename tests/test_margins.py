@@ -230,3 +230,12 @@ def test_the_table_fits_80_columns(linear):
     lines = console.export_text().splitlines()
     assert max(len(line) for line in lines) <= 80
     assert any("fails at" in line for line in lines)
+
+
+def test_a_demanded_margin_the_scenario_cannot_move_names_the_option(linear, tmp_path):
+    good = _gains_file(tmp_path, "good", PID)
+    res = invoke("check", good, "-s", linear.source, "--margin", "u_max=0.5")
+    assert res.exit_code == 2
+    assert "--margin u_max: the scenario 'linear' has no command limit" in one_error_line(
+        res.stderr
+    )

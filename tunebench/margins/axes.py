@@ -125,15 +125,16 @@ def _factor_base(scenario: Scenario, name: str) -> float:
     return getattr(scenario.plant, name)
 
 
-def parse_axis(spec: str, scenario: Scenario) -> Axis:
+def parse_axis(spec: str, scenario: Scenario, option: str = "--axis") -> Axis:
     """``NAME`` or ``NAME=LO:HI`` -> the Axis on ``scenario``; a one-line MarginError naming the
     option when the name is unknown, the range excludes the nominal, or the scenario has nothing
-    to move (no command limit, an instant valve, a plant field at 0 or inf)."""
+    to move (no command limit, an instant valve, a plant field at 0 or inf); ``option``: the
+    command-line option the message names."""
     name, _, span = spec.partition("=")
     name = name.strip()
     if name not in PLANT_FIELDS and name not in OTHER_AXES:
         allowed = ", ".join([*OTHER_AXES, "or a plant field: " + ", ".join(PLANT_FIELDS)])
-        raise MarginError(f"--axis {name!r}: unknown axis (axes: {allowed})")
+        raise MarginError(f"{option} {name!r}: unknown axis (axes: {allowed})")
     if name in ("delay", "noise_std"):
         nominal = float(scenario.actuator.delay if name == "delay" else scenario.sensor.noise_std)
         span_default = DEFAULT_DELAY_SPAN if name == "delay" else DEFAULT_NOISE_SPAN
@@ -145,14 +146,14 @@ def parse_axis(spec: str, scenario: Scenario) -> Axis:
             why = {"u_max": "no command limit ([actuator] u_max)",
                    "bandwidth": "an instant valve ([actuator] bandwidth)"}  # fmt: skip
             raise MarginError(
-                f"--axis {name}: the scenario {scenario.name!r} has "
+                f"{option} {name}: the scenario {scenario.name!r} has "
                 + why.get(name, f"{name} = {base:g}, which a factor does not move")
             )
         nominal = 1.0
         low, high = DEFAULT_FACTOR_RANGE
         kind, sides = FACTOR, ((LOW,) if name == "u_max" else (LOW, HIGH))
     if span:
-        low, high = _range(name, span, nominal, kind)
+        low, high = _range(name, span, nominal, kind, option)
     if name == "u_max":
         high = nominal
     integer = name == "delay"
@@ -160,27 +161,29 @@ def parse_axis(spec: str, scenario: Scenario) -> Axis:
         low, high = float(math.ceil(low)), float(math.floor(high))
     sides = tuple(s for s in sides if (low < nominal if s == LOW else high > nominal))
     if not sides:
-        raise MarginError(f"--axis {spec}: the range has no side away from the nominal {nominal:g}")
+        raise MarginError(
+            f"{option} {spec}: the range has no side away from the nominal {nominal:g}"
+        )
     return Axis(name, kind, nominal, low, high, sides, integer)
 
 
-def _range(name: str, span: str, nominal: float, kind: str) -> tuple[float, float]:
+def _range(name: str, span: str, nominal: float, kind: str, option: str) -> tuple[float, float]:
     lo_text, sep, hi_text = span.partition(":")
     try:
         low, high = float(lo_text), float(hi_text)
     except ValueError:
         raise MarginError(
-            f"--axis {name}={span}: the range must be LO:HI, two numbers (e.g. {name}=0.5:2)"
+            f"{option} {name}={span}: the range must be LO:HI, two numbers (e.g. {name}=0.5:2)"
         ) from None
     if not sep or not (math.isfinite(low) and math.isfinite(high)) or low > high:
-        raise MarginError(f"--axis {name}={span}: the range must be LO:HI with LO <= HI, finite")
+        raise MarginError(f"{option} {name}={span}: the range must be LO:HI with LO <= HI, finite")
     if kind == FACTOR and low <= 0.0:
-        raise MarginError(f"--axis {name}={span}: a factor range must be > 0")
+        raise MarginError(f"{option} {name}={span}: a factor range must be > 0")
     if low < 0.0:
-        raise MarginError(f"--axis {name}={span}: a {name} cannot be negative")
+        raise MarginError(f"{option} {name}={span}: a {name} cannot be negative")
     if not low <= nominal <= high:
         raise MarginError(
-            f"--axis {name}={span}: the range excludes the nominal {nominal:g}"
+            f"{option} {name}={span}: the range excludes the nominal {nominal:g}"
             f" ({'the factor of the tuning conditions' if kind == FACTOR else 'the scenario'}'s)"
         )
     return low, high
@@ -234,7 +237,7 @@ def demanded_axes(specs: Sequence[str], scenario: Scenario) -> tuple[list[Axis],
             value = math.nan
         if not sep or not math.isfinite(value):
             raise MarginError(f"--margin {spec}: must be AXIS=VALUE, e.g. noise_std=5e-6")
-        base = parse_axis(name.strip(), scenario)
+        base = parse_axis(name.strip(), scenario, "--margin")
         if value == base.nominal:
             raise MarginError(f"--margin {spec}: {value:g} is the nominal; demand a level away")
         side = HIGH if value > base.nominal else LOW
