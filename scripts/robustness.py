@@ -157,11 +157,7 @@ def _best_robust(mc, gain_sets) -> tuple[GainSet, list[GainSet]]:
 def _report(args, mc, wall, scenarios) -> list[str]:
     summary = mc.table
     per_loop = mc.samples
-    over = (per_loop["u_demand_max_abs"] > DEFAULT_U_LIMIT) | (
-        per_loop["sat_fraction"] > DEFAULT_MAX_SAT_FRACTION
-    )
-    over_rate = per_loop.assign(over=over).groupby(["scenario", "controller", "gains"])["over"]
-    over_rate = over_rate.mean()
+    over_rate = summary.set_index(["scenario", "controller", "gains"])["over_limit_rate"]
     out = [
         "# Robustness: the committed gains on held-out plants",
         "",

@@ -37,7 +37,7 @@ import tunebench as tb
 from tunebench.controllers.gains import GainSet, read_gains_file
 from tunebench.reports import plots
 from tunebench.reports.bench import run_monte_carlo
-from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
+from tunebench.sim.metrics import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT, over_limits
 
 SCENARIO = "press-fit"
 # the paper's three and the field's industrial loop (P/PI + feed-forward, controllers/pff.py)
@@ -109,9 +109,7 @@ def _held_out(args, results, scenario: tb.Scenario) -> list[str]:
         r, m = on["rms"].to_numpy(), on["max_abs"].to_numpy()
         rms[gs.controller, gs.label] = r
         lost = ((r > lost_limit) | on["diverged"].to_numpy()).mean()
-        over = (on["u_demand_max_abs"] > DEFAULT_U_LIMIT) | (
-            on["sat_fraction"] > DEFAULT_MAX_SAT_FRACTION
-        )
+        over = over_limits(on["u_demand_max_abs"], on["sat_fraction"])
         out.append(
             f"| {gs.controller} | {gs.label} | {np.median(r):.3g} | {np.percentile(r, 95):.3g}"
             f" | {r.max():.3g} | {np.median(m):.3g} | {m.max():.3g} | {100 * lost:.0f} %"
