@@ -38,10 +38,11 @@ from tunebench.reports.formats import (
 from tunebench.reports.preflight import TRACE_EVERY
 from tunebench.reports.robust import (
     SUMMARY_KEYS,
-    SUMMARY_NOTE,
+    disqualified,
     markdown_summary,
     rich_summary_tables,
     summarise,
+    summary_note,
 )
 from tunebench.sim.batch import Result
 from tunebench.version import __version__
@@ -261,21 +262,29 @@ class MonteCarloBench:
         return [("table.csv", self.table), ("samples.csv", self.samples)]
 
     def winners(self) -> list[str]:
-        """On the medians, ``diverged`` = the median loop diverged."""
+        """On the medians, ``diverged`` = the median loop diverged; a row set that loses
+        tracking or breaks an effort limit on any sample is out
+        (:func:`~tunebench.reports.robust.disqualified`), on a scenario run as samples (a
+        nominal one, no ``[uncertainty]``, ranks as the nominal bench does)."""
         table = self.table
+        drawn = table["scenario"].map(lambda name: not self.nominal(name))
+        out = disqualified(table).where(drawn.to_numpy(), "")  # a nominal scenario: as before
         return formats.winners(
-            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)))
+            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out)
         )
+
+    def nominal(self, scenario: str) -> bool:
+        """True when ``scenario`` ran as itself (no ``[uncertainty]``), not as samples."""
+        return all(m.scenario.sample < 0 for m in self.result.members
+                   if m.scenario.name == scenario)  # fmt: skip
 
     def markdown(self) -> str:
         wins = dict(zip([sc.name for sc in self.scenarios], self.winners(), strict=True))
         lines = markdown_head("# tunebench bench (Monte Carlo)", self.created)
         for sc in self.scenarios:
-            nominal = all(m.scenario.sample < 0 for m in self.result.members
-                          if m.scenario.name == sc.name)  # fmt: skip
             lines.append(
                 f"- {sc.name}: the nominal scenario (no [uncertainty])"
-                if nominal
+                if self.nominal(sc.name)
                 else f"- {sc.name}: {self.draws(sc)} samples of its [uncertainty],"
                 f" seed {sc.draw_seed(self.sample_seed)}."
             )
@@ -289,7 +298,7 @@ class MonteCarloBench:
     def print_tables(self, console: Console) -> None:
         for table in self.rich_tables():
             console.print(table)
-        note = SUMMARY_NOTE.format(lost=100 * self.lost_fraction)
+        note = summary_note(self.lost_fraction)
         console.print(UNITS_NOTE, note, markup=False, highlight=False)
         for line in self.winners():
             console.print(line + " (medians)", markup=False, highlight=False)

@@ -6,7 +6,8 @@
 - Table 2's layout (:data:`TABLE_LAYOUT`) as rich tables for the terminal
   (:func:`rich_tables`) and as the Markdown of ``table.md`` (:func:`markdown_head`,
   :func:`markdown_layout`), read with :data:`UNITS_NOTE`;
-- :func:`winners`: per scenario, who has the smallest max abs error and by what factor;
+- :func:`winners`: per scenario, who has the smallest max abs error and by what factor, and
+  who may not win and why;
 - :func:`table_csv` (floats with all their digits), :func:`records` and :func:`json_ready`
   (JSON has no inf: null), :func:`provenance` (``summary.json``'s scenario files and gain sets);
 - the number formats of the cells and of the reproduction report: :func:`cell`, :func:`sci`,
@@ -35,6 +36,7 @@ from rich.table import Table
 from tunebench.controllers.gains import GainSet
 from tunebench.display import text
 from tunebench.model.scenario import Scenario
+from tunebench.outdir import json_ready  # one rule for every JSON file; re-exported here
 from tunebench.sim.metrics import METRICS
 from tunebench.version import __version__
 
@@ -130,12 +132,32 @@ def _row_name(row: pd.Series | dict[str, Any]) -> str:
 
 
 def winners(table: pd.DataFrame, metric: str = "max_abs") -> list[str]:
-    """Per scenario, one line: who has the smallest ``metric`` and by what factor."""
+    """Per scenario, one line: who has the smallest ``metric`` and by what factor.
+
+    A diverged row does not win. With a column ``out`` (a Monte Carlo summary's: why a row
+    set may not win, "" when it may; :func:`tunebench.reports.robust.disqualified`) a row with a
+    reason is out of the running too and the line says why; when every row is out, the line
+    says so and names the least bad: the fewest samples lost (``lost_rate``), then the fewest
+    over the limits (``over_limit_rate``), then the smallest ``metric``.
+    """
     lines = []
     for scenario, rows in table.groupby("scenario", sort=False):
-        ok = rows[~rows["diverged"]].sort_values(metric, kind="stable")
+        reasons = rows["out"] if "out" in rows else pd.Series("", index=rows.index)
+        running = ~rows["diverged"] & (reasons == "")
+        ok = rows[running].sort_values(metric, kind="stable")
         diverged = [_row_name(r) for _, r in rows[rows["diverged"]].iterrows()]
         tail = f"; diverged: {', '.join(diverged)}" if diverged else ""
+        out = [f"{_row_name(r)} out: {why}" for (_, r), why in zip(
+            rows.iterrows(), reasons, strict=True) if why and not r["diverged"]]  # fmt: skip
+        tail += f"; {'; '.join(out)}" if out else ""
+        if ok.empty and out:
+            order = [c for c in ("lost_rate", "over_limit_rate") if c in rows] + [metric]
+            least = rows.sort_values(order, kind="stable").iloc[0]
+            lines.append(
+                f"{scenario}: no gain set wins: each loses tracking or breaks a limit on some"
+                f" sample; least bad {_row_name(least)} ({least['out']}){tail}"
+            )
+            continue
         if ok.empty:
             lines.append(f"{scenario}: every run diverged{tail}")
             continue
@@ -213,21 +235,6 @@ def table_csv(table: pd.DataFrame) -> str:
     buf = io.StringIO()
     table.to_csv(buf, index=False)
     return buf.getvalue()
-
-
-def json_ready(value: Any) -> Any:
-    """JSON has no inf/NaN: non-finite numbers become null; numpy scalars become Python."""
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (tuple, list, np.ndarray)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, dict):
-        return {k: json_ready(v) for k, v in value.items()}
-    return value
 
 
 def records(table: pd.DataFrame, keys: Sequence[str] = ROW_KEYS) -> list[dict[str, Any]]:
