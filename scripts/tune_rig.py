@@ -7,6 +7,9 @@
 ``--controllers``: the tunings, each a controller or ``NAME+observer`` (the controller with the
 velocity observer, its bandwidth tuned with the gains: ``tune --observer``), its gains file
 results/gains/rig/NAME.toml or NAME-observer.toml; ``--report``: the report's file name.
+``--noise-top M``: the position noise's training spread widened to uniform [1 um, M] (m; the
+scenarios' own is [1, 4] um), the scenarios renamed ``rig-...-noise-Xum`` and the gains file
+NAME-noise-Xum.toml (issue 24: a gain set whose noise margin falls short of its spread).
 
 The rig scenarios (``rig-table2``, ``rig-step``: a 100 Hz valve, one-sample delay, noisy
 position, filtered-difference velocity, noisy pressures, +-10 V) over the Monte Carlo samples of
@@ -29,6 +32,7 @@ comparison on held-out draws is scripts/robustness.py's (results/robustness.md).
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import os
 
@@ -44,7 +48,13 @@ def main() -> None:
     args, results, storage = arguments(
         __doc__, trials=512, aggregate="cvar90", u_limit=9.0, fail_rate=["pid=1"], extra=_extra
     )
-    runs = tune_controllers(args, results, storage, RIG_SCENARIOS, "rig", args.controllers)
+    scenarios, suffix = RIG_SCENARIOS, ""
+    if args.noise_top is not None:
+        suffix = f"-noise-{args.noise_top * 1e6:g}um"
+        scenarios = tuple(widened_noise(tb.load_scenario(s), args.noise_top) for s in scenarios)
+    runs = tune_controllers(
+        args, results, storage, scenarios, "rig", args.controllers, suffix=suffix
+    )
     lines = _report(args, runs)
     (results / args.report).write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(f"wrote {results / args.report}")
@@ -53,6 +63,22 @@ def main() -> None:
 def _extra(parser) -> None:
     parser.add_argument("--controllers", nargs="+", default=list(tb.PAPER_CONTROLLERS))
     parser.add_argument("--report", default="tuning-rig.md")
+    parser.add_argument("--noise-top", type=float, default=None)
+
+
+def widened_noise(scenario: tb.Scenario, top: float) -> tb.Scenario:
+    """``scenario`` with its ``[uncertainty.sensor] noise_std`` draw's upper end at ``top``."""
+    draws = tuple(
+        dataclasses.replace(d, b=top) if (d.table, d.name) == ("sensor", "noise_std") else d
+        for d in scenario.uncertainty.draws
+    )
+    if draws == scenario.uncertainty.draws:
+        raise SystemExit(f"--noise-top: {scenario.name} draws no noise_std")
+    return dataclasses.replace(
+        scenario,
+        name=f"{scenario.name}-noise-{top * 1e6:g}um",
+        uncertainty=dataclasses.replace(scenario.uncertainty, draws=draws),
+    )
 
 
 def tuning_name(entry: str) -> tuple[str, bool]:
@@ -69,7 +95,13 @@ def gains_stem(entry: str) -> str:
 
 
 def tune_controllers(
-    args, results, storage, scenario_names, gains_dir: str, controllers=tb.PAPER_CONTROLLERS
+    args,
+    results,
+    storage,
+    scenario_names,
+    gains_dir: str,
+    controllers=tb.PAPER_CONTROLLERS,
+    suffix: str = "",
 ) -> dict:
     """The ``controllers`` (the paper's three; :func:`tuning_name`) tuned with one budget on
     ``scenario_names`` (each over its ``[uncertainty]`` draws), their gains into
@@ -98,7 +130,7 @@ def tune_controllers(
             sampler=args.sampler,
             seed=args.seed,
             storage=storage,
-            out=results / "gains" / gains_dir / f"{gains_stem(entry)}.toml",
+            out=results / "gains" / gains_dir / f"{gains_stem(entry)}{suffix}.toml",
             force=True,  # this script regenerates the committed results: its files are the record
         )
         print(f"{entry}: best {r.best_value:.4g} (paper {r.paper_value:.4g}) in {r.wall:.0f} s")
@@ -142,6 +174,7 @@ def _report(
         + f"{' --fresh' if args.fresh else ''}"
         + (f" --controllers {' '.join(runs)}" if hasattr(args, "controllers") else "")
         + (f" --report {args.report}" if hasattr(args, "report") else "")
+        + (f" --noise-top {args.noise_top:g}" if getattr(args, "noise_top", None) else "")
         + f"` on {datetime.date.today().isoformat()}"
         f" ({os.cpu_count()} cores), tunebench {tb.__version__}.",
         "",
