@@ -37,7 +37,8 @@ from tunebench.tuning.check import _wilcoxon_less
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG_SCENARIOS = ("rig-table2", "rig-step")
-SETS = ("abca", "bsmca", "pid", "pff", "adrc", "abca-observer", "bsmca-observer", "pid-observer")
+SETS = ("abca", "bsmca", "pid", "pff", "adrc", "abca-observer", "bsmca-observer", "pid-observer",
+        "abca-noise-6um")  # fmt: skip
 NOISE_TOP = 4.0e-6  # m, the upper end of the rig scenarios' noise_std spread
 NOISE_NEED = 1.25 * NOISE_TOP  # m: a noise margin below it is reported
 PAIRS = (("abca", "bsmca"), ("abca-observer", "bsmca-observer"))
