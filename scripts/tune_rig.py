@@ -42,6 +42,7 @@ import tunebench as tb
 from tunebench.tuning.loop import format_gain, tune_controller
 
 RIG_SCENARIOS = ("rig-table2", "rig-step")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
 
 
 def main() -> None:
@@ -229,7 +230,8 @@ def _report(
     ]
     for name, r in runs.items():
         gains = ", ".join(f"{k} = {format_gain(v)}" for k, v in r.best_gains.items())
-        out.append(f"- {name} (`results/gains/{gains_dir}/{gains_stem(name)}.toml`): {gains}")
+        where = os.path.relpath(r.out, ROOT) if r.out else f"results/gains/{gains_dir}/"
+        out.append(f"- {name} (`{where}`): {gains}")
     return [*out, "", follow]
 
 
