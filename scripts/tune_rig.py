@@ -10,6 +10,7 @@ results/gains/rig/NAME.toml or NAME-observer.toml; ``--report``: the report's fi
 ``--noise-top M``: the position noise's training spread widened to uniform [1 um, M] (m; the
 scenarios' own is [1, 4] um), the scenarios renamed ``rig-...-noise-Xum`` and the gains file
 NAME-noise-Xum.toml (issue 24: a gain set whose noise margin falls short of its spread).
+``--suffix S``: the gains files NAME-S.toml (e.g. a retune with a stricter ``--u-limit``).
 
 The rig scenarios (``rig-table2``, ``rig-step``: a 100 Hz valve, one-sample delay, noisy
 position, filtered-difference velocity, noisy pressures, +-10 V) over the Monte Carlo samples of
@@ -49,9 +50,9 @@ def main() -> None:
     args, results, storage = arguments(
         __doc__, trials=512, aggregate="cvar90", u_limit=9.0, fail_rate=["pid=1"], extra=_extra
     )
-    scenarios, suffix = RIG_SCENARIOS, ""
+    scenarios, suffix = RIG_SCENARIOS, f"-{args.suffix}" if args.suffix else ""
     if args.noise_top is not None:
-        suffix = f"-noise-{args.noise_top * 1e6:g}um"
+        suffix = suffix or f"-noise-{args.noise_top * 1e6:g}um"
         scenarios = tuple(widened_noise(tb.load_scenario(s), args.noise_top) for s in scenarios)
     runs = tune_controllers(
         args, results, storage, scenarios, "rig", args.controllers, suffix=suffix
@@ -65,6 +66,7 @@ def _extra(parser) -> None:
     parser.add_argument("--controllers", nargs="+", default=list(tb.PAPER_CONTROLLERS))
     parser.add_argument("--report", default="tuning-rig.md")
     parser.add_argument("--noise-top", type=float, default=None)
+    parser.add_argument("--suffix", default="")
 
 
 def widened_noise(scenario: tb.Scenario, top: float) -> tb.Scenario:
@@ -176,6 +178,7 @@ def _report(
         + (f" --controllers {' '.join(runs)}" if hasattr(args, "controllers") else "")
         + (f" --report {args.report}" if hasattr(args, "report") else "")
         + (f" --noise-top {args.noise_top:g}" if getattr(args, "noise_top", None) else "")
+        + (f" --suffix {args.suffix}" if getattr(args, "suffix", "") else "")
         + f"` on {datetime.date.today().isoformat()}"
         f" ({os.cpu_count()} cores), tunebench {tb.__version__}.",
         "",
