@@ -23,16 +23,19 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 import tunebench as tb
+from tunebench.controllers.gains import read_gains_file
 from tunebench.margins.axes import scenario_axes
 from tunebench.margins.command import gain_sets
-from tunebench.margins.output import margin_rows, write_outputs
+from tunebench.margins.output import write_outputs
 from tunebench.tuning.check import _wilcoxon_less
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -45,7 +48,7 @@ PAIRS = (("abca", "bsmca"), ("abca-observer", "bsmca-observer"))
 
 
 def _rms(scenario: str, path: Path, samples: int, seed: int) -> np.ndarray:
-    gs = tb.read_gains_file(path)
+    gs = read_gains_file(path)
     res = tb.simulate(scenario, gs.controller, gs.gains, samples=samples, sample_seed=seed)
     rms = res.metrics["rms"].to_numpy(dtype=float)
     return np.where(res.metrics["diverged"].to_numpy(dtype=bool), np.inf, rms)
@@ -93,6 +96,11 @@ def main() -> None:
     ap.add_argument("--compare-samples", type=int, default=64)
     ap.add_argument("--gains", nargs="+", default=[f"results/gains/rig/{s}.toml" for s in SETS])
     ap.add_argument("--out", default="results/margins.md")
+    ap.add_argument(
+        "--reuse", action="store_true",
+        help="read results/margins/<scenario>*/margins.csv and .json instead of searching",
+    )  # fmt: skip
+    ap.add_argument("--tag", default="", help="search into results/margins/<scenario>-TAG")
     args = ap.parse_args()
     sets = gain_sets([ROOT / g for g in args.gains])
     start = time.perf_counter()
@@ -109,19 +117,31 @@ def main() -> None:
     ]
     flagged: list[str] = []
     for name in RIG_SCENARIOS:
-        sc = tb.load_scenario(name)
-        t0 = time.perf_counter()
-        search = tb.search_margins(
-            sets, sc, scenario_axes(sc), samples=args.samples, sample_seed=args.sample_seed
-        )
-        wall = time.perf_counter() - t0
-        write_outputs(search, ROOT / "results" / "margins" / name)
-        rows = margin_rows(search)
-        cost = search.cost()
+        if not args.reuse:
+            sc = tb.load_scenario(name)
+            search = tb.search_margins(
+                sets, sc, scenario_axes(sc), samples=args.samples, sample_seed=args.sample_seed
+            )
+            write_outputs(
+                search, ROOT / "results" / "margins" / "-".join(filter(None, (name, args.tag)))
+            )
+        # every search of this scenario: results/margins/<scenario> and <scenario>-<tag>
+        top = ROOT / "results" / "margins"
+        folders = [f for f in sorted(top.glob(f"{name}*")) if (f / "margins.csv").exists()]
+        folders = [f for f in folders if f.name == name or f.name.startswith(f"{name}-")]
+        rows = pd.concat([pd.read_csv(f / "margins.csv") for f in folders], ignore_index=True)
+        costs = [
+            json.loads((f / "margins.json").read_text(encoding="utf-8"))["cost"] for f in folders
+        ]
+        cost = {k: sum(c[k] for c in costs) for k in ("batches", "loops")}
+        wall = sum(c["seconds"] for c in costs)
         lines += [
             f"## {name}",
             "",
-            f"{cost['batches']} batches, {cost['loops']} closed loops, {wall:.0f} s.",
+            f"{cost['batches']} batches, {cost['loops']} closed loops, {wall:.0f} s"
+            f" ({len(folders)} searches: "
+            + ", ".join(f"results/margins/{f.name}" for f in folders)
+            + ").",
             "",
         ]
         axes = list(dict.fromkeys(rows["axis"]))
