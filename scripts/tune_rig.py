@@ -10,7 +10,8 @@ results/gains/rig/NAME.toml or NAME-observer.toml; ``--report``: the report's fi
 ``--noise-top M``: the position noise's training spread widened to uniform [1 um, M] (m; the
 scenarios' own is [1, 4] um), the scenarios renamed ``rig-...-noise-Xum`` and the gains file
 NAME-noise-Xum.toml (issue 24: a gain set whose noise margin falls short of its spread).
-``--suffix S``: the gains files NAME-S.toml (e.g. a retune with a stricter ``--u-limit``).
+``--suffix S``: the gains files NAME-S.toml (e.g. a retune with a stricter ``--u-limit``);
+``--samples N``: N training draws per scenario instead of the files' 16.
 
 The rig scenarios (``rig-table2``, ``rig-step``: a 100 Hz valve, one-sample delay, noisy
 position, filtered-difference velocity, noisy pressures, +-10 V) over the Monte Carlo samples of
@@ -67,6 +68,7 @@ def _extra(parser) -> None:
     parser.add_argument("--report", default="tuning-rig.md")
     parser.add_argument("--noise-top", type=float, default=None)
     parser.add_argument("--suffix", default="")
+    parser.add_argument("--samples", type=int, default=None)
 
 
 def widened_noise(scenario: tb.Scenario, top: float) -> tb.Scenario:
@@ -125,6 +127,7 @@ def tune_controllers(
             name,
             observer=observer,
             scenarios=list(scenario_names),
+            samples=getattr(args, "samples", None),
             aggregate=args.aggregate,
             u_limit=args.u_limit,
             max_fail_rate=fail_rate.get(name, 0.0),
@@ -179,6 +182,7 @@ def _report(
         + (f" --report {args.report}" if hasattr(args, "report") else "")
         + (f" --noise-top {args.noise_top:g}" if getattr(args, "noise_top", None) else "")
         + (f" --suffix {args.suffix}" if getattr(args, "suffix", "") else "")
+        + (f" --samples {args.samples}" if getattr(args, "samples", None) else "")
         + f"` on {datetime.date.today().isoformat()}"
         f" ({os.cpu_count()} cores), tunebench {tb.__version__}.",
         "",
