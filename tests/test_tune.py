@@ -300,6 +300,7 @@ def test_the_committed_abca_gains_are_reproduced(tmp_path):
 
 def test_journal_storage(short_files, tmp_path):
     path = tmp_path / "j" / "studies.log"
+    path.parent.mkdir()  # a journal's folder is not created (issue 25, defect 11)
     tune_controller(
         "pid", scenarios=short_files[:1], trials=5, batch=2, seed=1, storage=f"journal:{path}",
         study="j", out=tmp_path / "pid.toml",

@@ -126,6 +126,7 @@ def test_a_binary_file_is_refused_as_a_journal_untouched(tmp_path):
 
 def test_a_non_utf8_journal_path_is_used_and_named_with_escapes(short_files, tmp_path):
     folder = os.fsdecode(os.fsencode(tmp_path) + b"/x-\xff")
+    os.mkdir(folder)  # a journal's folder is not created (issue 25, defect 11)
     url = f"journal:{folder}/s.log"
     result = runner.invoke(
         app,

@@ -104,7 +104,11 @@ def open_storage(url: str) -> optuna.storages.BaseStorage:
         if url.startswith("journal:"):
             path = Path(url.removeprefix("journal:").removeprefix("//"))
             _check_journal(path, url)
-            path.parent.mkdir(parents=True, exist_ok=True)
+            if not path.parent.is_dir():  # a typo'd folder is not made silently
+                raise TuneError(
+                    f"--storage {redact(url)!r}: no folder {printable(str(path.parent))!r}"
+                    " (create it first)"
+                )
             backend = optuna.storages.journal.JournalFileBackend(str(path))
             return optuna.storages.JournalStorage(backend)
         kwargs: dict[str, Any] = {}
@@ -119,7 +123,20 @@ def open_storage(url: str) -> optuna.storages.BaseStorage:
     except TuneError:
         raise
     except Exception as exc:  # sqlalchemy, drivers, the file system: all one-line errors
-        raise TuneError(f"cannot open storage {redact(url)!r}: {_first_line(exc)}") from None
+        raise TuneError(
+            f"cannot open storage {redact(url)!r}: {_first_line(exc)}{_driver_hint(url, exc)}"
+        ) from None
+
+
+def _driver_hint(url: str, exc: BaseException) -> str:
+    """What to install when a PostgreSQL URL fails for want of its driver (the base install
+    has none; the ``postgres`` extra brings psycopg)."""
+    if not url.startswith("postgres"):
+        return ""
+    chain = [exc, exc.__cause__, exc.__context__]
+    if any(isinstance(e, ImportError) for e in chain) or "No module named" in str(exc):
+        return "; install the PostgreSQL driver: pip install 'tunebench[postgres]'"
+    return ""
 
 
 def storage_file(url: str) -> Path | None:
