@@ -34,6 +34,7 @@ from tunebench.errors import TunebenchError
 
 __all__ = [
     "OutputError",
+    "check_file_writable",
     "check_replaceable",
     "json_ready",
     "owned_by",
@@ -47,6 +48,39 @@ _STAGE = "tunebench"  # hidden sibling folders are named .<out>.tunebench-<pid>-
 
 class OutputError(TunebenchError):
     """An output folder that cannot take a run."""
+
+
+def _nearest_existing(path: Path) -> Path:
+    folder = path.parent
+    while not folder.exists() and folder.parent != folder:
+        folder = folder.parent
+    return folder
+
+
+def writable_folder(folder: Path) -> str:
+    """Why files cannot be made in the existing ``folder`` ("" if they can): a probe file is
+    made and removed there (``os.access`` says yes to root even on ``/proc``)."""
+    if not folder.is_dir():
+        return f"{text(folder)} is a file, not a folder"
+    try:
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".tunebench-probe.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return f"cannot write in {text(folder)}: {exc.strerror or type(exc).__name__}"
+    return ""
+
+
+def check_file_writable(path: str | Path, option: str) -> None:
+    """Refuse now, before any work, a file ``path`` (given as ``option``) that could not be
+    written later: a folder, a path under a file, a folder nobody may write in. Nothing is
+    created (the writers make missing folders)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{option} {text(path)} is a folder; give a file name")
+    reason = writable_folder(_nearest_existing(path))
+    if reason:
+        raise OutputError(f"{option} {text(path)}: {reason}")
 
 
 def _stage_prefix(out: Path, pid: int | None = None) -> str:

@@ -45,6 +45,7 @@ from typing import Any
 
 from rich.console import Console
 
+from tunebench._numba_cache import kernels_cached
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
 from tunebench.controllers.gains import GainSet, GainsFileError, read_gains_file
 from tunebench.display import output_console, text
@@ -187,10 +188,16 @@ def run(
 ) -> Bench:
     """Simulate every scenario x gain set in one batch."""
     members = plan(scenarios, gain_sets)
-    step(f"simulating {len(members)} closed loops (the first run compiles, ~10 s)")
+    step(f"simulating {len(members)} closed loops{_compile_note()}")
     result = simulate_batch(members, trace=trace, trace_every=TRACE_EVERY)
     created = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     return Bench(list(scenarios), list(gain_sets), result, created)
+
+
+def _compile_note() -> str:
+    """Said beside the spinner only when nothing compiled is cached (a fresh install or an
+    edited source): the first run then compiles for about a minute (docs/architecture.md)."""
+    return "" if kernels_cached() else " (compiling the simulator first: about a minute)"
 
 
 def run_monte_carlo(
@@ -215,7 +222,7 @@ def run_monte_carlo(
         for gs in gain_sets
         for sample in draws
     ]
-    step(f"simulating {len(members)} closed loops (the first run compiles, ~10 s)")
+    step(f"simulating {len(members)} closed loops{_compile_note()}")
     result = simulate_batch(members)
     worst = None
     if trace:
@@ -341,10 +348,13 @@ def bench(
     if plots:
         size = trace_size(loaded, len(gain_sets), TRACE_EVERY, csv=False)
         check_trace_size(size, max_trace_mb, "shorten the scenarios or use --no-plots")
+    if not lost_fraction > 0.0:
+        raise BenchError(f"--lost-fraction must be > 0, got {lost_fraction!r}")
+    monte_carlo = any(d.sample >= 0 for sc in loaded for d in sc.samples(samples, sample_seed))
     check_replaceable(out)
-    check_out_dir(out)
+    check_out_dir(out)  # after every other check: a refused run makes no --out folder
     result: Bench | MonteCarloBench
-    if any(d.sample >= 0 for sc in loaded for d in sc.samples(samples, sample_seed)):
+    if monte_carlo:
         stages = 5 + (2 * len(loaded) if plots else 0)
         running: Callable[..., Bench | MonteCarloBench] = functools.partial(
             run_monte_carlo, loaded, gain_sets, samples, sample_seed, lost_fraction=lost_fraction

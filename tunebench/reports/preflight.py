@@ -74,6 +74,11 @@ def check_out_dir(out: Path) -> None:
     """Fail now, before simulating, if ``out`` cannot take our files."""
     if out.exists() and not out.is_dir():
         raise BenchError(f"cannot write to output folder {out}: it is a file")
+    above = out.parent
+    while not above.exists() and above.parent != above:
+        above = above.parent
+    if not above.is_dir():  # mkdir would say "File exists"
+        raise BenchError(f"cannot write to output folder {out}: {above} is a file, not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=out, prefix=".tunebench-probe.")

@@ -83,9 +83,9 @@ def simulate_one(
     # The array and the DataFrame made of it are held at once.
     size = preflight.trace_size([sc], 1, every, csv=True, copies=2)
     preflight.check_trace_size(size, max_trace_mb, "write fewer rows with a larger --every")
+    draws = sc.samples(samples, sample_seed)  # bad --samples: refused before --out is made
     preflight.check_out_dir(out)
     stem = "-".join(plots.file_stem(s) for s in ("simulate", sc.name, name, gs.label))
-    draws = sc.samples(samples, sample_seed)
     paths = _paths(out, stem, sc, draws, sample_seed)
     stages = 4 if draws[0].sample >= 0 else 3  # Monte Carlo: and tracing the worst sample
     with preflight.progress_steps(fmt != "json", total=stages) as step:

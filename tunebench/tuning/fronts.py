@@ -40,6 +40,7 @@ from tunebench.controllers.gains import read_gains_file, write_atomic
 from tunebench.display import text
 from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.scenario import load_scenario
+from tunebench.outdir import check_file_writable
 from tunebench.sim.metrics import METRICS
 from tunebench.tuning.objective import Objective
 from tunebench.tuning.pareto import Dominance, as_points, dominance, extreme, knee, non_dominated
@@ -333,6 +334,13 @@ def load_fronts(paths: Sequence[str | Path]) -> list[Front]:
     recorded for other scenarios or another aggregate are compared with a warning."""
     if not paths:
         raise FrontFileError("no front file given")
+    seen: dict[Path, str | Path] = {}
+    for p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            also = "" if str(seen[key]) == str(p) else f" (also as {text(seen[key])})"
+            raise FrontFileError(f"front file {text(p)} is given twice{also}; one a front")
+        seen[key] = p
     fronts = [read_front(p) for p in paths]
     first = fronts[0]
     for f in fronts[1:]:
@@ -495,5 +503,7 @@ def front_report(
     png: str | Path | None = None,
 ) -> FrontReport:
     """``tunebench front``: read the fronts, simulate the marked points, compare, plot."""
+    if png is not None:  # before any simulation
+        check_file_writable(png, "--png")
     loaded = load_fronts(paths)
     return compare_fronts(loaded, mark_points(loaded, gains_files, paper), png)

@@ -287,7 +287,15 @@ def run_tuning(spec: TuneSpec, console: Any = None) -> TuneResult:
             with _Progress(console, spec.run.trials) as bar:
                 _loop(session, bar)
         except KeyboardInterrupt:
-            _interrupted(session)  # raises TuneInterrupted
+            try:
+                _interrupted(session)  # raises TuneInterrupted
+            except TuneInterrupted:
+                raise
+            except KeyboardInterrupt:  # a second Ctrl-C while this worker stops
+                raise TuneInterrupted(
+                    f"study {spec.store.study!r} keeps its finished trials; run the same"
+                    " command to resume (a second Ctrl-C: the best so far may not be written)"
+                ) from None
         with storage_errors(spec.store.study):
             session.mirror.pull(session.view().finished)
             _end_run(session)

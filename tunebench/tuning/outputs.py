@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,7 @@ from typing import Any
 from tunebench.controllers.gains import read_gains_file, write_gains_file
 from tunebench.errors import TunebenchError, TuneError
 from tunebench.model.plant import PlantParams
-from tunebench.tuning.storage import printable
+from tunebench.outdir import OutputError, check_file_writable
 
 __all__ = ["Placed", "candidate_path", "check_writable", "place_gains"]
 
@@ -44,24 +43,13 @@ def candidate_path(out: Path) -> Path:
     return out.with_name(f"{out.stem}.candidate.toml")
 
 
-def check_writable(out: Path) -> None:
-    """Refuse an ``out`` that cannot be written, before any trial is run.
-
-    Nothing is created: the nearest existing folder must be a writable folder (the gains file
-    and its candidate are written through a temporary file and a rename there).
-    """
-    shown = printable(str(out))
-    if out.is_dir():
-        raise TuneError(f"--out {shown} is a folder; give a gains file name")
-    folder = out.parent
-    while not folder.exists():
-        if folder.parent == folder:
-            break
-        folder = folder.parent
-    if not folder.is_dir():
-        raise TuneError(f"--out {shown}: {printable(str(folder))} is not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise TuneError(f"--out {shown}: cannot write in {printable(str(folder))}")
+def check_writable(out: Path, option: str = "--out") -> None:
+    """Refuse an ``out`` that cannot be written, before any trial is run
+    (:func:`tunebench.outdir.check_file_writable`; nothing is created)."""
+    try:
+        check_file_writable(out, option)
+    except OutputError as exc:
+        raise TuneError(str(exc)) from None
 
 
 def _same_objective(old: Mapping[str, Any], new: Mapping[str, Any]) -> bool:

@@ -447,6 +447,8 @@ def _stretch_line(s: Stretch, err: str, eff: str) -> str:
     where += f" {UNITS[eff]}" if UNITS.get(eff) else ""
     if s.runner_up is None:
         return f"at {where}: only {s.leader} has a point (the others need more {eff})"
+    if s.ratio_max <= 1.0 + 1e-12:  # identical there: neither is lower
+        return f"at {where}: {s.leader} and {s.runner_up} reach the same {err}"
     if s.ratio_max <= 1.005 * s.ratio_min:  # one ratio over the range
         return f"at {where}: {s.leader} reaches {s.ratio:.3g}× lower {err} than {s.runner_up}"
     return (

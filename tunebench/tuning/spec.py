@@ -46,7 +46,7 @@ from tunebench.tuning.outputs import check_writable
 from tunebench.tuning.pareto import Bound, parse_pick
 from tunebench.tuning.samplers import SAMPLERS, make_sampler
 from tunebench.tuning.spaces import OBSERVER_DEFAULT, SearchSpace, search_space, tunable
-from tunebench.tuning.storage import DEFAULT_STORAGE, default_study_name, printable
+from tunebench.tuning.storage import DEFAULT_STORAGE, default_study_name
 from tunebench.tuning.workers import DEFAULT_LEASE
 
 __all__ = ["Goal", "Output", "Run", "Store", "Target", "TuneSpec", "pareto_file", "study_name"]
@@ -259,8 +259,7 @@ class TuneSpec:
         pareto = None
         if multi:
             pareto = given.pareto if given.pareto is not None else pareto_file(out)
-            if pareto.is_dir():
-                raise TuneError(f"--pareto {printable(str(pareto))} is a folder; give a file")
+            check_writable(pareto, "--pareto")
         return dataclasses.replace(given, out=out, pareto=pareto)
 
     @classmethod

@@ -18,6 +18,7 @@ from rich.table import Table
 
 from tunebench.controllers.gains import write_atomic
 from tunebench.errors import TuneError
+from tunebench.outdir import check_file_writable
 from tunebench.tuning.storage import open_storage, printable, redact, storage_file
 from tunebench.tuning.workers import ABORTED, CLAIM, RUN_PREFIX, run_records
 
@@ -114,6 +115,8 @@ def list_studies(url: str) -> list[StudySummary]:
 def show_study(url: str, name: str, csv: str | Path | None = None) -> StudyDetail:
     """One study in full; ``csv``: also write its trials (parameters, values, states, user
     attributes) there, one row a trial, dicts and lists as JSON."""
+    if csv is not None:
+        check_file_writable(csv, "--csv")
     storage = _open_existing(url)
     names = sorted(s.study_name for s in storage.get_all_studies())
     if name not in names:
