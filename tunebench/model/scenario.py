@@ -225,6 +225,10 @@ GEOMETRY_KEYS = ("bore_diameter", "rod_diameter", "annulus_area")
 RATING_KEYS = (
     "rated_flow", "rated_pressure_drop_land", "rated_pressure_drop_total", "rated_input"
 )  # fmt: skip
+# Fewer control steps than this measure nothing: an rms over one sample is the initial error
+# (0 at rest), and the effort rates (u_tv) need differences.
+MIN_STEPS = 10
+
 _TOP = {"name": str, "description": str, "duration": float, "dt": float}
 # [plant] and [model] take PlantParams' fields, but where the supply starts is [initial]'s
 PLANT_KEYS = tuple(name for name in PLANT_FIELDS if name != "supply_start")
@@ -478,6 +482,7 @@ def _check_machine(source: str, plant: PlantParams, dt: float, reference: AnyRef
             f"{source}: key 'plant.stop_max' = {plant.stop_max!r} m must be inside the cylinder,"
             f" below volume_2/A2 = {x_hi:g} m"
         )
+    _check_stroke(source, reference, max(x_lo, plant.stop_min), min(x_hi, plant.stop_max))
     stops = math.isfinite(plant.stop_min) or math.isfinite(plant.stop_max)
     contacts = [("stop_stiffness", "stop_damping")] if stops else []
     if math.isfinite(plant.contact_position):
@@ -499,6 +504,23 @@ def _check_machine(source: str, plant: PlantParams, dt: float, reference: AnyRef
                 " N s/m): lower it or the dt"
             )
     _check_supply(source, plant, dt, reference)
+
+
+# the key that sets each reference kind's positions, named when they leave the stroke
+_POSITION_KEY = {"sine": "amplitude", "steps": "levels", "profile": "move", "csv": "file"}
+
+
+def _check_stroke(source: str, reference: AnyReference, lo: float, hi: float) -> None:
+    """The reference within the stroke: the cylinder (-volume_1/A1 .. volume_2/A2) and the
+    end stops. A reference beyond it cannot be tracked by any controller."""
+    low, high = reference.extent
+    if lo <= low and high <= hi:
+        return
+    key = f"reference.{_POSITION_KEY.get(reference.kind, 'kind')}"
+    raise ScenarioError(
+        f"{source}: key '{key}': the reference spans {low:g} .. {high:g} m, beyond the"
+        f" stroke {lo:g} .. {hi:g} m (the cylinder and its end stops)"
+    )
 
 
 def _check_supply(source: str, plant: PlantParams, dt: float, reference: AnyReference) -> None:
@@ -576,6 +598,8 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
             allowed = ", ".join([*_TOP, "reference", *_TABLES, "disturbance", "uncertainty"])
             raise ScenarioError(f"{source}: unknown key '{key}' (allowed: {allowed})")
     top = {k: _typed(source, k, data[k], t) for k, t in _TOP.items() if k in data}
+    if "name" in top and not top["name"].strip():
+        raise ScenarioError(f"{source}: key 'name' must not be empty (or leave it out: the file's)")
     tables = {k: _table(source, k, data.get(k, {}), s) for k, s in _TABLES.items()}
     try:
         uncertainty = parse_uncertainty(data.get("uncertainty", {}), PLANT_FIELDS)
@@ -592,6 +616,11 @@ def parse_scenario(data: Mapping[str, Any], source: str, default_name: str) -> S
     steps = duration / dt
     if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
         raise ScenarioError(f"{source}: key 'dt' ({dt!r}) must divide 'duration' ({duration!r})")
+    if round(steps) < MIN_STEPS:
+        raise ScenarioError(
+            f"{source}: key 'duration' = {duration!r} s is {round(steps)} step(s) of dt ="
+            f" {dt!r} s, too short to measure (at least {MIN_STEPS} steps)"
+        )
 
     reference = _reference(source, data.get("reference", {}), duration)
 

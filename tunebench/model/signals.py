@@ -60,6 +60,8 @@ class Reference:
     def __post_init__(self) -> None:
         if self.ramp < 0.0:
             raise ValueError(f"ramp must be >= 0, got {self.ramp!r}")
+        if not self.omega > 0.0:  # a negative omega is a sign flip of a; 0 no reference
+            raise ValueError(f"omega must be > 0 rad/s, got {self.omega!r}")
 
     @property
     def extent(self) -> tuple[float, float]:
