@@ -213,7 +213,7 @@ SamplesOption = Annotated[
     int | None,
     typer.Option(
         max=SAMPLES_MAX,
-        help="Monte Carlo samples of each scenario's [uncertainty] (0: nominal only;"
+        help="Monte Carlo samples of each scenario's \\[uncertainty] (0: nominal only;"
         " default the scenario's).",
     ),
 ]
@@ -295,7 +295,7 @@ def bench_command(
     """Scenarios x controllers (paper gains, gains files, tuned files) in Table 2's layout.
 
     Writes table.csv, table.md, summary.json and PNG figures to --out. With Monte Carlo samples
-    a row is median [p95] over the samples; samples.csv, box and worst-sample figures too.
+    a row is median \\[p95] over the samples; samples.csv, box and worst-sample figures too.
     """
     bench.bench(
         scenario,
@@ -354,7 +354,7 @@ def tune(
         list[str] | None,
         typer.Option(
             help="Objective metric, repeat for 2 or 3 (e.g. rms and u_tv): a Pareto front;"
-            " replaces --metric. Needs a journal:PATH --storage."
+            " replaces --metric."
         ),
     ] = None,
     pick: Annotated[
@@ -501,8 +501,9 @@ def check(
         ),
     ] = None,
 ) -> None:
-    """Exit 0 only if every gains file beats every baseline on every scenario (the CI gate)
-    within the effort limits; with samples, on held-out draws and significantly (Wilcoxon);
+    """The CI gate: exit 0 only if every gains file beats every baseline on every scenario.
+
+    Within the effort limits; with samples, on held-out draws and significantly (Wilcoxon);
     with --margin, holding out to each demanded margin."""
     from tunebench.tuning.check import check_gains, render_check  # scipy.stats: slow to import
 
@@ -540,7 +541,7 @@ def margins_command(
             "-a",
             help="NAME or NAME=LO:HI (repeatable): a plant field, bandwidth or u_max (factors"
             " on the nominal), delay (control periods) or noise_std (m). Default: the"
-            " scenario's [uncertainty.plant] keys, delay, noise_std, u_max, supply_pressure.",
+            " scenario's \\[uncertainty.plant] keys, delay, noise_std, u_max, supply_pressure.",
         ),
     ] = None,
     share: Annotated[
@@ -582,8 +583,10 @@ def front(
         bool, typer.Option("--paper", help="Mark each front controller's paper gains.")
     ] = False,
 ) -> None:
-    """Compare Pareto fronts: extremes and knees, which front is lowest at which effort,
-    which are dominated, hypervolumes; marked points simulated on the first front's scenarios."""
+    """Compare Pareto fronts (tune --pareto files): knees, dominance, hypervolumes.
+
+    Extremes and knees, which front is lowest at which effort, which are dominated,
+    hypervolumes; marked points simulated on the first front's scenarios."""
     from tunebench.tuning.fronts import front_report, render_fronts
 
     render_fronts(front_report(csv, gains or (), paper, png), output_console())
@@ -596,7 +599,9 @@ def front(
 def identify_command(
     data: Annotated[
         list[Path],
-        typer.Argument(help="Record CSV files: time [s], u [V], x [m], optionally p1, p2 [Pa]."),
+        typer.Argument(
+            help="Record CSV files: time \\[s], u \\[V], x \\[m], optionally p1, p2 \\[Pa]."
+        ),
     ],
     scenario: Annotated[
         str, typer.Option("--scenario", "-s", help="The base scenario (name or .toml file).")
@@ -663,8 +668,10 @@ def identify_command(
     ] = 0,
     seed: Annotated[int, typer.Option(help="The bootstrap's random seed.")] = 0,
 ) -> None:
-    """Identify plant parameters from records by least squares on replayed trajectories; write
-    the base scenario with the estimates and their 95 % intervals as [uncertainty.plant]."""
+    """Identify plant parameters from records by least squares on replayed trajectories.
+
+    Writes the base scenario with the estimates and their 95 % intervals as
+    \\[uncertainty.plant]."""
     from tunebench.identification.output import run_identify
 
     _, table = run_identify(

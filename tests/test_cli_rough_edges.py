@@ -1,0 +1,263 @@
+"""Issue 25's "defects found", each through the command line: one ``error:`` line naming the
+option, file or key, exit 2, and nothing written (numbers: the issue's list)."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import invoke, listing, one_error_line
+
+from tunebench.tuning import fronts as F
+
+
+def _front(path: Path, controller: str = "pid") -> Path:
+    efforts = np.logspace(1, 3, 5)
+    values = np.column_stack([1e-3 / efforts, efforts])
+    gains = [{"kp": 1.0, "ki": 2.0, "kd": 3.0}] * len(values)
+    F.write_front(path, F.front_table(controller, ("rms", "u_tv"), range(5), values, gains))
+    return path
+
+
+# --- 2: a path under a file names that file, not "[Errno 17] File exists" -----------------------
+
+
+@pytest.mark.parametrize(
+    ("command", "option"),
+    [
+        (("front", "a.csv", "--png", "afile/f.png"), "--png afile/f.png"),
+        (("studies", "--storage", "journal:j.log", "show", "x", "--csv", "afile/x.csv"), "--csv"),
+        (
+            (
+                "tune",
+                "pid",
+                "-s",
+                "short.toml",
+                "--storage",
+                "journal:j.log",
+                "--objective",
+                "rms",
+                "--objective",
+                "u_tv",
+                "--pareto",
+                "afile/p.csv",
+            ),
+            "--pareto afile/p.csv",
+        ),
+        (("tune", "pid", "-s", "short.toml", "--out", "afile/g.toml"), "--out afile/g.toml"),
+        (("simulate", "pid", "-s", "short.toml", "-o", "afile/out"), "afile/out"),
+        (("bench", "-s", "short.toml", "-o", "afile/out"), "afile/out"),
+    ],
+    ids=lambda c: c[0] if isinstance(c, tuple) else None,
+)
+def test_2_a_path_under_a_file_says_the_file_is_not_a_folder(work, command, option):
+    _front(work / "a.csv")
+    (work / "afile").write_text("a file\n")
+    before = listing(work)
+    result = invoke(*command)
+    assert result.exit_code == 2, result.output
+    line = one_error_line(result.stderr)
+    assert option in line and "afile is a file, not a folder" in line, line
+    assert "Errno" not in line
+    assert listing(work) == before  # no journal, no folder, no figure
+
+
+# --- 1, 3: --pareto and --out are checked before the first trial --------------------------------
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
+@pytest.mark.parametrize("option", ["--out", "--pareto"])
+def test_1_3_an_unwritable_out_or_pareto_is_refused_before_tuning(work, option):
+    args = ["--objective", "rms", "--objective", "u_tv"] if option == "--pareto" else []
+    result = invoke(
+        "tune", "pid", "-s", "short.toml", "--storage", "journal:j.log", *args,
+        option, "/proc/x.toml" if option == "--out" else "/proc/p.csv",
+    )  # fmt: skip
+    assert result.exit_code == 2, result.output
+    line = one_error_line(result.stderr)
+    assert f"{option} /proc/" in line and "cannot write in /proc" in line, line
+    assert not (work / "j.log").exists()  # no study made, no trial run
+
+
+# --- 4, 5: front -------------------------------------------------------------------------------
+
+
+def test_4_the_same_front_file_twice_is_a_user_error(work):
+    _front(work / "a.csv")
+    result = invoke("front", "a.csv", "a.csv")
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert line == "error: front file a.csv is given twice; one a front"
+
+
+def test_5_identical_fronts_reach_the_same_error_not_1x_lower(work):
+    _front(work / "a-pareto.csv")
+    _front(work / "b-pareto.csv")
+    result = invoke("front", "a-pareto.csv", "b-pareto.csv")
+    assert result.exit_code == 0, result.output
+    assert "a-pareto and b-pareto reach the same rms" in result.stdout
+    assert "1× lower" not in result.stdout
+
+
+# --- 10: a refused simulate or bench makes no --out folder --------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (("simulate", "pid", "-s", "short.toml", "--samples", "-1"), "--samples"),
+        (("bench", "-s", "short.toml", "--samples", "-1"), "--samples"),
+        (("bench", "-s", "short.toml", "--lost-fraction", "-1"), "--lost-fraction"),
+    ],
+    ids=["simulate-samples", "bench-samples", "bench-lost-fraction"],
+)
+def test_10_a_refused_run_creates_no_out_folder(work, command, message):
+    result = invoke(*command, "-o", "out")
+    assert result.exit_code == 2, result.output
+    assert message in one_error_line(result.stderr)
+    assert not (work / "out").exists()
+
+
+# --- 11, 16: storage -----------------------------------------------------------------------------
+
+
+def test_11_a_journal_in_a_missing_folder_is_refused_not_created(work):
+    result = invoke("tune", "pid", "-s", "short.toml", "--storage", "journal:nodir/sub/j.log")
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert line == (
+        "error: --storage 'journal:nodir/sub/j.log': no folder 'nodir/sub' (create it first)"
+    )
+    assert not (work / "nodir").exists()
+
+
+def test_16_a_postgresql_storage_without_its_driver_names_the_extra(work, monkeypatch):
+    for module in ("psycopg", "psycopg2"):  # the base install: neither driver
+        monkeypatch.setitem(sys.modules, module, None)
+    result = invoke("studies", "--storage", "postgresql+psycopg://u@localhost/db")
+    assert result.exit_code == 2
+    line = one_error_line(result.stderr)
+    assert "cannot open storage 'postgresql+psycopg://u@localhost/db'" in line
+    assert line.endswith("install the PostgreSQL driver: pip install 'tunebench[postgres]'")
+
+
+# --- 6: help text ---------------------------------------------------------------------------------
+
+
+def _help(*command: str) -> str:
+    result = invoke(*command, "--help", env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    return " ".join(result.stdout.replace("│", " ").split())  # the words, unwrapped
+
+
+def test_6_bracketed_words_survive_rich_markup_in_the_help():
+    assert "median [p95] over the samples" in _help("bench")
+    assert "each scenario's [uncertainty] (0: nominal only;" in _help("simulate")
+    assert "time [s], u [V], x [m], optionally p1, p2 [Pa]" in _help("identify")
+    assert "[uncertainty.plant]" in _help("identify")
+    assert "the scenario's [uncertainty.plant] keys" in _help("margins")
+
+
+def test_6_objective_help_no_longer_asks_for_a_journal():
+    words = _help("tune")
+    assert "a Pareto front; replaces --metric." in words
+    assert "Needs a journal" not in words
+
+
+def test_6_every_command_summary_in_the_main_help_is_a_whole_sentence():
+    from typer.main import get_command
+
+    from tunebench import cli
+
+    commands = get_command(cli.app).commands
+    for name, command in commands.items():
+        first = (command.help or "").strip().split("\n\n")[0]
+        assert "\n" not in first and first.endswith("."), (name, first)
+    words = _help()
+    assert "The CI gate: exit 0 only if every gains file beats every baseline on every" in words
+    assert "scenario. margins" in words  # check's summary ends before the next command
+
+
+# --- 8, 14: scenarios that cannot be measured or are physically impossible ------------------------
+
+
+@pytest.mark.parametrize(
+    ("toml", "message"),
+    [
+        (
+            "duration = 1.0\ndt = 1.0\n",
+            "bad.toml: key 'duration' = 1.0 s is 1 step(s) of dt = 1.0 s, too short to measure"
+            " (at least 10 steps)",
+        ),
+        (
+            "duration = 0.5\n[reference]\namplitude = 1e9\n",
+            "bad.toml: key 'reference.amplitude': the reference spans -1e+09 .. 1e+09 m, beyond"
+            " the stroke -10 .. 10 m (the cylinder and its end stops)",
+        ),
+        ('name = ""\nduration = 0.5\n', "bad.toml: key 'name' must not be empty"),
+        (
+            "duration = 0.5\n[reference]\nomega = -2.0\n",
+            "bad.toml: key 'reference.omega' must be > 0 rad/s, got -2.0",
+        ),
+        ("duration = 0.5\n[reference]\nomega = 0.0\n", "key 'reference.omega' must be > 0"),
+    ],
+    ids=["one-step", "amplitude-beyond-stroke", "empty-name", "negative-omega", "zero-omega"],
+)
+@pytest.mark.parametrize("command", ["simulate", "tune"])
+def test_8_14_an_unmeasurable_or_impossible_scenario_is_refused(work, toml, message, command):
+    (work / "bad.toml").write_text(toml)
+    before = listing(work)
+    args = ("simulate", "pid", "-s", "bad.toml", "-o", "out")
+    if command == "tune":
+        args = ("tune", "pid", "-s", "bad.toml", "--storage", "journal:j.log", "--out", "g.toml")
+    result = invoke(*args)
+    assert result.exit_code == 2, result.output
+    assert message in one_error_line(result.stderr)
+    assert listing(work) == before
+
+
+# --- 12, 13: what a run says while it runs and when it is stopped ---------------------------------
+
+
+@pytest.mark.parametrize("cached", [True, False], ids=["warm", "cold"])
+def test_12_the_bench_spinner_says_compiling_only_when_nothing_is_cached(work, monkeypatch, cached):
+    from tunebench.reports import bench
+
+    said: list[str] = []
+
+    @contextlib.contextmanager
+    def record(enabled, total):
+        yield said.append
+
+    monkeypatch.setattr(bench, "progress_steps", record)
+    monkeypatch.setattr(bench, "kernels_cached", lambda: cached)
+    result = invoke(
+        "bench", "-s", "short.toml", "-c", "pid", "--no-plots", "--no-tuned", "-o", "out"
+    )
+    assert result.exit_code == 0, result.output
+    simulating = [s for s in said if s.startswith("simulating")]
+    note = "" if cached else " (compiling the simulator first: about a minute)"
+    assert simulating == [f"simulating 1 closed loops{note}"]
+
+
+def test_13_a_second_ctrl_c_while_tune_stops_still_says_how_to_resume(work, monkeypatch):
+    from tunebench.tuning import loop
+
+    def first(*args):
+        raise KeyboardInterrupt  # Ctrl-C during the trials
+
+    def second(*args):
+        raise KeyboardInterrupt  # and again while the best so far is written
+
+    monkeypatch.setattr(loop, "_loop", first)
+    monkeypatch.setattr(loop, "_result", second)
+    result = invoke("tune", "pid", "-s", "short.toml", "--storage", "journal:j.log")
+    assert result.exit_code == 130
+    said = [line for line in result.stderr.splitlines() if not line.startswith("trials ")]
+    assert said == [
+        "interrupted: study 'pid-rms-mean-short' keeps its finished trials; run the same command"
+        " to resume (a second Ctrl-C: the best so far may not be written)"
+    ]
