@@ -4,6 +4,8 @@ option, file or key, exit 2, and nothing written (numbers: the issue's list)."""
 from __future__ import annotations
 
 import contextlib
+import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -195,7 +197,7 @@ def test_6_every_command_summary_in_the_main_help_is_a_whole_sentence():
         (
             "duration = 0.5\n[reference]\namplitude = 1e9\n",
             "bad.toml: key 'reference.amplitude': the reference spans -1e+09 .. 1e+09 m, beyond"
-            " the stroke -10 .. 10 m (the cylinder and its end stops)",
+            " the cylinder's stroke -10 .. 10 m (-volume_1/A1 .. volume_2/A2)",
         ),
         ('name = ""\nduration = 0.5\n', "bad.toml: key 'name' must not be empty"),
         (
@@ -261,3 +263,21 @@ def test_13_a_second_ctrl_c_while_tune_stops_still_says_how_to_resume(work, monk
         "interrupted: study 'pid-rms-mean-short' keeps its finished trials; run the same command"
         " to resume (a second Ctrl-C: the best so far may not be written)"
     ]
+
+
+# --- 7: no numba cache binaries in the repository -------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _git(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, check=False)
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_7_no_numba_cache_binary_is_committed_and_the_folder_is_ignored():
+    if _git("rev-parse", "--git-dir").returncode != 0:
+        pytest.skip("not a git checkout")
+    tracked = _git("ls-files").stdout.splitlines()
+    assert [p for p in tracked if p.endswith((".nbi", ".nbc")) or ".nbcache" in p] == []
+    assert _git("check-ignore", "-q", ".nbcache/kernel.nbi").returncode == 0

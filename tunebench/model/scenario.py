@@ -482,7 +482,7 @@ def _check_machine(source: str, plant: PlantParams, dt: float, reference: AnyRef
             f"{source}: key 'plant.stop_max' = {plant.stop_max!r} m must be inside the cylinder,"
             f" below volume_2/A2 = {x_hi:g} m"
         )
-    _check_stroke(source, reference, max(x_lo, plant.stop_min), min(x_hi, plant.stop_max))
+    _check_stroke(source, reference, x_lo, x_hi)
     stops = math.isfinite(plant.stop_min) or math.isfinite(plant.stop_max)
     contacts = [("stop_stiffness", "stop_damping")] if stops else []
     if math.isfinite(plant.contact_position):
@@ -511,15 +511,15 @@ _POSITION_KEY = {"sine": "amplitude", "steps": "levels", "profile": "move", "csv
 
 
 def _check_stroke(source: str, reference: AnyReference, lo: float, hi: float) -> None:
-    """The reference within the stroke: the cylinder (-volume_1/A1 .. volume_2/A2) and the
-    end stops. A reference beyond it cannot be tracked by any controller."""
+    """The reference within the stroke, the cylinder's -volume_1/A1 .. volume_2/A2: beyond it
+    no controller can track (beyond an end stop inside it a press-fit pushes on purpose)."""
     low, high = reference.extent
     if lo <= low and high <= hi:
         return
     key = f"reference.{_POSITION_KEY.get(reference.kind, 'kind')}"
     raise ScenarioError(
         f"{source}: key '{key}': the reference spans {low:g} .. {high:g} m, beyond the"
-        f" stroke {lo:g} .. {hi:g} m (the cylinder and its end stops)"
+        f" cylinder's stroke {lo:g} .. {hi:g} m (-volume_1/A1 .. volume_2/A2)"
     )
 
 
