@@ -9,10 +9,10 @@ import pytest
 from conftest import invoke, listing, one_error_line, run_module
 
 import tunebench as tb
-from tunebench import cli
 from tunebench.controllers.gains import write_gains_file
 from tunebench.reports import bench
 from tunebench.reports import simulate as simulating
+from tunebench.tuning import loop
 from tunebench.tuning.loop import TuneInterrupted
 
 
@@ -74,7 +74,7 @@ def test_an_interrupted_tune_still_exits_130(work, monkeypatch):
     def interrupted(*args, **kwargs):
         raise TuneInterrupted("12 trials are stored in journal:j.log")
 
-    monkeypatch.setattr(cli, "run_tuning", interrupted)
+    monkeypatch.setattr(loop, "run_tuning", interrupted)
     result = invoke("tune", "pid")
     assert result.exit_code == 130
     assert result.stderr.splitlines() == ["interrupted: 12 trials are stored in journal:j.log"]
@@ -100,7 +100,7 @@ def test_an_integer_option_out_of_range_is_one_line_exit_2(work, args, option, m
 
     from tunebench.tuning import check as gate
 
-    monkeypatch.setattr(cli, "run_tuning", never)
+    monkeypatch.setattr(loop, "run_tuning", never)
     monkeypatch.setattr(gate, "check_gains", never)
     monkeypatch.setattr(bench, "simulate_batch", never)
     monkeypatch.setattr(simulating, "simulate_batch", never)

@@ -9,24 +9,32 @@ drop_stale_cache()  # before anything compiled is loaded
 
 # ruff: noqa: E402
 
-from tunebench.controllers import PAPER_CONTROLLERS, REGISTRY, Controller, get_controller
 from tunebench.errors import TunebenchError
-from tunebench.model.plant import PlantParams
-from tunebench.model.scenario import (
-    PAPER_SCENARIOS,
-    Scenario,
-    ScenarioError,
-    available_scenarios,
-    load_scenario,
-)
-from tunebench.model.signals import Disturbance, Reference
-from tunebench.sim.batch import TRACE_COLUMNS, Abort, Member, Result, simulate, simulate_batch
-from tunebench.sim.metrics import METRICS
 from tunebench.version import __version__
 
-# Imported when first used: the gate needs scipy.stats and tuning needs optuna (0.5-1 s of
-# imports together) that simulate, bench and report never use.
+# Every other public name is imported when first used (PEP 562): numba, scipy and pandas (the
+# simulator, the scenarios), optuna and scipy.stats (tuning, the gate) take seconds to import,
+# and the command line's help and its one-line errors need none of them.
 _LAZY = {
+    "PAPER_CONTROLLERS": "tunebench.controllers",
+    "REGISTRY": "tunebench.controllers",
+    "Controller": "tunebench.controllers",
+    "get_controller": "tunebench.controllers",
+    "PlantParams": "tunebench.model.plant",
+    "PAPER_SCENARIOS": "tunebench.model.scenario",
+    "Scenario": "tunebench.model.scenario",
+    "ScenarioError": "tunebench.model.scenario",
+    "available_scenarios": "tunebench.model.scenario",
+    "load_scenario": "tunebench.model.scenario",
+    "Disturbance": "tunebench.model.signals",
+    "Reference": "tunebench.model.signals",
+    "TRACE_COLUMNS": "tunebench.sim.batch",
+    "Abort": "tunebench.sim.batch",
+    "Member": "tunebench.sim.batch",
+    "Result": "tunebench.sim.batch",
+    "simulate": "tunebench.sim.batch",
+    "simulate_batch": "tunebench.sim.batch",
+    "METRICS": "tunebench.sim.metrics",
     "CheckReport": "tunebench.tuning.check",
     "check_gains": "tunebench.tuning.check",
     "SPACES": "tunebench.tuning.loop",

@@ -7,6 +7,10 @@ other exception, which is a bug and says so; ``--debug`` or ``TUNEBENCH_DEBUG=1`
 traceback. ``check`` exits 1 only for "gains worse"; an interrupted ``tune`` exits 130.
 Warnings are one ``warning: ...`` line each.
 
+Each command imports the library it calls when it runs (the help, a mistyped option and the
+one-line errors of the command line itself need no numba, pandas, scipy or optuna: seconds of
+imports); the defaults shown in the help come from :mod:`tunebench.defaults`.
+
 Longer than 500 lines on purpose: 54 of its option declarations are the help a user reads
 (``tune`` alone is 127 lines, nearly all options), and a command's options stay beside the one
 call they feed. What a command does lives in the library: :mod:`tunebench.tuning` and
@@ -26,19 +30,21 @@ from typing import Annotated, Any
 import typer
 from typer.core import TyperGroup
 
-from tunebench.display import output_console, text
-from tunebench.errors import TunebenchError
-from tunebench.reports import bench, listing, preflight, reproduction
-from tunebench.reports import simulate as simulating
-from tunebench.tuning.loop import (
+from tunebench.defaults import (
+    DEFAULT_LEASE,
+    DEFAULT_LOST_FRACTION,
     DEFAULT_MAX_SAT_FRACTION,
+    DEFAULT_MAX_TRACE_MB,
+    DEFAULT_OUT,
+    DEFAULT_REPORT,
     DEFAULT_STORAGE,
     DEFAULT_U_LIMIT,
-    TuneInterrupted,
-    TuneSpec,
-    run_tuning,
+    TRACE_EVERY,
+    TUNED_GAINS_DIR,
+    WARN_TRACE_MB,
 )
-from tunebench.tuning.workers import DEFAULT_LEASE
+from tunebench.display import output_console, text
+from tunebench.errors import TunebenchError
 from tunebench.version import __version__
 
 try:  # typer >= 0.24 carries its own copy of click
@@ -176,7 +182,7 @@ MaxTraceOption = Annotated[
         min=1,
         max=TRACE_MB_MAX,
         help="Refuse a trace that would take more MB (memory, or CSV on disk) than this;"
-        f" a warning above {preflight.WARN_TRACE_MB:g} MB.",
+        f" a warning above {WARN_TRACE_MB:g} MB.",
     ),
 ]
 
@@ -236,6 +242,8 @@ def scenarios(
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """List the scenarios that can be named: shipped ones and ./scenarios/*.toml."""
+    from tunebench.reports import listing
+
     listing.list_scenarios(fmt)
 
 
@@ -248,18 +256,20 @@ def simulate(
     gains: Annotated[
         Path | None, typer.Option("--gains", "-g", help="A TOML gains file for CONTROLLER.")
     ] = None,
-    out: OutOption = preflight.DEFAULT_OUT,
+    out: OutOption = DEFAULT_OUT,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
     every: Annotated[
         int, typer.Option(max=EVERY_MAX, help="Write every that many steps to the trace.")
-    ] = preflight.TRACE_EVERY,
-    max_trace_mb: MaxTraceOption = preflight.DEFAULT_MAX_TRACE_MB,
+    ] = TRACE_EVERY,
+    max_trace_mb: MaxTraceOption = DEFAULT_MAX_TRACE_MB,
     samples: SamplesOption = None,
     sample_seed: SampleSeedOption = None,
 ) -> None:
     """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot.
 
     With Monte Carlo samples: every sample's metrics (and a CSV of them), the worst's trace."""
+    from tunebench.reports import simulate as simulating
+
     simulating.simulate_one(
         controller, scenario, gains, out=out, fmt=fmt, every=every, max_trace_mb=max_trace_mb,
         samples=samples, sample_seed=sample_seed,
@@ -279,7 +289,7 @@ def bench_command(
         list[Path] | None,
         typer.Option("--gains", "-g", help="Add a row set from a TOML gains file; repeatable."),
     ] = None,
-    out: OutOption = preflight.DEFAULT_OUT,
+    out: OutOption = DEFAULT_OUT,
     fmt: Annotated[
         str, typer.Option("--format", "-f", help="table, csv, markdown or json (stdout).")
     ] = "table",
@@ -287,16 +297,18 @@ def bench_command(
     tuned: Annotated[
         bool, typer.Option(help="Add every tuned gains file in results/gains/*.toml.")
     ] = True,
-    max_trace_mb: MaxTraceOption = preflight.DEFAULT_MAX_TRACE_MB,
+    max_trace_mb: MaxTraceOption = DEFAULT_MAX_TRACE_MB,
     samples: SamplesOption = None,
     sample_seed: SampleSeedOption = None,
-    lost_fraction: LostOption = bench.DEFAULT_LOST_FRACTION,
+    lost_fraction: LostOption = DEFAULT_LOST_FRACTION,
 ) -> None:
     """Scenarios x controllers (paper gains, gains files, tuned files) in Table 2's layout.
 
     Writes table.csv, table.md, summary.json and PNG figures to --out. With Monte Carlo samples
     a row is median \\[p95] over the samples; samples.csv, box and worst-sample figures too.
     """
+    from tunebench.reports import bench
+
     bench.bench(
         scenario,
         controller,
@@ -304,7 +316,7 @@ def bench_command(
         out=out,
         fmt=fmt,
         plots=plots,
-        tuned_dir=bench.TUNED_GAINS_DIR if tuned else None,
+        tuned_dir=TUNED_GAINS_DIR if tuned else None,
         max_trace_mb=max_trace_mb,
         samples=samples,
         sample_seed=sample_seed,
@@ -316,9 +328,11 @@ def bench_command(
 def report(
     out: Annotated[
         Path, typer.Option("--out", "-o", help="The Markdown file to write.")
-    ] = reproduction.DEFAULT_REPORT,
+    ] = DEFAULT_REPORT,
 ) -> None:
     """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours."""
+    from tunebench.reports import reproduction
+
     reproduction.write_report(out)
 
 
@@ -431,8 +445,10 @@ def tune(
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
 
     Any number of processes, on any number of machines, may tune one study at once."""
+    from tunebench.tuning import loop  # optuna, the simulator: imported when a tune runs
+
     try:
-        spec = TuneSpec.build(
+        spec = loop.TuneSpec.build(
             controller,
             scenarios=scenario or None,
             metric=metric,
@@ -459,8 +475,8 @@ def tune(
             mode=mode,
             observer=observer,
         )
-        run_tuning(spec, output_console())
-    except TuneInterrupted as exc:
+        loop.run_tuning(spec, output_console())
+    except loop.TuneInterrupted as exc:
         typer.echo(f"interrupted: {exc}", err=True)
         raise typer.Exit(130) from None
 

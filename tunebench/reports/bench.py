@@ -48,6 +48,7 @@ from rich.console import Console
 from tunebench._numba_cache import kernels_cached
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
 from tunebench.controllers.gains import GainSet, GainsFileError, read_gains_file
+from tunebench.defaults import TUNED_GAINS_DIR
 from tunebench.display import output_console, text
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.outdir import check_replaceable, owned_by, replaced_folder
@@ -87,7 +88,6 @@ __all__ = [
     "write_outputs",
 ]
 
-TUNED_GAINS_DIR = Path("results/gains")  # relative to the working directory
 FORMATS = ("table", "csv", "markdown", "json")
 # The bench's files in its folder (dropped when a new run replaces it; others are kept).
 BENCH_FILES = (

@@ -33,6 +33,7 @@ from rich.progress import (
     TimeElapsedColumn,
 )
 
+from tunebench.defaults import DEFAULT_MAX_TRACE_MB, DEFAULT_OUT, TRACE_EVERY, WARN_TRACE_MB
 from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.scenario import Scenario
 from tunebench.sim.batch import TRACE_COLUMNS
@@ -51,15 +52,11 @@ __all__ = [
     "trace_size",
 ]
 
-DEFAULT_OUT = Path("results/bench")  # bench's folder, and simulate's
-TRACE_EVERY = 10  # trace every 10 steps: 2 ms at the paper's dt, enough for the figures
 # Trace sizes. A trace value is a float64 in memory; in the CSV, the shortest repr of a float
 # and its comma take 14-19 bytes in the shipped scenarios' traces (ABCA 18.6, PID 14.5), so 20
-# errs high. Refused above DEFAULT_MAX_TRACE_MB (memory or CSV, whichever is larger): 1 GB is
-# more than any figure or analysis of ours needs, and well inside a CI runner's 7 GB of memory.
+# errs high. The defaults (DEFAULT_OUT, TRACE_EVERY, DEFAULT_MAX_TRACE_MB, WARN_TRACE_MB) live in
+# tunebench.defaults, which the command line's help reads without importing this module.
 CSV_BYTES_PER_VALUE = 20
-DEFAULT_MAX_TRACE_MB = 1000.0
-WARN_TRACE_MB = 250.0
 
 
 class BenchError(TunebenchError):

@@ -24,6 +24,7 @@ from typing import Any
 
 from tunebench.controllers import PAPER_CONTROLLERS
 from tunebench.controllers.gains import write_atomic
+from tunebench.defaults import DEFAULT_REPORT
 from tunebench.reports import paper
 from tunebench.reports.comparison import (
     NAMES,
@@ -73,7 +74,6 @@ __all__ = [
     "write_report",
 ]
 
-DEFAULT_REPORT = Path("results/reproduction.md")
 COMMAND = "tunebench report --out results/reproduction.md"
 
 

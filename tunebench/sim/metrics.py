@@ -35,6 +35,7 @@ import math
 import numba as nb
 import numpy as np
 
+from tunebench.defaults import DEFAULT_LOST_FRACTION, DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 from tunebench.model.vecmath import fmax, fmin
 
 __all__ = [
@@ -57,18 +58,9 @@ __all__ = [
     "over_limits",
 ]
 
-# Tracking is lost when rms(e) exceeds this fraction of the reference amplitude (the Monte Carlo
-# summaries' lost_rate, the tuner's fail rate).
-DEFAULT_LOST_FRACTION = 0.05
-# The effort limits a loop must stay within (the tuner's constraints, the gate's, the Monte
-# Carlo bench's over-limit rate, the margins'): the valve demand before the command limit at
-# most DEFAULT_U_LIMIT V, the usual rated input of a servo valve, and at most
-# DEFAULT_MAX_SAT_FRACTION of the control steps with the demand at the command limit: a loop
-# that tracks within its actuator saturates only in short transients (the paper's ABCA on
-# rig-table2: 0.0008 %), while the best ABCA a search finds with neither effort bound sits at
-# the limit in 53 % of the steps (docs/rig-and-robustness.md, "A realistic rig").
-DEFAULT_U_LIMIT = 10.0  # V
-DEFAULT_MAX_SAT_FRACTION = 0.01
+# DEFAULT_LOST_FRACTION (tracking lost) and the effort limits DEFAULT_U_LIMIT (V) and
+# DEFAULT_MAX_SAT_FRACTION are set, and their values argued, in tunebench.defaults (the command
+# line's help shows them without importing numba).
 
 METRICS: tuple[str, ...] = (
     "max",

@@ -22,6 +22,7 @@ from typing import Any, TypeVar
 import optuna
 from optuna.trial import FrozenTrial
 
+from tunebench.defaults import DEFAULT_STORAGE
 from tunebench.errors import TuneError
 from tunebench.model.scenario import PAPER_SCENARIOS
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT, Objective
@@ -38,7 +39,6 @@ __all__ = [
     "redact",
 ]
 
-DEFAULT_STORAGE = "sqlite:///results/studies.db"
 _ATTR = "tunebench"  # study user attribute that records what the study optimises
 T = TypeVar("T")
 

@@ -57,6 +57,8 @@ import optuna
 from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
+from tunebench.defaults import DEFAULT_LEASE
+
 # trial system attributes of a claim: the claiming worker's token, and whether it is for the
 # paper's gains (defined with the backends, which leave them as they are when finishing)
 from tunebench.tuning.backends import CLAIM, PAPER, backend_for
@@ -77,7 +79,6 @@ __all__ = [
 
 WORKER_PREFIX = "tunebench:worker:"  # study system attribute per worker: record and heartbeat
 RUN_PREFIX = "run:"  # study user attribute per run: sampler, seed, trials (the history)
-DEFAULT_LEASE = 60.0  # s without a heartbeat after which another host's worker counts as dead
 FINISHED = (TrialState.COMPLETE, TrialState.FAIL)
 ABORTED = "aborted"  # trial user attribute: stopped by tune --early-abort (state PRUNED)
 
