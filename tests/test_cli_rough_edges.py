@@ -281,3 +281,32 @@ def test_7_no_numba_cache_binary_is_committed_and_the_folder_is_ignored():
     tracked = _git("ls-files").stdout.splitlines()
     assert [p for p in tracked if p.endswith((".nbi", ".nbc")) or ".nbcache" in p] == []
     assert _git("check-ignore", "-q", ".nbcache/kernel.nbi").returncode == 0
+
+
+# --- 9: a batch that diverges early stops there, whatever its nominal length ----------------------
+
+
+def test_9_a_diverging_scenario_costs_its_divergence_not_its_length(work, monkeypatch):
+    from tunebench.sim import blocks, driver, scalar
+
+    chunks: list[int] = []
+
+    def counting(runners, n_steps, chunk, abort=None):
+        for runner in runners:
+            advance = runner.advance
+
+            def counted(n0, n1, advance=advance):
+                chunks.append(n0)
+                advance(n0, n1)
+
+            runner.advance = counted
+        driver.drive(runners, n_steps, chunk, abort)
+
+    monkeypatch.setattr(blocks, "drive", counting)
+    monkeypatch.setattr(scalar, "drive", counting)
+    # dt = 1 s: every loop diverges within seconds; 1e8 steps are 150 chunks of the batch of 3
+    (work / "div.toml").write_text('name = "div"\nduration = 1e8\ndt = 1.0\n')
+    result = invoke("bench", "-s", "div.toml", "--no-plots", "--no-tuned", "-o", "out")
+    assert result.exit_code == 0, result.output
+    assert result.stdout.count("yes") >= 3  # the Diverged column of the three controllers
+    assert chunks and set(chunks) == {0}  # the first chunk only, for every runner

@@ -21,21 +21,27 @@ __all__ = ["collect", "drive", "steps_done"]
 
 
 def drive(runners, n_steps, chunk, abort=None) -> None:
-    """Step every runner chunk by chunk to the longest member's end; after each chunk
-    ``abort`` (if any) sees the whole batch and names the members to stop."""
+    """Step every runner chunk by chunk to the longest member's end, or until no member runs
+    (a batch that diverged early costs its divergence, not its nominal length); after each
+    chunk ``abort`` (if any) sees the whole batch and names the members to stop."""
     batch = n_steps.shape[0]
-    for n0 in range(0, int(n_steps.max()), chunk):
+    end = int(n_steps.max())
+    for n0 in range(0, end, chunk):
         n1 = n0 + chunk
         for runner in runners:
             runner.advance(n0, n1)
-        if abort is None or n1 >= int(n_steps.max()):
-            continue
+        if n1 >= end:
+            break
         acc = np.empty((batch, metrics.N_ACC))
         done = np.empty(batch, dtype=np.int64)
         reason = np.empty(batch, dtype=np.int64)
         for runner in runners:
             i = runner.members
             acc[i], done[i], reason[i] = runner.status(n1)
+        if not ((reason == 0) & (done < n_steps)).any():
+            break  # every member diverged, was stopped or is done: nothing left to step
+        if abort is None:
+            continue
         stop = np.asarray(abort(acc, done, reason), dtype=bool)
         stop &= (reason == 0) & (done < n_steps)
         if stop.any():
