@@ -14,7 +14,7 @@ from tunebench.controllers import GainError
 from tunebench.controllers.adrc import ADRC, control_lane, input_gains, observer_gain
 from tunebench.controllers.gains import read_gains_file, write_gains_file
 from tunebench.controllers.pff import linearised_plant, resonance
-from tunebench.model.scenario import parse_scenario
+from tunebench.model.scenario import MIN_STEPS, parse_scenario
 from tunebench.tuning.spaces import search_space
 
 
@@ -112,7 +112,7 @@ def test_b0_is_the_plants_jerk_per_volt_at_rest(alpha):
     direction (1.41 apart for the 2:1 cylinder), the default b0 their mean; for the
     symmetrical cylinder the issue's 4 beta A k_q sqrt(p_s) / (V_t m), k_q = g / sqrt(2)."""
     h, u = 1e-6, 0.01
-    sc = _plant_scenario(4 * h, h, area_ratio=alpha)
+    sc = _plant_scenario(MIN_STEPS * h, h, area_ratio=alpha)  # the shortest one measured
     run = tb.simulate(sc, "openloop", [{"offset": u}, {"offset": -u}, {"offset": 0.0}],
                       trace=True, trace_every=1)  # fmt: skip
     x = np.array([run.trace_frame(i)["x_p"].to_numpy()[:4] for i in range(3)])
