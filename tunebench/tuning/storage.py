@@ -22,6 +22,7 @@ from typing import Any, TypeVar
 import optuna
 from optuna.trial import FrozenTrial
 
+from tunebench.defaults import DEFAULT_STORAGE
 from tunebench.errors import TuneError
 from tunebench.model.scenario import PAPER_SCENARIOS
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT, Objective
@@ -38,7 +39,6 @@ __all__ = [
     "redact",
 ]
 
-DEFAULT_STORAGE = "sqlite:///results/studies.db"
 _ATTR = "tunebench"  # study user attribute that records what the study optimises
 T = TypeVar("T")
 
@@ -104,7 +104,11 @@ def open_storage(url: str) -> optuna.storages.BaseStorage:
         if url.startswith("journal:"):
             path = Path(url.removeprefix("journal:").removeprefix("//"))
             _check_journal(path, url)
-            path.parent.mkdir(parents=True, exist_ok=True)
+            if not path.parent.is_dir():  # a typo'd folder is not made silently
+                raise TuneError(
+                    f"--storage {redact(url)!r}: no folder {printable(str(path.parent))!r}"
+                    " (create it first)"
+                )
             backend = optuna.storages.journal.JournalFileBackend(str(path))
             return optuna.storages.JournalStorage(backend)
         kwargs: dict[str, Any] = {}
@@ -119,7 +123,20 @@ def open_storage(url: str) -> optuna.storages.BaseStorage:
     except TuneError:
         raise
     except Exception as exc:  # sqlalchemy, drivers, the file system: all one-line errors
-        raise TuneError(f"cannot open storage {redact(url)!r}: {_first_line(exc)}") from None
+        raise TuneError(
+            f"cannot open storage {redact(url)!r}: {_first_line(exc)}{_driver_hint(url, exc)}"
+        ) from None
+
+
+def _driver_hint(url: str, exc: BaseException) -> str:
+    """What to install when a PostgreSQL URL fails for want of its driver (the base install
+    has none; the ``postgres`` extra brings psycopg)."""
+    if not url.startswith("postgres"):
+        return ""
+    chain = [exc, exc.__cause__, exc.__context__]
+    if any(isinstance(e, ImportError) for e in chain) or "No module named" in str(exc):
+        return "; install the PostgreSQL driver: pip install 'tunebench[postgres]'"
+    return ""
 
 
 def storage_file(url: str) -> Path | None:
