@@ -241,11 +241,7 @@ def replay_scenario(
     measured: 2e4 Pa of noise on it moved the mass's estimate by a factor 2; no disturbance (a
     record's load is unknown), no sensor (the simulated states are compared with the
     measurements), no [uncertainty]. The actuator (limit, spool, delay) is the base's."""
-    initial: tuple[float, float, float | None, float | None] = (float(record.x[0]), 0.0, None, None)
-    if start is not None:
-        rest1, rest2 = base.plant.rest_pressures()
-        v0, dp, pm = start
-        initial = (float(record.x[0]), float(v0), rest1 + pm + 0.5 * dp, rest2 + pm - 0.5 * dp)
+    initial = _initial(float(record.x[0]), start, base.plant)
     t = record.t - record.t[0]
     n_steps = math.ceil(t[-1] / base.dt - 1e-9) + 1  # the trace's row n_steps - 1 at t[-1]
     return dataclasses.replace(
@@ -258,6 +254,16 @@ def replay_scenario(
         initial=initial,
         uncertainty=Uncertainty(),
     )
+
+
+def _initial(x0: float, start: tuple[float, float, float] | None, plant) -> tuple:
+    """The replay's [initial] (x, v, p1, p2) from x0 and a :class:`Segment` start (v0, dp0,
+    pm0) about ``plant``'s rest pressures: p1,2 = rest1,2 + pm0 +- dp0 / 2 (None: at rest)."""
+    if start is None:
+        return (x0, 0.0, None, None)
+    rest1, rest2 = plant.rest_pressures()
+    v0, dp, pm = start
+    return (x0, float(v0), rest1 + pm + 0.5 * dp, rest2 + pm - 0.5 * dp)
 
 
 def shortest_record(base: Scenario) -> tuple[float, str]:
@@ -375,12 +381,9 @@ class _Problem:
                 for sc in scenarios
             ]
         if self.n_z:  # about the rest pressures of this member's plant
-            rest1, rest2 = plant.rest_pressures()
             scenarios = [
-                dataclasses.replace(
-                    sc, initial=(sc.initial[0], v0, rest1 + pm + 0.5 * dp, rest2 + pm - 0.5 * dp)
-                )
-                for sc, (v0, dp, pm) in zip(scenarios, self.starts(theta[n:]), strict=True)
+                dataclasses.replace(sc, initial=_initial(sc.initial[0], start, plant))
+                for sc, start in zip(scenarios, self.starts(theta[n:]), strict=True)
             ]
         return [Member(sc, "replay", plant=values) for sc in scenarios]
 
