@@ -34,6 +34,7 @@ from tunebench.reports.formats import (
     markdown_layout,
     provenance,
     records,
+    set_names,
 )
 from tunebench.reports.preflight import TRACE_EVERY
 from tunebench.reports.robust import (
@@ -76,8 +77,9 @@ class BenchResult(Protocol):
     def markdown(self) -> str:
         """``table.md``, ``--format markdown``."""
 
-    def rich_tables(self) -> list[Table]:
-        """The tables ``--format table`` prints, one per scenario."""
+    def rich_tables(self, console: Console | None = None) -> tuple[list[Table], list[str]]:
+        """The tables ``--format table`` prints, one per scenario, narrow where ``console`` is
+        (:func:`~tunebench.reports.formats.rich_tables`), and the lines that follow them."""
 
     def print_tables(self, console: Console) -> None:
         """``--format table``: the rich tables, what their cells mean, who wins."""
@@ -156,19 +158,23 @@ class Bench:
         return [("table.csv", self.table)]
 
     def winners(self) -> list[str]:
-        return formats.winners(self.table)
+        return formats.winners(self.table, names=set_names(self.gain_sets))
 
     def markdown(self) -> str:
         wins = dict(zip([sc.name for sc in self.scenarios], self.winners(), strict=True))
         head = markdown_head("# tunebench bench", self.created)
-        return "\n".join(head + markdown_layout(self.scenarios, self.table, wins))
+        names = set_names(self.gain_sets)
+        return "\n".join(head + markdown_layout(self.scenarios, self.table, wins, names))
 
-    def rich_tables(self) -> list[Table]:
-        return formats.rich_tables(self.scenarios, self.table)
+    def rich_tables(self, console: Console | None = None) -> tuple[list[Table], list[str]]:
+        return formats.rich_tables(self.scenarios, self.table, set_names(self.gain_sets), console)
 
     def print_tables(self, console: Console) -> None:
-        for table in self.rich_tables():
+        tables, legend = self.rich_tables(console)
+        for table in tables:
             console.print(table)
+        for line in legend:
+            console.print(line, markup=False, highlight=False)
         console.print(UNITS_NOTE)
         for line in self.winners():
             console.print(line, markup=False, highlight=False)
@@ -270,7 +276,8 @@ class MonteCarloBench:
         drawn = table["scenario"].map(lambda name: not self.nominal(name))
         out = disqualified(table).where(drawn.to_numpy(), "")  # a nominal scenario: as before
         return formats.winners(
-            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out)
+            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out),
+            names=set_names(self.gain_sets),
         )
 
     def nominal(self, scenario: str) -> bool:
@@ -290,14 +297,21 @@ class MonteCarloBench:
             )
         lines.append("")
         pairs = [(sc.name, sc.description) for sc in self.scenarios]
-        return "\n".join(lines + markdown_summary(self.table, pairs, wins, self.lost_fraction))
+        names = set_names(self.gain_sets)
+        return "\n".join(
+            lines + markdown_summary(self.table, pairs, wins, self.lost_fraction, names)
+        )
 
-    def rich_tables(self) -> list[Table]:
-        return rich_summary_tables(self.table, [(sc.name, sc.description) for sc in self.scenarios])
+    def rich_tables(self, console: Console | None = None) -> tuple[list[Table], list[str]]:
+        pairs = [(sc.name, sc.description) for sc in self.scenarios]
+        return rich_summary_tables(self.table, pairs, set_names(self.gain_sets), console)
 
     def print_tables(self, console: Console) -> None:
-        for table in self.rich_tables():
+        tables, legend = self.rich_tables(console)
+        for table in tables:
             console.print(table)
+        for line in legend:
+            console.print(line, markup=False, highlight=False)
         note = summary_note(self.lost_fraction)
         console.print(UNITS_NOTE, note, markup=False, highlight=False)
         for line in self.winners():

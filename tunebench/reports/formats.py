@@ -31,29 +31,36 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from rich import box
+from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from tunebench.controllers.gains import GainSet
-from tunebench.display import text
+from tunebench.display import fits, fixed3, gains_kind, short_names, text
 from tunebench.model.scenario import Scenario
 from tunebench.outdir import json_ready  # one rule for every JSON file; re-exported here
-from tunebench.sim.metrics import METRICS
+from tunebench.sim.metrics import METRICS, UNITS
 from tunebench.version import __version__
 
 __all__ = [
+    "NARROW_LAYOUT",
     "ROW_KEYS",
     "SAMPLE_ROW_KEYS",
     "TABLE_LAYOUT",
     "UNITS_NOTE",
     "cell",
+    "describe",
+    "gains_name",
     "json_ready",
     "markdown_head",
     "markdown_layout",
+    "metric_cell",
     "percent",
     "provenance",
     "records",
     "rich_tables",
     "sci",
+    "set_names",
     "sig",
     "table_csv",
     "winners",
@@ -71,27 +78,39 @@ ROW_KEYS: tuple[str, ...] = (
 )
 # One Monte Carlo loop: the sample's index after the identification.
 SAMPLE_ROW_KEYS: tuple[str, ...] = (*ROW_KEYS[:3], "sample", *ROW_KEYS[3:])
-# Table 2's layout (Max .. Peak to peak), then what the paper leaves out. Our "Rms" is the
-# root mean square; the paper's "Rms" column holds the standard deviation, our "Std".
+# Table 2's layout (Max .. Peak to peak), then what the paper leaves out: (column title with
+# its unit, metric). Our "Rms" is the root mean square; the paper's "Rms" column holds the
+# standard deviation, our "Std". Every number of a column in one format (see _FORMATS).
 TABLE_LAYOUT: tuple[tuple[str, str], ...] = (
-    ("Max", "max"),
-    ("Min", "min"),
-    ("Mean", "mean"),
-    ("Rms", "rms"),
-    ("Peak to peak", "peak_to_peak"),
-    ("Std", "std"),
-    ("Max abs", "max_abs"),
+    ("Max (m)", "max"),
+    ("Min (m)", "min"),
+    ("Mean (m)", "mean"),
+    ("Rms (m)", "rms"),
+    ("Peak to peak (m)", "peak_to_peak"),
+    ("Std (m)", "std"),
+    ("Max abs (m)", "max_abs"),
     ("Max abs u (V)", "u_max_abs"),
     ("Max abs u demand (V)", "u_demand_max_abs"),
-    ("Sat", "sat_fraction"),
+    ("Sat (%)", "sat_fraction"),
     ("u TV (V/s)", "u_tv"),
     ("Diverged", "diverged"),
 )
+# The same table where the terminal is too narrow for it (80 columns): what a person reads
+# first, the error in micrometres; the whole table is in table.csv and table.md.
+NARROW_LAYOUT: tuple[tuple[str, str], ...] = (
+    ("max |e|\n(µm)", "max_abs"),
+    ("rms e\n(µm)", "rms"),
+    ("std e\n(µm)", "std"),
+    ("max |u|\n(V)", "u_max_abs"),
+    ("sat\n(%)", "sat_fraction"),
+    ("u TV\n(V/s)", "u_tv"),
+    ("diverged", "diverged"),
+)
 UNITS_NOTE = (
-    "Error e = x_p - x_d in m, valve input u in V. Rms is sqrt(mean(e^2)); the paper's Table 2"
-    ' column "Rms" holds the standard deviation, so compare it with Std. u demand: what the'
-    " controller asked for, before the command limit; Sat: fraction of steps at that limit;"
-    " u TV: total variation of the applied input per second (chattering)."
+    "Error e = x_p - x_d, valve input u. Rms is sqrt(mean(e^2)); the paper's Table 2 column"
+    ' "Rms" holds the standard deviation, so compare it with Std. u demand: what the controller'
+    " asked for, before the command limit; Sat: the share of steps at that limit; u TV: total"
+    " variation of the applied input per second (chattering)."
 )
 
 
@@ -124,15 +143,48 @@ def cell(value: Any) -> str:
     return sci(value)
 
 
+def metric_cell(key: str, value: Any, narrow: bool = False) -> str:
+    """A metric's cell in the unit of its column's title: a share in % (two decimals), else
+    :func:`cell` (four digits, in :data:`~tunebench.sim.metrics.UNITS`) or, ``narrow``,
+    :func:`fixed3` (an error in µm)."""
+    if isinstance(value, (bool, np.bool_, str)) or value is None:
+        return cell(value)
+    unit = UNITS.get(key, "")
+    if unit == "1":
+        return "-" if math.isnan(value) else f"{100.0 * value:.2f}"
+    if not narrow:
+        return cell(value)
+    return fixed3(1e6 * value if unit == "m" else value)
+
+
 # --- who wins ----------------------------------------------------------------------------
 
 
-def _row_name(row: pd.Series | dict[str, Any]) -> str:
-    return f"{row['controller']} ({row['gains']})"
+def describe(gs: GainSet) -> str:
+    """What a row set's gains are (:func:`tunebench.display.gains_kind`)."""
+    return gains_kind(gs.path, gs.provenance)
 
 
-def winners(table: pd.DataFrame, metric: str = "max_abs") -> list[str]:
-    """Per scenario, one line: who has the smallest ``metric`` and by what factor.
+Names = dict[tuple[str, str], str]  # (controller, label) -> what its gains are (describe)
+
+
+def set_names(gain_sets: Sequence[GainSet]) -> Names:
+    """Each row set's :func:`describe`, by (controller, label): the key of a table's rows."""
+    return {(gs.controller, gs.label): describe(gs) for gs in gain_sets}
+
+
+def gains_name(row: pd.Series | dict[str, Any], names: Names | None = None) -> str:
+    """A table row's gains as ``names`` calls them (:func:`set_names`), else its label."""
+    return (names or {}).get((row["controller"], row["gains"]), str(row["gains"]))
+
+
+def _row_name(row: pd.Series | dict[str, Any], names: Names | None = None) -> str:
+    return f"{row['controller']} ({gains_name(row, names)})"
+
+
+def winners(table: pd.DataFrame, metric: str = "max_abs", names: Names | None = None) -> list[str]:
+    """Per scenario, one line: who has the smallest ``metric`` and by what factor; a row set
+    is named by its controller and ``names`` (:func:`set_names`), else its label.
 
     A diverged row does not win. With a column ``out`` (a Monte Carlo summary's: why a row
     set may not win, "" when it may; :func:`tunebench.reports.robust.disqualified`) a row with a
@@ -145,9 +197,9 @@ def winners(table: pd.DataFrame, metric: str = "max_abs") -> list[str]:
         reasons = rows["out"] if "out" in rows else pd.Series("", index=rows.index)
         running = ~rows["diverged"] & (reasons == "")
         ok = rows[running].sort_values(metric, kind="stable")
-        diverged = [_row_name(r) for _, r in rows[rows["diverged"]].iterrows()]
+        diverged = [_row_name(r, names) for _, r in rows[rows["diverged"]].iterrows()]
         tail = f"; diverged: {', '.join(diverged)}" if diverged else ""
-        out = [f"{_row_name(r)} out: {why}" for (_, r), why in zip(
+        out = [f"{_row_name(r, names)} out: {why}" for (_, r), why in zip(
             rows.iterrows(), reasons, strict=True) if why and not r["diverged"]]  # fmt: skip
         tail += f"; {'; '.join(out)}" if out else ""
         if ok.empty and out:
@@ -155,20 +207,26 @@ def winners(table: pd.DataFrame, metric: str = "max_abs") -> list[str]:
             least = rows.sort_values(order, kind="stable").iloc[0]
             lines.append(
                 f"{scenario}: no gain set wins: each loses tracking or breaks a limit on some"
-                f" sample; least bad {_row_name(least)} ({least['out']}){tail}"
+                f" sample; least bad {_row_name(least, names)} ({least['out']}){tail}"
             )
             continue
         if ok.empty:
             lines.append(f"{scenario}: every run diverged{tail}")
             continue
         best = ok.iloc[0]
-        head = f"{scenario}: {_row_name(best)} wins, {metric} = {best[metric]:.3e}"
+        value = f"{best[metric]:.3e}{_unit(metric)}"
+        head = f"{scenario}: {_row_name(best, names)} wins, {metric} = {value}"
         others = [
-            f"{_ratio(r[metric], best[metric])} below {_row_name(r)}"
+            f"{_ratio(r[metric], best[metric])} below {_row_name(r, names)}"
             for _, r in ok.iloc[1:].iterrows()
         ]
         lines.append(head + (" - " + ", ".join(others) if others else "") + tail)
     return lines
+
+
+def _unit(metric: str) -> str:
+    unit = UNITS.get(metric, "1")
+    return "" if unit == "1" else f" {unit}"
 
 
 def _ratio(value: float, best: float) -> str:
@@ -178,27 +236,49 @@ def _ratio(value: float, best: float) -> str:
 # --- Table 2's layout: the terminal and Markdown ---------------------------------------------
 
 
-def rich_tables(scenarios: Sequence[Scenario], table: pd.DataFrame) -> list[Table]:
-    """One rich table per scenario, rows = row sets, columns :data:`TABLE_LAYOUT`."""
-    tables = []
-    for sc in scenarios:
-        rows = table[table["scenario"] == sc.name]
-        out = Table(
-            title=f"{sc.name}: {sc.description}" if sc.description else sc.name,
-            box=box.SIMPLE_HEAD,
-            padding=(0, 1),
-            title_justify="left",
-        )
-        out.add_column("Controller", no_wrap=True)
-        out.add_column("Gains", no_wrap=True)
-        for title, _ in TABLE_LAYOUT:
-            out.add_column(title, justify="right", no_wrap=True)
-        for _, row in rows.iterrows():
-            cells = [cell(row[key]) for _, key in TABLE_LAYOUT]
-            style = "red" if row["diverged"] else None
-            out.add_row(row["controller"], str(row["gains"]), *cells, style=style)
-        tables.append(out)
-    return tables
+def rich_tables(
+    scenarios: Sequence[Scenario],
+    table: pd.DataFrame,
+    names: Names | None = None,
+    console: Console | None = None,
+) -> tuple[list[Table], list[str]]:
+    """One rich table per scenario, rows = row sets (named by ``names``, :func:`set_names`),
+    columns :data:`TABLE_LAYOUT`; where one is wider than ``console``, every table in
+    :data:`NARROW_LAYOUT` with the short names of :func:`short_names`. Returns the tables and
+    the lines to print after them (the short names' legend; none for the wide tables)."""
+    names = names or {}
+    wide = [_table(sc, table, names, TABLE_LAYOUT, narrow=False) for sc in scenarios]
+    if console is None or all(fits(console, t) for t in wide):
+        return wide, []
+    short, legend = short_names(names)
+    narrow = [_table(sc, table, short, NARROW_LAYOUT, narrow=True) for sc in scenarios]
+    return narrow, [*legend, "The whole table, all digits: table.csv and table.md."]
+
+
+def _table(
+    sc: Scenario,
+    table: pd.DataFrame,
+    names: Names,
+    layout: Sequence[tuple[str, str]],
+    narrow: bool,
+) -> Table:
+    out = Table(
+        title=f"{sc.name}: {sc.description}" if sc.description else sc.name,
+        box=box.SIMPLE_HEAD,
+        padding=(0, 1),
+        collapse_padding=narrow,
+        pad_edge=not narrow,
+        title_justify="left",
+    )
+    out.add_column("Controller", no_wrap=True)
+    out.add_column("Gains", no_wrap=True)
+    for title, _ in layout:
+        out.add_column(title, justify="right", no_wrap=True)
+    for _, row in table[table["scenario"] == sc.name].iterrows():
+        cells = [metric_cell(key, row[key], narrow) for _, key in layout]
+        style = "red" if row["diverged"] else None
+        out.add_row(row["controller"], escape(gains_name(row, names)), *cells, style=style)
+    return out
 
 
 def markdown_head(title: str, created: str) -> list[str]:
@@ -207,9 +287,14 @@ def markdown_head(title: str, created: str) -> list[str]:
 
 
 def markdown_layout(
-    scenarios: Sequence[Scenario], table: pd.DataFrame, wins: dict[str, str]
+    scenarios: Sequence[Scenario],
+    table: pd.DataFrame,
+    wins: dict[str, str],
+    names: Names | None = None,
 ) -> list[str]:
-    """Markdown lines: per scenario a table in :data:`TABLE_LAYOUT`, then ``wins[name]``."""
+    """Markdown lines: per scenario a table in :data:`TABLE_LAYOUT` (row sets named by
+    ``names``), then ``wins[name]``."""
+    names = names or {}
     lines = []
     for sc in scenarios:
         rows = table[table["scenario"] == sc.name]
@@ -220,8 +305,11 @@ def markdown_layout(
         lines.append("| " + " | ".join(header) + " |")
         lines.append("|" + "---|" * 2 + "---:|" * len(TABLE_LAYOUT))
         for _, row in rows.iterrows():
-            cells = [row["controller"], str(row["gains"])]
-            cells += [cell(row[key]) for _, key in TABLE_LAYOUT]
+            cells = [
+                row["controller"],
+                names.get((row["controller"], row["gains"]), str(row["gains"])),
+            ]
+            cells += [metric_cell(key, row[key]) for _, key in TABLE_LAYOUT]
             lines.append("| " + " | ".join(cells) + " |")
         lines += ["", f"Winner (max abs error): {wins[sc.name]}", ""]
     return lines

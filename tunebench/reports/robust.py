@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from tunebench.display import fits, short_names
+from tunebench.reports.formats import Names, gains_name, metric_cell
 from tunebench.sim.metrics import (
     DEFAULT_LOST_FRACTION,
     DEFAULT_MAX_SAT_FRACTION,
@@ -37,6 +39,7 @@ from tunebench.sim.metrics import (
 
 __all__ = [
     "DEFAULT_LOST_FRACTION",
+    "NARROW_LAYOUT",
     "SUMMARY_KEYS",
     "SUMMARY_LAYOUT",
     "disqualified",
@@ -91,18 +94,30 @@ def summarise(
 
 # The Monte Carlo table: median [p95] of these, then the rates.
 SUMMARY_LAYOUT: tuple[tuple[str, str], ...] = (
-    ("Rms", "rms"),
-    ("Max abs", "max_abs"),
-    ("Std", "std"),
+    ("Rms (m)", "rms"),
+    ("Max abs (m)", "max_abs"),
+    ("Std (m)", "std"),
     ("Max abs u demand (V)", "u_demand_max_abs"),
-    ("Sat", "sat_fraction"),
+    ("Sat (%)", "sat_fraction"),
     ("u TV (V/s)", "u_tv"),
 )
 RATE_LAYOUT: tuple[tuple[str, str], ...] = (
-    ("Lost", "lost_rate"),
-    ("Over", "over_limit_rate"),
-    ("Diverged", "diverged_rate"),
+    ("Lost (%)", "lost_rate"),
+    ("Over (%)", "over_limit_rate"),
+    ("Diverged (%)", "diverged_rate"),
     ("Samples", "samples"),
+)
+# Where the terminal is too narrow (80 columns): the error's median and p95 in µm as columns
+# of their own, the valve demand's p95, the rates; the whole table is in table.csv/table.md.
+NARROW_LAYOUT: tuple[tuple[str, str], ...] = (
+    ("rms e\n(µm)", "rms"),
+    ("p95", "rms_p95"),
+    ("max |e|\n(µm)", "max_abs"),
+    ("p95", "max_abs_p95"),
+    ("|u dem.|\np95 (V)", "u_demand_max_abs_p95"),
+    ("lost\n(%)", "lost_rate"),
+    ("over\n(%)", "over_limit_rate"),
+    ("n", "samples"),
 )
 SUMMARY_NOTE = (
     "Each cell: the median over the Monte Carlo samples [their 95th percentile]. Lost: the"
@@ -148,14 +163,30 @@ def worst_samples(metrics: pd.DataFrame, metric: str = "rms") -> pd.DataFrame:
     return worst.loc[sorted(worst.index)]
 
 
-def _number(value: float) -> str:
-    return "inf" if math.isinf(value) else f"{value:.3e}"
+def _number(key: str, value: float) -> str:
+    return "inf" if math.isinf(value) else metric_cell(key, value)
+
+
+def _rate(value: float) -> str:
+    return f"{100.0 * value:.3g}"
 
 
 def _cells(row: pd.Series | dict[str, Any]) -> list[str]:
-    cells = [f"{_number(row[k])} [{_number(row[f'{k}_p95'])}]" for _, k in SUMMARY_LAYOUT]
-    cells += [f"{row[k]:.3g}" for k in ("lost_rate", "over_limit_rate", "diverged_rate")]
+    cells = [f"{_number(k, row[k])} [{_number(k, row[f'{k}_p95'])}]" for _, k in SUMMARY_LAYOUT]
+    cells += [_rate(row[k]) for k in ("lost_rate", "over_limit_rate", "diverged_rate")]
     cells.append(str(int(row["samples"])))
+    return cells
+
+
+def _narrow_cells(row: pd.Series | dict[str, Any]) -> list[str]:
+    cells = []
+    for _, key in NARROW_LAYOUT:
+        if key == "samples":
+            cells.append(str(int(row[key])))
+        elif key.endswith("_rate"):
+            cells.append(_rate(row[key]))
+        else:
+            cells.append(metric_cell(key.removesuffix("_p95"), row[key], narrow=True))
     return cells
 
 
@@ -164,9 +195,11 @@ def markdown_summary(
     scenarios: Sequence[tuple[str, str]],
     wins: dict[str, str],
     lost_fraction: float = DEFAULT_LOST_FRACTION,
+    names: Names | None = None,
 ) -> list[str]:
     """Markdown lines: per ``(name, description)`` scenario a table of median [p95] and the
-    rates, one row per controller x gains, and ``wins[name]``."""
+    rates, one row per controller x gains (named by ``names``), and ``wins[name]``."""
+    names = names or {}
     header = ["Controller", "Gains", *(t for t, _ in SUMMARY_LAYOUT), *(t for t, _ in RATE_LAYOUT)]
     lines = [summary_note(lost_fraction), ""]
     for name, description in scenarios:
@@ -174,32 +207,56 @@ def markdown_summary(
         lines.append("| " + " | ".join(header) + " |")
         lines.append("|" + "---|" * 2 + "---:|" * (len(header) - 2))
         for _, row in summary[summary["scenario"] == name].iterrows():
-            lines.append("| " + " | ".join([row["controller"], str(row["gains"]), *_cells(row)]))
+            gains = gains_name(row, names)
+            lines.append("| " + " | ".join([row["controller"], gains, *_cells(row)]))
             lines[-1] += " |"
         lines += ["", f"Winner (median max abs error): {wins[name]}", ""]
     return lines
 
 
-def rich_summary_tables(summary: pd.DataFrame, scenarios: Sequence[tuple[str, str]]) -> list[Any]:
-    """The same tables for the terminal (rich)."""
+def rich_summary_tables(
+    summary: pd.DataFrame,
+    scenarios: Sequence[tuple[str, str]],
+    names: Names | None = None,
+    console: Any = None,
+) -> tuple[list[Any], list[str]]:
+    """The same tables for the terminal (rich); where one is wider than ``console``, all in
+    :data:`NARROW_LAYOUT` with short row-set names. Returns the tables and the lines to print
+    after them (:func:`tunebench.reports.formats.rich_tables`)."""
+    names = names or {}
+    wide = [_rich(summary, sc, names, narrow=False) for sc in scenarios]
+    if console is None or all(fits(console, t) for t in wide):
+        return wide, []
+    short, legend = short_names(names)
+    narrow = [_rich(summary, sc, short, narrow=True) for sc in scenarios]
+    return narrow, [*legend, "The whole table, all digits: table.csv and table.md."]
+
+
+def _rich(summary: pd.DataFrame, scenario: tuple[str, str], names: Names, narrow: bool) -> Any:
     from rich import box
+    from rich.markup import escape
     from rich.table import Table
 
-    tables = []
-    for name, description in scenarios:
-        table = Table(
-            title=f"{name}: {description}" if description else name,
-            box=box.SIMPLE_HEAD,
-            padding=(0, 1),
-            title_justify="left",
-            caption="median \\[p95] over the samples",
-        )
-        table.add_column("Controller", no_wrap=True)
-        table.add_column("Gains", no_wrap=True)
-        for title, _ in (*SUMMARY_LAYOUT, *RATE_LAYOUT):
-            table.add_column(title, justify="right", no_wrap=True)
-        for _, row in summary[summary["scenario"] == name].iterrows():
-            style = "red" if row["lost_rate"] > 0 or row["over_limit_rate"] > 0 else None
-            table.add_row(row["controller"], str(row["gains"]), *_cells(row), style=style)
-        tables.append(table)
-    return tables
+    name, description = scenario
+    table = Table(
+        title=f"{name}: {description}" if description else name,
+        box=box.SIMPLE_HEAD,
+        padding=(0, 1),
+        collapse_padding=narrow,
+        pad_edge=not narrow,
+        title_justify="left",
+        caption="median and 95th percentile over the samples"
+        if narrow
+        else "median \\[p95] over the samples",
+    )
+    table.add_column("Controller", no_wrap=True)
+    table.add_column("Gains", no_wrap=True)
+    layout = NARROW_LAYOUT if narrow else (*SUMMARY_LAYOUT, *RATE_LAYOUT)
+    for title, _ in layout:
+        table.add_column(title, justify="right", no_wrap=True)
+    for _, row in summary[summary["scenario"] == name].iterrows():
+        style = "red" if row["lost_rate"] > 0 or row["over_limit_rate"] > 0 else None
+        gains = escape(gains_name(row, names))
+        cells = _narrow_cells(row) if narrow else _cells(row)
+        table.add_row(row["controller"], gains, *cells, style=style)
+    return table

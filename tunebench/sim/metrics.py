@@ -47,6 +47,7 @@ __all__ = [
     "EFFORT_METRICS",
     "METRICS",
     "TABLE2_COLUMNS",
+    "UNITS",
     "accumulate",
     "accumulate_lane",
     "aggregate",
@@ -77,6 +78,14 @@ METRICS: tuple[str, ...] = (
     "sat_fraction",
     "u_tv",
 )
+# Each metric's unit (the table above; "1": a share of the steps).
+UNITS: dict[str, str] = {
+    **dict.fromkeys(("max", "min", "mean", "rms", "std", "peak_to_peak", "max_abs"), "m"),
+    "iae": "m s",
+    **dict.fromkeys(("u_max_abs", "u_rms", "u_demand_max_abs"), "V"),
+    "sat_fraction": "1",
+    "u_tv": "V/s",
+}
 # The metrics that measure effort rather than error.
 EFFORT_METRICS: tuple[str, ...] = (
     "u_max_abs",

@@ -36,17 +36,20 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich import box
+from rich.markup import escape
 from rich.table import Table
 from scipy import stats
 
 from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
 from tunebench.controllers.gains import GainSet, read_gains_file
+from tunebench.display import fits, fixed3, gains_kind, short_names
 from tunebench.errors import TunebenchError
 from tunebench.margins.axes import demanded_axes
 from tunebench.margins.search import BEYOND, NOMINAL_FAILS, MarginSearch, search_margins
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.sim.batch import Member, simulate_batch
-from tunebench.sim.metrics import AGGREGATES
+from tunebench.sim.metrics import AGGREGATES, UNITS
 from tunebench.sim.metrics import aggregate as combine
 from tunebench.tuning.objective import (
     DEFAULT_MAX_SAT_FRACTION,
@@ -95,6 +98,10 @@ class CheckReport:
     @property
     def passed(self) -> bool:
         return not self.failures
+
+    @property
+    def contenders(self) -> list[Contender]:
+        return [*self.candidates, *self.baselines]
 
 
 def _from_file(path: str) -> Contender:
@@ -386,16 +393,25 @@ def _wilcoxon_less(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     return {"p": p, "median_ratio": ratio, "n": float(len(a))}
 
 
-def render_check(report: CheckReport, console: Any) -> None:
-    """The comparison table (candidates first, a cell red where it loses), then the verdict."""
-    over = f" ({report.aggregate} over {report.samples} samples)" if report.samples else ""
-    table = Table(title=f"check: {report.metric}{over} per scenario (lower is better)")
-    table.add_column("scenario")
+def _check_table(report: CheckReport, names: dict[str, str]) -> Table:
+    """The comparison: a row per scenario, a column per gain set named by ``names`` (by label);
+    the metric in its unit (an error in µm), three significant digits."""
+    unit = UNITS.get(report.metric, "")
+    micro = unit == "m"
+    over = f", {report.aggregate} over {report.samples} samples" if report.samples else ""
+    table = Table(
+        title=f"check: {report.metric} ({'µm' if micro else unit}{over}), lower is better",
+        box=box.SIMPLE_HEAD,
+        collapse_padding=True,
+        title_justify="left",
+    )
+    table.add_column("scenario", no_wrap=True)
     for c in report.candidates:
-        table.add_column(f"[bold]{c.label}[/bold]\n{c.controller.name}",
-                         justify="right")  # fmt: skip
+        table.add_column(f"[bold]{c.controller.name}\n{escape(names[c.label])}[/bold]",
+                         justify="right", no_wrap=True)  # fmt: skip
     for c in report.baselines:
-        table.add_column(f"{c.label}\nbaseline", justify="right")
+        table.add_column(f"{c.controller.name}\n{escape(names[c.label])}", justify="right",
+                         no_wrap=True)  # fmt: skip
     base_labels = [b.label for b in report.baselines]
     for sc in report.scenarios:
         row = report.table.loc[sc]
@@ -403,10 +419,26 @@ def render_check(report: CheckReport, console: Any) -> None:
         cells = []
         for c in report.candidates:
             ok = math.isfinite(row[c.label]) and row[c.label] < best_base
-            cells.append(f"[{'green' if ok else 'red'}]{row[c.label]:.4g}[/]")
-        cells += [f"{row[b]:.4g}" for b in base_labels]
+            value = fixed3(1e6 * row[c.label] if micro else row[c.label])
+            cells.append(f"[{'green' if ok else 'red'}]{value}[/]")
+        cells += [fixed3(1e6 * row[b] if micro else row[b]) for b in base_labels]
         table.add_row(sc, *cells)
+    return table
+
+
+def render_check(report: CheckReport, console: Any) -> None:
+    """The comparison table (candidates first, a cell red where it loses; each column a gain
+    set named by what it is, :func:`~tunebench.display.gains_kind`, or by a short name and a
+    legend where the names do not fit), then the verdict."""
+    names = {c.label: gains_kind(c.path, c.provenance) for c in report.contenders}
+    table = _check_table(report, names)
+    legend: list[str] = []
+    if not fits(console, table):
+        names, legend = short_names(names)
+        table = _check_table(report, names)
     console.print(table)
+    for line in legend:
+        console.print(line, markup=False, highlight=False)
     for t in report.paired:
         console.print(
             f"{t['candidate']} vs {t['baseline']} on {t['scenario']}: Wilcoxon p = {t['p']:.3g},"

@@ -33,15 +33,17 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich import box
+from rich.markup import escape
 from rich.table import Table
 
 from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
 from tunebench.controllers.gains import read_gains_file, write_atomic
-from tunebench.display import text
+from tunebench.display import fixed3, text
 from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.scenario import load_scenario
 from tunebench.outdir import check_file_writable
-from tunebench.sim.metrics import METRICS
+from tunebench.sim.metrics import METRICS, UNITS
 from tunebench.tuning.objective import Objective
 from tunebench.tuning.pareto import Dominance, as_points, dominance, extreme, knee, non_dominated
 
@@ -389,12 +391,23 @@ def render_fronts(report: FrontReport, console: Any) -> None:
     """One table of every front's extremes and knee and the marked points, then the
     dominance statement, a sentence a line."""
     objectives = report.fronts[0].objectives
-    table = Table(title=f"Pareto fronts: {', '.join(objectives)} (lower is better)")
-    table.add_column("front")
-    table.add_column("point")
-    table.add_column("trial", justify="right")
-    for m in objectives:
-        table.add_column(m, justify="right")
+    units = [UNITS.get(m, "") for m in objectives]
+
+    def cells(values: Sequence[float]) -> list[str]:  # an error in µm, three digits
+        return [fixed3(1e6 * v if u == "m" else v) for v, u in zip(values, units, strict=True)]
+
+    table = Table(
+        title=f"Pareto fronts: {', '.join(objectives)} (lower is better)",
+        box=box.SIMPLE_HEAD,
+        title_justify="left",
+    )
+    table.add_column("front", no_wrap=True)
+    table.add_column("point", no_wrap=True)
+    table.add_column("trial", justify="right", no_wrap=True)
+    for m, u in zip(objectives, units, strict=True):
+        shown = "µm" if u == "m" else u
+        table.add_column(f"{m} ({shown})" if shown not in ("", "1") else m, justify="right",
+                         no_wrap=True)  # fmt: skip
     for f, k in zip(report.fronts, report.knees, strict=True):
         p = f.points
         rows = [("lowest " + objectives[0], int(np.argmin(p[:, 0])))]
@@ -405,13 +418,19 @@ def render_fronts(report: FrontReport, console: Any) -> None:
                 f"{text(f.label)} ({len(p)} points)" if i == 0 else "",
                 what,
                 str(int(f.table["trial"].iloc[r])),
-                *(f"{v:.4g}" for v in p[r]),
+                *cells(p[r]),
             )
         table.add_section()
+    marked = Table(box=box.SIMPLE_HEAD, title_justify="left")
+    marked.add_column("marked gains (simulated)", overflow="fold")  # wraps, never cut
+    for column in table.columns[3:]:
+        marked.add_column(column.header, justify="right", no_wrap=True)
     for m in report.marks:
-        table.add_row(text(m.label), f"on {m.front}'s scenarios" if m.front else "", "",
-                      *(f"{v:.4g}" for v in m.values))  # fmt: skip
+        where = f", on {m.front}'s scenarios" if m.front else ""
+        marked.add_row(escape(text(m.label) + where), *cells(m.values))
     console.print(table)
+    if report.marks:
+        console.print(marked)
     if report.dominance is not None:
         for line in report.dominance.lines:
             console.print(line, markup=False, highlight=False)

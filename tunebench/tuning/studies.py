@@ -17,6 +17,7 @@ from optuna.trial import FrozenTrial, TrialState
 from rich.table import Table
 
 from tunebench.controllers.gains import write_atomic
+from tunebench.display import fits
 from tunebench.errors import TuneError
 from tunebench.outdir import check_file_writable
 from tunebench.tuning.storage import open_storage, printable, redact, storage_file
@@ -153,17 +154,33 @@ def _value(value: float | None) -> str:
 
 
 def render_studies(studies: list[StudySummary], url: str, console: Any) -> None:
-    table = Table(title=f"studies in {redact(url)}")
-    for column in ("study", "controller", "objective", "complete", "failed", "running", "best",
-                   "runs"):  # fmt: skip
-        table.add_column(column, justify="right" if column in ("complete", "failed", "running",
-                         "best", "runs") else "left")  # fmt: skip
+    """A table of the studies; where it does not fit the terminal, one block per study (its
+    name whole on a line of its own: ``studies show NAME`` needs it)."""
+    title = f"studies in {redact(url)}"
+    table = Table(title=title)
+    numbers = ("complete", "failed", "running", "best", "runs")
+    for column in ("study", "controller", "objective", *numbers):
+        table.add_column(column, justify="right" if column in numbers else "left", no_wrap=True)
     for s in studies:
         table.add_row(
             s.name, s.controller or "(not tunebench)", s.objective, str(s.complete),
             str(s.failed), str(s.running), _value(s.best), str(s.runs),
         )  # fmt: skip
-    console.print(table)
+    if fits(console, table):
+        console.print(table)
+        return
+    console.print(title, markup=False, highlight=False)
+    for s in studies:
+        console.print()
+        console.print(f"{s.name}  ({s.controller or 'not made by tunebench'})", markup=False,
+                      highlight=False, no_wrap=True, overflow="ignore", crop=False)  # fmt: skip
+        console.print(f"  {s.objective}", markup=False, highlight=False)
+        console.print(
+            f"  {s.complete} complete, {s.failed} failed, {s.running} running; best"
+            f" {_value(s.best)}; {s.runs} run{'s' if s.runs != 1 else ''}",
+            markup=False,
+            highlight=False,
+        )
 
 
 def render_study(detail: StudyDetail, console: Any) -> None:
@@ -184,13 +201,22 @@ def render_study(detail: StudyDetail, console: Any) -> None:
                 f"best trial proposed by run {who.get('run')}: sampler {who['sampler']},"
                 f" seed {who.get('seed')}, worker {who.get('worker')}"
             )
+    fields = ("host", "sampler", "seed", "stream", "batch", "budget", "trials", "started",
+              "ended")  # fmt: skip
     table = Table(title="runs")
-    for column in ("run", "host", "sampler", "seed", "stream", "batch", "budget", "trials",
-                   "started", "ended"):  # fmt: skip
-        table.add_column(column)
+    for column in ("run", *fields):
+        table.add_column(column, no_wrap=True)
     for key, run in detail.runs.items():
-        table.add_row(key, *(str(run.get(c, "")) for c in ("host", "sampler", "seed", "stream",
-                      "batch", "budget", "trials", "started", "ended")))  # fmt: skip
-    console.print(table)
+        table.add_row(key, *(str(run.get(c, "")) for c in fields))
+    if fits(console, table):
+        console.print(table)
+    else:  # one block per run, its key whole on a line of its own
+        console.print("runs", markup=False, highlight=False)
+        for key, run in detail.runs.items():
+            console.print(f"  {key}", markup=False, highlight=False, crop=False)
+            said = [f"{c} {run[c]}" for c in fields[:-2] if run.get(c, "") != ""]
+            console.print(f"    {', '.join(said)}", markup=False, highlight=False)
+            when = " to ".join(str(run[c]) for c in fields[-2:] if run.get(c, "") != "")
+            console.print(f"    {when}", markup=False, highlight=False)
     if detail.csv:
         console.print(f"trials written to {printable(detail.csv)}")
