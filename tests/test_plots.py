@@ -97,7 +97,8 @@ def rows(n: int) -> list[plots.Row]:
         _, e = peaky(i, n)
         e = np.nan_to_num(e) * scale / 1e-2
         x_d = 0.2 * np.sin(2 * t)
-        out.append((label, pd.DataFrame({"t": t, "x_d": x_d, "x_p": x_d + e, "e": e})))
+        u = 2.0 * np.cos(2 * t) - 50.0 * e  # V: a valve input's size
+        out.append((label, pd.DataFrame({"t": t, "x_d": x_d, "x_p": x_d + e, "e": e, "u": u})))
     return out
 
 

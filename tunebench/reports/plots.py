@@ -5,7 +5,7 @@
   PID's error is ~100 times ABCA's (Fig. 4);
 - :func:`zoom_figure`: x_d and x_p over a short window (Figs. 5b-d): the paper's
   t = 19-19.156 s when the run is long enough, else the end of the run;
-- :func:`trace_figure`: one closed loop (``simulate``);
+- :func:`trace_figure`: one closed loop (``simulate``): x_d and x_p, e, the valve input u;
 - :func:`box_figure`: the distribution of a metric over Monte Carlo samples, one box per row
   set (``bench --samples``; the worst sample's trace goes to :func:`error_figure`).
 
@@ -49,6 +49,7 @@ from matplotlib.transforms import Bbox
 from tunebench.controllers.gains import write_atomic
 from tunebench.display import text
 from tunebench.reports.paper import FIG5_ZOOM_WINDOWS
+from tunebench.sim.metrics import UNITS
 
 __all__ = [
     "Row",
@@ -280,8 +281,9 @@ def _suptitle(fig: Figure, title: str) -> None:
 def tracking_figure(panels: Sequence[tuple[str, Sequence[Row]]]) -> Figure:
     """One panel per ``(scenario name, rows)``: x_d of its first row, x_p of every row."""
     n = len(panels)
-    fig = Figure(figsize=(WIDTH, 2.2 * n + 0.6))
-    axes = _panels(fig, n, top=0.25, gap=0.52)  # gap: x tick labels and a title
+    fig = Figure(figsize=(WIDTH, 2.4 * n + 0.4))
+    # gap: x tick labels, the x label (each panel has its own time axis) and a title
+    axes = _panels(fig, n, top=0.25, gap=0.72)
     for ax, (name, rows) in zip(axes, panels, strict=True):
         ref = rows[0][1]
         ax.plot(ref["t"], ref["x_d"], "k--", lw=1.0, label="x_d (input)")
@@ -289,7 +291,7 @@ def tracking_figure(panels: Sequence[tuple[str, Sequence[Row]]]) -> Figure:
             ax.plot(frame["t"], frame["x_p"], lw=0.8, label=text(label))
         ax.set_title(text(name), fontsize=9, loc="left")
         ax.set_ylabel("displacement (m)")
-    axes[-1].set_xlabel("t (s)")
+        ax.set_xlabel("t (s)")
     axes[0].legend(fontsize=7, ncols=2, loc="upper left")
     return fig
 
@@ -375,18 +377,21 @@ def zoom_figure(
 
 
 def trace_figure(frame: pd.DataFrame, title: str) -> Figure:
-    """One closed loop: tracking (x_d, x_p) above, error below (``simulate``)."""
-    fig = Figure(figsize=(WIDTH, 5.0))
-    top, bottom = _panels(fig, 2, top=0.25, gap=0.3, sharex=True)  # gap: the offset (1e-4)
+    """One closed loop (``simulate``): tracking (x_d, x_p) above, the error below it, and the
+    valve input u (the command after the limit, trace column ``u``) at the bottom."""
+    fig = Figure(figsize=(WIDTH, 6.8))
+    top, middle, bottom = _panels(fig, 3, top=0.25, gap=0.3, sharex=True)  # gap: the offset
     top.plot(frame["t"], frame["x_d"], "k--", lw=1.0, label="x_d (input)")
     top.plot(frame["t"], frame["x_p"], lw=0.8, label="x_p (output)")
     top.set_ylabel("displacement (m)")
     top.legend(fontsize=7, loc="upper left")
     top.set_title(text(title), fontsize=10, loc="left")
-    bottom.plot(frame["t"], frame["e"], lw=0.6)
-    bottom.set_ylabel("e = x_p - x_d (m)")
+    middle.plot(frame["t"], frame["e"], lw=0.6)
+    middle.set_ylabel("e = x_p - x_d (m)")
+    middle.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    bottom.plot(frame["t"], frame["u"], lw=0.6)
+    bottom.set_ylabel("valve input u (V)")
     bottom.set_xlabel("t (s)")
-    bottom.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
     return fig
 
 
@@ -411,6 +416,7 @@ def box_figure(scenario: str, boxes: Sequence[tuple[str, Sequence[float]]], metr
     ax.set_yticks(positions, labels, fontsize=7)
     ax.invert_yaxis()
     ax.set_xscale("log")
-    ax.set_xlabel(f"{metric} of e over the samples (m); whiskers 5-95 %")
+    ax.set_xlabel(f"{metric} of e over the samples ({UNITS[metric]}); whiskers 5-95 %")
+    ax.set_ylabel("gain set")
     ax.set_title(f"{text(scenario)}: {metric} per Monte Carlo sample", fontsize=10, loc="left")
     return fig

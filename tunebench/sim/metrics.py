@@ -47,6 +47,7 @@ __all__ = [
     "EFFORT_METRICS",
     "METRICS",
     "TABLE2_COLUMNS",
+    "UNITS",
     "accumulate",
     "accumulate_lane",
     "aggregate",
@@ -54,6 +55,7 @@ __all__ = [
     "finalize",
     "lost_tracking",
     "lower_bounds",
+    "metric_label",
     "new_accumulator",
     "over_limits",
 ]
@@ -85,6 +87,34 @@ EFFORT_METRICS: tuple[str, ...] = (
     "sat_fraction",
     "u_tv",
 )
+# Each metric's unit (the table above; 1: a fraction) and what it is, as a figure's axis says.
+UNITS: dict[str, str] = {
+    "max": "m", "min": "m", "mean": "m", "rms": "m", "std": "m", "peak_to_peak": "m",
+    "max_abs": "m", "iae": "m s", "u_max_abs": "V", "u_rms": "V", "u_demand_max_abs": "V",
+    "sat_fraction": "1", "u_tv": "V/s",
+}  # fmt: skip
+_QUANTITIES = {
+    "max": "max tracking error e",
+    "min": "min tracking error e",
+    "mean": "mean tracking error e",
+    "rms": "rms tracking error e",
+    "std": "standard deviation of the tracking error e",
+    "peak_to_peak": "peak-to-peak tracking error e",
+    "max_abs": "max |e|, largest tracking error",
+    "iae": "integral of |e| over time, IAE",
+    "u_max_abs": "max |u|, valve command after the limit",
+    "u_rms": "rms valve command u",
+    "u_demand_max_abs": "max |u demand|, valve command asked for",
+    "sat_fraction": "fraction of steps at the command limit",
+    "u_tv": "valve input total variation u TV",
+}
+
+
+def metric_label(metric: str) -> str:
+    """An axis label: the metric's quantity and unit, ``rms tracking error e (m)``."""
+    return f"{_QUANTITIES.get(metric, metric)} ({UNITS[metric]})"
+
+
 # Table 2 column title -> our metric.
 TABLE2_COLUMNS = {
     "Max": "max",

@@ -11,9 +11,11 @@ objective; an optional first line ``# tunebench-front {...}`` records what it is
 :func:`read_front` refuses a file that is not a front in one line naming the file and the
 column.
 
-**The figure** is a log-log PNG (where the values allow) of error against effort, each front as
-the step function the dominance statement reads (:func:`plot_fronts`, matplotlib's Agg backend,
-imported when a figure is drawn: it is slow to import).
+**The figure** is a log-log PNG (where the values allow) of error against effort, each axis
+labelled with its metric's quantity and unit, each front as the step function the dominance
+statement reads, its knee and the marked gains of its controller in its colour
+(:func:`fronts_figure`, :func:`plot_fronts`; matplotlib's Agg backend, imported when a figure
+is drawn: it is slow to import).
 
 **``tunebench front``** (:func:`front_report`, :func:`render_fronts`) reads fronts that share
 their objectives, marks points, and compares them with :func:`tunebench.tuning.pareto.dominance`;
@@ -29,7 +31,7 @@ import json
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -41,9 +43,12 @@ from tunebench.display import text
 from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.scenario import load_scenario
 from tunebench.outdir import check_file_writable
-from tunebench.sim.metrics import METRICS
+from tunebench.sim.metrics import METRICS, metric_label
 from tunebench.tuning.objective import Objective
 from tunebench.tuning.pareto import Dominance, as_points, dominance, extreme, knee, non_dominated
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "META_COLUMNS",
@@ -56,6 +61,7 @@ __all__ = [
     "flat_gains",
     "front_report",
     "front_table",
+    "fronts_figure",
     "load_fronts",
     "mark_points",
     "plot_fronts",
@@ -244,17 +250,19 @@ def _numbers(table: pd.DataFrame, objectives: list[str], source: str) -> None:
 # --- the figure --------------------------------------------------------------------------------
 
 
-def plot_fronts(
-    path: str | Path,
+def fronts_figure(
     fronts: Sequence[np.ndarray],
     labels: Sequence[str],
     objectives: Sequence[str],
     marks: Sequence[tuple[str, float, float]] = (),
     knees: Sequence[int | None] = (),
-) -> None:
-    """A PNG (log-log where the values allow) of error (first objective) against effort
-    (second): each front as the step function the dominance statement reads, its points, its
-    knee; ``marks`` (label, effort, error) as single marked points. Written atomically."""
+    mark_fronts: Sequence[int | None] = (),
+) -> Figure:
+    """The figure (log-log where the values allow) of error (first objective) against effort
+    (second), each axis its metric's quantity and unit: each front as the step function the
+    dominance statement reads, its points, its knee; ``marks`` (label, effort, error) as single
+    marked points, each in the colour of its front (``mark_fronts``: the index of the front of
+    the mark's controller, None for a controller without one: a colour no front has)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib: slow to import
     from matplotlib.figure import Figure
 
@@ -263,17 +271,24 @@ def plot_fronts(
     fig = Figure(figsize=(10.5 if beside else 7.0, 5.0), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
+    # the fronts take the colour cycle's first colours, marks without a front the next ones
+    colours = [f"C{i}" for i in range(10)]
     knees = list(knees) + [None] * (len(fronts) - len(knees))
-    for f, label, k in zip(fronts, labels, knees, strict=True):
+    mark_fronts = list(mark_fronts) + [None] * (len(marks) - len(mark_fronts))
+    for i, (f, label, k) in enumerate(zip(fronts, labels, knees, strict=True)):
         f = as_points(f)
+        colour = colours[i % len(colours)]
         order = np.argsort(f[:, 1], kind="stable")
         x, y = f[order, 1], np.minimum.accumulate(f[order, 0])
-        (line,) = ax.step(x, y, where="post", label=f"{label} ({len(f)} points)")
-        ax.plot(f[:, 1], f[:, 0], "o", ms=3, color=line.get_color())
+        ax.step(x, y, where="post", color=colour, label=f"{label} ({len(f)} points)")
+        ax.plot(f[:, 1], f[:, 0], "o", ms=3, color=colour)
         if k is not None:
-            ax.plot(f[k, 1], f[k, 0], "*", ms=12, color=line.get_color(), mec="k")
-    for label, effort, error in marks:
-        ax.plot(effort, error, "X", ms=9, mec="k", label=label)
+            ax.plot(f[k, 1], f[k, 0], "*", ms=12, color=colour, mec="k")
+    spare = len(fronts)
+    for (label, effort, error), j in zip(marks, mark_fronts, strict=True):
+        if j is None:
+            j, spare = spare, spare + 1
+        ax.plot(effort, error, "X", ms=9, mec="k", color=colours[j % len(colours)], label=label)
     allp = np.vstack(
         [as_points(f)[:, :2] for f in fronts] + [[[err, eff]] for _, eff, err in marks]
     )
@@ -281,18 +296,42 @@ def plot_fronts(
         ax.set_xscale("log")
     if (allp[:, 0] > 0).all():
         ax.set_yscale("log")
-    ax.set_xlabel(objectives[1])
-    ax.set_ylabel(objectives[0])
-    ax.set_title(f"Pareto fronts: {objectives[0]} vs {objectives[1]} (★ knee)")
+    ax.set_xlabel(metric_label(objectives[1]))
+    ax.set_ylabel(metric_label(objectives[0]))
+    ax.set_title(f"Pareto fronts: {objectives[0]} vs {objectives[1]} (★ knee, X marked gains)")
     ax.grid(True, which="both", alpha=0.3)
     if beside:
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     else:
         ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def plot_fronts(
+    path: str | Path,
+    fronts: Sequence[np.ndarray],
+    labels: Sequence[str],
+    objectives: Sequence[str],
+    marks: Sequence[tuple[str, float, float]] = (),
+    knees: Sequence[int | None] = (),
+    mark_fronts: Sequence[int | None] = (),
+) -> None:
+    """:func:`fronts_figure` as a PNG, written atomically."""
+    fig = fronts_figure(fronts, labels, objectives, marks, knees, mark_fronts)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     write_atomic(path, buf.getvalue())
+
+
+def _mark_fronts(fronts: Sequence[Front], marks: Sequence[Mark]) -> list[int | None]:
+    """Each mark's front in the figure: the one its controller's point was simulated under
+    (:func:`mark_points`), None for a controller without a front."""
+    out: list[int | None] = []
+    for m in marks:
+        ours = [i for i, f in enumerate(fronts) if f.controller == m.controller]
+        out.append(next((i for i in ours if fronts[i].label == m.front), ours[0] if ours else None))
+    return out
 
 
 # --- tunebench front ---------------------------------------------------------------------------
@@ -305,6 +344,7 @@ class Mark:
     label: str
     values: tuple[float, ...]  # the fronts' objectives, in their order
     front: str = ""  # the front whose scenarios it was simulated on
+    controller: str = ""  # its controller's name, as the fronts and gains files give it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -379,6 +419,7 @@ def compare_fronts(
             objectives,
             [(m.label, m.values[1], m.values[0]) for m in marks],
             knees,
+            _mark_fronts(fronts, marks),
         )
     return FrontReport(
         tuple(fronts), knees, stated, tuple(marks), None if png is None else str(png)
@@ -456,7 +497,7 @@ def mark_points(
         over = [_LIMIT_NAMES.get(k, k) for k, v in ev.constraints.items() if v > 0]
         if over:
             label += f" (over the limits: {', '.join(over)})"
-        marks.append(Mark(label, tuple(ev.values), ref.label))
+        marks.append(Mark(label, tuple(ev.values), ref.label, name))
     return marks
 
 
