@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from tunebench.errors import TunebenchError
+from tunebench.sim.metrics import UNITS
 
 __all__ = [
     "Bound",
@@ -66,11 +67,6 @@ __all__ = [
     "reference_point",
 ]
 
-# Units of the metrics a front may hold (tunebench.sim.metrics), for the statement's numbers.
-UNITS = {
-    "rms": "m", "max_abs": "m", "std": "m", "peak_to_peak": "m", "iae": "m s",
-    "u_tv": "V/s", "u_rms": "V", "u_max_abs": "V", "u_demand_max_abs": "V", "sat_fraction": "",
-}  # fmt: skip
 GRID_POINTS = 256  # effort grid of the dominance statement
 REF_MARGIN = 0.1  # the reference point lies 10 % of each objective's range beyond its worst
 
@@ -444,7 +440,7 @@ def _runner_up(
 def _stretch_line(s: Stretch, err: str, eff: str) -> str:
     """One sentence of the statement: who is lowest over a range of the effort."""
     where = f"{eff} {s.low:.4g}" if s.low == s.high else f"{eff} {s.low:.4g}–{s.high:.4g}"
-    where += f" {UNITS[eff]}" if UNITS.get(eff) else ""
+    where += f" {UNITS[eff]}" if UNITS.get(eff, "1") != "1" else ""
     if s.runner_up is None:
         return f"at {where}: only {s.leader} has a point (the others need more {eff})"
     if s.ratio_max <= 1.0 + 1e-12:  # identical there: neither is lower
