@@ -36,12 +36,13 @@ def kernels_cached() -> bool:
 
 
 def drop_stale_cache() -> None:
-    """Delete the package's *.nbi/*.nbc files if any source changed since they were made."""
+    """Delete the package's *.nbi/*.nbc files (and the compiled kernels' markers, *.nbm) if
+    any source changed since they were made."""
     try:
         digest = source_digest()
         if _STAMP.is_file() and _STAMP.read_text() == digest:
             return
-        for cached in _PACKAGE.rglob("__pycache__/*.nb[ic]"):
+        for cached in _PACKAGE.rglob("__pycache__/*.nb[icm]"):  # m: sim.warmup's markers
             cached.unlink(missing_ok=True)
         _STAMP.parent.mkdir(exist_ok=True)
         _STAMP.write_text(digest)

@@ -30,6 +30,7 @@ from typing import Annotated, Any
 import typer
 from typer.core import TyperGroup
 
+from tunebench import phases
 from tunebench.defaults import (
     DEFAULT_LEASE,
     DEFAULT_LOST_FRACTION,
@@ -127,12 +128,21 @@ class OneLineErrors(TyperGroup):
     def invoke(self, ctx: Any) -> Any:
         """Ctrl-C, answered between two simulator chunks (simulator.CHUNK_MEMBER_STEPS), is one
         line and exit 130; ``tune`` says what its study keeps itself. Output is written whole
-        or not at all (outdir.py, gains.write_atomic), so nothing is left half-written."""
+        or not at all (outdir.py, gains.write_atomic), so nothing is left half-written.
+
+        A kernel not compiled yet is compiled apart, in a child process, saying so on stderr
+        (:mod:`tunebench.sim.warmup`): Ctrl-C then stops it at once."""
+        phases.COMPILE_SHOW[0] = _say
         try:
             return super().invoke(ctx)
         except KeyboardInterrupt:
             _error("interrupted (Ctrl-C); no output was changed")
             raise typer.Exit(130) from None
+
+
+def _say(line: str) -> None:
+    """A line on stderr (above a progress bar, which redirects stderr while it runs)."""
+    print(line, file=sys.stderr, flush=True)
 
 
 app = typer.Typer(

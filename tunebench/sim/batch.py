@@ -31,6 +31,7 @@ import numba as nb
 import numpy as np
 import pandas as pd
 
+from tunebench import phases
 from tunebench.controllers import Controller, GainError, get_controller
 from tunebench.controllers.base import OBSERVER_BANDWIDTH
 from tunebench.model.actuator import largest_stable_bandwidth
@@ -285,6 +286,10 @@ def simulate_batch(
     if not members:
         raise ValueError("empty batch")
     packed = pack(members, tableau)
+    if phases.COMPILE_SHOW[0] is not None:  # the command line's compile phase
+        from tunebench.sim.warmup import compile_missing
+
+        compile_missing(packed, mode, phases.COMPILE_SHOW[0])
     trace_out = _trace_array(packed.n_steps, trace, trace_every)
     chunk = _chunk(len(members), abort)
     stop = None if abort is None else abort.stop

@@ -43,7 +43,7 @@ from tunebench.sim.lanes import (
     block_layout,
 )
 
-__all__ = ["Blocks", "block_keys", "run"]
+__all__ = ["Blocks", "block_keys", "kernels_used", "run"]
 
 
 def run(
@@ -74,14 +74,10 @@ def run(
     true_state = np.array([reads_true_state(row) for row in packed.sensor], dtype=np.bool_)
     inputs = LaneInputs(packed, block_keys(packed, true_state), true_state, _rows_in(packed))
     runners = []
-    lanes_wide = W_FAST if fast else W_EXACT
-    for width, layout in block_layout(inputs.keys, lanes_wide, narrow=narrow is not None):
-        first = [block[0] for block in layout]  # a block's lane 0 is a real member
+    for width, layout, kinds in _layout(packed, inputs.keys, fast, narrow is not None):
         if width == 1 and narrow is not None:  # members alone: the scalar kernel
-            runners.append(narrow(np.array(first, dtype=np.int64)))
+            runners.append(narrow(np.array([block[0] for block in layout], dtype=np.int64)))
             continue
-        # one kernel per controller, with or without the machine's code (its blocks share it)
-        kinds = [(int(packed.cid[i]), bool(packed.plant[i]["machine"])) for i in first]
         for kind in sorted(set(kinds)):
             of_kind = [block for block, k in zip(layout, kinds, strict=True) if k == kind]
             runners.append(
@@ -89,6 +85,27 @@ def run(
             )
     drive(runners, packed.n_steps, chunk, abort)
     return collect(runners, packed.cid.shape[0], trace_out, trace_every)
+
+
+def _layout(packed: Packed, keys: list[tuple], fast: bool, narrow: bool) -> list[tuple]:
+    """:func:`~tunebench.sim.lanes.block_layout` of the batch, each width's blocks with their
+    kinds: (controller id, machine's code or not) of each block (a block's lane 0 is a real
+    member), one lane kernel per kind."""
+    out = []
+    for width, layout in block_layout(keys, W_FAST if fast else W_EXACT, narrow=narrow):
+        kinds = [(int(packed.cid[b[0]]), bool(packed.plant[b[0]]["machine"])) for b in layout]
+        out.append((width, layout, kinds))
+    return out
+
+
+def kernels_used(packed: Packed, fast: bool, narrow: bool) -> set[tuple[int, bool]]:
+    """The compiled kernels :func:`run` calls for ``packed``: (controller id, machine's code)
+    per lane kernel, and (-1, False) for the scalar kernel (members alone, ``narrow``)."""
+    true_state = np.array([reads_true_state(row) for row in packed.sensor], dtype=np.bool_)
+    used: set[tuple[int, bool]] = set()
+    for width, _, kinds in _layout(packed, block_keys(packed, true_state), fast, narrow):
+        used |= {(-1, False)} if width == 1 and narrow else set(kinds)
+    return used
 
 
 def block_keys(packed: Packed, true_state: np.ndarray) -> list[tuple]:

@@ -6,20 +6,113 @@ process loads it from there in about a second. :func:`compile_kernels` runs one 
 per kernel, so that the compile happens here, where the caller chose it (the test session
 splits the kernels over the cores: tests/conftest.py), and not inside the first loop that
 would have triggered it.
+
+The command line compiles apart (:func:`compile_missing`, when
+:data:`tunebench.phases.COMPILE_SHOW` is set): before a batch whose kernels are not marked compiled
+(:func:`missing`), a child process (``python -m tunebench.sim.warmup``) compiles them into
+the cache while the command shows "compiling" with its elapsed time; Ctrl-C stops the child
+at once (a compile in this process would answer it only when LLVM returns, tens of seconds
+later), and the seconds are booked as compile time, not simulation
+(:func:`tunebench.phases.compile_seconds`).
+A kernel's marker (``__pycache__/kernel-*.nbm`` beside numba's files, dropped with them when a
+source changes: tunebench._numba_cache) holds the size and time of the files numba keys its
+cache on, so that a touched file (which numba recompiles) is not taken as compiled.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Sequence
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 
-from tunebench.controllers import get_controller
+from tunebench import phases
+from tunebench._numba_cache import _PACKAGE
+from tunebench.controllers import REGISTRY, get_controller
 from tunebench.model.scenario import load_scenario
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.lanes import W_EXACT, W_FAST
 
-__all__ = ["compile_kernels"]
+__all__ = [
+    "Kernel",
+    "compile_apart",
+    "compile_kernels",
+    "compile_missing",
+    "missing",
+]
+
+# The files whose compiled functions a kernel holds (numba keys each cached function on its
+# own file's size and modification time).
+_KEYED = ("sim/lanes.py", "sim/scalar.py")
+ESTIMATE_S = 60  # a lane kernel's cold compile on an idle 2-core machine (benchmarks/README.md)
+SAY_EVERY = 15.0  # s between "still compiling" lines
+
+
+@dataclasses.dataclass(frozen=True, order=True)
+class Kernel:
+    """One compiled kernel: ``mode`` "exact" or "fast" (a controller's lane kernel, with or
+    without the ``machine``'s code) or "scalar" (every controller's laws in one)."""
+
+    mode: str
+    controller: str = ""
+    machine: bool = False
+
+    @property
+    def marker(self) -> Path:
+        name = f"kernel-{self.mode}-{self.controller or 'all'}-{int(self.machine)}.nbm"
+        return _PACKAGE / "__pycache__" / name
+
+    def __str__(self) -> str:
+        if self.mode == "scalar":
+            return "the scalar kernel"
+        return f"{self.controller} {self.mode}" + (" (machine)" if self.machine else "")
+
+
+def _stamp() -> str:
+    return ";".join(f"{(st := (_PACKAGE / f).stat()).st_size}:{st.st_mtime_ns}" for f in _KEYED)
+
+
+def missing(kernels: Iterable[Kernel]) -> list[Kernel]:
+    """The ``kernels`` not marked compiled for today's sources (see the module's text)."""
+    stamp = _stamp()
+    out = []
+    for k in sorted(set(kernels)):
+        try:
+            if k.marker.read_text() == stamp:
+                continue
+        except OSError:
+            pass
+        out.append(k)
+    return out
+
+
+def _mark(kernels: Iterable[Kernel]) -> None:
+    stamp = _stamp()
+    for k in kernels:
+        try:
+            k.marker.parent.mkdir(exist_ok=True)
+            k.marker.write_text(stamp)
+        except OSError:  # a read-only install: every run then compiles apart first
+            pass
+
+
+def kernels_of(packed, mode: str) -> list[Kernel]:
+    """The kernels ``simulate_batch`` runs ``packed`` on in ``mode``."""
+    from tunebench.controllers import _BY_ID
+    from tunebench.sim.blocks import kernels_used
+
+    if mode == "scalar":
+        return [Kernel("scalar")]
+    used = kernels_used(packed, fast=mode == "fast", narrow=mode != "fast")
+    return [
+        Kernel("scalar") if cid < 0 else Kernel(mode, _BY_ID[cid].name, machine)
+        for cid, machine in used
+    ]
 
 
 def compile_kernels(
@@ -42,15 +135,73 @@ def compile_kernels(
             controller = get_controller(name)
             width = {"scalar": 1, "exact": W_EXACT, "fast": W_FAST}[mode]
             simulate_batch([Member(scenario, controller)] * width, mode=mode)
+            scalar = mode == "scalar"  # one kernel, whatever the controllers and the plant
+            _mark([Kernel(mode, "" if scalar else controller.name, machine and not scalar)])
+
+
+def compile_apart(kernels: Sequence[Kernel], show: Callable[[str], None] = print) -> float:
+    """Compile ``kernels`` in a child process; ``show(line)`` says what and for about how long
+    when it starts, every :data:`SAY_EVERY` s, and when it is done. Returns the seconds waited
+    (also added to :func:`tunebench.phases.compile_seconds`). Ctrl-C stops the child and raises
+    KeyboardInterrupt within a second. A child that fails leaves the compile to the batch
+    itself (its error is then the run's own)."""
+    t0 = time.perf_counter()
+    what = ", ".join(map(str, kernels))
+    show(
+        f"compiling the simulator (first run: {what}; about {ESTIMATE_S * len(kernels)} s on"
+        " 2 cores; later runs load it from the cache)"
+    )
+    with tempfile.TemporaryFile() as log:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "tunebench.sim.warmup", "--kernels",
+             *(f"{k.mode}:{k.controller}:{int(k.machine)}" for k in kernels)],
+            stdout=log, stderr=log, start_new_session=True,  # Ctrl-C reaches us, not it
+            env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)},
+        )  # fmt: skip
+        said = t0
+        try:
+            while True:
+                try:
+                    child.wait(timeout=0.5)
+                    break
+                except subprocess.TimeoutExpired:
+                    if time.perf_counter() - said >= SAY_EVERY:
+                        said = time.perf_counter()
+                        show(f"still compiling: {said - t0:.0f} s so far")
+        except BaseException:
+            child.kill()
+            child.wait()
+            raise
+        finally:
+            waited = time.perf_counter() - t0
+            phases.COMPILED[0] += waited
+    if child.returncode == 0:
+        show(f"compiled in {waited:.0f} s")
+    return waited
+
+
+def compile_missing(packed, mode: str, show: Callable[[str], None]) -> None:
+    """Before a batch (``packed``, ``mode``): compile apart the kernels it needs that are not
+    compiled yet (:func:`missing`, :func:`compile_apart`); nothing when all are."""
+    todo = missing(kernels_of(packed, mode))
+    if todo:
+        compile_apart(todo, show)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=compile_kernels.__doc__)
-    parser.add_argument("--mode", action="append", required=True)
+    parser.add_argument("--mode", action="append")
     parser.add_argument("--machine", action="store_true")
-    parser.add_argument("controllers", nargs="+")
+    parser.add_argument("--kernels", nargs="+", help="MODE:CONTROLLER:MACHINE (0 or 1) each")
+    parser.add_argument("controllers", nargs="*")
     args = parser.parse_args(argv)
-    compile_kernels(args.controllers, args.mode, args.machine)
+    if args.kernels:
+        for spec in args.kernels:
+            mode, controller, machine = spec.split(":")
+            names = [controller] if controller else list(REGISTRY)[:1]
+            compile_kernels(names, [mode], machine == "1")
+    else:
+        compile_kernels(args.controllers, args.mode, args.machine)
 
 
 if __name__ == "__main__":

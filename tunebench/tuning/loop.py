@@ -50,6 +50,7 @@ from rich.progress import (
 
 from tunebench.controllers import Controller
 from tunebench.errors import TuneError
+from tunebench.phases import compile_seconds
 from tunebench.tuning.objective import (
     AGGREGATES,
     DEFAULT_MAX_SAT_FRACTION,
@@ -126,9 +127,12 @@ def _evaluate_and_tell(
     ones; CMA-ES and GP skip them as they skip failed ones), with user attributes ``aborted``,
     ``aborted_step``, ``aborted_bound`` and ``aborted_threshold``.
     """
-    t0 = time.perf_counter()
+    t0, compiled0 = time.perf_counter(), compile_seconds()
     evals = objective.evaluate([space.decode(tr.params) for tr in asked], abort_above)
     t1 = time.perf_counter()
+    compiled = compile_seconds() - compiled0  # the command line's compile phase, apart
+    timings["compile"] = timings.get("compile", 0.0) + compiled
+    t0 += compiled
     for trial, ev in zip(asked, evals, strict=True):
         if ev.aborted:
             trial.set_user_attr(ABORTED, True)

@@ -377,7 +377,9 @@ def render_result(result: TuneResult, console: Any) -> None:
         f"{result.trials} trials in the study ({result.new_trials} new, {result.failed} failed,"
         f" {result.infeasible} over the effort limits |u_demand| <= {obj.u_limit:g} V,"
         f" sat_fraction <= {obj.max_sat_fraction:g});"
-        f" {result.wall:.1f} s: simulation {t['simulation']:.1f} s, sampler {t['sampler']:.1f} s,"
+        f" {result.wall:.1f} s:"
+        + (f" compiling the simulator {t['compile']:.1f} s," if t.get("compile") else "")
+        + f" simulation {t['simulation']:.1f} s, sampler {t['sampler']:.1f} s,"
         f" storage {t['storage']:.1f} s"
     )
     if result.early_abort is not None:
