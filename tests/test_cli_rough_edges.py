@@ -3,7 +3,8 @@ option, file or key, exit 2, and nothing written (numbers: the issue's list)."""
 
 from __future__ import annotations
 
-import contextlib
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -224,25 +225,60 @@ def test_8_14_an_unmeasurable_or_impossible_scenario_is_refused(work, toml, mess
 # --- 12, 13: what a run says while it runs and when it is stopped ---------------------------------
 
 
-@pytest.mark.parametrize("cached", [True, False], ids=["warm", "cold"])
-def test_12_the_bench_spinner_says_compiling_only_when_nothing_is_cached(work, monkeypatch, cached):
-    from tunebench.reports import bench
+def test_12_a_kernel_not_compiled_yet_compiles_apart_shown_and_booked_apart(work, monkeypatch):
+    """The compile phase says what it compiles and for about how long, runs in a child process
+    (here it finds the test session's cache: a few seconds), marks what it compiled, and
+    tune books it apart from simulation."""
+    from tunebench.sim import warmup
 
-    said: list[str] = []
+    asked: list[list] = []
+    real_missing = warmup.missing
 
-    @contextlib.contextmanager
-    def record(enabled, total):
-        yield said.append
+    def pretend(kernels):  # the first batch's kernels count as not compiled, once
+        kernels = list(kernels)
+        asked.append(kernels)
+        return kernels if len(asked) == 1 else real_missing(kernels)
 
-    monkeypatch.setattr(bench, "progress_steps", record)
-    monkeypatch.setattr(bench, "kernels_cached", lambda: cached)
-    result = invoke(
-        "bench", "-s", "short.toml", "-c", "pid", "--no-plots", "--no-tuned", "-o", "out"
-    )
+    monkeypatch.setattr(warmup, "missing", pretend)
+    result = invoke("tune", "pid", "-s", "short.toml", "--trials", "8", "--batch", "8",
+                    "--storage", f"journal:{work / 'j.log'}", "--out", "pid.toml")  # fmt: skip
     assert result.exit_code == 0, result.output
-    simulating = [s for s in said if s.startswith("simulating")]
-    note = "" if cached else " (compiling the simulator first: about a minute)"
-    assert simulating == [f"simulating 1 closed loops{note}"]
+    err = result.stderr
+    assert "compiling the simulator (first run: pid exact; about 75 s on 2 cores" in err, err
+    assert re.search(r"^compiled in \d+ s$", err, re.M), err
+    summary = re.search(r"compiling the simulator ([\d.]+) s, simulation ([\d.]+) s", result.stdout)
+    assert summary, result.stdout
+    assert warmup.Kernel("exact", "pid").marker.is_file()
+    assert asked[0] == [warmup.Kernel("exact", "pid")]
+
+
+def test_12_ctrl_c_while_compiling_answers_within_two_seconds(work, monkeypatch):
+    import signal
+    import threading
+    import time
+
+    from tunebench.sim import warmup
+
+    monkeypatch.setattr(warmup, "missing", lambda kernels: list(kernels))
+    child = [sys.executable, "-c", "import time; time.sleep(60)"]  # a compile that never ends
+    monkeypatch.setattr(warmup, "_command", lambda kernels: child)
+    started: list = []
+    real_popen = warmup.subprocess.Popen
+
+    def popen(*args, **kwargs):
+        started.append(real_popen(*args, **kwargs))
+        threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT)).start()
+        return started[-1]
+
+    monkeypatch.setattr(warmup.subprocess, "Popen", popen)
+    t0 = time.perf_counter()
+    result = invoke("bench", "-s", "short.toml", "-c", "pid", "--no-plots", "--no-tuned", "-o",
+                    "out")  # fmt: skip
+    answered = time.perf_counter() - t0 - 1.0
+    assert result.exit_code == 130, result.output
+    assert "interrupted (Ctrl-C)" in result.stderr
+    assert answered < 2.0, answered
+    assert started and started[0].poll() is not None  # the child is gone too
 
 
 def test_13_a_second_ctrl_c_while_tune_stops_still_says_how_to_resume(work, monkeypatch):

@@ -29,12 +29,6 @@ def source_digest() -> str:
     return h.hexdigest()
 
 
-def kernels_cached() -> bool:
-    """Whether any compiled kernel of the package is in numba's cache (after
-    :func:`drop_stale_cache`): if none is, the next simulation compiles first."""
-    return any(_PACKAGE.rglob("__pycache__/*.nbi"))
-
-
 def drop_stale_cache() -> None:
     """Delete the package's *.nbi/*.nbc files (and the compiled kernels' markers, *.nbm) if
     any source changed since they were made."""

@@ -138,6 +138,8 @@ class OneLineErrors(TyperGroup):
         except KeyboardInterrupt:
             _error("interrupted (Ctrl-C); no output was changed")
             raise typer.Exit(130) from None
+        finally:
+            phases.COMPILE_SHOW[0] = None  # the library (a test calling it next) compiles itself
 
 
 def _say(line: str) -> None:

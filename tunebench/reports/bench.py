@@ -45,7 +45,6 @@ from typing import Any
 
 from rich.console import Console
 
-from tunebench._numba_cache import kernels_cached
 from tunebench.controllers import PAPER_CONTROLLERS, get_controller
 from tunebench.controllers.gains import GainSet, GainsFileError, read_gains_file
 from tunebench.defaults import TUNED_GAINS_DIR
@@ -188,16 +187,10 @@ def run(
 ) -> Bench:
     """Simulate every scenario x gain set in one batch."""
     members = plan(scenarios, gain_sets)
-    step(f"simulating {len(members)} closed loops{_compile_note()}")
+    step(f"simulating {len(members)} closed loops")
     result = simulate_batch(members, trace=trace, trace_every=TRACE_EVERY)
     created = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     return Bench(list(scenarios), list(gain_sets), result, created)
-
-
-def _compile_note() -> str:
-    """Said beside the spinner only when nothing compiled is cached (a fresh install or an
-    edited source): the first run then compiles for about a minute (docs/architecture.md)."""
-    return "" if kernels_cached() else " (compiling the simulator first: about a minute)"
 
 
 def run_monte_carlo(
@@ -222,7 +215,7 @@ def run_monte_carlo(
         for gs in gain_sets
         for sample in draws
     ]
-    step(f"simulating {len(members)} closed loops{_compile_note()}")
+    step(f"simulating {len(members)} closed loops")
     result = simulate_batch(members)
     worst = None
     if trace:

@@ -49,7 +49,8 @@ __all__ = [
 # The files whose compiled functions a kernel holds (numba keys each cached function on its
 # own file's size and modification time).
 _KEYED = ("sim/lanes.py", "sim/scalar.py")
-ESTIMATE_S = 60  # a lane kernel's cold compile on an idle 2-core machine (benchmarks/README.md)
+# A cold compile on 2 cores, s (measured: the scalar kernel 28 s, a lane kernel 75 s idle).
+ESTIMATE_S = {"scalar": 30, "exact": 75, "fast": 75}
 SAY_EVERY = 15.0  # s between "still compiling" lines
 
 
@@ -148,14 +149,13 @@ def compile_apart(kernels: Sequence[Kernel], show: Callable[[str], None] = print
     t0 = time.perf_counter()
     what = ", ".join(map(str, kernels))
     show(
-        f"compiling the simulator (first run: {what}; about {ESTIMATE_S * len(kernels)} s on"
-        " 2 cores; later runs load it from the cache)"
+        f"compiling the simulator (first run: {what}; about"
+        f" {sum(ESTIMATE_S[k.mode] for k in kernels)} s on 2 cores; later runs load it from"
+        " the cache)"
     )
     with tempfile.TemporaryFile() as log:
         child = subprocess.Popen(
-            [sys.executable, "-m", "tunebench.sim.warmup", "--kernels",
-             *(f"{k.mode}:{k.controller}:{int(k.machine)}" for k in kernels)],
-            stdout=log, stderr=log, start_new_session=True,  # Ctrl-C reaches us, not it
+            _command(kernels), stdout=log, stderr=log, start_new_session=True,  # Ctrl-C: us
             env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)},
         )  # fmt: skip
         said = t0
@@ -178,6 +178,12 @@ def compile_apart(kernels: Sequence[Kernel], show: Callable[[str], None] = print
     if child.returncode == 0:
         show(f"compiled in {waited:.0f} s")
     return waited
+
+
+def _command(kernels: Sequence[Kernel]) -> list[str]:
+    """The child's command line: this module with the kernels to compile."""
+    specs = [f"{k.mode}:{k.controller}:{int(k.machine)}" for k in kernels]
+    return [sys.executable, "-m", "tunebench.sim.warmup", "--kernels", *specs]
 
 
 def compile_missing(packed, mode: str, show: Callable[[str], None]) -> None:
