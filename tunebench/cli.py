@@ -34,6 +34,7 @@ from tunebench import phases
 from tunebench.defaults import (
     DEFAULT_LEASE,
     DEFAULT_LOST_FRACTION,
+    DEFAULT_MAX_MEMBER_STEPS,
     DEFAULT_MAX_SAT_FRACTION,
     DEFAULT_MAX_TRACE_MB,
     DEFAULT_OUT,
@@ -225,6 +226,16 @@ MaxSatOption = Annotated[
 ]
 OutOption = Annotated[
     Path, typer.Option("--out", "-o", help="Folder for the output files (created if missing).")
+]
+# How much a check or a tune may simulate before it is refused (tunebench.phases.check_work).
+MaxMemberStepsOption = Annotated[
+    float,
+    typer.Option(
+        min=1.0,
+        metavar="STEPS",
+        help="Refuse a run whose closed loops would simulate more steps than this, summed over"
+        " the loops (1e11: about 80 min on 2 cores).",
+    ),
 ]
 # Monte Carlo over a scenario's [uncertainty] (the same for simulate, bench, tune and check).
 SamplesOption = Annotated[
@@ -453,6 +464,7 @@ def tune(
             " estimate) and tune its bandwidth with the gains.",
         ),
     ] = False,
+    max_member_steps: MaxMemberStepsOption = DEFAULT_MAX_MEMBER_STEPS,
 ) -> None:
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
 
@@ -486,6 +498,7 @@ def tune(
             early_abort=early_abort,
             mode=mode,
             observer=observer,
+            max_member_steps=max_member_steps,
         )
         loop.run_tuning(spec, output_console())
     except loop.TuneInterrupted as exc:
@@ -528,25 +541,31 @@ def check(
             " (see `tunebench margins`), e.g. noise_std=5e-6, delay=2, mass=0.7."
         ),
     ] = None,
+    max_member_steps: MaxMemberStepsOption = DEFAULT_MAX_MEMBER_STEPS,
 ) -> None:
     """The CI gate: exit 0 only if every gains file beats every baseline on every scenario.
 
     Within the effort limits; with samples, on held-out draws and significantly (Wilcoxon);
     with --margin, holding out to each demanded margin."""
+    from tunebench.phases import progress_steps
     from tunebench.tuning.check import check_gains, render_check  # scipy.stats: slow to import
 
-    report = check_gains(
-        gains_file,
-        scenarios=scenario or None,
-        metric=metric,
-        against=against,
-        u_limit=u_limit,
-        max_sat_fraction=max_sat_fraction,
-        samples=samples,
-        sample_seed=sample_seed,
-        aggregate=aggregate,
-        margins=margin or (),
-    )
+    stages = 1 + len(scenario) if margin and scenario else None if margin else 1
+    with progress_steps(True, total=stages) as step:  # (margins on the paper's: how many?)
+        report = check_gains(
+            gains_file,
+            scenarios=scenario or None,
+            metric=metric,
+            against=against,
+            u_limit=u_limit,
+            max_sat_fraction=max_sat_fraction,
+            samples=samples,
+            sample_seed=sample_seed,
+            aggregate=aggregate,
+            margins=margin or (),
+            max_member_steps=max_member_steps,
+            step=step,
+        )
     render_check(report, output_console())
     if not report.passed:
         raise typer.Exit(1)
@@ -615,9 +634,12 @@ def front(
 
     Extremes and knees, which front is lowest at which effort, which are dominated,
     hypervolumes; marked points simulated on the first front's scenarios."""
+    from tunebench.phases import progress_steps
     from tunebench.tuning.fronts import front_report, render_fronts
 
-    render_fronts(front_report(csv, gains or (), paper, png), output_console())
+    with progress_steps(True, total=3 if gains or paper else 2) as step:
+        report = front_report(csv, gains or (), paper, png, step=step)
+    render_fronts(report, output_console())
 
 
 # --- identification (issue 23) ---

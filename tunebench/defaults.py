@@ -31,6 +31,11 @@ DEFAULT_LOST_FRACTION = 0.05
 DEFAULT_U_LIMIT = 10.0  # V
 DEFAULT_MAX_SAT_FRACTION = 0.01
 
+# --- how much a check or a tune may simulate (tunebench.phases.check_work) ---
+# 1e11 member-steps: about 80 min at exact mode's 50 ns a member-step on 2 cores; the largest
+# committed study (rig, 512 trials x 64 loops x 125 000 steps) is 4.1e9.
+DEFAULT_MAX_MEMBER_STEPS = 1e11
+
 # --- tuning (tunebench.tuning.storage, .workers) ---
 DEFAULT_STORAGE = "sqlite:///results/studies.db"
 DEFAULT_LEASE = 60.0  # s without a heartbeat after which another host's worker counts as dead

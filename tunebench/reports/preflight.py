@@ -3,9 +3,10 @@
 A command refuses up front, before a closed loop runs or a file is written, what could not
 finish: a trace too large (:func:`trace_size`, :func:`check_trace_size`) and an output folder
 it cannot write (:func:`check_out_dir`); both raise :class:`BenchError`. Once the checks pass,
-:func:`progress_steps` shows a progress bar on stderr while it runs. A module of its own because
-the three commands share these and none of them owns them (:mod:`tunebench.reports.bench`,
-:mod:`tunebench.reports.simulate` and :mod:`tunebench.reports.reproduction` import it).
+:func:`progress_steps` (:mod:`tunebench.phases`) shows a progress bar on stderr while it
+runs. A module of its own because the three commands share these and none of them owns
+them (:mod:`tunebench.reports.bench`, :mod:`tunebench.reports.simulate` and
+:mod:`tunebench.reports.reproduction` import it).
 
 Traces cost memory (and, for ``simulate``, disk): their size is estimated before simulating
 (:func:`trace_size`); above ``max_trace_mb`` the run is refused, above :data:`WARN_TRACE_MB` a
@@ -14,28 +15,17 @@ Traces cost memory (and, for ``simulate``, disk): their size is estimated before
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
-import sys
 import tempfile
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    SpinnerColumn,
-    TextColumn,
-    TimeElapsedColumn,
-)
 
 from tunebench.defaults import DEFAULT_MAX_TRACE_MB, DEFAULT_OUT, TRACE_EVERY, WARN_TRACE_MB
 from tunebench.errors import TunebenchError, TunebenchWarning
 from tunebench.model.scenario import Scenario
+from tunebench.phases import progress_steps  # shared with check and tune; re-exported
 from tunebench.sim.batch import TRACE_COLUMNS
 
 __all__ = [
@@ -139,32 +129,3 @@ def check_trace_size(size: TraceSize, max_trace_mb: float, remedy: str) -> None:
         )
     if size.largest_mb > WARN_TRACE_MB:
         warnings.warn(f"the trace will take about {size.describe()}", TraceSizeWarning, 2)
-
-
-@contextlib.contextmanager
-def progress_steps(enabled: bool, total: int) -> Iterator[Callable[[str], None]]:
-    """A rich progress bar on stderr, advanced by calling ``step(description)`` per stage;
-    none when stderr is not a terminal (a CI log would get a stray blank line, nothing else)."""
-    if not enabled or not sys.stderr.isatty():
-        yield lambda description: None
-        return
-    columns = (
-        SpinnerColumn(),
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=Console(stderr=True), transient=True) as progress:
-        task = progress.add_task("starting", total=total)
-        started = False
-
-        def step(description: str) -> None:
-            nonlocal started
-            if started:
-                progress.advance(task)
-            started = True
-            progress.update(task, description=description)
-
-        yield step
-        progress.update(task, completed=total)

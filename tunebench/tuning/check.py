@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,11 +43,13 @@ from scipy import stats
 
 from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
 from tunebench.controllers.gains import GainSet, read_gains_file
+from tunebench.defaults import DEFAULT_MAX_MEMBER_STEPS
 from tunebench.display import fits, fixed3, gains_kind, short_names
 from tunebench.errors import TunebenchError
 from tunebench.margins.axes import demanded_axes
 from tunebench.margins.search import BEYOND, NOMINAL_FAILS, MarginSearch, search_margins
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
+from tunebench.phases import check_work, say_if_long
 from tunebench.sim.batch import Member, simulate_batch
 from tunebench.sim.metrics import AGGREGATES, UNITS
 from tunebench.sim.metrics import aggregate as combine
@@ -141,6 +143,8 @@ def check_gains(
     aggregate: str = "mean",
     alpha: float = 0.01,
     margins: Sequence[str] = (),
+    max_member_steps: float = DEFAULT_MAX_MEMBER_STEPS,
+    step: Callable[[str], None] = lambda description: None,
 ) -> CheckReport:
     """Re-simulate every gains file and baseline on every scenario and compare on ``metric``.
 
@@ -148,7 +152,10 @@ def check_gains(
     for none) and ``max_sat_fraction`` (1 for any) bound each candidate's effort. ``samples``
     (default each scenario's ``[uncertainty] samples``; 0 = nominal only), ``sample_seed``,
     ``aggregate`` and ``alpha``: the held-out Monte Carlo gate of the module docstring.
-    ``margins``: ``AXIS=VALUE`` demands (the module docstring).
+    ``margins``: ``AXIS=VALUE`` demands (the module docstring). A check whose loops would
+    simulate more than ``max_member_steps`` steps is refused before any runs
+    (:func:`tunebench.phases.check_work`); ``step(description)`` is told each stage (a
+    progress bar).
     """
     if metric not in OBJECTIVE_METRICS:
         raise CheckError(f"unknown metric {metric!r} (metrics: {', '.join(OBJECTIVE_METRICS)})")
@@ -170,6 +177,13 @@ def check_gains(
         raise CheckError(f"alpha must be in (0, 1), got {alpha!r}")
     demanded = [demanded_axes(margins, sc) for sc in loaded] if margins else []
     draws = [sc.samples(samples, sample_seed) for sc in loaded]
+    n_sets = len(candidates) + len(baselines)
+    loops = n_sets * sum(len(ds) for ds in draws)
+    member_steps = n_sets * sum(d.n_steps for ds in draws for d in ds)
+    said = check_work(loops, member_steps, max_member_steps,
+                      remedy="give fewer scenarios, --samples or --against")  # fmt: skip
+    say_if_long("check", loops, member_steps)
+    step(f"simulating {said}")
     if any(d.sample >= 0 for ds in draws for d in ds):
         _refuse_tuning_draws(candidates, loaded, sample_seed)
         report = _paired_gate(
@@ -179,6 +193,7 @@ def check_gains(
     else:
         report = _nominal_gate(candidates, baselines, loaded, metric, u_limit, max_sat_fraction)
     for sc, (axes, demands) in zip(loaded, demanded, strict=False):
+        step(f"searching the margins {', '.join(d.text for d in demands)} on {sc.name}")
         sets = [GainSet(c.controller.name, c.gains, c.label, c.provenance, c.path)
                 for c in candidates]  # fmt: skip
         search = search_margins(

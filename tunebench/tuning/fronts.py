@@ -29,7 +29,7 @@ import dataclasses
 import io
 import json
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -561,9 +561,16 @@ def front_report(
     gains_files: Sequence[str | Path] = (),
     paper: bool = False,
     png: str | Path | None = None,
+    step: Callable[[str], None] = lambda description: None,
 ) -> FrontReport:
-    """``tunebench front``: read the fronts, simulate the marked points, compare, plot."""
+    """``tunebench front``: read the fronts, simulate the marked points, compare, plot;
+    ``step(description)`` is told each of those stages (a progress bar)."""
     if png is not None:  # before any simulation
         check_file_writable(png, "--png")
+    step("reading the fronts")
     loaded = load_fronts(paths)
-    return compare_fronts(loaded, mark_points(loaded, gains_files, paper), png)
+    if gains_files or paper:
+        step("simulating the marked gains on the fronts' scenarios")
+    marks = mark_points(loaded, gains_files, paper)
+    step("comparing the fronts" + (" and drawing the figure" if png is not None else ""))
+    return compare_fronts(loaded, marks, png)

@@ -50,7 +50,7 @@ from rich.progress import (
 
 from tunebench.controllers import Controller
 from tunebench.errors import TuneError
-from tunebench.phases import compile_seconds
+from tunebench.phases import compile_seconds, say_if_long
 from tunebench.tuning.objective import (
     AGGREGATES,
     DEFAULT_MAX_SAT_FRACTION,
@@ -287,6 +287,10 @@ def run_tuning(spec: TuneSpec, console: Any = None) -> TuneResult:
     wall0 = time.perf_counter()
     with _quiet():
         session = _open(spec)
+        left = max(0, spec.run.trials - session.n_start)  # a rerun tops the study up
+        per_trial = spec.objective
+        say_if_long(f"tuning {left} trials", left * per_trial.n_loops,
+                    left * per_trial.member_steps, spec.objective.mode)  # fmt: skip
         try:
             with _Progress(console, spec.run.trials) as bar:
                 _loop(session, bar)

@@ -209,6 +209,11 @@ class Objective:
         return len(self.loops)
 
     @property
+    def member_steps(self) -> int:
+        """The steps one gain set's evaluation simulates: every loop's, summed."""
+        return sum(loop.n_steps for loop in self.loops)
+
+    @property
     def sample_seeds(self) -> dict[str, int]:
         """Scenario name -> the seed its samples are drawn with (Monte Carlo scenarios only)."""
         return {

@@ -38,9 +38,11 @@ from typing import Any
 
 from tunebench.controllers import Controller
 from tunebench.controllers.base import OBSERVER_BANDWIDTH
+from tunebench.defaults import DEFAULT_MAX_MEMBER_STEPS
 from tunebench.errors import TuneError
 from tunebench.model.plant import PlantParams
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
+from tunebench.phases import check_work
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT, Objective
 from tunebench.tuning.outputs import check_writable
 from tunebench.tuning.pareto import Bound, parse_pick
@@ -292,6 +294,7 @@ class TuneSpec:
         pareto: str | Path | None = None,
         force: bool = False,
         observer: bool = False,
+        max_member_steps: float = DEFAULT_MAX_MEMBER_STEPS,
     ) -> TuneSpec:
         """The spec of :func:`~tunebench.tuning.loop.tune_controller`'s keyword options.
 
@@ -322,6 +325,9 @@ class TuneSpec:
         fast mode, within 1e-9 of exact and faster on big batches); part of the study's
         identity and, when fast, of its default name (``-fast``) and the provenance. ``check``
         judges the gains in exact mode either way.
+
+        ``max_member_steps``: a budget whose closed loops would simulate more steps than this
+        (trials x loops x steps) is refused here (:func:`tunebench.phases.check_work`).
         """
         controller = tunable(controller)  # an unknown or untunable controller comes first
         run = Run(sampler, batch, trials, timeout, seed)
@@ -331,7 +337,16 @@ class TuneSpec:
             metric, aggregate, tuple(objectives), pick, u_limit, max_sat_fraction, max_fail_rate,
             early_abort, mode,
         )  # fmt: skip
-        return cls(target, goal, store, run, Output(out, pareto, force))
+        spec = cls(target, goal, store, run, Output(out, pareto, force))
+        check_work(*spec.work, max_member_steps, mode, "give fewer --trials or --samples, or"
+                   " shorter scenarios")  # fmt: skip
+        return spec
+
+    @property
+    def work(self) -> tuple[int, int]:
+        """(closed loops, member-steps) of the whole budget: trials x the objective's loops."""
+        trials = self.run.trials
+        return trials * self.objective.n_loops, trials * self.objective.member_steps
 
 
 def pareto_file(out: Path) -> Path:
