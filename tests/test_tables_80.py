@@ -4,6 +4,7 @@ set named by what it is (issue 25)."""
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -176,3 +177,17 @@ def test_the_studies_list_at_80_columns_keeps_each_name_whole(work):
     shown = invoke("studies", "show", "b", "--storage", storage)
     assert shown.exit_code == 0, shown.output
     assert_fits(shown.stdout)
+
+
+def test_the_scenarios_list_at_80_columns_keeps_each_name_whole(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = invoke("scenarios")
+    assert result.exit_code == 0, result.output
+    out = result.stdout
+    assert_fits(out)
+    names = {line.split()[0] for line in out.splitlines() if line and not line.startswith(" ")}
+    for name in ("paper-table2", "paper-fig3-cosine", "hopsan-position-servo", "rig-table2"):
+        assert name in names
+    listed = invoke("scenarios", "--format", "json")
+    for row in json.loads(listed.stdout):
+        assert f"{row['duration']:g} s at dt = {row['dt']:g} s" in out

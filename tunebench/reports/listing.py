@@ -22,7 +22,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from tunebench.display import output_console, text
+from tunebench.display import fits, output_console, text
 from tunebench.model.scenario import (
     Scenario,
     ScenarioError,
@@ -178,10 +178,11 @@ def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[d
     if fmt == "json":
         console.file.write(json.dumps(rows, indent=2) + "\n")
         return rows
-    table = Table(box=box.SIMPLE_HEAD, title="Scenarios (name them with --scenario)")
+    title = "Scenarios (name them with --scenario)"
+    table = Table(box=box.SIMPLE_HEAD, title=title)
     columns = ("Name", "Duration (s)", "dt (s)", "Reference x_d", "Disturbance f", "Realism")
-    for title in (*columns, "Source"):
-        table.add_column(title, overflow="fold")
+    for column in (*columns, "Source"):
+        table.add_column(column, no_wrap=True)
     for row in rows:
         source = row["source"] + (", shadows the shipped file" if row["shadows"] else "")
         if row["error"]:
@@ -199,5 +200,32 @@ def list_scenarios(fmt: str = "table", console: Console | None = None) -> list[d
             row["realism"],
             source,
         )
-    console.print(table)
+    if fits(console, table):
+        console.print(table)
+    else:
+        _blocks(rows, title, console)
     return rows
+
+
+def _blocks(rows: list[dict[str, Any]], title: str, console: Console) -> None:
+    """The scenarios one block each, for a terminal too narrow for the table: the name whole
+    on a line of its own, then what it runs, wrapped under an indent."""
+    from rich.padding import Padding
+    from rich.text import Text
+
+    console.print(title, markup=False, highlight=False)
+    for row in rows:
+        source = row["source"] + (", shadows the shipped file" if row["shadows"] else "")
+        console.print()
+        console.print(Text(row["name"], style="bold"), f" ({source})", crop=False)
+        if row["error"]:
+            said = [f"BROKEN: {row['error']}"]
+        else:
+            said = [
+                f"{row['duration']:g} s at dt = {row['dt']:g} s",
+                f"x_d: {row['reference']}",
+                f"f: {row['disturbance']}",
+                f"realism: {row['realism']}" if row["realism"] else "realism: the paper's plant",
+            ]
+        for line in said:
+            console.print(Padding(Text(line, style="red" if row["error"] else ""), (0, 0, 0, 2)))
