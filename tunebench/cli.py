@@ -19,13 +19,14 @@ call they feed. What a command does lives in the library: :mod:`tunebench.tuning
 
 from __future__ import annotations
 
+import copy
 import os
 import sys
 import traceback
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, get_args
 
 import typer
 from typer.core import TyperGroup
@@ -79,6 +80,27 @@ def _debug_requested() -> bool:
     return os.environ.get(DEBUG_ENV, "").strip().lower() not in ("", "0", "false", "no")
 
 
+def _placeholders_only(command: Any, ctx: Any) -> None:
+    """The help's type column shows an option's placeholder (its ``metavar=``: FILE, N, URL ...)
+    and nothing else: not typer's ``<bool>`` beside a flag (``--help`` too), ``<str>`` beside an
+    argument (whose name is its placeholder) or ``[0<=x<=9223372036854775807]`` beside a bounded
+    number (the bounds are checked all the same). At 80 columns that column's width is the help
+    text's. A group's commands too; done once per command, when it is looked up."""
+    if getattr(command, "_placeholders_only", False):
+        return
+    command._placeholders_only = True
+    for param in [*command.params, command.get_help_option(ctx)]:
+        if param is None:
+            continue
+        if getattr(param, "is_flag", False) and param.metavar is None:
+            param.metavar = ""
+        if param.param_type_name == "argument":
+            param.display_type_rich = lambda ctx: None
+        param._get_number_range_help_str = lambda: None
+    for sub in getattr(command, "commands", {}).values():
+        _placeholders_only(sub, ctx)
+
+
 class OneLineErrors(TyperGroup):
     """The app's root command: runs it with ``standalone_mode=False`` so that every failure
     comes back here and leaves as one ``error:`` line (see the module docstring)."""
@@ -123,6 +145,16 @@ class OneLineErrors(TyperGroup):
             )
             return 2
         return rv if isinstance(rv, int) else 0  # an int: the code of a typer.Exit
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        command = super().get_command(ctx, cmd_name)
+        if command is not None:
+            _placeholders_only(command, ctx)
+        return command
+
+    def format_help(self, ctx: Any, formatter: Any) -> None:
+        _placeholders_only(self, ctx)
+        super().format_help(ctx, formatter)
 
     def invoke(self, ctx: Any) -> Any:
         """Ctrl-C, answered between two simulator chunks (simulator.CHUNK_MEMBER_STEPS), is one
@@ -181,6 +213,7 @@ MaxTraceOption = Annotated[
     typer.Option(
         min=1,
         max=TRACE_MB_MAX,
+        metavar="MB",
         help="Refuse a trace that would take more MB (memory, or CSV on disk) than this;"
         f" a warning above {WARN_TRACE_MB:g} MB.",
     ),
@@ -194,6 +227,7 @@ ScenarioOption = Annotated[
     typer.Option(
         "--scenario",
         "-s",
+        metavar="SCENARIO",
         help="Scenario name (see `tunebench scenarios`) or .toml path; repeat for several."
         " Default: the five paper scenarios.",
     ),
@@ -203,22 +237,30 @@ ScenarioOption = Annotated[
 ULimitOption = Annotated[
     float,
     typer.Option(
+        metavar="VOLTS",
         help="Largest valve input (V) the gains may ask for, before the command limit;"
-        " 'inf' for none."
+        " 'inf' for none.",
     ),
 ]
 MaxSatOption = Annotated[
     float,
-    typer.Option(help="Largest fraction of control steps at the command limit; 1 for any."),
+    typer.Option(
+        metavar="FRACTION",
+        help="Largest fraction of control steps at the command limit; 1 for any.",
+    ),
 ]
 OutOption = Annotated[
-    Path, typer.Option("--out", "-o", help="Folder for the output files (created if missing).")
+    Path,
+    typer.Option(
+        "--out", "-o", metavar="DIR", help="Folder for the output files (created if missing)."
+    ),
 ]
 # Monte Carlo over a scenario's [uncertainty] (the same for simulate, bench, tune and check).
 SamplesOption = Annotated[
     int | None,
     typer.Option(
         max=SAMPLES_MAX,
+        metavar="N",
         help="Monte Carlo samples of each scenario's \\[uncertainty] (0: nominal only;"
         " default the scenario's).",
     ),
@@ -226,20 +268,26 @@ SamplesOption = Annotated[
 SampleSeedOption = Annotated[
     int | None,
     typer.Option(
-        min=0, max=SAMPLE_SEED_MAX, help="Seed of the Monte Carlo draws (default the scenario's)."
+        min=0,
+        max=SAMPLE_SEED_MAX,
+        metavar="SEED",
+        help="Seed of the Monte Carlo draws (default the scenario's).",
     ),
 ]
 LostOption = Annotated[
     float,
     typer.Option(
-        help="Tracking is lost when rms(e) exceeds this fraction of the reference amplitude."
+        metavar="FRACTION",
+        help="Tracking is lost when rms(e) exceeds this fraction of the reference amplitude.",
     ),
 ]
 
 
 @app.command()
 def scenarios(
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", metavar="FORMAT", help="table or json.")
+    ] = "table",
 ) -> None:
     """List the scenarios that can be named: shipped ones and ./scenarios/*.toml."""
     from tunebench.reports import listing
@@ -249,17 +297,25 @@ def scenarios(
 
 @app.command()
 def simulate(
-    controller: Annotated[str, typer.Argument(help="abca, bsmca, pid, pff, adrc (or openloop).")],
+    controller: Annotated[
+        str,
+        typer.Argument(metavar="CONTROLLER", help="abca, bsmca, pid, pff, adrc (or openloop)."),
+    ],
     scenario: Annotated[
-        str, typer.Option("--scenario", "-s", help="Scenario name or .toml path.")
+        str,
+        typer.Option("--scenario", "-s", metavar="SCENARIO", help="Scenario name or .toml path."),
     ] = "paper-table2",
     gains: Annotated[
-        Path | None, typer.Option("--gains", "-g", help="A TOML gains file for CONTROLLER.")
+        Path | None,
+        typer.Option("--gains", "-g", metavar="FILE", help="A TOML gains file for CONTROLLER."),
     ] = None,
     out: OutOption = DEFAULT_OUT,
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    fmt: Annotated[
+        str, typer.Option("--format", "-f", metavar="FORMAT", help="table or json.")
+    ] = "table",
     every: Annotated[
-        int, typer.Option(max=EVERY_MAX, help="Write every that many steps to the trace.")
+        int,
+        typer.Option(max=EVERY_MAX, metavar="N", help="Write every that many steps to the trace."),
     ] = TRACE_EVERY,
     max_trace_mb: MaxTraceOption = DEFAULT_MAX_TRACE_MB,
     samples: SamplesOption = None,
@@ -282,16 +338,27 @@ def bench_command(
     controller: Annotated[
         list[str] | None,
         typer.Option(
-            "--controller", "-c", help="Controller; repeat for several. Default: abca, bsmca, pid."
+            "--controller",
+            "-c",
+            metavar="CONTROLLER",
+            help="Controller; repeat for several. Default: abca, bsmca, pid.",
         ),
     ] = None,
     gains: Annotated[
         list[Path] | None,
-        typer.Option("--gains", "-g", help="Add a row set from a TOML gains file; repeatable."),
+        typer.Option(
+            "--gains",
+            "-g",
+            metavar="FILE",
+            help="Add a row set from a TOML gains file; repeatable.",
+        ),
     ] = None,
     out: OutOption = DEFAULT_OUT,
     fmt: Annotated[
-        str, typer.Option("--format", "-f", help="table, csv, markdown or json (stdout).")
+        str,
+        typer.Option(
+            "--format", "-f", metavar="FORMAT", help="table, csv, markdown or json (stdout)."
+        ),
     ] = "table",
     plots: Annotated[bool, typer.Option(help="Write the PNG figures.")] = True,
     tuned: Annotated[
@@ -327,7 +394,7 @@ def bench_command(
 @app.command()
 def report(
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="The Markdown file to write.")
+        Path, typer.Option("--out", "-o", metavar="FILE", help="The Markdown file to write.")
     ] = DEFAULT_REPORT,
 ) -> None:
     """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours."""
@@ -338,98 +405,45 @@ def report(
 
 # --- tune, check (issue 4) ---
 
+# tune's help panels, in the order a person decides them.
+WHAT = "What to tune"
+OBJECTIVE = "Objective and limits"
+SEARCH = "Search"
+STORAGE = "Storage and workers"
+OUTPUT = "Output"
+
+
+def _in_panel(option: Any, panel: str) -> Any:
+    """A shared ``Annotated[type, typer.Option(...)]``, shown in the help panel ``panel``."""
+    kind, info = get_args(option)
+    info = copy.copy(info)
+    info.rich_help_panel = panel
+    return Annotated[kind, info]
+
+
+TuneScenarioOption = _in_panel(ScenarioOption, WHAT)
+TuneSamplesOption = _in_panel(SamplesOption, WHAT)
+TuneSampleSeedOption = _in_panel(SampleSeedOption, WHAT)
+TuneULimitOption = _in_panel(ULimitOption, OBJECTIVE)
+TuneMaxSatOption = _in_panel(MaxSatOption, OBJECTIVE)
+
 
 @app.command()
 def tune(
     controller: Annotated[
-        str, typer.Argument(help="Controller to tune: abca, bsmca, pid, pff or adrc.")
-    ],
-    scenario: ScenarioOption = None,
-    metric: Annotated[
-        str, typer.Option(help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.")
-    ] = "rms",
-    aggregate: Annotated[
         str,
-        typer.Option(
-            help="Over the closed loops (scenarios x samples): mean, max, p90, p95, cvar90, worst."
+        typer.Argument(
+            metavar="CONTROLLER", help="Controller to tune: abca, bsmca, pid, pff or adrc."
         ),
-    ] = "mean",
-    u_limit: ULimitOption = DEFAULT_U_LIMIT,
-    max_sat_fraction: MaxSatOption = DEFAULT_MAX_SAT_FRACTION,
-    samples: SamplesOption = None,
-    sample_seed: SampleSeedOption = None,
-    max_fail_rate: Annotated[
-        float,
-        typer.Option(
-            help="Largest fraction of the Monte Carlo loops that may diverge or lose tracking."
-        ),
-    ] = 0.0,
-    objective: Annotated[
-        list[str] | None,
-        typer.Option(
-            help="Objective metric, repeat for 2 or 3 (e.g. rms and u_tv): a Pareto front;"
-            " replaces --metric."
-        ),
-    ] = None,
-    pick: Annotated[
-        list[str] | None,
-        typer.Option(
-            help="With several objectives: the lowest first objective within bounds like"
-            " 'u_tv<=2000' (repeatable, or comma-separated); default the front's knee."
-        ),
-    ] = None,
-    pareto: Annotated[
-        str | None,
-        typer.Option(help="Front file (CSV) to write; default OUT-pareto.csv beside --out."),
-    ] = None,
-    sampler: Annotated[str, typer.Option(help="tpe, cmaes, gp, random or nsga2.")] = "tpe",
-    batch: Annotated[
-        int, typer.Option(max=BATCH_MAX, help="Trials asked and simulated together.")
-    ] = 64,
-    trials: Annotated[
-        int,
-        typer.Option(max=TRIALS_MAX, help="Total trials in the study; a rerun tops up to this."),
-    ] = 200,
-    timeout: Annotated[
-        float | None,
-        typer.Option(help="Start no new batch after this many seconds (one always runs)."),
-    ] = None,
-    seed: Annotated[
-        int | None,
-        typer.Option(max=SEED_MAX, help="Sampler seed (drawn and recorded when absent)."),
-    ] = None,
-    storage: Annotated[
-        str, typer.Option(help="Optuna storage URL, or journal:PATH for a journal file.")
-    ] = DEFAULT_STORAGE,
-    study: Annotated[
-        str | None,
-        typer.Option(help="Study name; default controller-metric-aggregate-scenarios."),
-    ] = None,
-    out: Annotated[
-        str | None, typer.Option(help="Gains file to write; default results/gains/CONTROLLER.toml.")
-    ] = None,
-    force: Annotated[
-        bool,
-        typer.Option(help="Overwrite --out even if it records a better or another objective."),
-    ] = False,
-    lease: Annotated[
-        float,
-        typer.Option(
-            help="Seconds other hosts wait for this worker's heartbeat before taking"
-            " back its claimed trials."
-        ),
-    ] = DEFAULT_LEASE,
-    early_abort: Annotated[
-        float | None,
-        typer.Option(
-            metavar="FACTOR",
-            help="Stop a trial once its lower bound exceeds FACTOR (>= 1) x the best value so"
-            " far: it can never be the best. Off by default; rms, max_abs, iae, peak_to_peak.",
-        ),
-    ] = None,
+    ],
+    scenario: TuneScenarioOption = None,
+    samples: TuneSamplesOption = None,
+    sample_seed: TuneSampleSeedOption = None,
     mode: Annotated[
         str,
         typer.Option(
+            metavar="MODE",
+            rich_help_panel=WHAT,
             help="Simulator arithmetic: exact (bit for bit the reference kernel) or fast"
             " (within 1e-9, faster on big batches); part of the study's identity.",
         ),
@@ -437,8 +451,151 @@ def tune(
     observer: Annotated[
         bool,
         typer.Option(
+            rich_help_panel=WHAT,
             help="Estimate the velocity with the model-based observer (not the scenario's"
             " estimate) and tune its bandwidth with the gains.",
+        ),
+    ] = False,
+    metric: Annotated[
+        str,
+        typer.Option(
+            metavar="METRIC",
+            rich_help_panel=OBJECTIVE,
+            help="Error metric per scenario: rms, max_abs, iae, std, peak_to_peak.",
+        ),
+    ] = "rms",
+    aggregate: Annotated[
+        str,
+        typer.Option(
+            metavar="STAT",
+            rich_help_panel=OBJECTIVE,
+            help="Over the closed loops (scenarios x samples): mean, max, p90, p95, cvar90, worst.",
+        ),
+    ] = "mean",
+    objective: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="METRIC",
+            rich_help_panel=OBJECTIVE,
+            help="Objective metric, repeat for 2 or 3 (e.g. rms and u_tv): a Pareto front;"
+            " replaces --metric.",
+        ),
+    ] = None,
+    pick: Annotated[
+        list[str] | None,
+        typer.Option(
+            metavar="BOUND",
+            rich_help_panel=OBJECTIVE,
+            help="With several objectives: the lowest first objective within bounds like"
+            " 'u_tv<=2000' (repeatable, or comma-separated); default the front's knee.",
+        ),
+    ] = None,
+    u_limit: TuneULimitOption = DEFAULT_U_LIMIT,
+    max_sat_fraction: TuneMaxSatOption = DEFAULT_MAX_SAT_FRACTION,
+    max_fail_rate: Annotated[
+        float,
+        typer.Option(
+            metavar="FRACTION",
+            rich_help_panel=OBJECTIVE,
+            help="Largest fraction of the Monte Carlo loops that may diverge or lose tracking.",
+        ),
+    ] = 0.0,
+    sampler: Annotated[
+        str,
+        typer.Option(
+            metavar="NAME", rich_help_panel=SEARCH, help="tpe, cmaes, gp, random or nsga2."
+        ),
+    ] = "tpe",
+    trials: Annotated[
+        int,
+        typer.Option(
+            max=TRIALS_MAX,
+            metavar="N",
+            rich_help_panel=SEARCH,
+            help="Total trials in the study; a rerun tops up to this.",
+        ),
+    ] = 200,
+    batch: Annotated[
+        int,
+        typer.Option(
+            max=BATCH_MAX,
+            metavar="N",
+            rich_help_panel=SEARCH,
+            help="Trials asked and simulated together.",
+        ),
+    ] = 64,
+    timeout: Annotated[
+        float | None,
+        typer.Option(
+            metavar="SECONDS",
+            rich_help_panel=SEARCH,
+            help="Start no new batch after this many seconds (one always runs).",
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            max=SEED_MAX,
+            metavar="SEED",
+            rich_help_panel=SEARCH,
+            help="Sampler seed (drawn and recorded when absent).",
+        ),
+    ] = None,
+    early_abort: Annotated[
+        float | None,
+        typer.Option(
+            metavar="FACTOR",
+            rich_help_panel=SEARCH,
+            help="Stop a trial once its lower bound exceeds FACTOR (>= 1) x the best value so"
+            " far: it can never be the best. Off by default; rms, max_abs, iae, peak_to_peak.",
+        ),
+    ] = None,
+    storage: Annotated[
+        str,
+        typer.Option(
+            metavar="URL",
+            rich_help_panel=STORAGE,
+            help="Optuna storage URL, or journal:PATH for a journal file.",
+        ),
+    ] = DEFAULT_STORAGE,
+    study: Annotated[
+        str | None,
+        typer.Option(
+            metavar="NAME",
+            rich_help_panel=STORAGE,
+            help="Study name; default controller-metric-aggregate-scenarios.",
+        ),
+    ] = None,
+    lease: Annotated[
+        float,
+        typer.Option(
+            metavar="SECONDS",
+            rich_help_panel=STORAGE,
+            help="Seconds other hosts wait for this worker's heartbeat before taking"
+            " back its claimed trials.",
+        ),
+    ] = DEFAULT_LEASE,
+    out: Annotated[
+        str | None,
+        typer.Option(
+            metavar="FILE",
+            rich_help_panel=OUTPUT,
+            help="Gains file to write; default results/gains/CONTROLLER.toml.",
+        ),
+    ] = None,
+    pareto: Annotated[
+        str | None,
+        typer.Option(
+            metavar="FILE",
+            rich_help_panel=OUTPUT,
+            help="Front file (CSV) to write; default OUT-pareto.csv beside --out.",
+        ),
+    ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(
+            rich_help_panel=OUTPUT,
+            help="Overwrite --out even if it records a better or another objective.",
         ),
     ] = False,
 ) -> None:
@@ -483,16 +640,20 @@ def tune(
 
 @app.command()
 def check(
-    gains_file: Annotated[list[str], typer.Argument(help="Gains file(s) to check.")],
+    gains_file: Annotated[
+        list[str], typer.Argument(metavar="GAINS_FILE...", help="Gains file(s) to check.")
+    ],
     scenario: ScenarioOption = None,
     metric: Annotated[
-        str, typer.Option(help="Error metric: rms, max_abs, iae, std, peak_to_peak.")
+        str,
+        typer.Option(metavar="METRIC", help="Error metric: rms, max_abs, iae, std, peak_to_peak."),
     ] = "rms",
     against: Annotated[
         list[str] | None,
         typer.Option(
+            metavar="BASELINE",
             help="Baselines (repeatable): 'paper' (every paper controller at the paper's gains)"
-            " or a gains file; default paper."
+            " or a gains file; default paper.",
         ),
     ] = None,
     u_limit: ULimitOption = DEFAULT_U_LIMIT,
@@ -503,17 +664,20 @@ def check(
         typer.Option(
             min=0,
             max=SAMPLE_SEED_MAX,
+            metavar="SEED",
             help="Seed of the held-out draws (must differ from the tuning seed).",
         ),
     ] = None,
     aggregate: Annotated[
-        str, typer.Option(help="Over the samples: mean, max, p90, p95, cvar90, worst.")
+        str,
+        typer.Option(metavar="STAT", help="Over the samples: mean, max, p90, p95, cvar90, worst."),
     ] = "mean",
     margin: Annotated[
         list[str] | None,
         typer.Option(
+            metavar="AXIS=VALUE",
             help="AXIS=VALUE (repeatable): the gains must also hold out to VALUE on that axis"
-            " (see `tunebench margins`), e.g. noise_std=5e-6, delay=2, mass=0.7."
+            " (see `tunebench margins`), e.g. noise_std=5e-6, delay=2, mass=0.7.",
         ),
     ] = None,
 ) -> None:
@@ -547,26 +711,38 @@ def check(
 def margins_command(
     gains: Annotated[
         list[str],
-        typer.Argument(help="Gains files (or a controller's name: its default gains)."),
+        typer.Argument(
+            metavar="GAINS...", help="Gains files (or a controller's name: its default gains)."
+        ),
     ],
-    scenario: Annotated[str, typer.Option("--scenario", "-s", help="Scenario name or .toml path.")],
+    scenario: Annotated[
+        str,
+        typer.Option("--scenario", "-s", metavar="SCENARIO", help="Scenario name or .toml path."),
+    ],
     axis: Annotated[
         list[str] | None,
         typer.Option(
             "--axis",
             "-a",
+            metavar="AXIS",
             help="NAME or NAME=LO:HI (repeatable): a plant field, bandwidth or u_max (factors"
             " on the nominal), delay (control periods) or noise_std (m). Default: the"
             " scenario's \\[uncertainty.plant] keys, delay, noise_std, u_max, supply_pressure.",
         ),
     ] = None,
     share: Annotated[
-        float, typer.Option(help="Share of the samples on which the gains must hold, (0, 1].")
+        float,
+        typer.Option(
+            metavar="FRACTION", help="Share of the samples on which the gains must hold, (0, 1]."
+        ),
     ] = 1.0,
     samples: SamplesOption = None,
     sample_seed: SampleSeedOption = None,
     levels: Annotated[
-        int, typer.Option(help="Bisections per factor or value side (the delay's are exact).")
+        int,
+        typer.Option(
+            metavar="N", help="Bisections per factor or value side (the delay's are exact)."
+        ),
     ] = 6,
     out: OutOption = Path("out/margins"),
     plots: Annotated[bool, typer.Option(help="Write margins.png.")] = True,
@@ -589,12 +765,19 @@ def margins_command(
 
 @app.command()
 def front(
-    csv: Annotated[list[Path], typer.Argument(help="Front files (tune --pareto), one a front.")],
+    csv: Annotated[
+        list[Path],
+        typer.Argument(metavar="FRONT_CSV...", help="Front files (tune --pareto), one a front."),
+    ],
     gains: Annotated[
         list[Path] | None,
-        typer.Option("--gains", "-g", help="Mark a gains file's point; repeatable."),
+        typer.Option(
+            "--gains", "-g", metavar="FILE", help="Mark a gains file's point; repeatable."
+        ),
     ] = None,
-    png: Annotated[Path | None, typer.Option(help="Write the figure (log-log PNG) here.")] = None,
+    png: Annotated[
+        Path | None, typer.Option(metavar="FILE", help="Write the figure (log-log PNG) here.")
+    ] = None,
     paper: Annotated[
         bool, typer.Option("--paper", help="Mark each front controller's paper gains.")
     ] = False,
@@ -616,46 +799,58 @@ def identify_command(
     data: Annotated[
         list[Path],
         typer.Argument(
-            help="Record CSV files: time \\[s], u \\[V], x \\[m], optionally p1, p2 \\[Pa]."
+            metavar="RECORD_CSV...",
+            help="Record CSV files: time \\[s], u \\[V], x \\[m], optionally p1, p2 \\[Pa].",
         ),
     ],
     scenario: Annotated[
-        str, typer.Option("--scenario", "-s", help="The base scenario (name or .toml file).")
+        str,
+        typer.Option(
+            "--scenario", "-s", metavar="SCENARIO", help="The base scenario (name or .toml file)."
+        ),
     ],
     param: Annotated[
         list[str],
         typer.Option(
             "--param",
             "-p",
+            metavar="KEY",
             help="A plant key, or the valve's bandwidth or damping, to identify (repeatable).",
         ),
     ],
-    out: Annotated[Path, typer.Option(help="The identified scenario file to write.")] = Path(
-        "identified.toml"
-    ),
+    out: Annotated[
+        Path, typer.Option(metavar="FILE", help="The identified scenario file to write.")
+    ] = Path("identified.toml"),
     pressures: Annotated[
         bool, typer.Option(help="Fit the recorded chamber pressures too, where recorded.")
     ] = True,
     bound: Annotated[
         list[str] | None,
-        typer.Option(help="KEY=LOW:HIGH, the search range of a --param (default base/10..x10)."),
+        typer.Option(
+            metavar="KEY=LOW:HIGH",
+            help="KEY=LOW:HIGH, the search range of a --param (default base/10..x10).",
+        ),
     ] = None,
     noise: Annotated[
         list[str] | None,
         typer.Option(
-            help="x=LEVEL (m) or p=LEVEL (Pa): a channel's known noise (default: fitted)."
+            metavar="CHANNEL=LEVEL",
+            help="x=LEVEL (m) or p=LEVEL (Pa): a channel's known noise (default: fitted).",
         ),
     ] = None,
     covariance: Annotated[
         str,
         typer.Option(
+            metavar="KIND",
             help="white (Gauss-Newton) or coloured (residuals correlated: model error, e.g. a"
-            " record of another simulator)."
+            " record of another simulator).",
         ),
     ] = "white",
     report: Annotated[
         Path | None,
-        typer.Option(help="A directory for a Markdown report with figures (report.md, PNGs)."),
+        typer.Option(
+            metavar="DIR", help="A directory for a Markdown report with figures (report.md, PNGs)."
+        ),
     ] = None,
     progress: Annotated[
         bool, typer.Option(help="A line per stage and iteration on stderr (a terminal only).")
@@ -663,26 +858,29 @@ def identify_command(
     delay_search: Annotated[
         int | None,
         typer.Option(
+            metavar="D",
             help="D: fit at each valve delay 0..D control periods, keep the most likely"
-            " (default: the base's delay)."
+            " (default: the base's delay).",
         ),
     ] = None,
     segment: Annotated[
         float | None,
         typer.Option(
+            metavar="S",
             help="S: replay each record in segments of about S s, each from the data, its"
             " initial velocity and pressures estimated (long or closed-loop records, or a"
-            " record not starting at rest: S = its duration). Default: whole, from rest."
+            " record not starting at rest: S = its duration). Default: whole, from rest.",
         ),
     ] = None,
     bootstrap: Annotated[
         int,
         typer.Option(
+            metavar="B",
             help="B: the 95 % intervals from B block-bootstrap refits (>= 20; 200 usual)"
-            " instead of the covariance."
+            " instead of the covariance.",
         ),
     ] = 0,
-    seed: Annotated[int, typer.Option(help="The bootstrap's random seed.")] = 0,
+    seed: Annotated[int, typer.Option(metavar="SEED", help="The bootstrap's random seed.")] = 0,
 ) -> None:
     """Identify plant parameters from records by least squares on replayed trajectories.
 
@@ -705,28 +903,37 @@ def identify_command(
 @app.command("experiment")
 def experiment_command(
     scenario: Annotated[
-        str, typer.Option("--scenario", "-s", help="The scenario (grid, u_max, plant).")
+        str,
+        typer.Option(
+            "--scenario", "-s", metavar="SCENARIO", help="The scenario (grid, u_max, plant)."
+        ),
     ],
-    out: Annotated[Path, typer.Option(help="The CSV file to write.")],
+    out: Annotated[Path, typer.Option(metavar="FILE", help="The CSV file to write.")],
     kind: Annotated[
-        str, typer.Option(help="multisine (Schroeder phases), chirp or prbs.")
+        str, typer.Option(metavar="KIND", help="multisine (Schroeder phases), chirp or prbs.")
     ] = "multisine",
-    duration: Annotated[float, typer.Option(help="s")] = 5.0,
-    amplitude: Annotated[float, typer.Option(help="V, max |u|")] = 1.0,
+    duration: Annotated[float, typer.Option(metavar="SECONDS", help="s")] = 5.0,
+    amplitude: Annotated[float, typer.Option(metavar="AMPLITUDE", help="V, max |u|")] = 1.0,
     simulate: Annotated[
         bool, typer.Option(help="Also the scenario's response with its sensor noise.")
     ] = False,
-    seed: Annotated[int, typer.Option(help="The noise's seed (with --simulate).")] = 0,
+    seed: Annotated[
+        int, typer.Option(metavar="SEED", help="The noise's seed (with --simulate).")
+    ] = 0,
     closed_loop: Annotated[
         Path | None,
         typer.Option(
+            metavar="GAINS_FILE",
             help="GAINS.toml: the experiment in closed loop, the signal (--amplitude in m) on"
             " the position reference about --around, this controller holding the axis;"
-            " records its command (implies --simulate)."
+            " records its command (implies --simulate).",
         ),
     ] = None,
     around: Annotated[
-        float, typer.Option(help="m, the closed-loop operating point (with --closed-loop).")
+        float,
+        typer.Option(
+            metavar="METRES", help="m, the closed-loop operating point (with --closed-loop)."
+        ),
     ] = 0.0,
 ) -> None:
     """Design an identification input and write it as CSV (with --simulate, as a record)."""
@@ -756,7 +963,7 @@ studies_app = typer.Typer(
 app.add_typer(studies_app, name="studies")
 
 StorageOption = Annotated[
-    str, typer.Option(help="Optuna storage URL, or journal:PATH for a journal file.")
+    str, typer.Option(metavar="URL", help="Optuna storage URL, or journal:PATH for a journal file.")
 ]
 
 
@@ -774,14 +981,20 @@ def studies(ctx: typer.Context, storage: StorageOption = DEFAULT_STORAGE) -> Non
 @studies_app.command("show")
 def studies_show(
     ctx: typer.Context,
-    name: Annotated[str, typer.Argument(help="Study name (see `tunebench studies`).")],
+    name: Annotated[
+        str, typer.Argument(metavar="NAME", help="Study name (see `tunebench studies`).")
+    ],
     storage: Annotated[
         str | None,
-        typer.Option(help="Optuna storage URL, or journal:PATH; default that of `studies`."),
+        typer.Option(
+            metavar="URL", help="Optuna storage URL, or journal:PATH; default that of `studies`."
+        ),
     ] = None,
     csv: Annotated[
         str | None,
-        typer.Option(help="Also write the study's trials to this CSV file (one row a trial)."),
+        typer.Option(
+            metavar="FILE", help="Also write the study's trials to this CSV file (one row a trial)."
+        ),
     ] = None,
 ) -> None:
     """Show one study: what it optimises, its best trial and who proposed it, its runs."""

@@ -34,3 +34,8 @@ DEFAULT_MAX_SAT_FRACTION = 0.01
 # --- tuning (tunebench.tuning.storage, .workers) ---
 DEFAULT_STORAGE = "sqlite:///results/studies.db"
 DEFAULT_LEASE = 60.0  # s without a heartbeat after which another host's worker counts as dead
+
+# --- the names the command line checks before it imports the library (tunebench.cli) ---
+# tunebench.controllers.REGISTRY's names, in its order (tests/test_startup.py holds them equal):
+# the registry imports numba, and an unknown controller's one-line error should not wait for it.
+CONTROLLER_NAMES = ("abca", "bsmca", "pid", "openloop", "pff", "adrc", "replay")

@@ -71,7 +71,6 @@ files in ``./scenarios/`` of the working directory can be named too and take pre
 from __future__ import annotations
 
 import dataclasses
-import importlib.resources
 import math
 import tomllib
 import warnings
@@ -87,6 +86,11 @@ from tunebench.model.actuator import Actuator, largest_stable_bandwidth
 from tunebench.model.integrators import RK4
 from tunebench.model.plant import PLANT_FIELDS, PlantParams, machine_load
 from tunebench.model.references import CsvReference, Move, Profile, Samples, Steps, read_samples
+from tunebench.model.scenario_files import (
+    available_scenarios,
+    shadowed_scenarios,
+    shipped_scenario_dirs,
+)
 from tunebench.model.sensors import Sensor
 from tunebench.model.signals import DISTURBANCE_KINDS, Disturbance, Reference
 from tunebench.model.uncertainty import Uncertainty, parse_uncertainty, sample_seed
@@ -102,6 +106,7 @@ __all__ = [
     "load_scenario",
     "plant_overrides",
     "shadowed_scenarios",
+    "shipped_scenario_dirs",
 ]
 
 PAPER_SCENARIOS: tuple[str, ...] = (
@@ -687,48 +692,6 @@ def read_scenario_file(path: Path) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
     return parse_scenario(data, source, display_text(path.stem))
-
-
-def shipped_scenario_dirs() -> list[Path]:
-    """Where shipped scenarios live: the package's ``scenarios`` resource (in a source checkout a
-    link to the repository's ``scenarios/``; in a wheel, the files themselves)."""
-    folder = Path(str(importlib.resources.files("tunebench") / "scenarios"))
-    return [folder] if folder.is_dir() else []
-
-
-def _scenario_files() -> dict[str, list[Path]]:
-    """Scenario name (file stem) -> its files, ./scenarios/ of the working directory first;
-    a folder that is both (the source checkout) counts once."""
-    found: dict[str, list[Path]] = {}
-    folders: list[Path] = []
-    for folder in [Path.cwd() / "scenarios", *shipped_scenario_dirs()]:
-        if folder.is_dir() and folder.resolve() not in {f.resolve() for f in folders}:
-            folders.append(folder)
-    for folder in folders:
-        for path in sorted(folder.glob("*.toml")):
-            found.setdefault(path.stem, []).append(path)
-    return found
-
-
-def available_scenarios() -> dict[str, Path]:
-    """Scenario name (file stem) -> file; ./scenarios/ of the working directory wins."""
-    return {name: paths[0] for name, paths in _scenario_files().items()}
-
-
-def shadowed_scenarios() -> dict[str, Path]:
-    """Name -> the shipped file that a different ./scenarios/<name>.toml hides."""
-    hidden = {}
-    for name, paths in _scenario_files().items():
-        if len(paths) > 1 and _read_bytes(paths[0]) != _read_bytes(paths[1]):
-            hidden[name] = paths[1]
-    return hidden
-
-
-def _read_bytes(path: Path) -> bytes | None:
-    try:
-        return path.read_bytes()
-    except OSError:
-        return None
 
 
 def load_scenario(spec: str | Path | Scenario) -> Scenario:
