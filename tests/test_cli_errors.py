@@ -65,6 +65,7 @@ def test_check_exits_2_not_1_when_it_crashes(work, monkeypatch):
     from tunebench.tuning import check as gate  # the check command imports it when it runs
 
     monkeypatch.setattr(gate, "check_gains", broken)
+    write_gains_file(work / "g.toml", "pid", {"kp": 30.0})  # (a missing one is refused first)
     result = invoke("check", "g.toml")
     assert result.exit_code == 2
     assert "internal error: RuntimeError: kernel failure" in one_error_line(result.stderr)

@@ -32,6 +32,7 @@ import typer
 from typer.core import TyperGroup
 
 from tunebench.defaults import (
+    CONTROLLER_NAMES,
     DEFAULT_LEASE,
     DEFAULT_LOST_FRACTION,
     DEFAULT_MAX_SAT_FRACTION,
@@ -70,6 +71,47 @@ TRACE_MB_MAX = 10**9
 def _error(message: str) -> None:
     """One line on stderr: whitespace (a newline inside a message) folded, text printable."""
     typer.echo(f"error: {' '.join(text(message).split())}", err=True)
+
+
+def _precheck(
+    *,
+    controllers: Sequence[str] = (),
+    scenarios: Sequence[str | Path] = (),
+    gains: Sequence[str | Path] = (),
+) -> None:
+    """The common mistakes, refused before a command imports the library (numba, scipy: seconds)
+    and in the library's own words: an unknown controller or scenario name, a missing scenario or
+    gains file, a TOML syntax error in one. Everything else the library checks, these again."""
+    from tunebench.model.scenario_files import available_scenarios  # (not needed by the help)
+
+    for name in controllers:
+        if name.lower() not in CONTROLLER_NAMES:  # tunebench.controllers.get_controller's
+            raise TunebenchError(
+                f"unknown controller {name!r} (controllers: {', '.join(CONTROLLER_NAMES)})"
+            )
+    for spec in scenarios:  # tunebench.model.scenario.load_scenario's
+        spec = str(spec)
+        if spec.endswith(".toml") or "/" in spec:
+            _precheck_toml(Path(spec), "scenario")
+        elif spec not in (known := available_scenarios()):
+            raise TunebenchError(
+                f"unknown scenario {spec!r} (scenarios: {', '.join(known) or 'none'})"
+            )
+    for path in gains:  # tunebench.controllers.gains.read_gains_file's
+        _precheck_toml(Path(path), "gains")
+
+
+def _precheck_toml(path: Path, kind: str) -> None:
+    import tomllib  # (not needed by the help)
+
+    try:
+        tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise TunebenchError(f"{path}: no such {kind} file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TunebenchError(f"{path}: TOML syntax error: {exc}") from None
+    except (OSError, UnicodeDecodeError):
+        pass  # unreadable: the library says how
 
 
 def _show_warning(message: Any, category: Any, filename: str, lineno: int, *_: Any) -> None:
@@ -324,6 +366,7 @@ def simulate(
     """One closed loop: print its metrics, write its trace (CSV) and a tracking/error plot.
 
     With Monte Carlo samples: every sample's metrics (and a CSV of them), the worst's trace."""
+    _precheck(controllers=[controller], scenarios=[scenario], gains=[gains] if gains else [])
     from tunebench.reports import simulate as simulating
 
     simulating.simulate_one(
@@ -374,6 +417,7 @@ def bench_command(
     Writes table.csv, table.md, summary.json and PNG figures to --out. With Monte Carlo samples
     a row is median \\[p95] over the samples; samples.csv, box and worst-sample figures too.
     """
+    _precheck(controllers=controller or (), scenarios=scenario or (), gains=gains or ())
     from tunebench.reports import bench
 
     bench.bench(
@@ -602,6 +646,7 @@ def tune(
     """Tune a controller's gains with a batched Optuna search; write the best to a gains file.
 
     Any number of processes, on any number of machines, may tune one study at once."""
+    _precheck(controllers=[controller], scenarios=scenario or ())
     from tunebench.tuning import loop  # optuna, the simulator: imported when a tune runs
 
     try:
@@ -685,6 +730,8 @@ def check(
 
     Within the effort limits; with samples, on held-out draws and significantly (Wilcoxon);
     with --margin, holding out to each demanded margin."""
+    baselines = [item for item in against or () if item != "paper"]
+    _precheck(scenarios=scenario or (), gains=[*gains_file, *baselines])
     from tunebench.tuning.check import check_gains, render_check  # scipy.stats: slow to import
 
     report = check_gains(
@@ -752,6 +799,7 @@ def margins_command(
     Bisection per gain set x axis x side, each level one batch over the scenario's Monte Carlo
     samples (the same samples at every level). Writes margins.csv, margins.json, margins.png.
     """
+    _precheck(scenarios=[scenario])
     from tunebench.margins.command import margins
 
     margins(
@@ -886,6 +934,7 @@ def identify_command(
 
     Writes the base scenario with the estimates and their 95 % intervals as
     \\[uncertainty.plant]."""
+    _precheck(scenarios=[scenario])
     from tunebench.identification.output import run_identify
 
     _, table = run_identify(
@@ -937,6 +986,7 @@ def experiment_command(
     ] = 0.0,
 ) -> None:
     """Design an identification input and write it as CSV (with --simulate, as a record)."""
+    _precheck(scenarios=[scenario], gains=[closed_loop] if closed_loop else [])
     from tunebench.identification.output import run_experiment
 
     typer.echo(

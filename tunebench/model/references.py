@@ -43,8 +43,6 @@ from pathlib import Path
 
 import numba as nb
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 __all__ = [
     "PREFILTER_ORDERS",
@@ -195,6 +193,8 @@ def move_segments(x0: float, move: Move) -> list[tuple[float, float]]:
     sign = 1.0 if move.target > x0 else -1.0
     v, a, j = move.speed, move.acceleration, move.jerk
     if v * _accel_time(v, a, j) > distance:  # v not reached: the speed that covers it
+        import scipy.optimize  # here: a quarter second to import, for the scenarios that move
+
         v_p = scipy.optimize.brentq(
             lambda s: s * _accel_time(s, a, j) - distance, 0.0, v, xtol=1e-300, rtol=1e-15
         )
@@ -465,6 +465,7 @@ def lag_chain_table(ref: CsvReference, dt: float, n_steps: int) -> np.ndarray:
     slopes = np.append(np.diff(pos) / np.diff(times), 0.0)  # the slope after each breakpoint
     mat = _chain_matrix(n, w)
     d = n + 3
+    import scipy.linalg  # here: a fifth of a second to import, for the recorded references
 
     def flow(h: float) -> np.ndarray:
         return scipy.linalg.expm(mat * h)

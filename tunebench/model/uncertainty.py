@@ -39,7 +39,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
 __all__ = ["DISTRIBUTIONS", "Draw", "Uncertainty", "sample_seed", "uniform01"]
 
@@ -81,6 +80,8 @@ class Draw:
             return math.exp(math.log(self.a) + (math.log(self.b) - math.log(self.a)) * u)
         if self.b == 0.0:
             return self.a
+        from scipy.special import ndtr, ndtri  # here: scipy.special takes 0.15 s to import
+
         lo = float(ndtr(-self.a / self.b))  # truncation at 0: draw within (P(X <= 0), 1)
         return self.a + self.b * float(ndtri(lo + (1.0 - lo) * u))
 
