@@ -9,10 +9,16 @@ Warnings are one ``warning: ...`` line each.
 
 Each command imports the library it calls when it runs (the help, a mistyped option and the
 one-line errors of the command line itself need no numba, pandas, scipy or optuna: seconds of
-imports); the defaults shown in the help come from :mod:`tunebench.defaults`.
+imports); the defaults shown in the help come from :mod:`tunebench.defaults`. The common
+mistakes, an unknown controller or scenario name and a missing or unparsable scenario or gains
+file, are refused before that import, in the library's words (:func:`_precheck`).
 
-Longer than 500 lines on purpose: 54 of its option declarations are the help a user reads
-(``tune`` alone is 127 lines, nearly all options), and a command's options stay beside the one
+The help is written for an 80-column terminal: each option names its placeholder (``metavar``:
+FILE, N, SEED, URL ...), ``tune``'s options are grouped in panels, and typer's type column
+shows nothing else (:func:`_placeholders_only`).
+
+Longer than 500 lines on purpose: 86 option and argument declarations are the help a user reads
+(``tune`` alone is 170 lines, nearly all options), and a command's options stay beside the one
 call they feed. What a command does lives in the library: :mod:`tunebench.tuning` and
 :mod:`tunebench.reports`.
 """
