@@ -322,6 +322,7 @@ MaxMemberStepsOption = Annotated[
     typer.Option(
         min=1.0,
         metavar="STEPS",
+        show_default="1e11",
         help="Refuse a run whose closed loops would simulate more steps than this, summed over"
         " the loops (1e11: about 80 min on 2 cores).",
     ),
@@ -676,6 +677,7 @@ def tune(
         typer.Option(
             min=1.0,
             metavar="STEPS",
+            show_default="1e11",
             rich_help_panel=SEARCH,
             help="Refuse a budget whose closed loops would simulate more steps than this,"
             " summed (1e11: about 80 min on 2 cores).",
