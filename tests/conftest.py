@@ -53,6 +53,15 @@ def compiled_kernels(request, tmp_path_factory):
             done.touch()
 
 
+@pytest.fixture(autouse=True)
+def no_terminal_width(monkeypatch):
+    """No COLUMNS or LINES from the environment (pytest-xdist gives its workers 80 x 24): a
+    command's output then has its no-terminal layout, and a test that wants 80 columns says so
+    (``env={"COLUMNS": "80"}``)."""
+    monkeypatch.delenv("COLUMNS", raising=False)
+    monkeypatch.delenv("LINES", raising=False)
+
+
 @pytest.fixture
 def short():
     """A shipped scenario cut to ``duration`` seconds, with any other field replaced."""

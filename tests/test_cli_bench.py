@@ -255,7 +255,7 @@ def test_a_diverged_run_is_flagged_null_in_json_and_inf_in_csv(work):
     assert table.loc[1, "max_abs"] == float("inf")
     result = invoke(*args)
     assert "edge: openloop (paper) wins" in result.stdout
-    assert "diverged: openloop (wide)" in result.stdout
+    assert "diverged: openloop (gains: wide.toml)" in result.stdout
     assert (work / "out" / "error-edge.png").stat().st_size > 0
 
 
