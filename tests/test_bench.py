@@ -167,7 +167,8 @@ def test_winners_names_the_best_and_the_factors():
     )
     (line,) = formats.winners(table)
     assert line == (
-        "s: abca (paper) wins, max_abs = 1.000e-03 m - 4x below pid (paper); diverged: bsmca (paper)"
+        "s: abca (paper) wins, max_abs = 1.000e-03 m - 4x below pid (paper);"
+        " diverged: bsmca (paper)"
     )
 
 
