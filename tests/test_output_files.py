@@ -255,5 +255,6 @@ def test_fail_and_winner_lines_do_not_wrap_when_stdout_is_not_a_terminal(work):
     result = invoke("bench", "-s", "short.toml", "-g", f"{long}.toml", "-g", f"{long}-2.toml")
     assert result.exit_code == 0
     (winner,) = [line for line in result.stdout.splitlines() if line.startswith("short: ")]
-    assert winner.endswith(f"below pid ({long}-2)") or winner.endswith(f"below pid ({long})")
+    ends = (f"below pid (gains: {long}-2.toml)", f"below pid (gains: {long}.toml)")
+    assert winner.endswith(ends)
     assert len(winner) > 160

@@ -527,7 +527,8 @@ def test_front_command_marks_paper_and_gains_points(short_files, tmp_path):
     r = _tune(short_files, tmp_path, "m", objectives=["rms", "u_tv"], trials=16)
     result = runner.invoke(app, ["front", r.pareto, "--paper", "--gains", str(tmp_path / "m.toml")])
     assert result.exit_code == 0, result.output
-    assert "pid paper gains" in result.stdout and "m " in result.stdout
+    assert "pid paper gains, on pid's scenarios" in result.stdout
+    assert "m, on pid's scenarios" in result.stdout
     # the paper's point is the paper's gains simulated on the front's scenarios
     obj = Objective("pid", tuple(tb.load_scenario(s) for s in short_files),
                     objectives=("rms", "u_tv"))  # fmt: skip
