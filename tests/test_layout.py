@@ -2,8 +2,8 @@
 
 model <- controllers <- sim <- margins <- {tuning, reports, identification} <- cli (and the
 public API in __init__): the gate (tuning/check) asks the margins. The base modules (errors,
-display, outdir, version, _numba_cache, defaults) import nothing of the package's concepts. Read
-from the source's import statements (ast), not by importing anything.
+display, outdir, version, _numba_cache, defaults, phases) import nothing of the package's
+concepts. Read from the source's import statements (ast), not by importing anything.
 """
 
 import ast
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "tunebench"
-BASE = ("errors", "display", "outdir", "version", "_numba_cache", "defaults")
+BASE = ("errors", "display", "outdir", "version", "_numba_cache", "defaults", "phases")
 LAYERS = {
     **dict.fromkeys(BASE, 0),
     "model": 1,

@@ -115,7 +115,8 @@ def test_bench_with_a_non_utf8_gains_file_writes_every_file_as_utf8(work, latin1
         "bench", "-s", "short.toml", "-c", "pid", "--gains", gains, "-o", "out", cwd=work
     )
     assert result.returncode == 0, result.stderr.decode(errors="replace")
-    assert "pid (g-\\xff)" in result.stdout.decode("utf-8")
+    winner = result.stdout.decode("utf-8")
+    assert "pid (gains: " in winner and "x-\\xff/g-\\xff.toml)" in winner
     out = work / "out"
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["gain_sets"][1]["source"].endswith("/x-\\xff/g-\\xff.toml")

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 import tunebench as tb
 from tunebench.cli import app
 from tunebench.controllers.gains import read_gains_file
+from tunebench.display import fixed3
 from tunebench.tuning import fronts as F
 from tunebench.tuning import pareto as P
 from tunebench.tuning.loop import TuneError, search_space, tune_controller
@@ -533,7 +534,8 @@ def test_front_command_marks_paper_and_gains_points(short_files, tmp_path):
     obj = Objective("pid", tuple(tb.load_scenario(s) for s in short_files),
                     objectives=("rms", "u_tv"))  # fmt: skip
     paper = obj.evaluate([tb.get_controller("pid").defaults(tb.PlantParams())])[0].values
-    assert f"{paper[0]:.4g}" in result.stdout and f"{paper[1]:.4g}" in result.stdout
+    row = next(line for line in result.stdout.splitlines() if "pid paper gains" in line)
+    assert row.split()[-2:] == [fixed3(1e6 * paper[0]), fixed3(paper[1])]  # µm, V/s
 
 
 def test_each_mark_is_simulated_under_its_own_controllers_front(short_files, tmp_path):

@@ -38,7 +38,7 @@ def test_a_set_over_the_limits_on_some_samples_does_not_win():
     ])  # fmt: skip
     (line,) = formats.winners(table)
     assert line == (
-        "s: bsmca (tuned) wins, max_abs = 2.000e-03; abca (tuned) out: over the limits on 20/64"
+        "s: bsmca (tuned) wins, max_abs = 2.000e-03 m; abca (tuned) out: over the limits on 20/64"
         " samples; pid (tuned) out: lost tracking on 5/64 samples (2 diverged), over the limits"
         " on 62/64 samples"
     )
@@ -58,7 +58,7 @@ def test_when_every_set_is_out_the_least_bad_is_named_by_its_counts():
 def test_clean_sets_rank_by_the_median_as_before():
     table = _summary([("abca", 1.0e-3, 0, 0, 0), ("bsmca", 4.0e-3, 0, 0, 0)])
     (line,) = formats.winners(table)
-    assert line == "s: abca (tuned) wins, max_abs = 1.000e-03 - 4x below bsmca (tuned)"
+    assert line == "s: abca (tuned) wins, max_abs = 1.000e-03 m - 4x below bsmca (tuned)"
 
 
 def test_summarise_counts_the_samples_over_the_limits():
