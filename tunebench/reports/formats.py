@@ -161,8 +161,9 @@ def metric_cell(key: str, value: Any, narrow: bool = False) -> str:
 
 
 def describe(gs: GainSet) -> str:
-    """What a row set's gains are (:func:`tunebench.display.gains_kind`)."""
-    return gains_kind(gs.path, gs.provenance)
+    """What a row set's gains are (:func:`tunebench.display.gains_kind`) when they come from a
+    file; else its label ("paper" for the controller's defaults, or a caller's own name)."""
+    return gains_kind(gs.path, gs.provenance) if gs.path else gs.label
 
 
 Names = dict[tuple[str, str], str]  # (controller, label) -> what its gains are (describe)
