@@ -120,7 +120,8 @@ def test_bench_with_a_non_utf8_gains_file_writes_every_file_as_utf8(work, latin1
     out = work / "out"
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["gain_sets"][1]["source"].endswith("/x-\\xff/g-\\xff.toml")
-    assert "| pid | g-\\xff |" in (out / "table.md").read_text(encoding="utf-8")
+    table_md = (out / "table.md").read_text(encoding="utf-8")
+    assert "| pid | gains: " in table_md and "/x-\\xff/g-\\xff.toml |" in table_md
     assert set(summary["files"]) == set(listing(out))
 
 
