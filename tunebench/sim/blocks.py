@@ -108,6 +108,23 @@ def kernels_used(packed: Packed, fast: bool, narrow: bool) -> set[tuple[int, boo
     return used
 
 
+ALIGN = 64  # bytes: a cache line, and a 512-bit vector
+
+
+def aligned(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of ``a`` whose first element starts on an :data:`ALIGN`-byte
+    boundary. numpy places a large array 16 bytes past a cache line's start more often than
+    not; a block of 8 doubles then straddles two lines and every 512-bit load or store of
+    the lane loops splits in two: 1.16x slower (issue 26), and a timing that varies run to
+    run with where the allocator put the array. A block's row is W x rows doubles, a
+    multiple of 64 bytes, so every block of an aligned array starts aligned."""
+    buf = np.empty(a.nbytes + ALIGN, dtype=np.uint8)
+    start = -buf.ctypes.data % ALIGN
+    out = buf[start : start + a.nbytes].view(a.dtype).reshape(a.shape)
+    out[...] = a
+    return out
+
+
 def block_keys(packed: Packed, true_state: np.ndarray) -> list[tuple]:
     """What a block's members must share: the controller, the signals, dt, the number of
     steps, the believed model, the delay and the loop's branches (instant valve or spool,
@@ -261,7 +278,7 @@ class Blocks:
             traced=p.traced[first],
             table_of=np.ascontiguousarray(lane_signal.reshape(nb_, w)[:, 0]),
             noise_of=np.ascontiguousarray(lane_noise.reshape(nb_, w)),
-            B=np.ascontiguousarray(by_block).reshape(nb_, self.n_rows * w),
+            B=aligned(by_block.reshape(nb_, self.n_rows * w)),
             trace=trace.reshape(nb_, w, *trace.shape[1:]),
             rows=rows.reshape(nb_, w),
         )
