@@ -5,9 +5,12 @@
 
 Each TREE is a folder holding a ``tunebench/`` package (a ``git archive`` of a commit, or a
 copy of the working tree with an experiment in it); ``TREE@zmm`` runs that tree with 512-bit
-vectors (``NUMBA_CPU_FEATURES=<host>,-prefer-256-bit``). The trees run alternately, ``--rounds``
-times, each in a subprocess with ``PYTHONPATH=TREE``, its own numba cache
-(``TREE/.nbcache[zmm]``: the first round compiles) and ``NUMBA_NUM_THREADS=1``; a round times
+vectors (``NUMBA_CPU_FEATURES=<host>,-prefer-256-bit``). ``proto:TREE`` runs the SIMD lane
+prototype of ``benchmarks/perf_prototype/`` (issue 26's yardstick: PID and ABCA on the paper's
+plant, no rig chain) against TREE, an archive of commit bd03470, which it imports, with the
+variant ``--proto-variant`` (its bench_lanes.py's syntax) on the same workload size. The
+trees run alternately, ``--rounds`` times, each in a subprocess with ``PYTHONPATH=TREE``, its
+own numba cache (``TREE/.nbcache[zmm]``: the first round compiles) and ``NUMBA_NUM_THREADS=1``; a round times
 ``--repeats`` calls of ``tb.simulate`` on ``--batch`` perturbed gain sets (throughput.py's
 ``perturbed``) over a ``--seconds`` cut of the scenario and keeps the least process CPU time.
 Printed: ns of CPU per member-step (one closed loop's step), the best round and every round.
@@ -47,15 +50,46 @@ print(1e9 * best / (batch * round(secs / sc.dt)))
 """
 
 
+# Runs in the child for proto:TREE: the prototype's kernel, best of the repeats.
+PROTO = r"""
+import dataclasses, sys, time
+sys.path.insert(0, sys.argv[7])
+import tunebench as tb
+from common import perturbed_gains
+ctrl, scen, variant = sys.argv[1], sys.argv[2], sys.argv[3]
+batch, secs, repeats = int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
+kind, *flags = variant.split("+")
+if ctrl == "pid":
+    from lanes_pid import W, LanesPID as Lanes
+else:
+    from lanes_abca import W, LanesABCA as Lanes
+w = next((int(f[1:]) for f in flags if f.startswith("w") and f[1:].isdigit()), W)
+sim = Lanes(kind, {"contract"} if "contract" in flags else False, w,
+            "merged" if "merged" in flags else "exact", "split" in flags)
+sc = dataclasses.replace(tb.load_scenario(scen), duration=secs)
+gains = perturbed_gains(ctrl, batch, seed=1)
+sim.simulate(sc, gains[:32])  # compile or load the cache
+best = float("inf")
+for _ in range(repeats):
+    c0 = time.process_time()
+    sim.simulate(sc, gains)
+    best = min(best, time.process_time() - c0)
+print(1e9 * best / (batch * round(secs / sc.dt)))
+"""
+
+
 def child_env(tree: str) -> tuple[str, dict[str, str]]:
-    """The tree's folder and the child's environment (``TREE@zmm``: 512-bit vectors)."""
-    path, _, flag = tree.partition("@")
+    """The tree's folder and the child's environment (``TREE@zmm``: 512-bit vectors;
+    ``proto:TREE``: the prototype, its own cache beside the tree's)."""
+    proto = tree.startswith("proto:")
+    path, _, flag = tree.removeprefix("proto:").partition("@")
     if flag not in ("", "zmm"):
         raise SystemExit(f"error: {tree}: unknown flag {flag!r} (known: zmm)")
     if not (Path(path) / "tunebench" / "__init__.py").is_file():
         raise SystemExit(f"error: {path}: no tunebench package there")
     env = dict(os.environ, PYTHONPATH=path, NUMBA_NUM_THREADS="1")
-    env["NUMBA_CACHE_DIR"] = str(Path(path) / f".nbcache{flag}")
+    env["NUMBA_CACHE_DIR"] = str(Path(path) / f".nbcache{'-proto' if proto else ''}{flag}")
+    env["PROJECT"] = str(HERE.parent)  # the prototype's workload: this checkout's tuned gains
     if flag == "zmm":
         import llvmlite.binding as llvm
 
@@ -73,17 +107,22 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=4.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--proto-variant", default="fast+contract+merged+split")
     args = parser.parse_args()
     envs = {tree: child_env(tree) for tree in args.trees}
     print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     times: dict[str, list[float]] = {tree: [] for tree in args.trees}
     for _ in range(args.rounds):
         for tree, (path, env) in envs.items():
-            argv = [args.controller, args.scenario, args.mode, str(args.batch)]
-            argv += [str(args.seconds), str(args.repeats), str(HERE)]
+            proto = tree.startswith("proto:")
+            how = args.proto_variant if proto else args.mode
+            argv = [args.controller, args.scenario, how, str(args.batch)]
+            argv += [str(args.seconds), str(args.repeats)]
+            argv.append(str(HERE / "perf_prototype") if proto else str(HERE))
             out = subprocess.run(
-                [sys.executable, "-c", CHILD, *argv], env=env, capture_output=True, text=True
-            )
+                [sys.executable, "-c", PROTO if proto else CHILD, *argv], env=env,
+                capture_output=True, text=True,
+            )  # fmt: skip
             if out.returncode:
                 raise SystemExit(f"error: {path}: {out.stderr.strip().splitlines()[-1]}")
             times[tree].append(float(out.stdout.split()[-1]))
