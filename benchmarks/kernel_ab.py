@@ -9,10 +9,11 @@ vectors (``NUMBA_CPU_FEATURES=<host>,-prefer-256-bit``). ``proto:TREE`` runs the
 prototype of ``benchmarks/perf_prototype/`` (issue 26's yardstick: PID and ABCA on the paper's
 plant, no rig chain) against TREE, an archive of commit bd03470, which it imports, with the
 variant ``--proto-variant`` (its bench_lanes.py's syntax) on the same workload size. The
-trees run alternately, ``--rounds`` times, each in a subprocess with ``PYTHONPATH=TREE``, its
-own numba cache (``TREE/.nbcache[zmm]``: the first round compiles) and ``NUMBA_NUM_THREADS=1``; a round times
-``--repeats`` calls of ``tb.simulate`` on ``--batch`` perturbed gain sets (throughput.py's
-``perturbed``) over a ``--seconds`` cut of the scenario and keeps the least process CPU time.
+trees run alternately, ``--rounds`` times, each in a subprocess with ``PYTHONPATH=TREE``,
+its own numba cache (``TREE/.nbcache[zmm]``: the first round compiles) and
+``NUMBA_NUM_THREADS=1``; a round times ``--repeats`` calls of ``tb.simulate`` on ``--batch``
+perturbed gain sets (throughput.py's ``perturbed``) over a ``--seconds`` cut of the scenario
+and keeps the least process CPU time.
 Printed: ns of CPU per member-step (one closed loop's step), the best round and every round.
 
 Use cuts of 4 s or more: ``simulate`` spends about 39 us of Python per member before the
