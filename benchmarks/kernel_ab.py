@@ -120,8 +120,8 @@ def main() -> None:
             argv = [args.controller, args.scenario, how, str(args.batch)]
             argv += [str(args.seconds), str(args.repeats)]
             argv.append(str(HERE / "perf_prototype") if proto else str(HERE))
-            out = subprocess.run(
-                [sys.executable, "-c", PROTO if proto else CHILD, *argv], env=env,
+            out = subprocess.run(  # cwd: `python -c` puts it first on sys.path
+                [sys.executable, "-c", PROTO if proto else CHILD, *argv], env=env, cwd=path,
                 capture_output=True, text=True,
             )  # fmt: skip
             if out.returncode:
