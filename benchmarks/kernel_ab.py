@@ -14,7 +14,9 @@ its own numba cache (``TREE/.nbcache[zmm]``: the first round compiles) and
 ``NUMBA_NUM_THREADS=1``; a round times ``--repeats`` calls of ``tb.simulate`` on ``--batch``
 perturbed gain sets (throughput.py's ``perturbed``) over a ``--seconds`` cut of the scenario
 and keeps the least process CPU time.
-Printed: ns of CPU per member-step (one closed loop's step), the best round and every round.
+Printed: ns of CPU per member-step (one closed loop's step), the best round, the median over
+the rounds of each tree's time over the first tree's in the same round (the figure to quote on
+a shared machine), and every round.
 
 Use cuts of 4 s or more: ``simulate`` spends about 39 us of Python per member before the
 kernel runs (10 ms for 256 members), which swamps a short cut. On a shared machine only trees
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -128,9 +131,12 @@ def main() -> None:
                 raise SystemExit(f"error: {path}: {out.stderr.strip().splitlines()[-1]}")
             times[tree].append(float(out.stdout.split()[-1]))
     what = f"{args.controller}, {args.scenario}, {args.mode}, batch {args.batch}"
+    first = times[args.trees[0]]
     for tree, ns in times.items():
         rounds = " ".join(f"{v:.1f}" for v in ns)
-        print(f"{tree:30s} {what}: {min(ns):6.2f} ns per member-step (rounds: {rounds})")
+        ratio = statistics.median(v / f for v, f in zip(ns, first, strict=True))
+        print(f"{tree:30s} {what}: {min(ns):6.2f} ns per member-step, median ratio to the"
+              f" first tree within a round {ratio:.3f} (rounds: {rounds})")  # fmt: skip
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
