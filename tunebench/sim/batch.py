@@ -289,7 +289,7 @@ def simulate_batch(
     if phases.COMPILE_SHOW[0] is not None:  # the command line's compile phase
         from tunebench.sim.warmup import compile_missing
 
-        compile_missing(packed, mode, phases.COMPILE_SHOW[0])
+        mode = compile_missing(packed, mode, phases.COMPILE_SHOW[0])
     trace_out = _trace_array(packed.n_steps, trace, trace_every)
     chunk = _chunk(len(members), abort)
     stop = None if abort is None else abort.stop

@@ -22,6 +22,7 @@ cache on, so that a touched file (which numba recompiles) is not taken as compil
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import os
 import subprocess
@@ -30,6 +31,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 from tunebench import phases
 from tunebench._numba_cache import _PACKAGE
@@ -41,6 +43,7 @@ from tunebench.sim.lanes import W_EXACT, W_FAST
 __all__ = [
     "Kernel",
     "compile_apart",
+    "compile_in_background",
     "compile_kernels",
     "compile_missing",
     "missing",
@@ -186,12 +189,69 @@ def _command(kernels: Sequence[Kernel]) -> list[str]:
     return [sys.executable, "-m", "tunebench.sim.warmup", "--kernels", *specs]
 
 
-def compile_missing(packed, mode: str, show: Callable[[str], None]) -> None:
+# Lane kernels compiling in the background, while the scalar kernel runs their batches:
+# kernel -> (child process, its log, when it started).
+_BACKGROUND: dict[Kernel, tuple[subprocess.Popen, Any, float]] = {}
+
+
+def compile_missing(packed, mode: str, show: Callable[[str], None]) -> str:
     """Before a batch (``packed``, ``mode``): compile apart the kernels it needs that are not
-    compiled yet (:func:`missing`, :func:`compile_apart`); nothing when all are."""
+    compiled yet (:func:`missing`, :func:`compile_apart`). Returns the mode to run the batch
+    in: ``mode``, or "scalar" while exact lane kernels compile in the background.
+
+    Exact mode and the scalar kernel give the same numbers bit for bit, so an exact batch
+    whose lane kernels are missing need not wait for them (75-90 s cold): the scalar kernel
+    (30 s cold, and usually compiled by an earlier bench) runs it while they compile in a
+    child of their own (:func:`compile_in_background`), and the batches after the child has
+    marked them run on the lanes. A first ``tune`` then starts within the scalar kernel's
+    compile. Fast mode's numbers differ from the scalar kernel's (within 1e-9): it waits."""
     todo = missing(kernels_of(packed, mode))
-    if todo:
+    if not todo:
+        return mode
+    lanes = [k for k in todo if k.mode == "exact"]
+    if mode != "exact" or not lanes:
         compile_apart(todo, show)
+        return mode
+    if missing([Kernel("scalar")]):
+        compile_apart([Kernel("scalar")], show)
+    compile_in_background(lanes, show)
+    return "scalar"
+
+
+def compile_in_background(kernels: Sequence[Kernel], show: Callable[[str], None]) -> None:
+    """Start compiling ``kernels`` in a child process (once per kernel and process), saying so;
+    a child still compiling when this process exits is stopped (:func:`_stop_background`)."""
+    start = [k for k in kernels if k not in _BACKGROUND]
+    if not start:
+        return
+    log = tempfile.TemporaryFile()
+    child = subprocess.Popen(
+        _command(start), stdout=log, stderr=log, start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)},
+    )  # fmt: skip
+    for k in start:
+        _BACKGROUND[k] = (child, log, time.perf_counter())
+    what = ", ".join(map(str, start))
+    show(
+        f"compiling the lane kernel ({what}) in the background, about"
+        f" {sum(ESTIMATE_S[k.mode] for k in start)} s; until it is ready the scalar kernel runs"
+        " the loops (the same numbers bit for bit)"
+    )
+    if len(_BACKGROUND) == len(start):  # the first: stop them all when this process ends
+        atexit.register(_stop_background, show)
+
+
+def _stop_background(show: Callable[[str], None]) -> None:
+    for k, (child, log, t0) in list(_BACKGROUND.items()):
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+            show(
+                f"stopped compiling {k} after {time.perf_counter() - t0:.0f} s (the run ended"
+                " first); the next run compiles it again"
+            )
+        log.close()
+        del _BACKGROUND[k]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
