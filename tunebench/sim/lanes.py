@@ -98,9 +98,8 @@ W_EXACT = 8  # lanes per block in exact mode: 8 doubles are two 256-bit vectors
 # Fast mode's blocks are four times as wide: a block's step is a chain of dependent divisions
 # and square roots, and more lanes keep more of them in flight (measured, one thread, 1024
 # perturbed gain sets: 16 lanes PID 3.9 against 4.6 ms per loop at 8, ABCA 6.8 against 7.4;
-# 32 with each stage forming its own state, _stage_formed: benchmarks/README.md, issue 26;
-# exact mode, whose libm calls run lane by lane, gains nothing from 16: 6.3 / 10.8 ms either
-# way).
+# 32: benchmarks/README.md, issue 26; exact mode, whose libm calls run lane by lane, gains
+# nothing from 16: 6.3 / 10.8 ms either way).
 W_FAST = 32
 
 
@@ -419,44 +418,6 @@ def _stage(B, W, i, xi_row, f, h_b, fast, given_sf, machine):
 
 
 @nb.njit(cache=True, inline="always")
-def _stage_formed(B, W, i, h_a, f, h_b, given_sf, machine):
-    """Fast mode's stage i: :func:`_stage` with the stage state formed inside the same lane
-    loop, from the state and the earlier stages' derivatives as integrators.rk_step forms it
-    (((x + h_i0 k1) + h_i1 k2) + h_i2 k3), not first written to rows R_XI and read back: one
-    pass over the block's rows a stage instead of two (with W_FAST = 32, 0.86x the time a
-    step, bit for bit the same numbers; issue 26). Exact mode keeps :func:`_stage`: its
-    friction loop, a libm call a lane, reads the stage state from rows R_XI."""
-    sf_row = R_SFY if given_sf else R_SF
-    base = R_X if i == 0 else R_OUT
-    sup_xi = R_SUP if i == 0 else R_SUP + SUP_XI
-    sup_base = R_SUP if i == 0 else R_SUP + SUP_OUT
-    h = h_b[i]
-    h0 = h_a[i, 0] if i > 0 else 0.0
-    h1 = h_a[i, 1] if i > 1 else 0.0
-    h2 = h_a[i, 2] if i > 2 else 0.0
-    for lane in range(W):
-        xi = _get6(B, R_X, lane, W)
-        if i > 0:
-            xi = _shift(xi, _get6(B, R_K, lane, W), h0)
-        if i > 1:
-            xi = _shift(xi, _get6(B, R_K + 6, lane, W), h1)
-        if i > 2:
-            xi = _shift(xi, _get6(B, R_K + 12, lane, W), h2)
-        p = _plant(B, W, lane)
-        sf = B[sf_row * W + lane] if given_sf else friction_shape(xi[1], p.friction_slope, True)
-        ps = B[sup_xi * W + lane] if len(machine) else p.supply_pressure
-        k = loop_rhs_given_friction(
-            xi[0], xi[1], xi[2], xi[3], xi[4], xi[5], ps, B[(R_DEM + 2) * W + lane], f, p,
-            B[(R_ACT + 1) * W + lane], B[(R_ACT + 2) * W + lane], sf, True, machine,
-        )  # fmt: skip
-        _put6(B, R_K + 6 * i, lane, W, k)
-        _put6(B, R_OUT, lane, W, _shift(_get6(B, base, lane, W), k, h))
-        if len(machine):
-            B[(R_SUP + SUP_K + i) * W + lane] = k[6]
-            B[(R_SUP + SUP_OUT) * W + lane] = B[sup_base * W + lane] + h * k[6]
-
-
-@nb.njit(cache=True, inline="always")
 def _same_friction(ctrl, B, W, true_state, mp):
     """Whether stage 0 may read the friction shape the controller's model computed (row
     R_SFY, S_f(y2) with the model's slope) instead of computing S_f(x2) with the member's
@@ -481,24 +442,6 @@ def _runge_kutta(lanes, B, sig, k, h_a, h_b, fast, same_friction, feature):
     W = len(lanes)
     machine = feature
     ns = h_b.shape[0]
-    if fast:  # each stage forms its own state (the supply's first, with the machine's code)
-        if same_friction:
-            _stage_formed(B, W, 0, h_a, sig[k, SIG_F_STAGE], h_b, True, machine)
-        else:
-            _stage_formed(B, W, 0, h_a, sig[k, SIG_F_STAGE], h_b, False, machine)
-        if ns > 1:  # the stages unrolled: i is a constant of each copy
-            if len(machine):
-                _supply_stage_state(B, W, h_a[1, 0], 0.0, 0.0, 1)
-            _stage_formed(B, W, 1, h_a, sig[k, SIG_F_STAGE + 1], h_b, False, machine)
-        if ns > 2:
-            if len(machine):
-                _supply_stage_state(B, W, h_a[2, 0], h_a[2, 1], 0.0, 2)
-            _stage_formed(B, W, 2, h_a, sig[k, SIG_F_STAGE + 2], h_b, False, machine)
-        if ns > 3:
-            if len(machine):
-                _supply_stage_state(B, W, h_a[3, 0], h_a[3, 1], h_a[3, 2], 3)
-            _stage_formed(B, W, 3, h_a, sig[k, SIG_F_STAGE + 3], h_b, False, machine)
-        return
     if same_friction:  # two copies of the stage, each with its literal
         _stage(B, W, 0, R_X, sig[k, SIG_F_STAGE], h_b, fast, True, machine)
     else:
