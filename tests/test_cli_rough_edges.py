@@ -228,7 +228,8 @@ def test_8_14_an_unmeasurable_or_impossible_scenario_is_refused(work, toml, mess
 def test_12_a_kernel_not_compiled_yet_compiles_apart_shown_and_booked_apart(work, monkeypatch):
     """The compile phase says what it compiles and for about how long, runs in a child process
     (here it finds the test session's cache: a few seconds), marks what it compiled, and
-    tune books it apart from simulation."""
+    tune books it apart from simulation. Fast mode: it waits for its lane kernel (an exact
+    batch runs on the scalar kernel meanwhile: tests/test_compile_phase.py)."""
     from tunebench.sim import warmup
 
     asked: list[list] = []
@@ -241,15 +242,16 @@ def test_12_a_kernel_not_compiled_yet_compiles_apart_shown_and_booked_apart(work
 
     monkeypatch.setattr(warmup, "missing", pretend)
     result = invoke("tune", "pid", "-s", "short.toml", "--trials", "8", "--batch", "8",
-                    "--storage", f"journal:{work / 'j.log'}", "--out", "pid.toml")  # fmt: skip
+                    "--mode", "fast", "--storage", f"journal:{work / 'j.log'}", "--out",
+                    "pid.toml")  # fmt: skip
     assert result.exit_code == 0, result.output
     err = result.stderr
-    assert "compiling the simulator (first run: pid exact; about 75 s on 2 cores" in err, err
+    assert "compiling the simulator (first run: pid fast; about 75 s on 2 cores" in err, err
     assert re.search(r"^compiled in \d+ s$", err, re.M), err
     summary = re.search(r"compiling the simulator ([\d.]+) s, simulation ([\d.]+) s", result.stdout)
     assert summary, result.stdout
-    assert warmup.Kernel("exact", "pid").marker.is_file()
-    assert asked[0] == [warmup.Kernel("exact", "pid")]
+    assert warmup.Kernel("fast", "pid").marker.is_file()
+    assert asked[0] == [warmup.Kernel("fast", "pid")]
 
 
 def test_12_ctrl_c_while_compiling_answers_within_two_seconds(work, monkeypatch):
