@@ -95,12 +95,14 @@ MACHINE_OFF: tuple[int, ...] = ()
 MACHINE_ON: tuple[int, ...] = (0,)
 
 W_EXACT = 8  # lanes per block in exact mode: 8 doubles are two 256-bit vectors
-# Fast mode's blocks are four times as wide: a block's step is a chain of dependent divisions
-# and square roots, and more lanes keep more of them in flight (measured, one thread, 1024
-# perturbed gain sets: 16 lanes PID 3.9 against 4.6 ms per loop at 8, ABCA 6.8 against 7.4;
-# 32: benchmarks/README.md, issue 26; exact mode, whose libm calls run lane by lane, gains
-# nothing from 16: 6.3 / 10.8 ms either way).
-W_FAST = 32
+# Fast mode's blocks are twice as wide: a block's step is a chain of dependent divisions and
+# square roots, and 16 lanes keep twice as many of them in flight (measured, one thread, 1024
+# perturbed gain sets: PID 3.9 against 4.6 ms per loop, ABCA 6.8 against 7.4; exact mode, whose
+# libm calls run lane by lane, gains nothing from 16: 6.3 / 10.8 ms either way). 32 lanes
+# (issue 26) changed where LLVM fuses multiplies and adds: one PID gain set on rig-step, whose
+# quantised position reading turns a last-bit difference into 1.4e-8, left fast mode's 1e-9 of
+# exact (benchmarks/README.md, seventh sitting of 2026-12-21).
+W_FAST = 16
 
 
 def block_layout(keys: list, width: int, narrow: bool = True) -> list[tuple[int, list[list[int]]]]:
