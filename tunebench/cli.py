@@ -441,6 +441,10 @@ def bench_command(
     samples: SamplesOption = None,
     sample_seed: SampleSeedOption = None,
     lost_fraction: LostOption = DEFAULT_LOST_FRACTION,
+    html: Annotated[
+        Path | None,
+        typer.Option(metavar="FILE", help="Also write the bench as one self-contained HTML page."),
+    ] = None,
 ) -> None:
     """Scenarios x controllers (paper gains, gains files, tuned files) in Table 2's layout.
 
@@ -462,6 +466,7 @@ def bench_command(
         samples=samples,
         sample_seed=sample_seed,
         lost_fraction=lost_fraction,
+        html=html,
     )
 
 

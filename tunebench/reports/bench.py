@@ -50,7 +50,7 @@ from tunebench.controllers.gains import GainSet, GainsFileError, read_gains_file
 from tunebench.defaults import TUNED_GAINS_DIR
 from tunebench.display import output_console, text
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
-from tunebench.outdir import check_replaceable, owned_by, replaced_folder
+from tunebench.outdir import check_file_writable, check_replaceable, owned_by, replaced_folder
 from tunebench.reports.bench_result import Bench, BenchResult, Figures, MonteCarloBench
 from tunebench.reports.formats import ROW_KEYS, records, table_csv
 from tunebench.reports.preflight import (
@@ -320,6 +320,7 @@ def bench(
     samples: int | None = None,
     sample_seed: int | None = None,
     lost_fraction: float = DEFAULT_LOST_FRACTION,
+    html: Path | None = None,
     console: Console | None = None,
 ) -> Bench | MonteCarloBench:
     """The ``bench`` command: run, write the files into ``out``, print in ``fmt``.
@@ -331,6 +332,8 @@ def bench(
     (default the file's; 0 = the nominal scenarios, the bench of Table 2); then a row
     summarises the samples (keys :data:`~tunebench.reports.robust.SUMMARY_KEYS`), tracking
     counts as lost above ``lost_fraction`` of the reference amplitude.
+    ``html``: also write the whole bench as one self-contained page there
+    (:mod:`tunebench.reports.html`; with ``plots``, its figures).
     """
     if fmt not in FORMATS:
         raise BenchError(f"unknown format {fmt!r} (formats: {', '.join(FORMATS)})")
@@ -344,6 +347,8 @@ def bench(
     if not lost_fraction > 0.0:
         raise BenchError(f"--lost-fraction must be > 0, got {lost_fraction!r}")
     monte_carlo = any(d.sample >= 0 for sc in loaded for d in sc.samples(samples, sample_seed))
+    if html is not None:
+        check_file_writable(html, "--html")
     check_replaceable(out)
     check_out_dir(out)  # after every other check: a refused run makes no --out folder
     result: Bench | MonteCarloBench
@@ -355,10 +360,17 @@ def bench(
     else:
         stages = 3 + ((1 + 2 * len(loaded)) if plots else 0)
         running = functools.partial(run, loaded, gain_sets)
-    with progress_steps(fmt != "json", total=stages) as step:
+    with progress_steps(fmt != "json", total=stages + (html is not None)) as step:
         result = running(trace=plots, step=step)
         written = write_outputs(result, out, plots=plots, step=step)
+        if html is not None:
+            from tunebench.reports.html import write_html  # matplotlib: only when drawing
+
+            step(f"writing {text(html)}")
+            write_html(result, html, figures=plots)
     _print(result, fmt, console, out, written)
+    if html is not None and fmt == "table":
+        console.print(f"wrote {text(html)}", markup=False, highlight=False)
     return result
 
 

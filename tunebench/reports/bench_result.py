@@ -28,6 +28,7 @@ from tunebench.reports import formats
 from tunebench.reports.formats import (
     ROW_KEYS,
     SAMPLE_ROW_KEYS,
+    TABLE_LAYOUT,
     UNITS_NOTE,
     json_ready,
     markdown_head,
@@ -38,6 +39,7 @@ from tunebench.reports.formats import (
 )
 from tunebench.reports.preflight import TRACE_EVERY
 from tunebench.reports.robust import (
+    RATE_LAYOUT,
     SUMMARY_KEYS,
     disqualified,
     markdown_summary,
@@ -59,10 +61,14 @@ class BenchResult(Protocol):
     scenarios: list[Scenario]
     gain_sets: list[GainSet]
     created: str  # ISO 8601, UTC
+    layout: ClassVar[tuple[tuple[str, str], ...]]  # the table's columns a page shows
 
     @property
     def table(self) -> pd.DataFrame:
         """One row per scenario x gain set: ``table.csv``, ``--format csv``."""
+
+    def failures(self) -> list[str]:
+        """Per table row, why its run failed ("" when it did not): what the HTML page marks."""
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -132,6 +138,7 @@ class Bench:
     result: Result
     created: str  # ISO 8601, UTC
     keys: ClassVar[tuple[str, ...]] = ROW_KEYS
+    layout: ClassVar[tuple[tuple[str, str], ...]] = TABLE_LAYOUT
 
     @property
     def table(self) -> pd.DataFrame:
@@ -156,6 +163,15 @@ class Bench:
 
     def csv_files(self) -> list[tuple[str, pd.DataFrame]]:
         return [("table.csv", self.table)]
+
+    def failures(self) -> list[str]:
+        """A diverged run: when and why (the bound it crossed)."""
+        return [
+            f"diverged at t = {row['diverged_t']:.6g} s ({row['diverged_reason']})"
+            if row["diverged"]
+            else ""
+            for _, row in self.table.iterrows()
+        ]
 
     def winners(self) -> list[str]:
         return formats.winners(self.table, names=set_names(self.gain_sets))
@@ -228,6 +244,11 @@ class MonteCarloBench:
     sample_seed: int | None  # None: each scenario's own
     created: str
     keys: ClassVar[tuple[str, ...]] = SUMMARY_KEYS
+    # Table 2's columns (the medians; a diverged flag has no median) and the rates.
+    layout: ClassVar[tuple[tuple[str, str], ...]] = (
+        *(column for column in TABLE_LAYOUT if column[1] != "diverged"),
+        *RATE_LAYOUT,
+    )
 
     @property
     def samples(self) -> pd.DataFrame:
@@ -266,6 +287,18 @@ class MonteCarloBench:
 
     def csv_files(self) -> list[tuple[str, pd.DataFrame]]:
         return [("table.csv", self.table), ("samples.csv", self.samples)]
+
+    def failures(self) -> list[str]:
+        """The median loop diverged, or, on a scenario run as samples, the row set lost
+        tracking or broke an effort limit on some sample: why it may not win
+        (:func:`~tunebench.reports.robust.disqualified`)."""
+        table = self.table
+        reasons = []
+        for (_, row), why in zip(table.iterrows(), disqualified(table), strict=True):
+            parts = [] if np.isfinite(row["max_abs"]) else ["diverged (the median loop)"]
+            parts += [why] if why and not self.nominal(row["scenario"]) else []
+            reasons.append(", ".join(parts))
+        return reasons
 
     def winners(self) -> list[str]:
         """On the medians, ``diverged`` = the median loop diverged; a row set that loses

@@ -20,6 +20,9 @@ neighbours: every column's extent is the whole line's), so a dense line (``simul
 1``, a long run) costs no more to draw than the pixels need. The bench's 2 ms traces (about 20
 points per column) stay below it and are drawn whole. Traces written to CSV are always whole.
 
+:func:`svg_text` renders the same drawing as an ``<svg>`` element for the HTML report
+(:mod:`tunebench.reports.html`).
+
 The figures take plain data: a *row* is ``(label, trace)``, a trace a DataFrame with the
 simulator's trace columns (t, x_d, x_p, e, ...). Which figures a bench draws, and from which
 traces, is :mod:`tunebench.reports.bench`'s business; this module does not import it.
@@ -33,6 +36,7 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
+import matplotlib as mpl
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
@@ -59,6 +63,7 @@ __all__ = [
     "file_stem",
     "png_bytes",
     "save",
+    "svg_text",
     "trace_figure",
     "tracking_figure",
     "zoom_figure",
@@ -74,6 +79,9 @@ WIDTH = 8.0  # inches
 # took as long from traces 10x sparser) and the image stays savefig's bit for bit; decimating
 # a line only a few times denser than the pixels would lighten its antialiasing.
 DECIMATE_ABOVE = 32
+# The same for an SVG figure (svg_text), whose every point is text in the page: a bench trace
+# (about 20 points per column) would make a figure of megabytes; the pixels need about 4.
+SVG_DECIMATE_ABOVE = 4
 # Margins of the panels (inches): constrained layout's on the bench's figures of the paper
 # scenarios, rounded up. Constrained layout measures every artist twice, and cost more than
 # drawing the figures; these cost nothing, and png_bytes lays out by constrained layout (and
@@ -140,7 +148,9 @@ def decimate(
     return t[keep], y[keep]
 
 
-def _decimate_lines(ax: Axes) -> list[tuple[Line2D, np.ndarray, np.ndarray]]:
+def _decimate_lines(
+    ax: Axes, above: int = DECIMATE_ABOVE
+) -> list[tuple[Line2D, np.ndarray, np.ndarray]]:
     """Every long line of ``ax`` through :func:`decimate` at the axes' pixel columns (the
     layout must be final: the columns are the canvas's pixels under the axes); returns each
     decimated line with its whole data. Linear axes and lines without markers only (a marker
@@ -160,7 +170,7 @@ def _decimate_lines(ax: Axes) -> list[tuple[Line2D, np.ndarray, np.ndarray]]:
     for line in ax.get_lines():
         t, y = line.get_xdata(orig=False), line.get_ydata(orig=False)
         bare = line.get_marker() in (None, "None", "none", "", " ")
-        if bare and len(t) > DECIMATE_ABOVE * columns and np.all(np.diff(t) >= 0):
+        if bare and len(t) > above * columns and np.all(np.diff(t) >= 0):
             whole.append((line, t, y))
             line.set_data(*decimate(t, y, columns, span))
     return whole
@@ -213,9 +223,9 @@ def _fits(fig: Figure, renderer: RendererBase) -> bool:
     return not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])
 
 
-def png_bytes(fig: Figure) -> bytes:
-    """The figure rendered to PNG, in memory: ``fig.savefig``'s image, with its dense lines
-    decimated to the pixels (see the module's docstring), drawn once.
+def _drawn(fig: Figure, above: int = DECIMATE_ABOVE) -> FigureCanvasAgg:
+    """The figure laid out and drawn once on an Agg canvas, its dense lines decimated to the
+    pixels (see the module's docstring): what :func:`png_bytes` and :func:`svg_text` render.
 
     A figure with a layout engine (constrained layout) is laid out once and the engine
     switched off (savefig would draw the figure once more, without output, to lay it out). A
@@ -228,19 +238,49 @@ def png_bytes(fig: Figure) -> bytes:
     if not placed:
         engine.execute(fig)  # what savefig's extra draw would do
         fig.set_layout_engine("none")
-    whole = [w for ax in fig.axes for w in _decimate_lines(ax)]
+    whole = [w for ax in fig.axes for w in _decimate_lines(ax, above)]
     canvas.draw()
     if placed and not _fits(fig, canvas.get_renderer()):
         for line, t, y in whole:  # decimated for the old axes' pixel columns
             line.set_data(t, y)
         ConstrainedLayoutEngine().execute(fig)
         for ax in fig.axes:
-            _decimate_lines(ax)
+            _decimate_lines(ax, above)
         canvas.draw()
+    return canvas
+
+
+def png_bytes(fig: Figure) -> bytes:
+    """The figure rendered to PNG, in memory: ``fig.savefig``'s image, with its dense lines
+    decimated to the pixels (see the module's docstring), drawn once (:func:`_drawn`)."""
+    canvas = _drawn(fig)
     buf = io.BytesIO()
     imsave(buf, canvas.buffer_rgba(), format="png", origin="upper", dpi=fig.dpi,
            pil_kwargs={"compress_level": COMPRESS_LEVEL})  # fmt: skip
     return buf.getvalue()
+
+
+# What an SVG file carries that an <svg> element inside an HTML page must not: the XML
+# declaration and doctype, matplotlib's metadata (its URLs), comments and namespace
+# declarations (the HTML parser puts <svg> in its namespace itself).
+_SVG_FILE_ONLY = re.compile(
+    r"<\?xml.*?\?>|<!DOCTYPE.*?>|<metadata>.*?</metadata>|<!--.*?-->|\s+xmlns(:\w+)?=\"[^\"]*\"",
+    re.DOTALL,
+)
+
+
+def svg_text(fig: Figure, prefix: str) -> str:
+    """The figure as an ``<svg>`` element for an HTML page, laid out and decimated as
+    :func:`png_bytes` does (lines denser than :data:`SVG_DECIMATE_ABOVE` points per pixel
+    column): text as paths (no font needed), no date and ids hashed without a random salt (the
+    same figure gives the same text), every id and reference to one prefixed with ``prefix``
+    (``f3-``), so that several figures on one page never share an id."""
+    _drawn(fig, SVG_DECIMATE_ABOVE)
+    buf = io.StringIO()
+    with mpl.rc_context({"svg.fonttype": "path", "svg.hashsalt": "tunebench"}):  # no uuid4
+        fig.savefig(buf, format="svg", dpi=DPI, metadata={"Date": None})
+    svg = _SVG_FILE_ONLY.sub("", buf.getvalue()).replace("xlink:href=", "href=")
+    return re.sub(r'(\bid="|\bhref="#|url\(#)', rf"\g<1>{prefix}", svg).strip()
 
 
 def save(fig: Figure, path: Path) -> None:
