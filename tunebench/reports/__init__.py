@@ -6,6 +6,7 @@ module             holds
 ``bench``          ``tunebench bench``: row sets, one batch, the finished bench and its files
 ``formats``        how a bench row is written: Table 2's layout, Markdown, CSV, JSON, who wins
 ``preflight``      what the commands refuse before simulating (trace size, output folder)
+``html``           ``bench --html``: the whole bench as one self-contained HTML page
 ``simulate``       ``tunebench simulate``: one closed loop, its trace and plot
 ``listing``        ``tunebench scenarios``: every scenario that can be named
 ``robust``         Monte Carlo summaries: median, p95, worst, lost and diverged rates

@@ -17,6 +17,9 @@ earlier runs are gone; files the bench does not own, like ``simulate``'s, are ke
 - figures like the paper's Figs. 3-5 (see :mod:`tunebench.reports.plots`), one file stem per
   scenario (:func:`tunebench.reports.plots.file_stem`).
 
+With ``--html FILE`` (checked writable before simulating) the whole bench is also written as one
+self-contained page, once the folder is in place (:mod:`tunebench.reports.html`).
+
 With Monte Carlo samples (``--samples``, a scenario's ``[uncertainty]``) every row set runs on
 every sample of every scenario, and a row is one scenario x controller x gains summarised over
 its samples (:mod:`tunebench.reports.robust`: for each metric m the median ``m``, ``m_p95``,
