@@ -62,6 +62,7 @@ body { font: 15px/1.45 system-ui, sans-serif; color: #1b1b1b; background: #fff;
 h1 { font-size: 1.6em; } h2 { font-size: 1.3em; margin-top: 2em; }
 code, .num, td.num { font-family: ui-monospace, monospace; }
 table { border-collapse: collapse; margin: 0.6em 0; }
+div.wide { overflow-x: auto; }  /* a wide table scrolls, not the page */
 th, td { padding: 0.2em 0.6em; border-bottom: 1px solid #ddd; text-align: left;
          vertical-align: top; }
 th { background: #f3f3f3; }
@@ -211,7 +212,8 @@ def _table(bench: BenchResult, index: int, scenario: str, failures: list[str]) -
     """The scenario's rows as a sortable table in ``bench.layout``, then a Status column."""
     table = bench.table
     names = set_names(bench.gain_sets)
-    lines = [f'<table id="{table_id(index)}" class="bench sortable">', "<thead><tr>"]
+    lines = ['<div class="wide">', f'<table id="{table_id(index)}" class="bench sortable">']
+    lines.append("<thead><tr>")
     lines += ['<th scope="col">Controller</th>', '<th scope="col">Gains</th>']
     lines += [f'<th scope="col" class="num">{_e(title)}</th>' for title, _ in bench.layout]
     lines += ['<th scope="col">Status</th>', "</tr></thead>", "<tbody>"]
@@ -226,7 +228,7 @@ def _table(bench: BenchResult, index: int, scenario: str, failures: list[str]) -
         ]
         cells.append(f'<td class="status">{_e(f"failed: {why}" if why else "ok")}</td>')
         lines.append(('<tr class="failed">' if why else "<tr>") + "".join(cells) + "</tr>")
-    lines += ["</tbody>", "</table>"]
+    lines += ["</tbody>", "</table>", "</div>"]
     return lines
 
 
