@@ -234,6 +234,17 @@ def test_html_is_refused_before_simulating_when_it_cannot_be_written(tmp_path, m
     assert not (tmp_path / "out").exists()  # refused before the bench made anything
 
 
+def test_without_plots_the_page_has_the_tables_and_no_figures(tmp_path):
+    short = write_short(tmp_path, "short", duration=0.5)
+    page_path = tmp_path / "page.html"
+    bench.bench([short], ["pid"], out=tmp_path / "out", fmt="json", plots=False,
+                tuned_dir=None, html=page_path)  # fmt: skip
+    page = page_path.read_text(encoding="utf-8")
+    parsed = Page(page)
+    assert parsed.errors == [] and "<svg" not in page
+    assert [r["cells"][0]["text"] for r in rows_of(parsed, 0)] == ["pid"]
+
+
 def test_a_monte_carlo_page_shows_each_row_set_out_and_why(tmp_path):
     """With a lost-tracking threshold no loop meets, every row set is out on every sample."""
     (tmp_path / "spread.toml").write_text(SPREAD)
