@@ -270,7 +270,7 @@ def test_a_monte_carlo_page_shows_each_row_set_out_and_why(tmp_path):
     assert heads[-5:] == ["Lost (%)", "Over (%)", "Diverged (%)", "Samples", "Status"]
     assert row["cells"][-2]["text"] == "3"
     assert "(Monte Carlo)" in page and "no gain set wins" in page
-    sha = r"<code>[0-9a-f]{64}</code>"
+    sha = r"[0-9a-f]{64}"
     assert re.search(rf"<tr><td>spread</td><td>[^<]*spread.toml</td><td>{sha}</td><td>3</td>"
                      r"<td>1</td></tr>", page)  # fmt: skip
     assert page.count("<svg") == 2  # the box and the worst sample's error
