@@ -10,7 +10,9 @@ robust-tuned with the velocity observer (results/gains/rig/C-observer.toml); for
 which have no paper gains, the model's defaults and the robust-tuned. Each on ``--samples``
 draws of seed ``--sample-seed`` of rig-table2 and rig-step: draws no tuning saw. Writes
 results/robustness.md (median, p95 and worst rms and max_abs, the rates, u_tv, sat_fraction, the
-share of samples over the effort limits) and results/robustness/box-*.png, and runs the held-out
+share of samples over the effort limits) and, as `tunebench bench --samples` writes a bench,
+results/robustness/ (table.csv, samples.csv, table.md, summary.json, box-*.png and worst-*.png:
+what `tunebench report --html` shows), and runs the held-out
 CI gate (`tunebench check ... --samples N --sample-seed S --aggregate cvar90`) and, reported,
 the best robust gain set against every other controller's best.
 """
@@ -28,7 +30,7 @@ from tune_paper import gate_lines  # scripts/ is on the path
 import tunebench as tb
 from tunebench.controllers.gains import GainSet, read_gains_file
 from tunebench.reports import plots
-from tunebench.reports.bench import run_monte_carlo
+from tunebench.reports.bench import run_monte_carlo, write_outputs
 from tunebench.tuning.check import check_gains
 from tunebench.tuning.objective import DEFAULT_MAX_SAT_FRACTION, DEFAULT_U_LIMIT
 
@@ -67,15 +69,10 @@ def main() -> None:
                 gain_sets.append(GainSet(c, gs.gains, label, gs.provenance, gs.path))
 
     t0 = time.perf_counter()
-    mc = run_monte_carlo(scenarios, gain_sets, args.samples, args.sample_seed, trace=False)
+    mc = run_monte_carlo(scenarios, gain_sets, args.samples, args.sample_seed)
     wall = time.perf_counter() - t0
     figures = results / "robustness"
-    figures.mkdir(parents=True, exist_ok=True)
-    for sc in scenarios:
-        plots.save(
-            plots.box_figure(sc.name, mc.rms_boxes(sc.name), "rms"),
-            figures / f"box-{plots.file_stem(sc.name)}.png",
-        )
+    write_outputs(mc, figures)  # the bench's files: the tables, box-*.png, worst-*.png
 
     robust = {c: str(results / "gains" / "rig" / f"{c}.toml") for c in CONTROLLERS}
     nominal = str(results / "gains" / "rig-nominal" / "abca.toml")

@@ -25,8 +25,8 @@ from pages import Page, browse, external
 from tunebench.controllers.gains import write_gains_file
 from tunebench.reports import bench
 from tunebench.reports.bench_result import Bench, MonteCarloBench
-from tunebench.reports.formats import metric_cell
 from tunebench.reports.html import table_id
+from tunebench.sim.metrics import UNITS
 from tunebench.version import __version__, source_commit
 
 
@@ -106,12 +106,25 @@ def test_the_checks_of_a_page_can_fail():
     assert len(external(bad, parsed)) == 3  # the src, the url(), the address
 
 
+def shown_as(text: str, key: str, value: float) -> bool:
+    """A cell's text is ``value`` in its column's unit to three significant digits: an error
+    in µm, a share in %, a yes/no flag."""
+    if isinstance(value, (bool, np.bool_)):
+        return text == ("yes" if value else "no")
+    if math.isnan(value):
+        return text == "-"
+    scale = {"m": 1e6, "1": 100.0}.get(UNITS.get(key, ""), 1.0)
+    return float(text) == pytest.approx(scale * value, rel=5e-3, abs=5e-3 if scale == 100 else 0)
+
+
 def test_the_cells_hold_the_numbers_of_table_csv(nominal):
     page, table, _ = nominal
     parsed = Page(page)
     layout = Bench.layout
     heads = [c["text"] for c in parsed.tables[table_id(0)]["head"][0]["cells"]]
-    assert heads == ["Controller", "Gains", *(title for title, _ in layout), "Status"]
+    titles = [t.replace("(m)", "(µm)") if UNITS.get(k) == "m" else t for t, k in layout]
+    assert heads == ["Controller", "Gains", *titles, "Status"]
+    assert "Max (µm)" in heads and "u TV (V/s)" in heads
     for index, (_, csv_rows) in enumerate(table.groupby("scenario", sort=False)):
         rows = rows_of(parsed, index)
         assert len(rows) == len(csv_rows) == 4
@@ -119,11 +132,16 @@ def test_the_cells_hold_the_numbers_of_table_csv(nominal):
             cells = row["cells"]
             assert cells[0]["text"] == expected["controller"]
             for cell, (_, key) in zip(cells[2:-1], layout, strict=True):
-                exact, value = float(cell["attrs"]["data-value"]), float(expected[key])
-                assert exact == value or (math.isnan(exact) and math.isnan(value)), key
-                assert cell["text"] == metric_cell(key, expected[key]), key
+                exact, value = float(cell["attrs"]["data-value"]), expected[key]
+                assert exact == float(value) or (math.isnan(exact) and math.isnan(value)), key
+                assert shown_as(cell["text"], key, value), (key, cell["text"], value)
     names = [r["cells"][1]["text"] for r in rows_of(parsed, 0)]
     assert names == ["paper", "gains: pid30.toml", "paper", "gains: wide.toml"]
+
+
+def test_the_cell_check_can_fail():
+    assert shown_as("1.57", "max_abs", 1.568e-6) and not shown_as("1.57", "max_abs", 1.58e-6)
+    assert shown_as("48.3", "sat_fraction", 0.483) and not shown_as("0.483", "sat_fraction", 0.483)
 
 
 def test_a_diverged_run_is_shown_as_failed(nominal):

@@ -165,13 +165,7 @@ class Bench:
         return [("table.csv", self.table)]
 
     def failures(self) -> list[str]:
-        """A diverged run: when and why (the bound it crossed)."""
-        return [
-            f"diverged at t = {row['diverged_t']:.6g} s ({row['diverged_reason']})"
-            if row["diverged"]
-            else ""
-            for _, row in self.table.iterrows()
-        ]
+        return diverged_reasons(self.table)
 
     def winners(self) -> list[str]:
         return formats.winners(self.table, names=set_names(self.gain_sets))
@@ -289,29 +283,10 @@ class MonteCarloBench:
         return [("table.csv", self.table), ("samples.csv", self.samples)]
 
     def failures(self) -> list[str]:
-        """The median loop diverged, or, on a scenario run as samples, the row set lost
-        tracking or broke an effort limit on some sample: why it may not win
-        (:func:`~tunebench.reports.robust.disqualified`)."""
-        table = self.table
-        reasons = []
-        for (_, row), why in zip(table.iterrows(), disqualified(table), strict=True):
-            parts = [] if np.isfinite(row["max_abs"]) else ["diverged (the median loop)"]
-            parts += [why] if why and not self.nominal(row["scenario"]) else []
-            reasons.append(", ".join(parts))
-        return reasons
+        return monte_carlo_failures(self.table, self.nominal)
 
     def winners(self) -> list[str]:
-        """On the medians, ``diverged`` = the median loop diverged; a row set that loses
-        tracking or breaks an effort limit on any sample is out
-        (:func:`~tunebench.reports.robust.disqualified`), on a scenario run as samples (a
-        nominal one, no ``[uncertainty]``, ranks as the nominal bench does)."""
-        table = self.table
-        drawn = table["scenario"].map(lambda name: not self.nominal(name))
-        out = disqualified(table).where(drawn.to_numpy(), "")  # a nominal scenario: as before
-        return formats.winners(
-            table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out),
-            names=set_names(self.gain_sets),
-        )
+        return monte_carlo_winners(self.table, self.nominal, set_names(self.gain_sets))
 
     def nominal(self, scenario: str) -> bool:
         """True when ``scenario`` ran as itself (no ``[uncertainty]``), not as samples."""
@@ -382,3 +357,44 @@ class MonteCarloBench:
         }
         setup = {"monte_carlo": monte_carlo, "lost_fraction": self.lost_fraction}
         return _summary(self, setup, {"rows": records(self.table, SUMMARY_KEYS)}, files)
+
+
+# --- why a row may not win, from its table alone (a bench read back from its files too) ----
+
+
+def diverged_reasons(table: pd.DataFrame) -> list[str]:
+    """Per row of a nominal bench's table: when and why it diverged (the bound it crossed),
+    or "" for a run that did not."""
+    return [
+        f"diverged at t = {row['diverged_t']:.6g} s ({row['diverged_reason']})"
+        if row["diverged"]
+        else ""
+        for _, row in table.iterrows()
+    ]
+
+
+def monte_carlo_failures(table: pd.DataFrame, nominal: Callable[[str], bool]) -> list[str]:
+    """Per row of a Monte Carlo summary: the median loop diverged, or, on a scenario run as
+    samples (``nominal(name)`` False), the row set lost tracking or broke an effort limit on
+    some sample: why it may not win (:func:`~tunebench.reports.robust.disqualified`)."""
+    reasons = []
+    for (_, row), why in zip(table.iterrows(), disqualified(table), strict=True):
+        parts = [] if np.isfinite(row["max_abs"]) else ["diverged (the median loop)"]
+        parts += [why] if why and not nominal(row["scenario"]) else []
+        reasons.append(", ".join(parts))
+    return reasons
+
+
+def monte_carlo_winners(
+    table: pd.DataFrame, nominal: Callable[[str], bool], names: formats.Names
+) -> list[str]:
+    """On the medians, ``diverged`` = the median loop diverged; a row set that loses
+    tracking or breaks an effort limit on any sample is out
+    (:func:`~tunebench.reports.robust.disqualified`), on a scenario run as samples (a
+    nominal one, no ``[uncertainty]``, ranks as the nominal bench does)."""
+    drawn = table["scenario"].map(lambda name: not nominal(name))
+    out = disqualified(table).where(drawn.to_numpy(), "")  # a nominal scenario: as before
+    return formats.winners(
+        table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out),
+        names=names,
+    )

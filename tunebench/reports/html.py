@@ -40,10 +40,12 @@ from typing import Any
 import numpy as np
 
 from tunebench.controllers.gains import write_atomic
-from tunebench.display import text
+from tunebench.display import fixed3, text
 from tunebench.reports.bench_result import BenchResult
 from tunebench.reports.formats import UNITS_NOTE, gains_name, metric_cell, set_names
 from tunebench.reports.robust import summary_note
+from tunebench.reports.saved import SavedBench
+from tunebench.sim.metrics import UNITS
 from tunebench.version import source_commit
 
 __all__ = ["CAPTIONS", "bench_html", "table_id", "write_html"]
@@ -299,15 +301,49 @@ ORIGIN_CODE = ("git commit", "command")
 # --- the bench's page --------------------------------------------------------------------
 
 
+def _base(key: str) -> str:
+    """The metric a summary column is of: ``rms_p95`` -> ``rms``."""
+    return key.removesuffix("_p95").removesuffix("_worst")
+
+
+def column_title(title: str, key: str) -> str:
+    """A column's title on the page: an error in µm (the terminal's wide table: m)."""
+    return title.replace("(m)", "(µm)") if UNITS.get(_base(key)) == "m" else title
+
+
 def _cell(key: str, value: Any) -> str:
-    """A cell as the terminal's wide table writes it: a metric by
-    :func:`~tunebench.reports.formats.metric_cell`; a Monte Carlo rate in % (three digits),
-    a sample count whole."""
+    """A cell as a person reads it: an error in µm, three significant digits
+    (:func:`~tunebench.display.fixed3`), a share in %; a Monte Carlo rate in % (three
+    digits), a sample count whole. The exact value is the cell's ``data-value``."""
     if key == "samples":
         return str(int(value))
     if key.endswith("_rate"):
         return f"{100.0 * value:.3g}"
-    return metric_cell(key, value)
+    if isinstance(value, (bool, np.bool_, str)) or value is None:
+        return metric_cell(key, value)
+    if UNITS.get(_base(key)) == "1":
+        return metric_cell(_base(key), value)
+    return three(1e6 * value if UNITS.get(_base(key)) == "m" else float(value))
+
+
+def three(x: float) -> str:
+    """Three significant digits: without an exponent where
+    :func:`~tunebench.display.fixed3` writes one, else ``1.57e+06``."""
+    return fixed3(x) if not math.isfinite(x) or x == 0 or 1e-3 <= abs(x) < 1e6 else f"{x:.2e}"
+
+
+# The Monte Carlo page's columns: the medians of Table 2's (as the bench's layout), the 95th
+# percentiles of the two errors a person ranks by, then the rates.
+P95_LAYOUT = (("rms p95 (m)", "rms_p95"), ("max |e| p95 (m)", "max_abs_p95"))
+
+
+def page_layout(bench: Any) -> tuple[tuple[str, str], ...]:
+    """The columns of ``bench``'s tables on the page (titles with units)."""
+    layout = tuple(bench.layout)
+    if any(key.endswith("_rate") for _, key in layout):
+        k = next(i for i, (_, key) in enumerate(layout) if key.endswith("_rate"))
+        layout = layout[:k] + P95_LAYOUT + layout[k:]
+    return tuple((column_title(title, key), key) for title, key in layout)
 
 
 def _provenance(bench: BenchResult, summary: dict[str, Any], command: Sequence[str]) -> list[str]:
@@ -337,36 +373,91 @@ def _provenance(bench: BenchResult, summary: dict[str, Any], command: Sequence[s
     return lines
 
 
-def _table(bench: BenchResult, index: int, scenario: str, failures: list[str]) -> list[str]:
+def _table(bench: Any, ident: str, scenario: str, failures: list[str]) -> list[str]:
     """The scenario's rows as a sortable table in ``bench.layout``, then a Status column."""
     names = set_names(bench.gain_sets)
     columns = [("Controller", False), ("Gains", False)]
-    columns += [(title, True) for title, _ in bench.layout] + [("Status", False)]
+    layout = page_layout(bench)
+    columns += [(title, True) for title, _ in layout] + [("Status", False)]
     rows, failed = [], []
     for i, (_, row) in enumerate(bench.table.iterrows()):
         if row["scenario"] != scenario:
             continue
         why = failures[i]
         cells = [text_cell(row["controller"]), text_cell(gains_name(row, names))]
-        cells += [number_cell(_cell(key, row[key]), row[key]) for _, key in bench.layout]
+        cells += [number_cell(_cell(key, row[key]), row[key]) for _, key in layout]
         cells.append(f'<td class="status">{esc(f"failed: {why}" if why else "ok")}</td>')
         rows.append(cells)
         failed.append(why)
-    return table(table_id(index), columns, rows, failed, kind="bench")
+    return table(ident, columns, rows, failed, kind="bench")
 
 
-def _figure(name: str, svg: str) -> list[str]:
+def _figure(name: str, content: str) -> list[str]:
     kind = name.split("-", 1)[0].removesuffix(".png")
     caption = f"{CAPTIONS[kind]}; " if kind in CAPTIONS else ""
-    return figure(svg, f"{caption}{name}")
+    return figure(content, f"{caption}{name}")
 
 
-def _figures(bench: BenchResult) -> list[tuple[str, str]]:
-    """(file name, ``<svg>``) of every bench figure, each rendered before the next is drawn
-    (a draw may redraw the figure of its kind drawn last)."""
+def drawn_figures(bench: BenchResult, prefix: str = "f") -> list[tuple[str, str]]:
+    """(file name, ``<svg>``) of every figure of a live bench, each rendered before the next
+    is drawn (a draw may redraw the figure of its kind drawn last)."""
     from tunebench.reports.plots import svg_text  # matplotlib: only when drawing
 
-    return [(name, svg_text(draw(), f"f{i}-")) for i, (name, draw) in enumerate(bench.figures())]
+    return [
+        (name, svg_text(draw(), f"{prefix}{i}-")) for i, (name, draw) in enumerate(bench.figures())
+    ]
+
+
+def saved_figures(bench: SavedBench) -> list[tuple[str, str]]:
+    """(file name, ``<img>``) of every PNG a saved bench's run wrote."""
+    return [(name, png_image(data, name)) for name, data in bench.figure_files()]
+
+
+def bench_notes(summary: dict[str, Any]) -> list[str]:
+    """What a bench's cells mean."""
+    notes = [UNITS_NOTE + " Errors in µm, three significant digits; every digit in table.csv."]
+    if "monte_carlo" in summary:
+        notes.append(
+            "Each metric cell is the median over the samples, the p95 columns their 95th"
+            " percentile (table.csv also holds the worst). "
+            + summary_note(summary["lost_fraction"]).split(". ", 1)[1]
+        )
+    return notes
+
+
+def bench_sections(
+    bench: Any, drawn: Sequence[tuple[str, str]], level: int = 2, prefix: str = ""
+) -> list[str]:
+    """Per scenario a section (heading ``<h{level}>``): its description, its table (id
+    ``{prefix}table-{i}``), what the table says (the winner, who may not win) and its figures;
+    then the figures of every scenario. ``bench``: a live bench or a
+    :class:`~tunebench.reports.saved.SavedBench`; ``drawn``: (file name, figure element)."""
+    from tunebench.reports.plots import file_stem
+
+    monte_carlo = "monte_carlo" in bench.summary()
+    wins = bench.winners()
+    failures = bench.failures()
+    h = f"h{level}"
+    lines: list[str] = []
+    placed: set[str] = set()
+    for index, sc in enumerate(bench.scenarios):
+        lines += [f'<section id="{prefix}scenario-{index}">', f"<{h}>{esc(sc.name)}</{h}>"]
+        if sc.description:
+            lines.append(f"<p>{esc(sc.description)}</p>")
+        lines += _table(bench, f"{prefix}{table_id(index)}", sc.name, failures)
+        lines.append(says(wins[index] + (" (medians)" if monte_carlo else "")))
+        stem = file_stem(sc.name)
+        for name, content in drawn:
+            if name.removesuffix(".png").split("-", 1)[1:] == [stem]:
+                lines += _figure(name, content)
+                placed.add(name)
+        lines.append("</section>")
+    rest = [(name, content) for name, content in drawn if name not in placed]
+    if rest:
+        lines += [f'<section id="{prefix}every-scenario">', f"<{h}>Every scenario</{h}>"]
+        lines += [line for name, content in rest for line in _figure(name, content)]
+        lines.append("</section>")
+    return lines
 
 
 def bench_html(
@@ -376,43 +467,13 @@ def bench_html(
 
     ``command``: the command line to record (default ``sys.argv``); ``figures``: draw them
     (a bench run without traces, ``--no-plots``, has none)."""
-    from tunebench.reports.plots import file_stem
-
     summary = bench.summary()
-    monte_carlo = "monte_carlo" in summary
-    title = "tunebench bench" + (" (Monte Carlo)" if monte_carlo else "")
-    drawn = _figures(bench) if figures else []
-    wins = bench.winners()
-    failures = bench.failures()
+    title = "tunebench bench" + (" (Monte Carlo)" if "monte_carlo" in summary else "")
+    drawn = drawn_figures(bench) if figures else []
     lines = [f"<h1>{esc(title)}</h1>"]
     lines += _provenance(bench, summary, sys.argv if command is None else command)
-    notes = [UNITS_NOTE]
-    if monte_carlo:
-        notes.append(
-            "On this page each metric cell is the median over the samples (table.csv also"
-            " holds their 95th percentile and the worst). "
-            + summary_note(summary["lost_fraction"]).split(". ", 1)[1]
-        )
-    lines += [note(line) for line in notes]
-    placed: set[str] = set()
-    for index, sc in enumerate(bench.scenarios):
-        lines += [f'<section id="scenario-{index}">', f"<h2>{esc(sc.name)}</h2>"]
-        if sc.description:
-            lines.append(f"<p>{esc(sc.description)}</p>")
-        lines += _table(bench, index, sc.name, failures)
-        line = wins[index] + (" (medians)" if monte_carlo else "")
-        lines.append(says(line))
-        stem = file_stem(sc.name)
-        for name, svg in drawn:
-            if name.removesuffix(".png").split("-", 1)[1:] == [stem]:
-                lines += _figure(name, svg)
-                placed.add(name)
-        lines.append("</section>")
-    rest = [(name, svg) for name, svg in drawn if name not in placed]
-    if rest:
-        lines += ['<section id="every-scenario">', "<h2>Every scenario</h2>"]
-        lines += [line for name, svg in rest for line in _figure(name, svg)]
-        lines.append("</section>")
+    lines += [note(line) for line in bench_notes(summary)]
+    lines += bench_sections(bench, drawn)
     return page(f"{title}, {bench.created}", lines)
 
 
