@@ -846,6 +846,12 @@ def margins_command(
     ] = 6,
     out: OutOption = Path("out/margins"),
     plots: Annotated[bool, typer.Option(help="Write margins.png.")] = True,
+    html: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE", help="Also write the margins as one self-contained HTML page."
+        ),
+    ] = None,
 ) -> None:
     """How far each axis can move before the gains lose tracking or break the effort limits.
 
@@ -857,7 +863,7 @@ def margins_command(
 
     margins(
         gains, scenario, axis or (), share=share, samples=samples, sample_seed=sample_seed,
-        levels=levels, out=out, plots=plots,
+        levels=levels, out=out, plots=plots, html=html,
     )  # fmt: skip
 
 
