@@ -475,11 +475,38 @@ def report(
     out: Annotated[
         Path, typer.Option("--out", "-o", metavar="FILE", help="The Markdown file to write.")
     ] = DEFAULT_REPORT,
+    html: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="FILE",
+            help="Also write the committed results (--results) and this reproduction as one"
+            " self-contained HTML page (results/index.html).",
+        ),
+    ] = None,
+    results: Annotated[
+        Path, typer.Option(metavar="FOLDER", help="The results the --html page shows.")
+    ] = Path("results"),
 ) -> None:
-    """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours."""
+    """Write the paper reproduction report: Table 2, Fig. 3 and the headline claims vs ours.
+
+    With --html, also one page of the committed results: the reproduction, the benches, the
+    held-out Monte Carlo, the Pareto fronts and the margins."""
+    if html is not None:
+        from tunebench.outdir import check_file_writable
+
+        check_file_writable(html, "--html")
+        if not results.is_dir():
+            from tunebench.results_page import ResultsPageError
+
+            raise ResultsPageError(f"--results {text(results)}: no such folder")
     from tunebench.reports import reproduction
 
-    reproduction.write_report(out)
+    _, rep = reproduction.measure_and_write(out)
+    if html is not None:
+        from tunebench.results_page import write_results_page
+
+        write_results_page(html, results, rep)
+        _say(f"wrote {html}")
 
 
 # --- tune, check (issue 4) ---

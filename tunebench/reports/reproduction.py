@@ -18,6 +18,7 @@ are still in its ``__all__``: it is where a reader of the report looks for them.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 from typing import Any
@@ -67,10 +68,14 @@ __all__ = [
     "VARIANTS",
     "Claim",
     "Reproduction",
+    "Table2Cell",
     "Variant",
     "build",
+    "measure_and_write",
     "reduction",
     "render",
+    "summary_lines",
+    "table2_cells",
     "write_report",
 ]
 
@@ -95,6 +100,56 @@ def _change(rep: Reproduction, key: str, c: str, metric: str = "max_abs") -> str
     return f"{100.0 * change:+.1f} %"
 
 
+# --- what the sections and the results page show -------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Table2Cell:
+    """A cell of the paper's Table 2 beside ours: controller, column, both values (m), ours
+    over the paper's and whether that counts as reproduced."""
+
+    controller: str
+    column: str
+    paper: float
+    ours: float
+    ratio: float
+    verdict: str
+
+
+def table2_cells(rep: Reproduction) -> list[Table2Cell]:
+    """Table 2 cell by cell (PID, BSMCA, ABCA; the paper's columns in order)."""
+    cells = []
+    for c in ("pid", "bsmca", "abca"):
+        for title, key in TABLE2_COLUMNS.items():
+            ours = rep.ours.loc[c, key]
+            theirs = paper.PAPER_TABLE2[c][key]
+            ratio = ours / theirs
+            verdict = "n/a (mean ~ 0)" if key == "mean" else _yes(reproduced(ratio))
+            label = f"{title} (std)" if key == "std" else title
+            cells.append(Table2Cell(NAMES[c], label, theirs, ours, ratio, verdict))
+    return cells
+
+
+def summary_lines(rep: Reproduction) -> list[str]:
+    """The report's summary, a sentence a finding: Table 2, the claims, the ranking."""
+    cells = [c for c in table2_cells(rep) if not c.verdict.startswith("n/a")]
+    inside = sum(reproduced(c.ratio) for c in cells)
+    judged = claims(rep)
+    per = {
+        name: ", ".join(sig(c.ratio) for c in cells if c.controller == name)
+        for name in dict.fromkeys(c.controller for c in cells)
+    }
+    return [
+        f"Table 2: {inside} of the {len(cells)} magnitude cells (Max, Min, Rms, Peak to "
+        f"peak) are within [{REPRODUCED[0]:g}, {REPRODUCED[1]:g}] of the paper's. Ours/paper: "
+        + "; ".join(f"{name} {v}" for name, v in per.items())
+        + ".",
+        f"Claims: our simulation supports {sum(c.supported for c in judged)} of the "
+        f"{len(judged)} listed in Section 5.",
+        _ranking_robustness(rep),
+    ]
+
+
 # --- the sections ------------------------------------------------------------------------
 
 
@@ -112,18 +167,11 @@ def _table2_section(rep: Reproduction) -> list[str]:
         "| Controller | Table 2 column | paper (m) | ours (m) | ours / paper | reproduced |",
         "|---|---|---:|---:|---:|---|",
     ]
-    for c in ("pid", "bsmca", "abca"):
-        for title, key in TABLE2_COLUMNS.items():
-            ours = rep.ours.loc[c, key]
-            theirs = paper.PAPER_TABLE2[c][key]
-            ratio = ours / theirs
-            verdict = _yes(reproduced(ratio))
-            if key == "mean":
-                verdict = "n/a (mean ~ 0)"
-            label = f"{title} (std)" if key == "std" else title
-            lines.append(
-                f"| {NAMES[c]} | {label} | {sci(theirs)} | {sci(ours)} | {sig(ratio)} | {verdict} |"
-            )
+    for cell in table2_cells(rep):
+        lines.append(
+            f"| {cell.controller} | {cell.column} | {sci(cell.paper)} | {sci(cell.ours)} |"
+            f" {sig(cell.ratio)} | {cell.verdict} |"
+        )
     lines += [
         "",
         "Our other statistics on the same runs:",
@@ -422,34 +470,7 @@ def _ranking_robustness(rep: Reproduction) -> str:
 
 
 def _summary_section(rep: Reproduction) -> list[str]:
-    ratios = [
-        rep.ours.loc[c, key] / paper.PAPER_TABLE2[c][key]
-        for c in PAPER_CONTROLLERS
-        for key in TABLE2_COLUMNS.values()
-        if key != "mean"
-    ]
-    inside = sum(reproduced(r) for r in ratios)
-    judged = claims(rep)
-    per = {
-        c: ", ".join(
-            sig(rep.ours.loc[c, k] / paper.PAPER_TABLE2[c][k])
-            for k in TABLE2_COLUMNS.values()
-            if k != "mean"
-        )
-        for c in ("pid", "bsmca", "abca")
-    }
-    return [
-        "## Summary",
-        "",
-        f"- Table 2: {inside} of the {len(ratios)} magnitude cells (Max, Min, Rms, Peak to "
-        f"peak) are within [{REPRODUCED[0]:g}, {REPRODUCED[1]:g}] of the paper's. Ours/paper: "
-        + "; ".join(f"{NAMES[c]} {v}" for c, v in per.items())
-        + ".",
-        f"- Claims: our simulation supports {sum(c.supported for c in judged)} of the "
-        f"{len(judged)} listed in Section 5.",
-        "- " + _ranking_robustness(rep),
-        "",
-    ]
+    return ["## Summary", "", *(f"- {line}" for line in summary_lines(rep)), ""]
 
 
 def render(rep: Reproduction) -> str:
@@ -479,6 +500,13 @@ def render(rep: Reproduction) -> str:
 
 def write_report(out: Path = DEFAULT_REPORT, progress: bool = True, **build_options: Any) -> Path:
     """The ``report`` command: measure, render, write ``out`` atomically."""
+    return measure_and_write(out, progress, **build_options)[0]
+
+
+def measure_and_write(
+    out: Path = DEFAULT_REPORT, progress: bool = True, **build_options: Any
+) -> tuple[Path, Reproduction]:
+    """:func:`write_report`, and what it measured (for ``report --html``'s page)."""
     if out.is_dir():
         raise BenchError(f"cannot write the report to {out}: it is a folder")
     check_out_dir(out.parent)
@@ -487,4 +515,4 @@ def write_report(out: Path = DEFAULT_REPORT, progress: bool = True, **build_opti
         step("writing the report")
         write_atomic(out, render(rep).encode())
     print(f"wrote {out}")
-    return out
+    return out, rep
