@@ -882,17 +882,32 @@ def front(
     paper: Annotated[
         bool, typer.Option("--paper", help="Mark each front controller's paper gains.")
     ] = False,
+    html: Annotated[
+        Path | None,
+        typer.Option(metavar="FILE", help="Also write the fronts as one self-contained HTML page."),
+    ] = None,
 ) -> None:
     """Compare Pareto fronts (tune --pareto files): knees, dominance, hypervolumes.
 
     Extremes and knees, which front is lowest at which effort, which are dominated,
     hypervolumes; marked points simulated on the first front's scenarios."""
+    from tunebench.outdir import check_file_writable
     from tunebench.phases import progress_steps
     from tunebench.tuning.fronts import front_report, render_fronts
 
-    with progress_steps(True, total=3 if gains or paper else 2) as step:
+    if html is not None:  # before simulating the marks
+        check_file_writable(html, "--html")
+    stages = (3 if gains or paper else 2) + (html is not None)
+    with progress_steps(True, total=stages) as step:
         report = front_report(csv, gains or (), paper, png, step=step)
+        if html is not None:
+            from tunebench.tuning.front_html import write_front_html  # matplotlib: slow
+
+            step("writing the HTML page")
+            write_front_html(report, html, gains_files=gains or ())
     render_fronts(report, output_console())
+    if html is not None:
+        typer.echo(f"wrote {text(html)}")
 
 
 # --- identification (issue 23) ---
