@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from pages import chromium  # noqa: F401 (a fixture: the browser tests of every module)
+from browser import chromium  # noqa: F401 (a fixture: the browser tests of every module)
 from typer.testing import CliRunner
 
 import tunebench as tb

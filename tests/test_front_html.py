@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from browser import Page, browse, external
 from conftest import invoke, one_error_line
-from pages import Page, browse, external
 
 from tunebench.display import fixed3
+from tunebench.pages.fronts import front_html, front_section, what_this_says
 from tunebench.sim.metrics import METRICS, UNITS
 from tunebench.tuning import fronts as F
 from tunebench.tuning import pareto as P
-from tunebench.tuning.front_html import front_html, front_section, what_this_says
 
 COMMITTED = Path(__file__).parents[1] / "results" / "pareto"
 EFFORTS = np.logspace(1, 3, 5)  # u_tv, V/s

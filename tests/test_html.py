@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from browser import Page, browse, external
 from conftest import SPREAD, invoke, write_short
-from pages import Page, browse, external
 
 from tunebench.controllers.gains import write_gains_file
 from tunebench.reports import bench

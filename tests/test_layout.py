@@ -22,9 +22,10 @@ LAYERS = {
     "tuning": 5,
     "reports": 5,
     "identification": 5,
-    "cli": 6,
-    "__init__": 6,
-    "__main__": 7,
+    "pages": 6,
+    "cli": 7,
+    "__init__": 7,
+    "__main__": 8,
 }
 
 

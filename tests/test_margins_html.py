@@ -18,11 +18,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from browser import Page, browse, external
 from conftest import invoke, one_error_line
-from pages import Page, browse, external
 from test_margins import LINEAR, PID, _gains_file
 
-from tunebench.margins.html import COLUMNS, margins_html, margins_section, table_id
+from tunebench.pages.margins import COLUMNS, margins_html, margins_section, table_id
 from tunebench.reports.html import png_image
 
 RESULTS = Path(__file__).parents[1] / "results" / "margins"

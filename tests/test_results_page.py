@@ -17,14 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from browser import Page, browse, external
 from conftest import invoke, one_error_line
-from pages import Page, browse, external
 from test_bench import write_scenario
 
+from tunebench.pages.results import results_page
 from tunebench.reports import paper
 from tunebench.reports import reproduction as report
 from tunebench.reports.preflight import BenchError
-from tunebench.results_page import results_page
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -51,7 +51,7 @@ def assert_bench_cells(parsed: Page, prefix: str, table_csv: Path) -> None:
     heads = parsed.tables[f"{prefix}table-0"]["head"][0]["cells"]
     keys = {"Max": "max", "Min": "min", "Mean": "mean", "Rms": "rms", "Std": "std",
             "Peak to peak": "peak_to_peak", "rms p95": "rms_p95",
-            "max |e| p95": "max_abs_p95", "Lost": "lost_rate"}  # fmt: skip
+            "Max abs": "max_abs", "max |e| p95": "max_abs_p95", "Lost": "lost_rate"}  # fmt: skip
     columns = {
         i: keys[h["text"].split(" (")[0]]
         for i, h in enumerate(heads)
@@ -157,13 +157,12 @@ def test_the_reproduction_section_holds_what_was_measured(tmp_path, short_report
 
 def test_html_that_cannot_be_written_is_refused_before_measuring(tmp_path):
     (tmp_path / "file").write_text("x")
-    result = invoke(["report", "--out", str(tmp_path / "r.md"), "--html",
-                     str(tmp_path / "file" / "index.html")])  # fmt: skip
+    result = invoke("report", "--out", tmp_path / "r.md", "--html", tmp_path / "file" / "i.html")
     assert result.exit_code == 2
-    assert "--html" in one_error_line(result.stderr)
+    assert one_error_line(result.stderr).startswith("error: --html ")
     assert not (tmp_path / "r.md").exists()
-    result = invoke(["report", "--out", str(tmp_path / "r.md"), "--html",
-                     str(tmp_path / "i.html"), "--results", str(tmp_path / "nowhere")])  # fmt: skip
+    result = invoke("report", "--out", tmp_path / "r.md", "--html", tmp_path / "i.html",
+                    "--results", tmp_path / "nowhere")  # fmt: skip
     assert result.exit_code == 2
     assert one_error_line(result.stderr).endswith("nowhere: no such folder")
 
@@ -202,8 +201,8 @@ def test_chromium_shows_the_committed_page_quietly_and_offline(chromium, tmp_pat
 
 @pytest.mark.slow
 def test_report_html_end_to_end(tmp_path):
-    result = invoke(["report", "--out", str(tmp_path / "r.md"), "--html",
-                     str(tmp_path / "index.html"), "--results", str(RESULTS)])  # fmt: skip
+    result = invoke("report", "--out", tmp_path / "r.md", "--html", tmp_path / "index.html",
+                    "--results", RESULTS)  # fmt: skip
     assert result.exit_code == 0, result.stderr
     page = (tmp_path / "index.html").read_text(encoding="utf-8")
     parsed = Page(page)

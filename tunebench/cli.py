@@ -496,14 +496,14 @@ def report(
 
         check_file_writable(html, "--html")
         if not results.is_dir():
-            from tunebench.results_page import ResultsPageError
+            from tunebench.pages.results import ResultsPageError
 
             raise ResultsPageError(f"--results {text(results)}: no such folder")
     from tunebench.reports import reproduction
 
     _, rep = reproduction.measure_and_write(out)
     if html is not None:
-        from tunebench.results_page import write_results_page
+        from tunebench.pages.results import write_results_page
 
         write_results_page(html, results, rep)
         _say(f"wrote {html}")
@@ -888,10 +888,19 @@ def margins_command(
     _precheck(scenarios=[scenario])
     from tunebench.margins.command import margins
 
-    margins(
+    if html is not None:  # before the search
+        from tunebench.outdir import check_file_writable
+
+        check_file_writable(html, "--html")
+    search = margins(
         gains, scenario, axis or (), share=share, samples=samples, sample_seed=sample_seed,
-        levels=levels, out=out, plots=plots, html=html,
+        levels=levels, out=out, plots=plots,
     )  # fmt: skip
+    if html is not None:
+        from tunebench.pages.margins import write_margins_html
+
+        write_margins_html(search, out / "margins.json", html, plots)
+        typer.echo(f"wrote {text(html)}")
 
 
 # --- front (issue 9) ---
@@ -934,7 +943,7 @@ def front(
     with progress_steps(True, total=stages) as step:
         report = front_report(csv, gains or (), paper, png, step=step)
         if html is not None:
-            from tunebench.tuning.front_html import write_front_html  # matplotlib: slow
+            from tunebench.pages.fronts import write_front_html  # matplotlib: slow
 
             step("writing the HTML page")
             write_front_html(report, html, gains_files=gains or ())

@@ -6,7 +6,7 @@
 - :mod:`tunebench.margins.search`: the bisection, one batch per level, common random numbers;
 - :mod:`tunebench.margins.output`: the table, ``margins.csv``, ``margins.json``,
   ``margins.png``;
-- :mod:`tunebench.margins.html`: the search as one self-contained page (``--html``), and its
+- :mod:`tunebench.pages.margins`: the search as one self-contained page (``--html``), and its
   section built from a ``margins.json``;
 - :mod:`tunebench.margins.command`: the ``margins`` command.
 """

@@ -1,11 +1,9 @@
 """The ``margins`` command: gain sets and a scenario in, the search run, its files written and
-its table printed (:mod:`tunebench.margins.search`, :mod:`tunebench.margins.output`); with
-``--html FILE`` (checked writable before simulating) also the search as one self-contained
-page (:mod:`tunebench.margins.html`), built from the ``margins.json`` just written."""
+its table printed (:mod:`tunebench.margins.search`, :mod:`tunebench.margins.output`). Its page
+(``--html``) is :mod:`tunebench.pages.margins`' (the command line writes it)."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -18,7 +16,7 @@ from tunebench.margins.axes import MarginError, scenario_axes
 from tunebench.margins.output import notes, rich_table, write_outputs
 from tunebench.margins.search import DEFAULT_LEVELS, MarginSearch, search_margins
 from tunebench.model.scenario import load_scenario
-from tunebench.outdir import check_file_writable, check_replaceable
+from tunebench.outdir import check_replaceable
 
 __all__ = ["DEFAULT_OUT", "gain_sets", "margins"]
 
@@ -52,13 +50,9 @@ def margins(
     levels: int = DEFAULT_LEVELS,
     out: Path = DEFAULT_OUT,
     plots: bool = True,
-    html: Path | None = None,
     console: Console | None = None,
 ) -> MarginSearch:
-    """Read everything (bad input fails here, before simulating), search, write, print.
-
-    ``html``: also write the search as one self-contained page there (with ``plots``, its
-    figure)."""
+    """Read everything (bad input fails here, before simulating), search, write, print."""
     if not gains:
         raise MarginError("no gains file given")
     sets = gain_sets(gains)
@@ -67,8 +61,6 @@ def margins(
     check_replaceable(out)
     if out.exists() and not out.is_dir():
         raise MarginError(f"--out {text(out)}: it is a file")
-    if html is not None:
-        check_file_writable(html, "--html")
     search = search_margins(
         sets, sc, chosen, samples=samples, sample_seed=sample_seed, share=share, levels=levels
     )
@@ -78,19 +70,4 @@ def margins(
     for line in notes(search):
         console.print(line, markup=False, highlight=False)
     console.print(f"wrote {len(written)} files to {text(out)}", markup=False, highlight=False)
-    if html is not None:
-        write_html(search, out / "margins.json", html, plots)
-        console.print(f"wrote {text(html)}", markup=False, highlight=False)
     return search
-
-
-def write_html(search: MarginSearch, summary_file: Path, path: Path, plots: bool) -> None:
-    """The page of ``search`` from its ``margins.json`` (``summary_file``), with (``plots``)
-    the figure of ``margins.png`` inline."""
-    from tunebench.margins.html import margins_html
-    from tunebench.margins.output import figure
-    from tunebench.reports.html import svg_figure, write_page  # matplotlib: only when drawing
-
-    doc = json.loads(summary_file.read_text(encoding="utf-8"))
-    drawn = svg_figure(figure(search), "m-") if plots else None
-    write_page(path, margins_html(doc, drawn))

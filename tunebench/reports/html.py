@@ -32,7 +32,7 @@ import base64
 import math
 import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from html import escape
 from pathlib import Path
 from typing import Any
@@ -75,7 +75,8 @@ table.sortable th:hover { background: #e4e4e4; }
 th[aria-sort=ascending]::after { content: " \\25B2"; }
 th[aria-sort=descending]::after { content: " \\25BC"; }
 tr.failed td { background: #fde8e8; color: #8a1c1c; }
-td.status { font-weight: 600; }
+td.status { font-weight: 600; min-width: 18em; }
+nav ol { columns: 2; } details summary { cursor: pointer; color: #335; }
 p.says { font-weight: 600; background: #eef5ee; padding: 0.4em 0.7em; }
 p.note { color: #555; font-size: 0.9em; }
 dl.provenance { display: grid; grid-template-columns: max-content 1fr; gap: 0.2em 1em; }
@@ -279,7 +280,8 @@ def command_text(command: Sequence[str] | None) -> str:
     """The command line as a shell would take it (default ``sys.argv``), the program's name
     without its folder."""
     command = sys.argv if command is None else command
-    return shlex.join([Path(command[0]).name if command else "tunebench", *command[1:]])
+    program = Path(command[0]).name if command else "tunebench"
+    return shlex.join(["tunebench" if program == "__main__.py" else program, *command[1:]])
 
 
 def origin(created: str, command: Sequence[str] | None) -> list[tuple[str, str]]:
@@ -332,18 +334,36 @@ def three(x: float) -> str:
     return fixed3(x) if not math.isfinite(x) or x == 0 or 1e-3 <= abs(x) < 1e6 else f"{x:.2e}"
 
 
-# The Monte Carlo page's columns: the medians of Table 2's (as the bench's layout), the 95th
-# percentiles of the two errors a person ranks by, then the rates.
-P95_LAYOUT = (("rms p95 (m)", "rms_p95"), ("max |e| p95 (m)", "max_abs_p95"))
+# The Monte Carlo page's columns: the medians and 95th percentiles of the two errors a person
+# ranks by, the effort the limits judge (their medians), then the rates. The other medians
+# are in table.csv.
+MONTE_CARLO_LAYOUT = (
+    ("Rms (m)", "rms"), ("rms p95 (m)", "rms_p95"), ("Max abs (m)", "max_abs"),
+    ("max |e| p95 (m)", "max_abs_p95"), ("Max abs u demand (V)", "u_demand_max_abs"),
+    ("Sat (%)", "sat_fraction"), ("u TV (V/s)", "u_tv"),
+)  # fmt: skip
 
 
 def page_layout(bench: Any) -> tuple[tuple[str, str], ...]:
-    """The columns of ``bench``'s tables on the page (titles with units)."""
+    """The columns of ``bench``'s tables on the page (titles with units): Table 2's for a
+    nominal bench, :data:`MONTE_CARLO_LAYOUT` and the rates for a Monte Carlo one."""
     layout = tuple(bench.layout)
-    if any(key.endswith("_rate") for _, key in layout):
-        k = next(i for i, (_, key) in enumerate(layout) if key.endswith("_rate"))
-        layout = layout[:k] + P95_LAYOUT + layout[k:]
+    rates = tuple(column for column in layout if column[1].endswith("_rate") or
+                  column[1] == "samples")  # fmt: skip
+    if rates:
+        layout = MONTE_CARLO_LAYOUT + rates
     return tuple((column_title(title, key), key) for title, key in layout)
+
+
+def says_on_page(line: str) -> str:
+    """A winners line for the page: the row sets that may not win counted, not listed (the
+    Status column says why each is out)."""
+    parts = line.split("; ")
+    kept = [part for part in parts if " out: " not in part]
+    out = len(parts) - len(kept)
+    if out:
+        kept.append(f"{out} row set{'s' if out > 1 else ''} out (the Status column says why)")
+    return "; ".join(kept)
 
 
 def _provenance(bench: BenchResult, summary: dict[str, Any], command: Sequence[str]) -> list[str]:
@@ -398,6 +418,16 @@ def _figure(name: str, content: str) -> list[str]:
     return figure(content, f"{caption}{name}")
 
 
+def _folded(name: str, lines: list[str], fold: Collection[str]) -> list[str]:
+    """A figure's lines, in a ``<details>`` when its kind is in ``fold``."""
+    kind = name.split("-", 1)[0].removesuffix(".png")
+    if kind not in fold:
+        return lines
+    what = CAPTIONS.get(kind, name).split(" (like")[0]
+    summary = f"<summary>Figure {esc(name)}: {esc(what)}</summary>"
+    return ["<details>", summary, *lines, "</details>"]
+
+
 def drawn_figures(bench: BenchResult, prefix: str = "f") -> list[tuple[str, str]]:
     """(file name, ``<svg>``) of every figure of a live bench, each rendered before the next
     is drawn (a draw may redraw the figure of its kind drawn last)."""
@@ -426,12 +456,18 @@ def bench_notes(summary: dict[str, Any]) -> list[str]:
 
 
 def bench_sections(
-    bench: Any, drawn: Sequence[tuple[str, str]], level: int = 2, prefix: str = ""
+    bench: Any,
+    drawn: Sequence[tuple[str, str]],
+    level: int = 2,
+    prefix: str = "",
+    fold: Collection[str] = (),
 ) -> list[str]:
     """Per scenario a section (heading ``<h{level}>``): its description, its table (id
     ``{prefix}table-{i}``), what the table says (the winner, who may not win) and its figures;
     then the figures of every scenario. ``bench``: a live bench or a
-    :class:`~tunebench.reports.saved.SavedBench`; ``drawn``: (file name, figure element)."""
+    :class:`~tunebench.reports.saved.SavedBench`; ``drawn``: (file name, figure element);
+    ``fold``: the kinds of figure (:data:`CAPTIONS`' keys) each in a ``<details>`` a click
+    opens (a long page's)."""
     from tunebench.reports.plots import file_stem
 
     monte_carlo = "monte_carlo" in bench.summary()
@@ -445,17 +481,19 @@ def bench_sections(
         if sc.description:
             lines.append(f"<p>{esc(sc.description)}</p>")
         lines += _table(bench, f"{prefix}{table_id(index)}", sc.name, failures)
-        lines.append(says(wins[index] + (" (medians)" if monte_carlo else "")))
+        line = says_on_page(wins[index]) + (" (medians)" if monte_carlo else "")
+        lines.append(says(line))
         stem = file_stem(sc.name)
         for name, content in drawn:
             if name.removesuffix(".png").split("-", 1)[1:] == [stem]:
-                lines += _figure(name, content)
+                lines += _folded(name, _figure(name, content), fold)
                 placed.add(name)
         lines.append("</section>")
     rest = [(name, content) for name, content in drawn if name not in placed]
     if rest:
         lines += [f'<section id="{prefix}every-scenario">', f"<{h}>Every scenario</{h}>"]
-        lines += [line for name, content in rest for line in _figure(name, content)]
+        lines += [line for name, content in rest
+                  for line in _folded(name, _figure(name, content), fold)]  # fmt: skip
         lines.append("</section>")
     return lines
 

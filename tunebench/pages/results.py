@@ -24,8 +24,8 @@ provenance                 every file read, with its SHA-256; tunebench's versio
 A section whose files are missing is left out and named in the page's list of what it lacks
 (a fresh ``results/`` need not hold every study); a file that is there but unreadable is an
 error naming it. Each section has its "what this says" line, generated from its data by the
-module that owns the data (:mod:`tunebench.reports.html`, :mod:`tunebench.margins.html`,
-:mod:`tunebench.tuning.front_html`). Above :mod:`tunebench.reports`, :mod:`tunebench.margins`
+module that owns the data (:mod:`tunebench.reports.html`, :mod:`tunebench.pages.margins`,
+:mod:`tunebench.pages.fronts`). Above :mod:`tunebench.reports`, :mod:`tunebench.margins`
 and :mod:`tunebench.tuning` (it imports all three): beside the command line.
 """
 
@@ -34,6 +34,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -50,6 +51,7 @@ __all__ = ["RESULTS", "ResultsPageError", "results_page", "write_results_page"]
 RESULTS = Path("results")
 BENCH, ROBUSTNESS, MARGINS = "bench", "robustness", "margins"
 FRONTS = ("pareto", "pareto-robust")  # each a folder of *-pareto.csv and marked *.toml
+FOLDED = ("error", "worst")  # a panel per row set: tall; a click opens them
 
 
 class ResultsPageError(TunebenchError):
@@ -132,13 +134,14 @@ def _bench(folder: Path, read: _Read, ident: str, title: str, intro: str) -> lis
             )
         )
     lines += [note(line) for line in html.bench_notes(summary)]
-    lines += html.bench_sections(bench, html.saved_figures(bench), level=3, prefix=f"{ident}-")
+    drawn = html.saved_figures(bench)
+    lines += html.bench_sections(bench, drawn, level=3, prefix=f"{ident}-", fold=FOLDED)
     lines.append("</section>")
     return lines
 
 
 def _fronts(results: Path, read: _Read) -> list[str]:
-    from tunebench.tuning.front_html import front_figure_svg, front_section
+    from tunebench.pages.fronts import front_figure_svg, front_section
     from tunebench.tuning.fronts import front_report
 
     lines: list[str] = []
@@ -159,13 +162,13 @@ def _fronts(results: Path, read: _Read) -> list[str]:
 
 
 def _margins(results: Path, read: _Read) -> list[str]:
-    from tunebench.margins.html import margins_section
+    from tunebench.pages.margins import margins_section
 
     files = sorted((results / MARGINS).glob("*/margins.json"))
     if not files:
         read.missing.append(f"{text(results / MARGINS)} (no */margins.json)")
         return []
-    lines = ['<section id="margins">', "<h2>How far the gains hold</h2>"]
+    lines: list[str] = []
     for path in files:
         try:
             doc = json.loads(read.note(path).read_text(encoding="utf-8"))
@@ -174,21 +177,43 @@ def _margins(results: Path, read: _Read) -> list[str]:
         png = path.with_name("margins.png")
         shown = html.png_image(read.note(png).read_bytes(), png.name) if png.is_file() else None
         study = path.parent.name
-        lines += margins_section(
-            doc, f"margins-{study}", shown, f"{study}: {doc['scenario']['name']}"
-        )
-    lines.append("</section>")
+        scenario = doc["scenario"]["name"]
+        heading = f"How far the gains hold: {study}"
+        heading += f" (scenario {scenario})" if scenario != study else ""
+        lines += margins_section(doc, f"margins-{study}", shown, heading)
     return lines
 
 
-def _provenance(read: _Read, created: str, command: Sequence[str] | None) -> list[str]:
-    lines = ['<section id="provenance">', "<h2>Where these numbers come from</h2>"]
-    lines += facts(html.origin(created, command), ORIGIN_CODE)
-    lines += html.plain_table(["File read", "SHA-256"], read.files)
+def _origin(created: str, command: Sequence[str] | None, sections: list[str]) -> list[str]:
+    """The page's head: where it comes from, what it holds (links to the sections)."""
+    lines = [*facts(html.origin(created, command), ORIGIN_CODE), "<nav>", "<ol>"]
+    lines += sections
+    lines += ["</ol>", "</nav>"]
+    return lines
+
+
+def _files(read: _Read) -> list[str]:
+    lines = ['<section id="files">', "<h2>Every file read, with its SHA-256</h2>"]
+    lines += html.plain_table(["File", "SHA-256"], read.files)
     if read.missing:
         lines.append(note("Not on this page (no files): " + "; ".join(read.missing) + "."))
     lines.append("</section>")
     return lines
+
+
+def _contents(body: list[str]) -> list[str]:
+    """A link to each section of ``body`` (its ``<section id>`` and first heading)."""
+    links, ident = [], None
+    for line in body:
+        m = re.match(r'<section id="([^"]+)">', line)
+        if m:
+            ident = m.group(1)
+            continue
+        h = re.match(r"<h2>(.*)</h2>$", line)
+        if h and ident is not None:
+            links.append(f'<li><a href="#{ident}">{h.group(1)}</a></li>')
+        ident = None
+    return links
 
 
 def results_page(
@@ -217,8 +242,11 @@ def results_page(
     )  # fmt: skip
     body += _fronts(results, read)
     body += _margins(results, read)
-    lines = ["<h1>tunebench: the committed results</h1>"]
-    lines += _provenance(read, created, command)
+    body += _files(read)
+    lines = [
+        "<h1>tunebench: the committed results</h1>",
+        *_origin(created, command, _contents(body)),
+    ]
     return html.page(f"tunebench results, {created}", lines + body)
 
 

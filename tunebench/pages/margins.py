@@ -18,10 +18,13 @@ for a factor axis, a difference for a value axis), and the gain sets that fail a
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
+from tunebench.margins.search import MarginSearch
 from tunebench.reports.html import (
     ORIGIN_CODE,
     esc,
@@ -35,6 +38,7 @@ from tunebench.reports.html import (
     says,
     table,
     text_cell,
+    write_page,
 )
 
 __all__ = ["COLUMNS", "margins_html", "margins_section", "says_line", "table_id"]
@@ -271,3 +275,14 @@ def margins_html(
     lines = [f"<h1>{esc(title)}</h1>", *_provenance(doc, command)]
     lines += margins_section(doc, "margins", figure_html)
     return page(f"{title}, {doc['created']}", lines)
+
+
+def write_margins_html(search: MarginSearch, summary_file: Path, path: Path, plots: bool) -> None:
+    """The page of ``search`` from its ``margins.json`` (``summary_file``), with (``plots``)
+    the figure of ``margins.png`` inline."""
+    from tunebench.margins.output import figure
+    from tunebench.reports.html import svg_figure  # matplotlib: only when drawing
+
+    doc = json.loads(summary_file.read_text(encoding="utf-8"))
+    drawn = svg_figure(figure(search), "m-") if plots else None
+    write_page(path, margins_html(doc, drawn))
