@@ -36,7 +36,7 @@ from tunebench.controllers.gains import read_gains_file
 from tunebench.margins.axes import scenario_axes
 from tunebench.margins.command import gain_sets
 from tunebench.margins.output import write_outputs
-from tunebench.tuning.check import _wilcoxon_less
+from tunebench.sim.metrics import wilcoxon_less
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG_SCENARIOS = ("rig-table2", "rig-step")
@@ -71,7 +71,7 @@ def compare(samples: int, seed: int) -> list[str]:
         for a_name, b_name in PAIRS:
             a = _rms(sc, ROOT / f"results/gains/rig/{a_name}.toml", samples, seed)
             b = _rms(sc, ROOT / f"results/gains/rig/{b_name}.toml", samples, seed)
-            ab, ba = _wilcoxon_less(a, b), _wilcoxon_less(b, a)
+            ab, ba = wilcoxon_less(a, b), wilcoxon_less(b, a)
             wins = int(np.sum(a < b))
             lines.append(
                 f"| {sc} | {a_name} / {b_name} | {np.median(a):.3g} | {np.median(b):.3g} |"

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from browser import Page, browse, external
 from conftest import invoke, one_error_line
+from scipy import stats
 from test_bench import write_scenario
 
 from tunebench.pages.results import results_page
@@ -117,6 +118,35 @@ def test_every_section_says_what_it_shows(committed):
         fronts
     )
     assert "abca (tuned: results/gains/abca.toml) wins" in page  # the committed bench's winner
+
+
+def test_the_monte_carlo_winner_carries_its_p_value(committed):
+    """The held-out winner per scenario (the lowest median max |e| among the row sets that
+    lose no sample and stay within the limits on all) and scipy's one-sided paired Wilcoxon
+    p-value against the runner-up, from the committed CSV files."""
+    page, _ = committed
+    table = csv_rows(RESULTS / "robustness" / "table.csv")
+    samples = csv_rows(RESULTS / "robustness" / "samples.csv")
+    for scenario in dict.fromkeys(r["scenario"] for r in table):
+        ok = [
+            r
+            for r in table
+            if r["scenario"] == scenario
+            and float(r["lost_rate"]) == 0
+            and float(r["over_limit_rate"]) == 0
+            and np.isfinite(float(r["max_abs"]))
+        ]
+        ok.sort(key=lambda r: float(r["max_abs"]))
+        per = [
+            [float(s["max_abs"]) for s in sorted(samples, key=lambda s: int(s["sample"]))
+             if (s["scenario"], s["controller"], s["gains"]) == (scenario, r["controller"],
+                                                               r["gains"])]
+            for r in ok[:2]
+        ]  # fmt: skip
+        p = stats.wilcoxon(per[0], per[1], alternative="less").pvalue
+        assert f"{scenario}: {ok[0]['controller']} (" in page
+        said = f"paired Wilcoxon p = {p:.2g} that its max_abs is below the runner-up"
+        assert f"{said} {ok[1]['controller']} (" in page
 
 
 def test_a_folder_without_results_is_named_and_a_broken_file_is_an_error(tmp_path):

@@ -173,17 +173,17 @@ def test_the_gate_fails_worse_gains_and_refuses_the_tuning_seed(tmp_path, spread
 
 
 def test_wilcoxon_on_known_pairs():
-    from tunebench.tuning.check import _wilcoxon_less
+    from tunebench.sim.metrics import wilcoxon_less
 
     a = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0])
     b = a + np.array([0.5, 0.1, 0.7, 0.2, 0.9, 0.3, 0.4, 0.6])
-    t = _wilcoxon_less(a, b)
+    t = wilcoxon_less(a, b)
     assert t["p"] == stats.wilcoxon(a, b, alternative="less").pvalue == pytest.approx(1 / 256)
     assert t["median_ratio"] == pytest.approx(np.median(a / b))
     # a diverged baseline sample ranks above every finite one; a diverged candidate below none
-    worse = _wilcoxon_less(np.r_[a[:-1], np.inf], b)
+    worse = wilcoxon_less(np.r_[a[:-1], np.inf], b)
     assert worse["p"] > t["p"]
-    assert _wilcoxon_less(a, a)["p"] == 1.0
+    assert wilcoxon_less(a, a)["p"] == 1.0
 
 
 def test_monte_carlo_summary_against_numpy(spread):

@@ -120,19 +120,11 @@ def _bench(folder: Path, read: _Read, ident: str, title: str, intro: str) -> lis
     read.note(folder / "table.csv")
     summary = bench.summary()
     lines = [f'<section id="{ident}">', f"<h2>{esc(title)}</h2>", f"<p>{esc(intro)}</p>"]
+    if bench.samples is not None:
+        read.note(folder / "samples.csv")
     sets = sorted({f"{gs.controller} ({describe(gs)})" for gs in bench.gain_sets})
     lines.append(note(f"Created {bench.created}; gain sets: {', '.join(sets)}."))
-    if "monte_carlo" in summary:
-        setups = summary["monte_carlo"]
-        lines.append(
-            note(
-                "Samples: "
-                + "; ".join(
-                    f"{name}: {s['samples']}, seed {s['sample_seed']}" for name, s in setups.items()
-                )
-                + "."
-            )
-        )
+    lines += html.scenario_files(summary)
     lines += [note(line) for line in html.bench_notes(summary)]
     drawn = html.saved_figures(bench)
     lines += html.bench_sections(bench, drawn, level=3, prefix=f"{ident}-", fold=FOLDED)

@@ -48,6 +48,7 @@ from tunebench.reports.robust import (
     summary_note,
 )
 from tunebench.sim.batch import Result
+from tunebench.sim.metrics import wilcoxon_less
 from tunebench.version import __version__
 
 __all__ = ["Bench", "BenchResult", "Figures", "MonteCarloBench"]
@@ -288,6 +289,10 @@ class MonteCarloBench:
     def winners(self) -> list[str]:
         return monte_carlo_winners(self.table, self.nominal, set_names(self.gain_sets))
 
+    def winner_tests(self) -> list[str]:
+        names = set_names(self.gain_sets)
+        return monte_carlo_tests(self.table, self.samples, self.nominal, names)
+
     def nominal(self, scenario: str) -> bool:
         """True when ``scenario`` ran as itself (no ``[uncertainty]``), not as samples."""
         return all(m.scenario.sample < 0 for m in self.result.members
@@ -392,9 +397,44 @@ def monte_carlo_winners(
     tracking or breaks an effort limit on any sample is out
     (:func:`~tunebench.reports.robust.disqualified`), on a scenario run as samples (a
     nominal one, no ``[uncertainty]``, ranks as the nominal bench does)."""
+    return formats.winners(_ranked(table, nominal), names=names)
+
+
+def _ranked(table: pd.DataFrame, nominal: Callable[[str], bool]) -> pd.DataFrame:
+    """A Monte Carlo summary with the columns :func:`~tunebench.reports.formats.winners`
+    ranks by: ``diverged`` (the median loop) and ``out`` (why a row set may not win)."""
     drawn = table["scenario"].map(lambda name: not nominal(name))
     out = disqualified(table).where(drawn.to_numpy(), "")  # a nominal scenario: as before
-    return formats.winners(
-        table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out),
-        names=names,
-    )
+    return table.assign(diverged=~np.isfinite(table["max_abs"].to_numpy(dtype=float)), out=out)
+
+
+def monte_carlo_tests(
+    table: pd.DataFrame,
+    samples: pd.DataFrame,
+    nominal: Callable[[str], bool],
+    names: formats.Names,
+    metric: str = "max_abs",
+) -> list[str]:
+    """Per scenario, how sure the win is: the one-sided paired Wilcoxon p-value that the
+    winner's ``metric`` is below the runner-up's over the same samples
+    (:func:`~tunebench.sim.metrics.wilcoxon_less`); "" where fewer than two row sets may win
+    or the scenario ran as itself."""
+    ranked = _ranked(table, nominal)
+    lines = []
+    for scenario, rows in ranked.groupby("scenario", sort=False):
+        ok = rows[~rows["diverged"] & (rows["out"] == "")].sort_values(metric, kind="stable")
+        if nominal(scenario) or len(ok) < 2:
+            lines.append("")
+            continue
+        on = samples[samples["scenario"] == scenario]
+        pair = []
+        for _, row in ok.iloc[:2].iterrows():
+            mine = on[(on["controller"] == row["controller"]) & (on["gains"] == row["gains"])]
+            pair.append(mine.sort_values("sample")[metric].to_numpy(dtype=float))
+        test = wilcoxon_less(*pair)
+        runner = formats.gains_name(ok.iloc[1], names)
+        lines.append(
+            f"one-sided paired Wilcoxon p = {test['p']:.2g} that its {metric} is below the"
+            f" runner-up {ok.iloc[1]['controller']} ({runner}) over {int(test['n'])} samples"
+        )
+    return lines

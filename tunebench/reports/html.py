@@ -366,11 +366,9 @@ def says_on_page(line: str) -> str:
     return "; ".join(kept)
 
 
-def _provenance(bench: BenchResult, summary: dict[str, Any], command: Sequence[str]) -> list[str]:
-    lines = ['<section id="provenance">', "<h2>Where these numbers come from</h2>"]
-    items = origin(summary["created"], command)
-    items.insert(3, ("integrator", summary["integrator"].upper()))
-    lines += facts(items, ORIGIN_CODE)
+def scenario_files(summary: dict[str, Any]) -> list[str]:
+    """A bench's scenarios as its ``summary.json`` records them: each file and its SHA-256,
+    and (Monte Carlo) its sample count and seed."""
     monte_carlo = summary.get("monte_carlo")
     head = ["Scenario", "File", "SHA-256"] + (["Samples", "Sample seed"] if monte_carlo else [])
     rows = []
@@ -381,7 +379,15 @@ def _provenance(bench: BenchResult, summary: dict[str, Any], command: Sequence[s
             drawn = bool(setup["uncertainty"]["draws"])  # else the seed draws nothing
             cells += [setup["samples"], setup["sample_seed"] if drawn else "-"]
         rows.append(cells)
-    lines += plain_table(head, rows)
+    return plain_table(head, rows)
+
+
+def _provenance(bench: BenchResult, summary: dict[str, Any], command: Sequence[str]) -> list[str]:
+    lines = ['<section id="provenance">', "<h2>Where these numbers come from</h2>"]
+    items = origin(summary["created"], command)
+    items.insert(3, ("integrator", summary["integrator"].upper()))
+    lines += facts(items, ORIGIN_CODE)
+    lines += scenario_files(summary)
     names = set_names(bench.gain_sets)
     rows = [
         [gs["controller"], gains_name({"controller": gs["controller"], "gains": gs["label"]},
@@ -472,6 +478,7 @@ def bench_sections(
 
     monte_carlo = "monte_carlo" in bench.summary()
     wins = bench.winners()
+    tests = bench.winner_tests() if hasattr(bench, "winner_tests") else [""] * len(wins)
     failures = bench.failures()
     h = f"h{level}"
     lines: list[str] = []
@@ -482,6 +489,7 @@ def bench_sections(
             lines.append(f"<p>{esc(sc.description)}</p>")
         lines += _table(bench, f"{prefix}{table_id(index)}", sc.name, failures)
         line = says_on_page(wins[index]) + (" (medians)" if monte_carlo else "")
+        line += f"; {tests[index]}" if tests[index] else ""
         lines.append(says(line))
         stem = file_stem(sc.name)
         for name, content in drawn:

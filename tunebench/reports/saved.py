@@ -33,6 +33,7 @@ from tunebench.reports.bench_result import (
     MonteCarloBench,
     diverged_reasons,
     monte_carlo_failures,
+    monte_carlo_tests,
     monte_carlo_winners,
 )
 from tunebench.reports.preflight import BenchError
@@ -61,6 +62,7 @@ class SavedBench:
     table: pd.DataFrame  # table.csv
     scenarios: list[SavedScenario]
     gain_sets: list[GainSet]
+    samples: pd.DataFrame | None = None  # samples.csv (a Monte Carlo bench's)
 
     @property
     def created(self) -> str:
@@ -92,6 +94,13 @@ class SavedBench:
             return monte_carlo_winners(self.table, self.nominal, names)
         return formats.winners(self.table, names=names)
 
+    def winner_tests(self) -> list[str]:
+        """The winners' Wilcoxon p-values (a Monte Carlo bench with its samples.csv)."""
+        if not self.monte_carlo or self.samples is None:
+            return ["" for _ in self.scenarios]
+        names = formats.set_names(self.gain_sets)
+        return monte_carlo_tests(self.table, self.samples, self.nominal, names)
+
     def figure_files(self) -> list[tuple[str, bytes]]:
         """(file name, PNG bytes) of each figure the run wrote and the folder still holds."""
         names = [n for n in self.doc.get("files", []) if str(n).endswith(".png")]
@@ -111,6 +120,15 @@ def _json(path: Path) -> dict[str, Any]:
         if key not in doc:
             raise BenchError(f"{text(path)}: no '{key}' (not a bench's summary.json)")
     return doc
+
+
+def _csv(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except FileNotFoundError:
+        raise BenchError(f"{text(path)}: no such file (not a bench's folder?)") from None
+    except (OSError, ValueError) as exc:
+        raise BenchError(f"{text(path)}: cannot read it as CSV: {exc}") from None
 
 
 def _description(entry: dict[str, Any], path: Path) -> str:
@@ -136,19 +154,18 @@ def read_bench(folder: Path) -> SavedBench:
     folder = Path(folder)
     summary_file, table_file = folder / "summary.json", folder / "table.csv"
     doc = _json(summary_file)
-    try:
-        table = pd.read_csv(table_file, keep_default_na=True)
-    except FileNotFoundError:
-        raise BenchError(f"{text(table_file)}: no such file (not a bench's folder?)") from None
-    except (OSError, ValueError) as exc:
-        raise BenchError(f"{text(table_file)}: cannot read it as CSV: {exc}") from None
+    table = _csv(table_file)
     scenarios = [
         SavedScenario(str(e["name"]), _description(e, summary_file), str(e.get("source", "")),
                       str(e.get("sha256", "")))
         for e in doc["scenarios"]
     ]  # fmt: skip
     sets = [_gain_set(e) for e in doc["gain_sets"]]
-    bench = SavedBench(folder, doc, table, scenarios, sets)
+    samples = None
+    if "monte_carlo" in doc and (folder / "samples.csv").is_file():
+        samples = _csv(folder / "samples.csv")
+        samples["gains"] = samples["gains"].astype(str)
+    bench = SavedBench(folder, doc, table, scenarios, sets, samples)
     columns = [key for _, key in bench.layout] + ["scenario", "controller", "gains"]
     missing = [key for key in columns if key not in table.columns]
     if missing:

@@ -58,6 +58,7 @@ __all__ = [
     "metric_label",
     "new_accumulator",
     "over_limits",
+    "wilcoxon_less",
 ]
 
 # DEFAULT_LOST_FRACTION (tracking lost) and the effort limits DEFAULT_U_LIMIT (V) and
@@ -298,3 +299,26 @@ def effort_violations(
             f" > max_sat_fraction {100 * max_sat_fraction:.3g} %"
         )
     return "; ".join(parts)
+
+
+def wilcoxon_less(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """One-sided Wilcoxon signed-rank test of a < b on paired samples (the same Monte Carlo
+    draws), and the effect size: ``{"p", "median_ratio", "n"}``. The gate's test (``check
+    --samples``) and the page's (the winner against the runner-up).
+
+    A diverged loop (+inf) ranks above every finite value: it is replaced by a number larger
+    than all of them, so the ranks, which are all the test uses, are right.
+    """
+    both = np.concatenate([a, b])
+    finite = both[np.isfinite(both)]
+    big = 2.0 * (np.max(np.abs(finite)) if finite.size else 1.0) + 1.0
+    a2, b2 = np.where(np.isfinite(a), a, big), np.where(np.isfinite(b), b, big)
+    if np.all(a2 == b2):
+        p = 1.0
+    else:
+        from scipy import stats  # slow to import: only when testing
+
+        p = float(stats.wilcoxon(a2, b2, alternative="less").pvalue)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = float(np.median(a2 / b2))
+    return {"p": p, "median_ratio": ratio, "n": float(len(a))}

@@ -34,12 +34,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 from rich import box
 from rich.markup import escape
 from rich.table import Table
-from scipy import stats
 
 from tunebench.controllers import PAPER_CONTROLLERS, Controller, get_controller
 from tunebench.controllers.gains import GainSet, read_gains_file
@@ -51,7 +49,7 @@ from tunebench.margins.search import BEYOND, NOMINAL_FAILS, MarginSearch, search
 from tunebench.model.scenario import PAPER_SCENARIOS, Scenario, load_scenario
 from tunebench.phases import check_work, say_if_long
 from tunebench.sim.batch import Member, simulate_batch
-from tunebench.sim.metrics import AGGREGATES, UNITS
+from tunebench.sim.metrics import AGGREGATES, UNITS, wilcoxon_less
 from tunebench.sim.metrics import aggregate as combine
 from tunebench.tuning.objective import (
     DEFAULT_MAX_SAT_FRACTION,
@@ -339,7 +337,7 @@ def _paired_gate(
             for base in baselines:
                 a = mine[metric].to_numpy(dtype=float)
                 b = per[base.label, name][metric].to_numpy(dtype=float)
-                test = _wilcoxon_less(a, b)
+                test = wilcoxon_less(a, b)
                 paired.append({"candidate": cand.label, "baseline": base.label, "scenario": name,
                                **test})  # fmt: skip
                 ours, theirs = table.at[name, cand.label], table.at[name, base.label]
@@ -387,25 +385,6 @@ def _sample_failures(
             f" {len(mine)} samples ({over[0]})"
         )
     return failures
-
-
-def _wilcoxon_less(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
-    """One-sided Wilcoxon signed-rank test of a < b on paired samples, and the effect size.
-
-    A diverged loop (+inf) ranks above every finite value: it is replaced by a number larger
-    than all of them, so the ranks, which are all the test uses, are right.
-    """
-    both = np.concatenate([a, b])
-    finite = both[np.isfinite(both)]
-    big = 2.0 * (np.max(np.abs(finite)) if finite.size else 1.0) + 1.0
-    a2, b2 = np.where(np.isfinite(a), a, big), np.where(np.isfinite(b), b, big)
-    if np.all(a2 == b2):
-        p = 1.0
-    else:
-        p = float(stats.wilcoxon(a2, b2, alternative="less").pvalue)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = float(np.median(a2 / b2))
-    return {"p": p, "median_ratio": ratio, "n": float(len(a))}
 
 
 def _check_table(report: CheckReport, names: dict[str, str]) -> Table:
