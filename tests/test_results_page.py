@@ -1,7 +1,8 @@
 """``tunebench report --html``: the committed results as one page (issue 27).
 
-The page is read back by ``html.parser`` and its cells compared with the files it was made
-from — ``results/bench/table.csv``, ``results/robustness/table.csv``, each
+The page is read back by ``html.parser`` and its cells compared with what it was made from —
+single ``tb.simulate`` runs of the committed gains on the paper's scenarios,
+``results/robustness/table.csv`` and ``samples.csv`` (scipy's Wilcoxon test on them), each
 ``results/margins/*/margins.json`` — read here with the standard library, not with the code
 that wrote the page; the committed ``results/index.html`` is held to the same files (a page
 left behind by a newer result fails). Headless chromium opens it from ``file://``.
@@ -10,18 +11,23 @@ left behind by a newer result fails). Headless chromium opens it from ``file://`
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import json
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from browser import Page, browse, external
 from conftest import invoke, one_error_line
 from scipy import stats
 from test_bench import write_scenario
 
+import tunebench as tb
+from tunebench.controllers.gains import read_gains_file
 from tunebench.pages.results import results_page
 from tunebench.reports import paper
 from tunebench.reports import reproduction as report
@@ -43,28 +49,67 @@ def table_rows(parsed: Page, prefix: str) -> list[dict]:
             for row in t["rows"]]  # fmt: skip
 
 
+KEYS = {"Max": "max", "Min": "min", "Mean": "mean", "Rms": "rms", "Std": "std",
+        "Peak to peak": "peak_to_peak", "rms p95": "rms_p95", "Max abs": "max_abs",
+        "max |e| p95": "max_abs_p95", "Lost": "lost_rate"}  # fmt: skip
+
+
+def _columns(parsed: Page, ident: str) -> dict[int, str]:
+    """Column index -> metric, from the table's headings (their titles without the unit)."""
+    heads = parsed.tables[ident]["head"][0]["cells"]
+    titles = [h["text"].split(" (")[0] for h in heads]
+    return {i: KEYS[t] for i, t in enumerate(titles) if t in KEYS}
+
+
+def _same(shown: str, value: float) -> bool:
+    x = float(shown)
+    return x == value or (np.isnan(x) and np.isnan(value))
+
+
 def assert_bench_cells(parsed: Page, prefix: str, table_csv: Path) -> None:
     """The page's tables ``prefix``table-*: a row per row of ``table_csv`` in its order, each
     number cell's ``data-value`` that row's value in the column its heading names."""
     expected = csv_rows(table_csv)
     rows = table_rows(parsed, f"{prefix}table-")
     assert len(rows) == len(expected) > 0
-    heads = parsed.tables[f"{prefix}table-0"]["head"][0]["cells"]
-    keys = {"Max": "max", "Min": "min", "Mean": "mean", "Rms": "rms", "Std": "std",
-            "Peak to peak": "peak_to_peak", "rms p95": "rms_p95",
-            "Max abs": "max_abs", "max |e| p95": "max_abs_p95", "Lost": "lost_rate"}  # fmt: skip
-    columns = {
-        i: keys[h["text"].split(" (")[0]]
-        for i, h in enumerate(heads)
-        if h["text"].split(" (")[0] in keys
-    }
+    columns = _columns(parsed, f"{prefix}table-0")
     assert len(columns) >= 5
     for row, want in zip(rows, expected, strict=True):
         assert row["cells"][0]["text"] == want["controller"]
         for i, key in columns.items():
-            shown = float(row["cells"][i]["attrs"]["data-value"])
             value = float(want[key]) if want[key] != "" else float("nan")
-            assert shown == value or (np.isnan(shown) and np.isnan(value)), (key, want)
+            assert _same(row["cells"][i]["attrs"]["data-value"], value), (key, want)
+
+
+@functools.cache
+def paper_runs() -> dict[tuple[str, str], pd.DataFrame]:
+    """Each controller on the paper's scenarios, one ``tb.simulate`` per gain set: its paper
+    gains and the committed tuned ones (``results/gains/C.toml``), by (controller, kind)."""
+    runs = {}
+    for c in tb.PAPER_CONTROLLERS:
+        runs[c, "paper"] = tb.simulate(tb.PAPER_SCENARIOS, c).metrics
+        tuned = read_gains_file(RESULTS / "gains" / f"{c}.toml")
+        runs[c, "tuned"] = tb.simulate(tb.PAPER_SCENARIOS, c, tuned.gains).metrics
+    return runs
+
+
+def assert_paper_bench(parsed: Page) -> None:
+    """The page's bench of the paper's scenarios holds what single runs of the committed gains
+    give, bit for bit."""
+    runs = paper_runs()
+    for index, scenario in enumerate(tb.PAPER_SCENARIOS):
+        ident = f"bench-table-{index}"
+        rows = parsed.tables[ident]["rows"]
+        assert len(rows) == 2 * len(tb.PAPER_CONTROLLERS)
+        columns = _columns(parsed, ident)
+        assert set(columns.values()) >= {"max", "rms", "std", "max_abs"}
+        for row in rows:
+            c, gains = row["cells"][0]["text"], row["cells"][1]["text"]
+            kind = "paper" if gains == "paper" else "tuned"
+            assert kind == "paper" or gains.endswith(f"gains/{c}.toml"), gains
+            want = runs[c, kind].set_index("scenario").loc[scenario]
+            for i, key in columns.items():
+                assert _same(row["cells"][i]["attrs"]["data-value"], float(want[key])), key
 
 
 def assert_margins_cells(parsed: Page) -> None:
@@ -96,14 +141,14 @@ def test_the_page_is_well_formed_and_refers_to_nothing_outside(committed):
 
 def test_its_tables_hold_the_committed_numbers(committed):
     _, parsed = committed
-    assert_bench_cells(parsed, "bench-", RESULTS / "bench" / "table.csv")
+    assert_paper_bench(parsed)
     assert_bench_cells(parsed, "robustness-", RESULTS / "robustness" / "table.csv")
     assert_margins_cells(parsed)
 
 
 def test_the_page_names_every_file_it_read_with_its_digest(committed):
     page, _ = committed
-    for path in [RESULTS / "bench" / "table.csv", *sorted(RESULTS.glob("margins/*/margins.json")),
+    for path in [RESULTS / "gains" / "abca.toml", *sorted(RESULTS.glob("margins/*/margins.json")),
                  *sorted(RESULTS.glob("pareto/*-pareto.csv"))]:  # fmt: skip
         assert hashlib.sha256(path.read_bytes()).hexdigest() in page, path
     assert "the reproduction (not measured)" in page
@@ -117,7 +162,7 @@ def test_every_section_says_what_it_shows(committed):
     assert page.count('<p class="says">What this says: ') == len(tables) + len(margins) + len(
         fronts
     )
-    assert "abca (tuned: results/gains/abca.toml) wins" in page  # the committed bench's winner
+    assert re.search(r"paper-table2: abca \(tuned: [^)]*results/gains/abca\.toml\) wins", page)
 
 
 def test_the_monte_carlo_winner_carries_its_p_value(committed):
@@ -150,13 +195,14 @@ def test_the_monte_carlo_winner_carries_its_p_value(committed):
 
 
 def test_a_folder_without_results_is_named_and_a_broken_file_is_an_error(tmp_path):
-    shutil.copytree(RESULTS / "bench", tmp_path / "bench")
+    shutil.copytree(RESULTS / "robustness", tmp_path / "robustness")
     page = results_page(tmp_path)
     assert "Not on this page (no files): " in page
-    assert f"{tmp_path / 'robustness'} (no summary.json)" in page
+    assert f"{tmp_path / 'margins'} (no */margins.json)" in page
     assert Page(page).errors == []
-    (tmp_path / "bench" / "summary.json").write_text("{", encoding="utf-8")
-    with pytest.raises(BenchError, match=r"bench/summary\.json: cannot read it as JSON"):
+    assert table_rows(Page(page), "robustness-table-")
+    (tmp_path / "robustness" / "summary.json").write_text("{", encoding="utf-8")
+    with pytest.raises(BenchError, match=r"robustness/summary\.json: cannot read it as JSON"):
         results_page(tmp_path)
 
 
@@ -171,7 +217,6 @@ def short_report(tmp_path_factory):
 
 
 def test_the_reproduction_section_holds_what_was_measured(tmp_path, short_report):
-    shutil.copytree(RESULTS / "bench", tmp_path / "bench")
     page = results_page(tmp_path, short_report)
     parsed = Page(page)
     rows = parsed.tables["reproduction-table"]["rows"]
@@ -201,7 +246,7 @@ def test_the_committed_page_holds_the_committed_numbers():
     page = INDEX.read_text(encoding="utf-8")
     parsed = Page(page)
     assert parsed.errors == [] and external(page, parsed) == []
-    assert_bench_cells(parsed, "bench-", RESULTS / "bench" / "table.csv")
+    assert_paper_bench(parsed)
     assert_bench_cells(parsed, "robustness-", RESULTS / "robustness" / "table.csv")
     assert_margins_cells(parsed)
     assert parsed.tables["reproduction-table"]["rows"]
@@ -237,5 +282,5 @@ def test_report_html_end_to_end(tmp_path):
     page = (tmp_path / "index.html").read_text(encoding="utf-8")
     parsed = Page(page)
     assert parsed.errors == [] and external(page, parsed) == []
-    assert_bench_cells(parsed, "bench-", RESULTS / "bench" / "table.csv")
+    assert_paper_bench(parsed)
     assert parsed.tables["reproduction-table"]["rows"]

@@ -4,15 +4,16 @@
     write_results_page(path, results, rep, command)  the page, written atomically
 
 What it shows, each section from the files ``results/`` holds (nothing simulated again but
-the reproduction, which ``tunebench report`` measures, and the marked points of the fronts):
+the reproduction, which ``tunebench report`` measures, the bench of the paper's scenarios, a
+few seconds, and the marked points of the fronts):
 
 =========================  ===================================================================
 section                    from
 =========================  ===================================================================
 the paper's comparison     ``rep`` (:func:`tunebench.reports.reproduction.build`): Table 2 cell
                            by cell, the paper's claims, the summary's findings
-the paper's scenarios      ``results/bench/`` (``tunebench bench``: summary.json, table.csv,
-                           the figures)
+the paper's scenarios      ``tunebench bench`` run now with ``results/gains/*.toml`` (its
+                           output folder, ``results/bench/``, is a user's and not committed)
 held-out plants            ``results/robustness/`` (``scripts/robustness.py``: a Monte Carlo
                            bench's files, box and worst-sample figures)
 Pareto fronts              ``results/pareto*/*-pareto.csv``, their marked gains ``*.toml``
@@ -22,11 +23,10 @@ provenance                 every file read, with its SHA-256; tunebench's versio
 =========================  ===================================================================
 
 A section whose files are missing is left out and named in the page's list of what it lacks
-(a fresh ``results/`` need not hold every study); a file that is there but unreadable is an
+(a ``results/`` need not hold every study); a file that is there but unreadable is an
 error naming it. Each section has its "what this says" line, generated from its data by the
-module that owns the data (:mod:`tunebench.reports.html`, :mod:`tunebench.pages.margins`,
-:mod:`tunebench.pages.fronts`). Above :mod:`tunebench.reports`, :mod:`tunebench.margins`
-and :mod:`tunebench.tuning` (it imports all three): beside the command line.
+module that shows the data (:mod:`tunebench.reports.html`, :mod:`tunebench.pages.margins`,
+:mod:`tunebench.pages.fronts`).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ import json
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from tunebench.display import text
 from tunebench.errors import TunebenchError
@@ -49,7 +50,7 @@ from tunebench.reports.saved import read_bench
 __all__ = ["RESULTS", "ResultsPageError", "results_page", "write_results_page"]
 
 RESULTS = Path("results")
-BENCH, ROBUSTNESS, MARGINS = "bench", "robustness", "margins"
+ROBUSTNESS, MARGINS = "robustness", "margins"
 FRONTS = ("pareto", "pareto-robust")  # each a folder of *-pareto.csv and marked *.toml
 FOLDED = ("error", "worst")  # a panel per row set: tall; a click opens them
 
@@ -111,22 +112,51 @@ def _reproduction(rep: Reproduction) -> list[str]:
     return lines
 
 
-def _bench(folder: Path, read: _Read, ident: str, title: str, intro: str) -> list[str]:
+def _paper_bench(results: Path, read: _Read) -> list[str]:
+    """The bench of the paper's scenarios, run now: its five scenarios, every controller with
+    its paper gains and the gains tuned on them (``results/gains/*.toml``)."""
+    from tunebench.reports.bench import run_bench, tuned_gains_files
+
+    gains = results / "gains"
+    for path in tuned_gains_files(gains):
+        read.note(path)
+    bench = run_bench(tuned_dir=gains)
+    intro = (
+        "tunebench bench (run for this page): the paper's Table 2 and Fig. 3 scenarios, every"
+        f" controller with its paper gains and the gains tuned on them ({text(gains)}/*.toml)."
+    )
+    drawn = html.drawn_figures(bench, "bench-f")
+    return _bench(bench, drawn, "bench", "The paper's scenarios: paper and tuned gains", intro)
+
+
+def _robustness(results: Path, read: _Read) -> list[str]:
+    """The held-out Monte Carlo bench ``scripts/robustness.py`` wrote, read back."""
+    folder = results / ROBUSTNESS
     if not (folder / "summary.json").is_file():
         read.missing.append(f"{text(folder)} (no summary.json)")
         return []
     bench = read_bench(folder)
-    read.note(folder / "summary.json")
-    read.note(folder / "table.csv")
+    for name in ("summary.json", "table.csv", "samples.csv"):
+        if (folder / name).is_file():
+            read.note(folder / name)
+    intro = (
+        f"scripts/robustness.py ({text(folder)}/): the rig scenarios over draws of their"
+        " [uncertainty] that no tuning saw, every gain set of every controller;"
+        f" {text(results / 'robustness.md')} has the held-out gate."
+    )
+    drawn = html.saved_figures(bench)
+    return _bench(bench, drawn, "robustness", "Held-out plants (Monte Carlo)", intro)
+
+
+def _bench(
+    bench: Any, drawn: list[tuple[str, str]], ident: str, title: str, intro: str
+) -> list[str]:
     summary = bench.summary()
     lines = [f'<section id="{ident}">', f"<h2>{esc(title)}</h2>", f"<p>{esc(intro)}</p>"]
-    if bench.samples is not None:
-        read.note(folder / "samples.csv")
     sets = sorted({f"{gs.controller} ({describe(gs)})" for gs in bench.gain_sets})
     lines.append(note(f"Created {bench.created}; gain sets: {', '.join(sets)}."))
     lines += html.scenario_files(summary)
     lines += [note(line) for line in html.bench_notes(summary)]
-    drawn = html.saved_figures(bench)
     lines += html.bench_sections(bench, drawn, level=3, prefix=f"{ident}-", fold=FOLDED)
     lines.append("</section>")
     return lines
@@ -221,17 +251,8 @@ def results_page(
         body += _reproduction(rep)
     else:
         read.missing.append("the reproduction (not measured)")
-    body += _bench(
-        results / BENCH, read, "bench", "The paper's scenarios: paper gains and tuned gains",
-        "tunebench bench: the paper's Table 2 and Fig. 3 scenarios, every controller with its"
-        " paper gains and the gains tuned on those scenarios (results/gains/*.toml).",
-    )  # fmt: skip
-    body += _bench(
-        results / ROBUSTNESS, read, "robustness", "Held-out plants (Monte Carlo)",
-        "scripts/robustness.py: the rig scenarios over draws of their [uncertainty] that no"
-        " tuning saw, every gain set of every controller; results/robustness.md has the"
-        " held-out gate.",
-    )  # fmt: skip
+    body += _paper_bench(results, read)
+    body += _robustness(results, read)
     body += _fronts(results, read)
     body += _margins(results, read)
     body += _files(read)
