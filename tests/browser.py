@@ -16,6 +16,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -157,3 +158,16 @@ def browse(chromium: str, url: str, folder: Path, *args: str) -> Visit:
     assert done.returncode == 0, done.stderr
     console = [m.group(1) for line in done.stderr.splitlines() if (m := CONSOLE.search(line))]
     return Visit(done.stdout, console, page_requests(run / "net.json"))
+
+
+def run_in(folder: Path, args: list[str]):
+    """The command line run in ``folder`` with ``sys.argv`` as a shell gives it (the page
+    records the command); it must succeed and say it wrote page.html."""
+    from conftest import invoke  # conftest imports this module for its chromium fixture
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(folder)
+        patch.setattr(sys, "argv", ["/usr/bin/tunebench", *args])
+        result = invoke(*args)
+    assert result.exit_code == 0, result.output
+    assert "wrote page.html" in result.stdout
+    return result

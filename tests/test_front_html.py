@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from browser import Page, browse, external
+from browser import Page, browse, external, run_in
 from conftest import invoke, one_error_line
 
 from tunebench.display import fixed3
@@ -69,12 +68,7 @@ def two_fronts(tmp_path_factory):
     front_file(folder / "abca-pareto.csv", "abca", line_front(1e-3), META)
     front_file(folder / "pid-pareto.csv", "pid", line_front(4e-3), META)
     args = ["front", "abca-pareto.csv", "pid-pareto.csv", "--html", "page.html"]
-    with pytest.MonkeyPatch.context() as patch:
-        patch.chdir(folder)
-        patch.setattr(sys, "argv", ["/usr/bin/tunebench", *args])
-        result = invoke(*args)
-    assert result.exit_code == 0, result.output
-    assert "wrote page.html" in result.stdout
+    run_in(folder, args)
     return (folder / "page.html").read_text(encoding="utf-8"), folder
 
 

@@ -13,13 +13,12 @@ import hashlib
 import math
 import re
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from browser import Page, browse, external
+from browser import Page, browse, external, run_in
 from conftest import SPREAD, invoke, write_short
 
 from tunebench.controllers.gains import write_gains_file
@@ -79,12 +78,7 @@ def nominal(tmp_path_factory):
     write_gains_file(folder / "wide.toml", "openloop", {"offset": 1000.0})
     args = ["bench", "-s", "short.toml", "-s", "edge.toml", "-c", "pid", "-c", "openloop"]
     args += ["-g", "pid30.toml", "-g", "wide.toml", "-o", "out", "--html", "page.html"]
-    with pytest.MonkeyPatch.context() as patch:
-        patch.chdir(folder)
-        patch.setattr(sys, "argv", ["/usr/bin/tunebench", *args])
-        result = invoke(*args)
-    assert result.exit_code == 0, result.output
-    assert "wrote page.html" in result.stdout
+    run_in(folder, args)
     table = pd.read_csv(folder / "out" / "table.csv")
     return (folder / "page.html").read_text(encoding="utf-8"), table, folder
 

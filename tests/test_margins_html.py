@@ -14,11 +14,10 @@ import csv
 import hashlib
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
-from browser import Page, browse, external
+from browser import Page, browse, external, run_in
 from conftest import invoke, one_error_line
 from test_margins import LINEAR, PID, _gains_file
 
@@ -44,12 +43,7 @@ def run(tmp_path_factory):
     _gains_file(folder, "soft", {"kp": 20.0, "ki": 10.0, "kd": 0.0})
     args = ["margins", "hot.toml", "good.toml", "soft.toml", "-s", "linear.toml"]
     args += ["-a", "delay=0:40", "-a", "mass=0.5:2", "-o", "out", "--html", "page.html"]
-    with pytest.MonkeyPatch.context() as patch:
-        patch.chdir(folder)
-        patch.setattr(sys, "argv", ["/usr/bin/tunebench", *args])
-        result = invoke(*args)
-    assert result.exit_code == 0, result.output
-    assert "wrote page.html" in result.stdout
+    run_in(folder, args)
     with open(folder / "out" / "margins.csv", newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     doc = json.loads((folder / "out" / "margins.json").read_text(encoding="utf-8"))
