@@ -164,6 +164,7 @@ def run_in(folder: Path, args: list[str]):
     """The command line run in ``folder`` with ``sys.argv`` as a shell gives it (the page
     records the command); it must succeed and say it wrote page.html."""
     from conftest import invoke  # conftest imports this module for its chromium fixture
+
     with pytest.MonkeyPatch.context() as patch:
         patch.chdir(folder)
         patch.setattr(sys, "argv", ["/usr/bin/tunebench", *args])

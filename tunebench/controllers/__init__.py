@@ -52,6 +52,7 @@ __all__ = [
     "Replay",
     "control_by_id",
     "control_lane",
+    "controller_by_id",
     "get_controller",
     "reads_friction_shape",
     "static_id",
@@ -66,6 +67,12 @@ PAPER_CONTROLLERS: tuple[str, ...] = ("abca", "bsmca", "pid")
 _BY_ID: tuple[type[Controller], ...] = tuple(sorted(REGISTRY.values(), key=lambda c: c.id))
 
 assert [c.id for c in _BY_ID] == list(range(len(REGISTRY))), "ids are 0, 1, ... in order"
+
+
+def controller_by_id(cid: int) -> type[Controller]:
+    """The controller whose compiled id is ``cid`` (``Controller.id``: what a packed batch
+    holds)."""
+    return _BY_ID[cid]
 
 
 def get_controller(name: str | type[Controller]) -> type[Controller]:

@@ -107,14 +107,14 @@ def _mark(kernels: Iterable[Kernel]) -> None:
 
 def kernels_of(packed, mode: str) -> list[Kernel]:
     """The kernels ``simulate_batch`` runs ``packed`` on in ``mode``."""
-    from tunebench.controllers import _BY_ID
+    from tunebench.controllers import controller_by_id
     from tunebench.sim.blocks import kernels_used
 
     if mode == "scalar":
         return [Kernel("scalar")]
     used = kernels_used(packed, fast=mode == "fast", narrow=mode != "fast")
     return [
-        Kernel("scalar") if cid < 0 else Kernel(mode, _BY_ID[cid].name, machine)
+        Kernel("scalar") if cid < 0 else Kernel(mode, controller_by_id(cid).name, machine)
         for cid, machine in used
     ]
 
@@ -157,10 +157,7 @@ def compile_apart(kernels: Sequence[Kernel], show: Callable[[str], None] = print
         " the cache)"
     )
     with tempfile.TemporaryFile() as log:
-        child = subprocess.Popen(
-            _command(kernels), stdout=log, stderr=log, start_new_session=True,  # Ctrl-C: us
-            env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)},
-        )  # fmt: skip
+        child = _spawn(kernels, log)
         said = t0
         try:
             while True:
@@ -187,6 +184,16 @@ def _command(kernels: Sequence[Kernel]) -> list[str]:
     """The child's command line: this module with the kernels to compile."""
     specs = [f"{k.mode}:{k.controller}:{int(k.machine)}" for k in kernels]
     return [sys.executable, "-m", "tunebench.sim.warmup", "--kernels", *specs]
+
+
+def _spawn(kernels: Sequence[Kernel], log: Any) -> subprocess.Popen:
+    """The child that compiles ``kernels`` (:func:`_command`), its output into ``log``: in a
+    session of its own (a Ctrl-C reaches this process, which stops it), importing the
+    tunebench this process imports (its ``sys.path``)."""
+    return subprocess.Popen(
+        _command(kernels), stdout=log, stderr=log, start_new_session=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)},
+    )  # fmt: skip
 
 
 # Lane kernels compiling in the background, while the scalar kernel runs their batches:
@@ -225,10 +232,7 @@ def compile_in_background(kernels: Sequence[Kernel], show: Callable[[str], None]
     if not start:
         return
     log = tempfile.TemporaryFile()
-    child = subprocess.Popen(
-        _command(start), stdout=log, stderr=log, start_new_session=True,
-        env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)},
-    )  # fmt: skip
+    child = _spawn(start, log)
     for k in start:
         _BACKGROUND[k] = (child, log, time.perf_counter())
     what = ", ".join(map(str, start))
