@@ -506,7 +506,7 @@ def report(
         from tunebench.pages.results import write_results_page
 
         write_results_page(html, results, rep)
-        _say(f"wrote {html}")
+        typer.echo(f"wrote {text(html)}")
 
 
 # --- tune, check (issue 4) ---

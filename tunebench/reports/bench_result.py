@@ -81,6 +81,10 @@ class BenchResult(Protocol):
     def winners(self) -> list[str]:
         """Per scenario, one line: who wins (:func:`~tunebench.reports.formats.winners`)."""
 
+    def winner_tests(self) -> list[str]:
+        """Per scenario, how sure the win is ("" where no test applies): the page adds it to
+        the winners line (:func:`monte_carlo_tests`)."""
+
     def markdown(self) -> str:
         """``table.md``, ``--format markdown``."""
 
@@ -170,6 +174,10 @@ class Bench:
 
     def winners(self) -> list[str]:
         return formats.winners(self.table, names=set_names(self.gain_sets))
+
+    def winner_tests(self) -> list[str]:
+        """No test ("" per scenario): one run a row set, no samples to test a win on."""
+        return ["" for _ in self.scenarios]
 
     def markdown(self) -> str:
         wins = dict(zip([sc.name for sc in self.scenarios], self.winners(), strict=True))

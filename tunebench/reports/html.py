@@ -478,7 +478,7 @@ def bench_sections(
 
     monte_carlo = "monte_carlo" in bench.summary()
     wins = bench.winners()
-    tests = bench.winner_tests() if hasattr(bench, "winner_tests") else [""] * len(wins)
+    tests = bench.winner_tests()
     failures = bench.failures()
     h = f"h{level}"
     lines: list[str] = []
