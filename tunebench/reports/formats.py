@@ -24,7 +24,7 @@ from __future__ import annotations
 import hashlib
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -247,13 +247,48 @@ def rich_tables(
     columns :data:`TABLE_LAYOUT`; where one is wider than ``console``, every table in
     :data:`NARROW_LAYOUT` with the short names of :func:`short_names`. Returns the tables and
     the lines to print after them (the short names' legend; none for the wide tables)."""
-    names = names or {}
-    wide = [_table(sc, table, names, TABLE_LAYOUT, narrow=False) for sc in scenarios]
+    return wide_or_narrow(
+        lambda sc, row_names, narrow: _table(
+            sc, table, row_names, NARROW_LAYOUT if narrow else TABLE_LAYOUT, narrow
+        ),
+        scenarios,
+        names or {},
+        console,
+    )
+
+
+def wide_or_narrow(
+    build: Callable[[Any, Names, bool], Table],
+    items: Sequence[Any],
+    names: Names,
+    console: Console | None,
+) -> tuple[list[Table], list[str]]:
+    """``build(item, names, narrow=False)`` for every item; where one of those is wider than
+    ``console``, every one narrow with the short names of :func:`short_names`. Returns the
+    tables and the lines to print after them (the short names' legend; none when wide)."""
+    wide = [build(item, names, False) for item in items]
     if console is None or all(fits(console, t) for t in wide):
         return wide, []
     short, legend = short_names(names)
-    narrow = [_table(sc, table, short, NARROW_LAYOUT, narrow=True) for sc in scenarios]
+    narrow = [build(item, short, True) for item in items]
     return narrow, [*legend, "The whole table, all digits: table.csv and table.md."]
+
+
+def row_set_table(title: str, narrow: bool, caption: str | None = None) -> Table:
+    """A terminal table of row sets, its Controller and Gains columns added (the caller adds
+    the rest): narrow, it drops the padding at its edges and between empty cells."""
+    out = Table(
+        title=title,
+        box=box.SIMPLE_HEAD,
+        padding=(0, 1),
+        collapse_padding=narrow,
+        pad_edge=not narrow,
+        title_justify="left",
+        caption=caption,
+    )
+    out.add_column("Controller", no_wrap=True)
+    out.add_column("Gains", no_wrap=True)
+    return out
 
 
 def _table(
@@ -263,16 +298,7 @@ def _table(
     layout: Sequence[tuple[str, str]],
     narrow: bool,
 ) -> Table:
-    out = Table(
-        title=f"{sc.name}: {sc.description}" if sc.description else sc.name,
-        box=box.SIMPLE_HEAD,
-        padding=(0, 1),
-        collapse_padding=narrow,
-        pad_edge=not narrow,
-        title_justify="left",
-    )
-    out.add_column("Controller", no_wrap=True)
-    out.add_column("Gains", no_wrap=True)
+    out = row_set_table(f"{sc.name}: {sc.description}" if sc.description else sc.name, narrow)
     for title, _ in layout:
         out.add_column(title, justify="right", no_wrap=True)
     for _, row in table[table["scenario"] == sc.name].iterrows():

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich.markup import escape
 
-from tunebench.display import fits, short_names
-from tunebench.reports.formats import Names, gains_name, metric_cell
+from tunebench.reports.formats import Names, gains_name, metric_cell, row_set_table, wide_or_narrow
 from tunebench.sim.metrics import (
     DEFAULT_LOST_FRACTION,
     DEFAULT_MAX_SAT_FRACTION,
@@ -223,34 +223,23 @@ def rich_summary_tables(
     """The same tables for the terminal (rich); where one is wider than ``console``, all in
     :data:`NARROW_LAYOUT` with short row-set names. Returns the tables and the lines to print
     after them (:func:`tunebench.reports.formats.rich_tables`)."""
-    names = names or {}
-    wide = [_rich(summary, sc, names, narrow=False) for sc in scenarios]
-    if console is None or all(fits(console, t) for t in wide):
-        return wide, []
-    short, legend = short_names(names)
-    narrow = [_rich(summary, sc, short, narrow=True) for sc in scenarios]
-    return narrow, [*legend, "The whole table, all digits: table.csv and table.md."]
+    return wide_or_narrow(
+        lambda sc, row_names, narrow: _rich(summary, sc, row_names, narrow),
+        scenarios,
+        names or {},
+        console,
+    )
 
 
 def _rich(summary: pd.DataFrame, scenario: tuple[str, str], names: Names, narrow: bool) -> Any:
-    from rich import box
-    from rich.markup import escape
-    from rich.table import Table
-
     name, description = scenario
-    table = Table(
-        title=f"{name}: {description}" if description else name,
-        box=box.SIMPLE_HEAD,
-        padding=(0, 1),
-        collapse_padding=narrow,
-        pad_edge=not narrow,
-        title_justify="left",
+    table = row_set_table(
+        f"{name}: {description}" if description else name,
+        narrow,
         caption="median and 95th percentile over the samples"
         if narrow
         else "median \\[p95] over the samples",
     )
-    table.add_column("Controller", no_wrap=True)
-    table.add_column("Gains", no_wrap=True)
     layout = NARROW_LAYOUT if narrow else (*SUMMARY_LAYOUT, *RATE_LAYOUT)
     for title, _ in layout:
         table.add_column(title, justify="right", no_wrap=True)

@@ -45,12 +45,11 @@ DEFAULTS_SOURCE = "paper (the controller's defaults)"  # formats.provenance's so
 
 @dataclasses.dataclass(frozen=True)
 class SavedScenario:
-    """A scenario as ``summary.json`` records it: its name, its description, its file."""
+    """A scenario as ``summary.json`` records it: its name and its description (its file and
+    digest are read from summary.json where a page shows them: ``html.scenario_files``)."""
 
     name: str
     description: str
-    source: str
-    sha256: str
 
 
 @dataclasses.dataclass
@@ -156,10 +155,8 @@ def read_bench(folder: Path) -> SavedBench:
     doc = _json(summary_file)
     table = _csv(table_file)
     scenarios = [
-        SavedScenario(str(e["name"]), _description(e, summary_file), str(e.get("source", "")),
-                      str(e.get("sha256", "")))
-        for e in doc["scenarios"]
-    ]  # fmt: skip
+        SavedScenario(str(e["name"]), _description(e, summary_file)) for e in doc["scenarios"]
+    ]
     sets = [_gain_set(e) for e in doc["gain_sets"]]
     samples = None
     if "monte_carlo" in doc and (folder / "samples.csv").is_file():
